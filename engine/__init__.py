@@ -1,0 +1,1 @@
+"""Training engine: preprocessing, checkpoints, schedules, the trainer loop and sweep tables."""
