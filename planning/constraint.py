@@ -1,0 +1,210 @@
+"""The semantic constraint Theta(s) of eq. (17), checked for every state of the map at once.
+
+Theta(s) holds when every cell under a track is furrow or paved path and no cell under the
+body is background. Unknown cells and cells outside the map are forbidden to both. Optionally
+the area swept while turning in place 45 degrees must obey the same rule (the paper checks
+only the states; we check the turn too by default, because a robot turning between two valid
+states can still sweep its track corners over the crop).
+
+Because Theta depends on the state alone, it is computed for the whole map per heading before
+any search: each footprint is stored as horizontal runs of cells, each mask as row-wise prefix
+sums, so one state costs one subtraction per run (with an early exit on the first forbidden
+run). The result is exact integer arithmetic, equal to checking the cells one by one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+from core.classes import UNKNOWN
+from core.gridmap import SemanticGridMap
+from planning.robot import N_HEADINGS, Robot, difference, footprint, heading_angle, runs, swept_footprint
+
+TRACK_CLASSES = ("furrow", "paved_path")
+BODY_FORBIDDEN = ("background",)
+
+
+def forbidden_masks(grid: SemanticGridMap) -> tuple[np.ndarray, np.ndarray]:
+    """Boolean masks ``(forbidden under a track, forbidden under the body)`` of each cell."""
+    c = grid.classes
+    track_ok = np.zeros(c.shape, bool)
+    for name in TRACK_CLASSES:
+        track_ok |= c == grid.class_table.id(name)
+    body_bad = c == UNKNOWN
+    for name in BODY_FORBIDDEN:
+        body_bad |= c == grid.class_table.id(name)
+    return ~track_ok, body_bad
+
+
+@nb.njit(cache=True)
+def _row_prefix(mask: np.ndarray, pad: int) -> np.ndarray:
+    """Row-wise prefix sums of ``mask`` padded by ``pad`` forbidden cells on every side."""
+    h, w = mask.shape
+    out = np.empty((h + 2 * pad, w + 2 * pad + 1), np.int32)
+    for y in range(h + 2 * pad):
+        out[y, 0] = 0
+        inside_y = pad <= y < h + pad
+        for x in range(w + 2 * pad):
+            inside = inside_y and pad <= x < w + pad
+            v = mask[y - pad, x - pad] if inside else True
+            out[y, x + 1] = out[y, x] + (1 if v else 0)
+    return out
+
+
+@nb.njit(cache=True, parallel=True)
+def _theta_kernel(
+    track_prefix: np.ndarray,
+    body_prefix: np.ndarray,
+    track_runs: np.ndarray,
+    body_runs: np.ndarray,
+    pad: int,
+    h: int,
+    w: int,
+) -> np.ndarray:
+    """True where no run of the track footprint meets a track-forbidden cell and likewise the body."""
+    out = np.zeros((h, w), np.bool_)
+    for iy in nb.prange(h):
+        for ix in range(w):
+            ok = True
+            for k in range(track_runs.shape[0]):
+                y = iy + pad + track_runs[k, 0]
+                if (
+                    track_prefix[y, ix + pad + track_runs[k, 2] + 1]
+                    != track_prefix[y, ix + pad + track_runs[k, 1]]
+                ):
+                    ok = False
+                    break
+            if ok:
+                for k in range(body_runs.shape[0]):
+                    y = iy + pad + body_runs[k, 0]
+                    if (
+                        body_prefix[y, ix + pad + body_runs[k, 2] + 1]
+                        != body_prefix[y, ix + pad + body_runs[k, 1]]
+                    ):
+                        ok = False
+                        break
+            out[iy, ix] = ok
+    return out
+
+
+def _pad_for(robot: Robot, resolution: float) -> int:
+    return int(np.ceil(robot.half_diagonal_m / resolution)) + 2
+
+
+def theta_map(
+    prefixes: tuple[np.ndarray, np.ndarray],
+    track: np.ndarray,
+    body: np.ndarray,
+    pad: int,
+    shape: tuple[int, int],
+) -> np.ndarray:
+    """Theta for one footprint (track offsets, body offsets) at every cell of the map."""
+    # Body cells under a track are already checked by the stricter track rule.
+    chassis = difference(body, track)
+    return _theta_kernel(prefixes[0], prefixes[1], runs(track), runs(chassis), pad, shape[0], shape[1])
+
+
+@dataclass
+class ConstraintTables:
+    """Theta per heading and cell, and where turning in place is allowed.
+
+    ``state_ok[h, iy, ix]``: Theta holds for the state. ``turn_ok[h, iy, ix]``: the robot may
+    turn between headings ``h`` and ``h + 1`` at that cell (both states valid, the swept area
+    valid when ``check_turn_sweep``, and the centre cell in the turn zone when one is set).
+    """
+
+    state_ok: np.ndarray
+    turn_ok: np.ndarray
+    resolution: float
+    origin: tuple[float, float]
+    robot: Robot
+    check_turn_sweep: bool
+    turn_zone: tuple[str, ...] | None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.state_ok.shape[1:]
+
+
+def compute_tables(
+    grid: SemanticGridMap,
+    robot: Robot,
+    check_turn_sweep: bool = True,
+    turn_zone: tuple[str, ...] | list[str] | None = None,
+) -> ConstraintTables:
+    """Precompute Theta for every state of ``grid`` (and the turn table) for ``robot``."""
+    res = grid.resolution
+    pad = _pad_for(robot, res)
+    track_bad, body_bad = forbidden_masks(grid)
+    prefixes = (_row_prefix(track_bad, pad), _row_prefix(body_bad, pad))
+    state_ok = np.empty((N_HEADINGS, *grid.shape), bool)
+    for h in range(N_HEADINGS):
+        state_ok[h] = theta_map(prefixes, *footprint(robot, res, heading_angle(h)), pad, grid.shape)
+    turn_ok = state_ok & np.roll(state_ok, -1, axis=0)
+    if check_turn_sweep:
+        for h in range(N_HEADINGS):
+            turn_ok[h] &= theta_map(prefixes, *swept_footprint(robot, res, h), pad, grid.shape)
+    if turn_zone:
+        zone = np.zeros(grid.shape, bool)
+        for name in turn_zone:
+            zone |= grid.classes == grid.class_table.id(name)
+        turn_ok &= zone[None]
+    return ConstraintTables(
+        state_ok, turn_ok, res, grid.origin, robot, check_turn_sweep, tuple(turn_zone) if turn_zone else None
+    )
+
+
+# ------------------------------------------------------------------ one pose, cell by cell
+def cells_under(grid: SemanticGridMap, offsets: np.ndarray, iy: int, ix: int) -> np.ndarray:
+    """Class ids under ``offsets`` placed at cell ``(iy, ix)``; outside the map reads as unknown."""
+    y = iy + offsets[:, 0]
+    x = ix + offsets[:, 1]
+    inside = (y >= 0) & (y < grid.shape[0]) & (x >= 0) & (x < grid.shape[1])
+    ids = np.full(len(offsets), UNKNOWN, np.int64)
+    ids[inside] = grid.classes[y[inside], x[inside]]
+    return ids
+
+
+def violations_of(
+    grid: SemanticGridMap, track: np.ndarray, body: np.ndarray, iy: int, ix: int
+) -> dict[str, int]:
+    """Cells breaking Theta for a footprint at cell ``(iy, ix)``, counted per rule and class.
+
+    Keys look like ``"track on planting_bed"`` or ``"body on unknown"``; empty when Theta holds.
+    """
+    table = grid.class_table
+    allowed = {table.id(n) for n in TRACK_CLASSES}
+    body_bad = {table.id(n) for n in BODY_FORBIDDEN} | {UNKNOWN}
+
+    def name(cid: int) -> str:
+        return "unknown" if cid == UNKNOWN else table.names[cid]
+
+    out: dict[str, int] = {}
+    for cid, n in zip(*np.unique(cells_under(grid, track, iy, ix), return_counts=True)):
+        if int(cid) not in allowed:
+            out[f"track on {name(int(cid))}"] = int(n)
+    chassis = difference(body, track)
+    for cid, n in zip(*np.unique(cells_under(grid, chassis, iy, ix), return_counts=True)):
+        if int(cid) in body_bad:
+            out[f"body on {name(int(cid))}"] = int(n)
+    return out
+
+
+def pose_violations(grid: SemanticGridMap, robot: Robot, x: float, y: float, theta: float) -> dict[str, int]:
+    """Theta checked cell by cell for a pose at any angle (centre snapped to its cell)."""
+    iy, ix = grid.world_to_cell(x, y)
+    return violations_of(grid, *footprint(robot, grid.resolution, theta), int(iy), int(ix))
+
+
+def turn_violations(grid: SemanticGridMap, robot: Robot, x: float, y: float, h: int) -> dict[str, int]:
+    """Cells breaking the rule in the area swept turning between headings ``h`` and ``h + 1``."""
+    iy, ix = grid.world_to_cell(x, y)
+    return violations_of(grid, *swept_footprint(robot, grid.resolution, h % N_HEADINGS), int(iy), int(ix))
+
+
+def describe(violations: dict[str, int]) -> str:
+    """``"track on planting_bed (12 cells), body on background (3 cells)"``."""
+    return ", ".join(f"{k} ({v} cell{'s' if v != 1 else ''})" for k, v in sorted(violations.items()))

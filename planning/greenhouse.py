@@ -1,0 +1,154 @@
+"""Greenhouse layout read off a semantic map: the paved path, the beds and the furrows.
+
+The layout is the digital twin's (INTERFACES.md): the paved path runs along x, the beds and
+furrows run along y away from it. The path band is the longest run of rows that are mostly
+paved path; the beds lie on the side of it with more bed cells (usually larger y). Columns of
+the bed area are labelled bed or furrow by majority; runs of bed columns are the beds,
+numbered 1, 2, ... from the x = 0 end of the path (the entrance side), as the twin numbers them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from core.classes import UNKNOWN
+from core.gridmap import SemanticGridMap
+
+
+@dataclass(frozen=True)
+class Strip:
+    """A bed or furrow: metres along x, the cell columns ``[ix0, ix1]``, and its y extent."""
+
+    index: int
+    x_min: float
+    x_max: float
+    ix0: int
+    ix1: int
+    y_min: float
+    y_max: float
+
+    @property
+    def x_centre(self) -> float:
+        return (self.x_min + self.x_max) / 2
+
+    @property
+    def width(self) -> float:
+        return self.x_max - self.x_min
+
+
+@dataclass(frozen=True)
+class Layout:
+    """The paved path band (rows ``[iy0, iy1]``), the beds and furrows in order of x."""
+
+    path_iy0: int
+    path_iy1: int
+    path_y_min: float
+    path_y_max: float
+    beds_towards_y: int
+    beds: tuple[Strip, ...]
+    furrows: tuple[Strip, ...]
+
+    def bed(self, index: int) -> Strip:
+        for b in self.beds:
+            if b.index == index:
+                return b
+        raise KeyError(f"bed {index} not found; the map shows beds 1..{len(self.beds)}")
+
+    def furrows_beside(self, bed: Strip) -> tuple[Strip | None, Strip | None]:
+        """The furrows touching the bed on its low-x and high-x sides (None where missing)."""
+        left = [f for f in self.furrows if f.ix1 < bed.ix0 and bed.ix0 - f.ix1 <= 2]
+        right = [f for f in self.furrows if f.ix0 > bed.ix1 and f.ix0 - bed.ix1 <= 2]
+        return (left[-1] if left else None), (right[0] if right else None)
+
+    @property
+    def bed_pitch_m(self) -> float:
+        """Median distance between the centres of neighbouring furrows."""
+        centres = np.array([f.x_centre for f in self.furrows])
+        if len(centres) < 2:
+            raise ValueError("fewer than two furrows detected: cannot measure the bed pitch")
+        return float(np.median(np.diff(centres)))
+
+    def to_dict(self) -> dict:
+        return {
+            "path": {"y_min": self.path_y_min, "y_max": self.path_y_max},
+            "beds_towards_y": self.beds_towards_y,
+            "beds": [asdict(b) for b in self.beds],
+            "furrows": [asdict(f) for f in self.furrows],
+        }
+
+
+def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    """Inclusive ``(first, last)`` index pairs of the True runs of a 1-D boolean array."""
+    padded = np.concatenate([[False], flags, [False]]).astype(np.int8)
+    d = np.diff(padded)
+    return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0] - 1))
+
+
+def _fraction(grid: SemanticGridMap, name: str, axis: int) -> np.ndarray:
+    known = np.maximum((grid.classes != UNKNOWN).sum(axis), 1)
+    return grid.mask(name).sum(axis) / known
+
+
+def _majority_filter(labels: np.ndarray, radius: int) -> np.ndarray:
+    """Each column takes the most common label in a window of ``2 radius + 1`` columns."""
+    if radius <= 0:
+        return labels
+    padded = np.pad(labels, radius, mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * radius + 1)
+    counts = np.stack([(windows == k).sum(1) for k in range(3)], 1)
+    return counts.argmax(1)
+
+
+def detect_layout(grid: SemanticGridMap, min_strip_m: float = 0.05) -> Layout:
+    """Find the paved path, beds and furrows of a greenhouse map (see the module docstring)."""
+    path_rows = _fraction(grid, "paved_path", axis=1) >= 0.5
+    bands = _runs(path_rows)
+    if not bands:
+        raise ValueError("no paved path found: no row of the map is mostly paved_path")
+    iy0, iy1 = max(bands, key=lambda r: r[1] - r[0])
+    below, above = grid.classes[:iy0], grid.classes[iy1 + 1 :]
+    bed_id = grid.class_table.id("planting_bed")
+    towards = 1 if (above == bed_id).sum() >= (below == bed_id).sum() else -1
+    area = SemanticGridMap(above if towards > 0 else below, grid.resolution, grid.origin, grid.class_table)
+    bed_frac = _fraction(area, "planting_bed", axis=0)
+    furrow_frac = _fraction(area, "furrow", axis=0)
+    # 0 = neither, 1 = bed, 2 = furrow
+    labels = np.where(furrow_frac > bed_frac, 2, 1) * ((bed_frac + furrow_frac) >= 0.5)
+    labels = _majority_filter(labels, 1)
+    min_cells = max(1, int(round(min_strip_m / grid.resolution)))
+    y0 = iy1 + 1 if towards > 0 else 0
+    beds = _strips(grid, labels == 1, "planting_bed", min_cells, y0, area.shape[0])
+    furrows = _strips(grid, labels == 2, "furrow", min_cells, y0, area.shape[0])
+    _, _, gy0, _ = grid.extent
+    res = grid.resolution
+    return Layout(iy0, iy1, gy0 + iy0 * res, gy0 + (iy1 + 1) * res, towards, tuple(beds), tuple(furrows))
+
+
+def _strips(
+    grid: SemanticGridMap, columns: np.ndarray, name: str, min_cells: int, row0: int, n_rows: int
+) -> list[Strip]:
+    """Runs of labelled columns as strips, numbered from low x; y extent where the class dominates."""
+    x0, _, y0, _ = grid.extent
+    res = grid.resolution
+    out: list[Strip] = []
+    for a, b in _runs(columns):
+        if b - a + 1 < min_cells:
+            continue
+        block = grid.classes[row0 : row0 + n_rows, a : b + 1] == grid.class_table.id(name)
+        rows = np.nonzero(block.mean(1) >= 0.5)[0] + row0
+        if rows.size == 0:
+            continue
+        out.append(
+            Strip(
+                len(out) + 1,
+                x0 + a * res,
+                x0 + (b + 1) * res,
+                int(a),
+                int(b),
+                y0 + rows.min() * res,
+                y0 + (rows.max() + 1) * res,
+            )
+        )
+    return out

@@ -1,0 +1,164 @@
+"""The compiled SC-A* search (Algorithm 2) over states ``(heading, iy, ix)``.
+
+The search reads the precomputed constraint tables (planning/constraint.py) instead of checking
+footprints inside the loop. Per-state arrays (``g``, closed flag, the action that reached the
+state) are allocated once per map and reset after each search only where the search wrote,
+so legs after the first pay nothing for their size.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numba as nb
+import numpy as np
+
+from planning.heap import heap_new, heap_pop, heap_push
+from planning.heuristics import euclidean
+from planning.primitives import BACKWARD, FORWARD, MOVE_DX, MOVE_DY, START, TURN_LEFT
+
+FOUND, EXHAUSTED, OUT_OF_EXPANSIONS, OUT_OF_TIME = 0, 1, 2, 3
+_TIME_CHECK_EVERY = 4096
+
+
+@nb.njit(cache=True)
+def _now() -> float:
+    with nb.objmode(t="float64"):
+        t = time.perf_counter()
+    return t
+
+
+@nb.njit(cache=True)
+def _predecessor(s: int, a: int, hw: int, n: int) -> int:
+    """State from which action ``a`` led to state ``s`` (``hw`` = cells per heading layer)."""
+    h = s // hw
+    cell = s - h * hw
+    iy = cell // n
+    ix = cell - iy * n
+    if a == FORWARD:
+        return h * hw + (iy - MOVE_DY[h]) * n + ix - MOVE_DX[h]
+    if a == BACKWARD:
+        return h * hw + (iy + MOVE_DY[h]) * n + ix + MOVE_DX[h]
+    if a == TURN_LEFT:
+        return ((h + 7) % 8) * hw + cell
+    return ((h + 1) % 8) * hw + cell
+
+
+@nb.njit(cache=True)
+def sc_astar_kernel(
+    state_ok: np.ndarray,
+    turn_ok: np.ndarray,
+    start: np.ndarray,
+    goal: np.ndarray,
+    step: float,
+    reverse: float,
+    turn: float,
+    resolution: float,
+    max_expansions: int,
+    time_budget_s: float,
+    g: np.ndarray,
+    closed: np.ndarray,
+    act: np.ndarray,
+) -> tuple[int, int, float, np.ndarray, np.ndarray]:
+    """A* from ``start`` to ``goal`` (``(h, iy, ix)``; goal heading -1 = any heading).
+
+    Returns ``(status, expansions, cost, path_states, path_actions)``; ``g``, ``closed`` and
+    ``act`` must come in reset (inf, 0, -1) and are reset again before returning.
+    """
+    t0 = _now()
+    _, ny, nx = state_ok.shape
+    hw = ny * nx
+    gh, gy, gx = goal[0], goal[1], goal[2]
+    s0 = start[0] * hw + start[1] * nx + start[2]
+    touched = np.empty(1024, np.int64)
+    n_touched = 0
+    hf, hh, hs = heap_new(1024)
+    size = 0
+    g[s0] = 0.0
+    act[s0] = START
+    touched[0] = s0
+    n_touched = 1
+    h0 = step * euclidean(start[1], start[2], gy, gx, resolution)
+    hf, hh, hs, size = heap_push(hf, hh, hs, size, h0, h0, s0)
+    status = EXHAUSTED
+    expansions = 0
+    goal_state = -1
+    while size > 0:
+        s, size = heap_pop(hf, hh, hs, size)
+        if closed[s]:
+            continue
+        h = s // hw
+        cell = s - h * hw
+        iy = cell // nx
+        ix = cell - iy * nx
+        if iy == gy and ix == gx and (gh < 0 or h == gh):
+            status = FOUND
+            goal_state = s
+            break
+        if expansions >= max_expansions:
+            status = OUT_OF_EXPANSIONS
+            break
+        if time_budget_s > 0 and expansions % _TIME_CHECK_EVERY == 0 and _now() - t0 > time_budget_s:
+            status = OUT_OF_TIME
+            break
+        closed[s] = 1
+        expansions += 1
+        gs = g[s]
+        for a in range(4):
+            if a == FORWARD or a == BACKWARD:
+                sign = 1 if a == FORWARD else -1
+                yy = iy + sign * MOVE_DY[h]
+                xx = ix + sign * MOVE_DX[h]
+                if yy < 0 or yy >= ny or xx < 0 or xx >= nx or not state_ok[h, yy, xx]:
+                    continue
+                hn = h
+                length = resolution * (1.4142135623730951 if h % 2 else 1.0)
+                c = length * step * (1.0 if a == FORWARD else reverse)
+            else:
+                yy = iy
+                xx = ix
+                hn = (h + 1) % 8 if a == TURN_LEFT else (h + 7) % 8
+                # turn_ok[k] covers the turn between headings k and k + 1, in either direction.
+                if not turn_ok[h if a == TURN_LEFT else hn, iy, ix]:
+                    continue
+                c = turn
+            sn = hn * hw + yy * nx + xx
+            if closed[sn]:
+                continue
+            tentative = gs + c
+            if tentative < g[sn]:
+                if g[sn] == np.inf:
+                    if n_touched == touched.shape[0]:
+                        grown = np.empty(2 * n_touched, np.int64)
+                        grown[:n_touched] = touched
+                        touched = grown
+                    touched[n_touched] = sn
+                    n_touched += 1
+                g[sn] = tentative
+                act[sn] = a
+                hv = step * euclidean(yy, xx, gy, gx, resolution)
+                hf, hh, hs, size = heap_push(hf, hh, hs, size, tentative + hv, hv, sn)
+    cost = np.inf
+    n_path = 0
+    if goal_state >= 0:
+        cost = g[goal_state]
+        s = goal_state
+        n_path = 1
+        while act[s] != START:
+            s = _predecessor(s, act[s], hw, nx)
+            n_path += 1
+    path = np.empty(n_path, np.int64)
+    actions = np.empty(n_path, np.int8)
+    if goal_state >= 0:
+        s = goal_state
+        for k in range(n_path - 1, -1, -1):
+            path[k] = s
+            actions[k] = act[s]
+            if k > 0:
+                s = _predecessor(s, act[s], hw, nx)
+    for k in range(n_touched):
+        t = touched[k]
+        g[t] = np.inf
+        closed[t] = 0
+        act[t] = -1
+    return status, expansions, cost, path, actions
