@@ -1,0 +1,22 @@
+# The digital twin's segmentation dataset (datasets.synthetic), rendered on first use.
+root: data/synthetic/segmentation
+layout: folder
+generate_synthetic: true  # render it into root when root is missing
+synthetic: {}             # overrides of datasets.synthetic.SegmentationDatasetConfig
+classes:
+  names: [background, planting_bed, furrow, paved_path]
+  palette: [[0, 0, 0], [0, 127, 0], [127, 0, 0], [127, 127, 0]]
+input_size: [480, 640]    # [H, W]; the paper's 640 x 480
+train_split: train
+val_split: val
+augment:                  # section 2.1.3
+  enabled: true
+  hflip_p: 0.5
+  rotate: 90.0            # degrees, uniform in [-rotate, rotate]
+  scale: [0.8, 1.2]
+  brightness: [0.8, 1.2]
+  contrast: [0.9, 1.1]
+  saturation: [0.9, 1.1]
+expansion: 1              # 5 with offline=true: the paper's 5x offline expansion
+offline: false
+num_workers: 2

@@ -1,0 +1,61 @@
+"""Reading image and label files with errors that name the file and the problem."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from core.classes import IGNORE_LABEL
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+def read_rgb(path: str | os.PathLike) -> np.ndarray:
+    """An RGB uint8 ``(H, W, 3)`` image; ``ValueError`` naming ``path`` if missing or corrupt."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: image file not found")
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError(f"{path}: cannot decode the image (corrupt or not an image file)")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def read_label(path: str | os.PathLike, num_classes: int) -> np.ndarray:
+    """A class-id image ``(H, W)`` uint8 with values in ``0..num_classes-1`` or 255 (ignore).
+
+    Raises ``ValueError`` naming ``path`` when the file is corrupt, is a colour picture, or
+    holds ids outside the class table.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: label file not found")
+    label = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if label is None:
+        raise ValueError(f"{path}: cannot decode the label image (corrupt or not an image file)")
+    if label.ndim == 3:
+        if not (label == label[..., :1]).all():
+            raise ValueError(
+                f"{path}: a label must be a single-channel image of class ids, "
+                "not a colour picture (convert the palette to ids first)"
+            )
+        label = label[..., 0]
+    bad = np.unique(label[(label >= num_classes) & (label != IGNORE_LABEL)])
+    if bad.size:
+        raise ValueError(
+            f"{path}: label values {bad[:8].tolist()} are outside 0..{num_classes - 1} "
+            f"(and {IGNORE_LABEL} = ignore)"
+        )
+    return label.astype(np.uint8)
+
+
+def find_image(folder: Path, name: str) -> Path | None:
+    """``folder/name`` with the first existing image suffix, or None."""
+    for suffix in IMAGE_SUFFIXES:
+        candidate = folder / f"{name}{suffix}"
+        if candidate.is_file():
+            return candidate
+    return None

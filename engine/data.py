@@ -1,0 +1,70 @@
+"""From the dataset config to training and validation loaders (shared by every rank)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch.utils.data import DataLoader, Subset
+
+from core.config import to_typed
+from datasets.folder import Sample, read_samples
+from datasets.segmentation import SegmentationDataset
+from engine.config import DatasetConfig
+from engine.distributed import World, barrier
+from engine.sampler import StepSampler
+
+
+def ensure_dataset(cfg: DatasetConfig, world: World) -> Path:
+    """``cfg.root``; when missing and ``generate_synthetic`` is set, rank 0 renders the twin there."""
+    root = Path(cfg.root)
+    if not root.exists() and cfg.generate_synthetic:
+        if world.is_main:
+            from datasets.synthetic import SegmentationDatasetConfig, generate_segmentation_dataset
+
+            print(f"[train] {root} is missing: generating the synthetic greenhouse dataset there (once)")
+            generate_segmentation_dataset(to_typed(cfg.synthetic, SegmentationDatasetConfig), root)
+        barrier(world)
+    if not root.exists():
+        raise FileNotFoundError(f"dataset.root: {root} does not exist")
+    return root
+
+
+def split_samples(cfg: DatasetConfig, root: Path) -> tuple[list[Sample], list[Sample]]:
+    return read_samples(root, cfg.train_split, cfg.layout), read_samples(root, cfg.val_split, cfg.layout)
+
+
+def train_loader(
+    cfg: DatasetConfig, samples: list[Sample], global_batch: int, world: World, seed: int, start_step: int
+) -> DataLoader:
+    """Endless augmented batches of this rank's share, starting at ``start_step`` (see StepSampler)."""
+    dataset = SegmentationDataset(
+        samples, len(cfg.classes.names), cfg.input_size, cfg.augment, cfg.expansion, cfg.offline
+    )
+    sampler = StepSampler(len(dataset), global_batch, world.rank, world.size, seed, start_step)
+    return DataLoader(
+        dataset,
+        batch_size=global_batch // world.size,
+        sampler=sampler,
+        num_workers=cfg.num_workers,
+        pin_memory=world.device.type == "cuda",
+        persistent_workers=cfg.num_workers > 0,
+        # Its own generator: creating the iterator must not draw from the global RNG, or a
+        # resumed run would see different dropout masks than an uninterrupted one.
+        generator=torch.Generator().manual_seed(seed),
+    )
+
+
+def val_loader(cfg: DatasetConfig, samples: list[Sample], batch: int, world: World) -> DataLoader:
+    """Un-augmented validation images; each rank takes every ``world.size``-th one."""
+    dataset = SegmentationDataset(samples, len(cfg.classes.names), cfg.input_size)
+    shard = Subset(dataset, list(range(world.rank, len(dataset), world.size)))
+    return DataLoader(
+        shard,
+        batch_size=batch,
+        shuffle=False,
+        num_workers=cfg.num_workers,
+        pin_memory=world.device.type == "cuda",
+        persistent_workers=cfg.num_workers > 0,
+        generator=torch.Generator().manual_seed(0),
+    )

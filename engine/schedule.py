@@ -1,0 +1,84 @@
+"""Optimizers (AdamW, SGD) and the iteration schedule: linear warm-up, then poly decay.
+
+As in the paper (section 3.1, mmseg's SegFormer recipe): the learning rate rises linearly from
+``warmup_ratio * lr`` to ``lr`` over ``warmup_iters`` iterations, then decays as
+``(1 - t)^power`` to ``min_lr`` at ``max_iters``, where ``t`` is the fraction of the decay
+phase done.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import torch
+
+from core.config import require
+
+
+@dataclass
+class OptimizerConfig:
+    """AdamW (the paper's) or SGD; lr and weight decay are the grid-search axes."""
+
+    name: str = "adamw"
+    lr: float = 6e-5
+    weight_decay: float = 0.01
+    betas: tuple[float, float] = (0.9, 0.999)
+    momentum: float = 0.9
+
+    def __post_init__(self) -> None:
+        require(self.name in ("adamw", "sgd"), "optimizer.name", f"{self.name!r} is not adamw or sgd")
+        require(self.lr > 0, "optimizer.lr", f"must be positive, got {self.lr}")
+        require(self.weight_decay >= 0, "optimizer.weight_decay", f"must be >= 0, got {self.weight_decay}")
+        require(
+            all(0 <= b < 1 for b in self.betas), "optimizer.betas", f"must lie in [0, 1), got {self.betas}"
+        )
+        require(0 <= self.momentum < 1, "optimizer.momentum", f"must lie in [0, 1), got {self.momentum}")
+
+
+@dataclass
+class ScheduleConfig:
+    """Iteration budget and the warm-up / poly shape (paper: 10k iterations, 1500 warm-up)."""
+
+    max_iters: int = 10_000
+    warmup_iters: int = 1500
+    warmup_ratio: float = 1e-6
+    power: float = 1.0
+    min_lr: float = 0.0
+
+    def __post_init__(self) -> None:
+        require(self.max_iters > 0, "schedule.max_iters", f"must be positive, got {self.max_iters}")
+        require(
+            0 <= self.warmup_iters < self.max_iters,
+            "schedule.warmup_iters",
+            f"must lie in [0, max_iters = {self.max_iters}), got {self.warmup_iters}",
+        )
+        require(
+            0 < self.warmup_ratio <= 1,
+            "schedule.warmup_ratio",
+            f"must lie in (0, 1], got {self.warmup_ratio}",
+        )
+        require(self.power > 0, "schedule.power", f"must be positive, got {self.power}")
+        require(self.min_lr >= 0, "schedule.min_lr", f"must be >= 0, got {self.min_lr}")
+
+
+def build_optimizer(params: Iterable[torch.nn.Parameter], cfg: OptimizerConfig) -> torch.optim.Optimizer:
+    if cfg.name == "adamw":
+        return torch.optim.AdamW(params, lr=cfg.lr, betas=tuple(cfg.betas), weight_decay=cfg.weight_decay)
+    return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+
+
+def lr_factor(step: int, cfg: ScheduleConfig, base_lr: float) -> float:
+    """Multiplier of the base lr at iteration ``step`` (0-based)."""
+    if step < cfg.warmup_iters:
+        return cfg.warmup_ratio + (1 - cfg.warmup_ratio) * step / cfg.warmup_iters
+    done = (step - cfg.warmup_iters) / (cfg.max_iters - cfg.warmup_iters)
+    floor = cfg.min_lr / base_lr
+    return floor + (1 - floor) * max(0.0, 1 - done) ** cfg.power
+
+
+def build_scheduler(
+    optimizer: torch.optim.Optimizer, cfg: ScheduleConfig
+) -> torch.optim.lr_scheduler.LambdaLR:
+    base_lr = optimizer.param_groups[0]["lr"]
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: lr_factor(step, cfg, base_lr))

@@ -1,0 +1,371 @@
+"""The training loop: iteration-based, validated, checkpointed, resumable and data-parallel.
+
+``run_training(cfg)`` trains ``cfg.model`` on ``cfg.dataset`` with the loss of equation (2)
+and writes into ``cfg.run_dir`` (rank 0 alone writes):
+
+- ``checkpoints/best/`` (highest validation mIoU) and ``checkpoints/last/`` (with
+  ``training_state.pt``), see engine.checkpoint;
+- ``tensorboard/``: losses (total and each term), lr, validation mIoU, per-class IoU and
+  accuracy, prediction overlays;
+- ``metrics.jsonl`` (one line per logged step / validation), ``curves.png`` and
+  ``summary.json`` (best and final validation metrics, iterations, wall time, config).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.nn.parallel import DistributedDataParallel
+from tqdm import tqdm
+
+from core.config import to_plain
+from core.io import write_json
+from core.metrics import confusion_matrix, segmentation_metrics
+from datasets.statistics import class_pixel_counts
+from engine.checkpoint import load_training_state, save_checkpoint, unwrap
+from engine.config import TrainConfig
+from engine.data import ensure_dataset, split_samples, train_loader, val_loader
+from engine.distributed import World, all_reduce_sum, barrier, close_world, init_world
+from engine.plots import overlay_row, plot_curves
+from engine.preprocess import IMAGENET_MEAN, IMAGENET_STD, normalize
+from engine.schedule import build_optimizer, build_scheduler
+from losses import SegmentationLoss, inverse_frequency_weights
+from models.registry import build_model, model_class
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss became NaN or infinite; the last good checkpoint is kept."""
+
+
+def run_training(cfg: TrainConfig) -> dict[str, Any]:
+    """Train as configured (one process, or one rank of a torchrun job); returns the summary."""
+    world = init_world(cfg.device)
+    try:
+        return Trainer(cfg, world).fit()
+    finally:
+        close_world(world)
+
+
+def _rng_state() -> dict[str, Any]:
+    """The random streams training draws from: torch's (dropout, drop-path) on CPU and CUDA.
+
+    Augmentation is seeded per sample (engine.sampler), so numpy's and Python's global
+    generators never influence a run and need no saving.
+    """
+    state: dict[str, Any] = {"torch": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+class Trainer:
+    """One run; see the module docstring for what it writes."""
+
+    def __init__(self, cfg: TrainConfig, world: World) -> None:
+        self.cfg, self.world, self.device = cfg, world, world.device
+        self.run_dir = Path(cfg.run_dir)
+        self.classes = cfg.dataset.classes.table()
+        self.mean, self.std = IMAGENET_MEAN, IMAGENET_STD
+        self.amp = cfg.amp and self.device.type == "cuda"
+        root = ensure_dataset(cfg.dataset, world)
+        self.train_samples, self.val_samples = split_samples(cfg.dataset, root)
+        self.pixel_counts = self._pixel_counts()
+        weights = (
+            inverse_frequency_weights(self.pixel_counts)
+            if cfg.loss.class_weights == "inverse_frequency"
+            else None
+        )
+        self.loss_fn = SegmentationLoss(cfg.loss.alpha, weights, cfg.loss.epsilon).to(self.device)
+        torch.manual_seed(cfg.seed)
+        model = build_model(
+            cfg.model.name, len(self.classes), pretrained=cfg.model.pretrained, **cfg.model.options
+        )
+        self.model = self._wrap(model.to(self.device))
+        self.optimizer = build_optimizer(self.model.parameters(), cfg.optimizer)
+        self.scheduler = build_scheduler(self.optimizer, cfg.schedule)
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
+        self.step, self.best_miou, self.best_step, self.elapsed_s = 0, -math.inf, 0, 0.0
+        self.last_metrics: dict[str, Any] = {}
+        if cfg.resume and (self.run_dir / "checkpoints" / "last").is_dir():
+            self._resume()
+        else:
+            if cfg.resume:
+                self._say(f"resume=true but {self.run_dir}/checkpoints/last does not exist: starting afresh")
+            self._clear_run_dir()
+            # Per-rank dropout and drop-path masks; the weights were drawn identically above.
+            torch.manual_seed(cfg.seed + 1 + world.rank)
+        self.writer = self._tensorboard()
+
+    # ----------------------------------------------------------------- set-up
+    def _say(self, message: str) -> None:
+        if self.world.is_main:
+            tqdm.write(f"[train] {message}")
+
+    def _pixel_counts(self) -> np.ndarray:
+        """Rank 0 counts (and caches); the others then read the cache."""
+        k = len(self.classes)
+        if self.world.is_main:
+            counts = class_pixel_counts(self.train_samples, k)
+        barrier(self.world)
+        return counts if self.world.is_main else class_pixel_counts(self.train_samples, k)
+
+    def _wrap(self, model: torch.nn.Module) -> torch.nn.Module:
+        if not self.world.distributed:
+            return model
+        if self.device.type == "cuda":
+            model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
+            return DistributedDataParallel(model, device_ids=[self.device.index])
+        # gloo on CPU: SyncBatchNorm needs CUDA, so batch-norm statistics stay per process.
+        return DistributedDataParallel(model)
+
+    def _clear_run_dir(self) -> None:
+        """A fresh run replaces an old one in the same folder (fixed run folder, rank 0 writes)."""
+        if self.world.is_main:
+            for name in ("checkpoints", "tensorboard"):
+                shutil.rmtree(self.run_dir / name, ignore_errors=True)
+            (self.run_dir / "metrics.jsonl").unlink(missing_ok=True)
+        barrier(self.world)
+
+    def _resume(self) -> None:
+        last = self.run_dir / "checkpoints" / "last"
+        state = load_training_state(last)
+        loaded = model_class(self.cfg.model.name).from_pretrained(last)
+        unwrap(self.model).load_state_dict(loaded.state_dict())
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.scaler.load_state_dict(state["scaler"])
+        self.step, self.best_miou = int(state["step"]), float(state["best_miou"])
+        self.best_step, self.elapsed_s = int(state["best_step"]), float(state["elapsed_s"])
+        rng = state["rng"]
+        if len(rng) != self.world.size:
+            self._say(
+                f"resuming {len(rng)}-process state with {self.world.size} processes: RNG streams differ"
+            )
+        _set_rng_state(rng[self.world.rank % len(rng)])
+        self._truncate_metrics()
+        self._say(
+            f"resumed {last} at step {self.step} (best mIoU {self.best_miou:.4f} at step {self.best_step})"
+        )
+
+    def _truncate_metrics(self) -> None:
+        """Drop log lines past the resumed step (they came from the killed part of the run)."""
+        path = self.run_dir / "metrics.jsonl"
+        if self.world.is_main and path.is_file():
+            lines = [ln for ln in path.read_text().splitlines() if ln and json.loads(ln)["step"] <= self.step]
+            path.write_text("".join(f"{ln}\n" for ln in lines))
+
+    def _tensorboard(self):  # noqa: ANN202 - SummaryWriter is imported lazily
+        if not self.world.is_main:
+            return None
+        from torch.utils.tensorboard import SummaryWriter
+
+        return SummaryWriter(str(self.run_dir / "tensorboard"), purge_step=self.step or None)
+
+    # ------------------------------------------------------------- training
+    def fit(self) -> dict[str, Any]:
+        cfg = self.cfg
+        batches = iter(
+            train_loader(cfg.dataset, self.train_samples, cfg.batch_size, self.world, cfg.seed, self.step)
+        )
+        self._say(
+            f"{cfg.model.name}: {len(self.train_samples)} train / {len(self.val_samples)} val images at "
+            f"{cfg.dataset.input_size}, {self.world.size} process(es) on {self.device}, "
+            f"iterations {self.step}..{cfg.schedule.max_iters}, run folder {self.run_dir}"
+        )
+        bar = tqdm(
+            total=cfg.schedule.max_iters,
+            initial=self.step,
+            desc="train",
+            disable=not (cfg.progress and self.world.is_main),
+        )
+        started = time.perf_counter()
+        try:
+            while self.step < cfg.schedule.max_iters:
+                lr = self.optimizer.param_groups[0]["lr"]
+                terms = self._train_step(next(batches))
+                self.step += 1
+                bar.update(1)
+                bar.set_postfix(loss=f"{terms['loss']:.4f}", lr=f"{lr:.2e}")
+                if self.step % cfg.log_every == 0:
+                    self._log({f"train/{k}": v for k, v in terms.items()} | {"train/lr": lr})
+                if self.step % cfg.val_every == 0 or self.step == cfg.schedule.max_iters:
+                    self.elapsed_s += time.perf_counter() - started
+                    started = time.perf_counter()
+                    self._validate_and_save()
+                elif self.step % cfg.checkpoint_every == 0:
+                    self.elapsed_s += time.perf_counter() - started
+                    started = time.perf_counter()
+                    self._save("last")
+        finally:
+            bar.close()
+            if self.writer is not None:
+                self.writer.close()
+        return self._finish()
+
+    def _train_step(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        self.model.train()
+        images = normalize(batch["image"].to(self.device, non_blocking=True), self.mean, self.std)
+        labels = batch["label"].to(self.device, non_blocking=True)
+        with torch.autocast(self.device.type, dtype=torch.float16, enabled=self.amp):
+            logits = self.model(images).logits
+        terms = self.loss_fn(logits, labels)
+        self._check_finite(terms)
+        self.optimizer.zero_grad(set_to_none=True)
+        self.scaler.scale(terms["loss"]).backward()
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        self.scheduler.step()
+        return {k: float(v.detach()) for k, v in terms.items()}
+
+    def _check_finite(self, terms: dict[str, torch.Tensor]) -> None:
+        """Every rank stops together if any rank's loss is NaN or infinite."""
+        bad = all_reduce_sum((~torch.isfinite(terms["loss"].detach())).float().reshape(1), self.world)
+        if bad.item() > 0:
+            last = self.run_dir / "checkpoints" / "last"
+            kept = (
+                f"the last good checkpoint is {last}"
+                if last.is_dir()
+                else "no checkpoint had been written yet"
+            )
+            values = {k: float(v.detach()) for k, v in terms.items()}
+            raise TrainingDiverged(
+                f"step {self.step + 1}: the loss is not finite ({values}); training stopped, {kept}. "
+                "Lower optimizer.lr or check the data."
+            )
+
+    # ------------------------------------------------------------ validation
+    @torch.no_grad()
+    def validate(self) -> tuple[dict[str, Any], list[np.ndarray]]:
+        """Validation metrics (core.metrics over all ranks' shards) and overlay pictures (rank 0)."""
+        self.model.eval()
+        k = len(self.classes)
+        cm = np.zeros((k, k), np.int64)
+        pictures: list[np.ndarray] = []
+        for batch in val_loader(
+            self.cfg.dataset, self.val_samples, max(1, self.cfg.batch_size // self.world.size), self.world
+        ):
+            images = normalize(batch["image"].to(self.device), self.mean, self.std)
+            with torch.autocast(self.device.type, dtype=torch.float16, enabled=self.amp):
+                prediction = unwrap(self.model)(images).logits.argmax(1).cpu()
+            cm += confusion_matrix(batch["label"], prediction, k)
+            for image, label, pred in zip(batch["image"], batch["label"], prediction):
+                if self.world.is_main and len(pictures) < self.cfg.overlays:
+                    pictures.append(overlay_row(image.numpy(), label.numpy(), pred.numpy(), self.classes))
+        total = all_reduce_sum(torch.from_numpy(cm).to(self.device), self.world).cpu().numpy()
+        return segmentation_metrics(total, self.classes.names), pictures
+
+    def _validate_and_save(self) -> None:
+        metrics, pictures = self.validate()
+        self.last_metrics = metrics
+        scalars = {
+            "val/miou": metrics["miou"],
+            "val/overall_accuracy": metrics["overall_accuracy"],
+            "val/mean_accuracy": metrics["mean_accuracy"],
+        }
+        for name, per in metrics["per_class"].items():
+            scalars[f"val/iou/{name}"] = per["iou"]
+            scalars[f"val/accuracy/{name}"] = per["accuracy"]
+        self._log(scalars)
+        if self.writer is not None:
+            for i, picture in enumerate(pictures):
+                self.writer.add_image(f"val/overlay_{i}", picture, self.step, dataformats="HWC")
+        improved = metrics["miou"] > self.best_miou
+        if improved:
+            self.best_miou, self.best_step = metrics["miou"], self.step
+            self._save("best")
+        self._save("last")
+        self._say(
+            f"step {self.step}: val mIoU {metrics['miou']:.4f} "
+            f"({'new best' if improved else f'best {self.best_miou:.4f} at {self.best_step}'})"
+        )
+
+    # --------------------------------------------------------------- writing
+    def _log(self, scalars: dict[str, float]) -> None:
+        if not self.world.is_main:
+            return
+        for key, value in scalars.items():
+            self.writer.add_scalar(key, value, self.step)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        with (self.run_dir / "metrics.jsonl").open("a") as f:
+            f.write(json.dumps({"step": self.step, **scalars}) + "\n")
+
+    def metadata(self) -> dict[str, Any]:
+        """greenhouse.json content (INTERFACES.md: classes, normalisation, input size, step, ...)."""
+        return {
+            "model": self.cfg.model.name,
+            "classes": self.classes.to_dict(),
+            "mean": list(self.mean),
+            "std": list(self.std),
+            "input_size": list(self.cfg.dataset.input_size),
+            "step": self.step,
+            "metrics": self.last_metrics,
+            "class_pixel_counts": self.pixel_counts.tolist(),
+            "class_weights": None
+            if self.loss_fn.class_weights is None
+            else self.loss_fn.class_weights.tolist(),
+            "config": to_plain(self.cfg),
+        }
+
+    def _save(self, which: str) -> None:
+        """Write ``checkpoints/<which>``; ``last`` carries the resumable state of every rank."""
+        rng = _rng_state()
+        if self.world.distributed:
+            gathered: list[Any] = [None] * self.world.size
+            dist.all_gather_object(gathered, rng)
+        else:
+            gathered = [rng]
+        if self.world.is_main:
+            state = None
+            if which == "last":
+                state = {
+                    "step": self.step,
+                    "best_miou": self.best_miou,
+                    "best_step": self.best_step,
+                    "elapsed_s": self.elapsed_s,
+                    "optimizer": self.optimizer.state_dict(),
+                    "scheduler": self.scheduler.state_dict(),
+                    "scaler": self.scaler.state_dict(),
+                    "rng": gathered,
+                }
+            save_checkpoint(self.run_dir / "checkpoints" / which, self.model, self.metadata(), state)
+        barrier(self.world)
+
+    def _finish(self) -> dict[str, Any]:
+        best_meta = {}
+        best = self.run_dir / "checkpoints" / "best" / "greenhouse.json"
+        if best.is_file():
+            best_meta = json.loads(best.read_text())["metrics"]
+        summary = {
+            "model": self.cfg.model.name,
+            "best_miou": self.best_miou,
+            "best_step": self.best_step,
+            "iterations": self.step,
+            "wall_time_s": round(self.elapsed_s, 1),
+            "processes": self.world.size,
+            "device": str(self.device),
+            "best_metrics": best_meta,
+            "final_metrics": self.last_metrics,
+            "config": to_plain(self.cfg),
+        }
+        if self.world.is_main:
+            write_json(self.run_dir / "summary.json", summary)
+            plot_curves(self.run_dir / "metrics.jsonl", self.run_dir / "curves.png")
+            self._say(
+                f"done: best val mIoU {self.best_miou:.4f} at step {self.best_step}; "
+                f"{self.step} iterations in {self.elapsed_s / 60:.1f} min; see {self.run_dir}"
+            )
+        return summary

@@ -1,0 +1,46 @@
+"""Tiny labelled datasets on disk for the training tests (project and mmseg layouts)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from core.classes import GREENHOUSE
+
+COLOURS = np.array([[40, 40, 40], [40, 160, 40], [140, 90, 50], [170, 170, 160]], np.uint8)
+
+
+def scene(rng: np.random.Generator, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """A paved path at the bottom, then alternating bed / furrow stripes, background at the top."""
+    h, w = size
+    label = np.zeros((h, w), np.uint8)
+    path_top = int(h * rng.uniform(0.7, 0.85))
+    label[path_top:] = GREENHOUSE.id("paved_path")
+    horizon = int(h * rng.uniform(0.1, 0.25))
+    period = int(rng.integers(10, 18))
+    cols = (np.arange(w) + int(rng.integers(0, period))) % period
+    stripes = np.where(cols < period * 0.7, GREENHOUSE.id("planting_bed"), GREENHOUSE.id("furrow"))
+    label[horizon:path_top] = stripes[None, :]
+    image = COLOURS[label].astype(np.int16) + rng.integers(-20, 21, (h, w, 3))
+    return np.clip(image, 0, 255).astype(np.uint8), label
+
+
+def write_folder_dataset(
+    root: Path, counts: dict[str, int], size: tuple[int, int] = (64, 64), seed: int = 0
+) -> Path:
+    """images/, labels/ and splits.csv with ``counts[split]`` images per split."""
+    rng = np.random.default_rng(seed)
+    (root / "images").mkdir(parents=True, exist_ok=True)
+    (root / "labels").mkdir(exist_ok=True)
+    rows = ["name,split,greenhouse,growth_stage"]
+    for split, n in counts.items():
+        for i in range(n):
+            name = f"{split}_{i:03d}"
+            image, label = scene(rng, size)
+            cv2.imwrite(str(root / "images" / f"{name}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+            cv2.imwrite(str(root / "labels" / f"{name}.png"), label)
+            rows.append(f"{name},{split},gh_{split},7")
+    (root / "splits.csv").write_text("\n".join(rows) + "\n")
+    return root

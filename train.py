@@ -1,0 +1,34 @@
+"""Train a segmentation network (SegFormer-B0 by default) on the greenhouse classes.
+
+    python train.py                         # measured CPU defaults on the synthetic twin
+    python train.py experiment=quick        # a usable model in a few minutes
+    python train.py experiment=paper        # the paper's recipe (GPU)
+    python train.py resume=true             # continue a killed run
+    torchrun --nproc_per_node 2 train.py    # data parallel (gloo on CPU, NCCL on GPU)
+    python train.py -m sweep=grid           # the paper's grid search (joblib launcher)
+
+See docs/training.md.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import hydra
+from omegaconf import DictConfig
+
+from core.config import ConfigError, to_typed
+from engine.config import TrainConfig
+from engine.trainer import TrainingDiverged, run_training
+
+
+@hydra.main(version_base="1.3", config_path="conf", config_name="train")
+def main(cfg: DictConfig) -> None:
+    try:
+        run_training(to_typed(cfg, TrainConfig))
+    except (ConfigError, TrainingDiverged) as err:
+        sys.exit(f"train.py: {err}")
+
+
+if __name__ == "__main__":
+    main()
