@@ -1,0 +1,20 @@
+# export.py: checkpoint -> ONNX (verified with ONNX Runtime) + TorchScript (verified) + robot bundle.
+checkpoint: null                  # a checkpoint folder; null = latest (best, else last) of run_dir
+run_dir: outputs/train/segformer_b0
+output_dir: outputs/export        # export.json and model.torchscript.pt go here
+bundle_dir: null                  # null = ${output_dir}/bundle
+input_size: null                  # [H, W]; null = the checkpoint's input size
+onnx:
+  opset: 18
+  dynamo: true                    # torch.export-based exporter; false = the TorchScript-based one
+  tolerance: 1.0e-3               # max |ONNX Runtime - PyTorch| on logits and features, else the export fails
+torchscript:
+  enabled: true
+  tolerance: 1.0e-4
+
+hydra:
+  run:
+    dir: outputs/export/.hydra
+  output_subdir: null
+  job:
+    chdir: false

@@ -1,0 +1,93 @@
+"""What ``export.py`` does: checkpoint -> verified ONNX + TorchScript + robot bundle."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from core.config import require, to_plain
+from core.io import write_json
+from deploy.bundle import write_bundle
+from deploy.formats import export_torchscript, verify_torchscript
+from deploy.runtime import ONNX_FILE
+from engine.checkpoint import DEFAULT_RUN_DIR, latest_checkpoint, load_checkpoint
+
+TORCHSCRIPT_FILE = "model.torchscript.pt"
+REPORT_FILE = "export.json"
+
+
+@dataclass
+class OnnxConfig:
+    opset: int = 18
+    dynamo: bool = True  # torch.export-based exporter; false = the TorchScript-based one
+    tolerance: float = 1e-3  # max |ONNX Runtime - PyTorch| allowed on logits and features
+
+    def __post_init__(self) -> None:
+        require(self.opset >= 14, "onnx.opset", f"must be >= 14 (got {self.opset})")
+        require(self.tolerance > 0, "onnx.tolerance", f"must be > 0 (got {self.tolerance})")
+
+
+@dataclass
+class TorchScriptConfig:
+    enabled: bool = True
+    tolerance: float = 1e-4
+
+    def __post_init__(self) -> None:
+        require(self.tolerance > 0, "torchscript.tolerance", f"must be > 0 (got {self.tolerance})")
+
+
+@dataclass
+class ExportConfig:
+    """Schema of conf/export.yaml."""
+
+    checkpoint: str | None = None  # a checkpoint folder; null = latest of run_dir
+    run_dir: str = DEFAULT_RUN_DIR
+    output_dir: str = "outputs/export"
+    bundle_dir: str | None = None  # null = <output_dir>/bundle
+    input_size: list[int] | None = None  # [H, W]; null = the checkpoint's
+    onnx: OnnxConfig = field(default_factory=OnnxConfig)
+    torchscript: TorchScriptConfig = field(default_factory=TorchScriptConfig)
+
+    def __post_init__(self) -> None:
+        if self.input_size is not None:
+            require(len(self.input_size) == 2 and min(self.input_size) >= 32, "input_size",
+                    f"must be [H, W] with both >= 32 (got {self.input_size})")
+
+
+def resolve_checkpoint(checkpoint: str | None, run_dir: str) -> Path:
+    """The explicit checkpoint folder, or the latest one of ``run_dir`` (clear error if none)."""
+    if checkpoint is None:
+        return latest_checkpoint(run_dir)
+    path = Path(checkpoint)
+    if not path.is_dir():
+        raise FileNotFoundError(f"checkpoint: {path} is not a folder (give a checkpoint folder such as "
+                                f"{DEFAULT_RUN_DIR}/checkpoints/best)")
+    return path
+
+
+def run_export(cfg: ExportConfig) -> dict:
+    """Export the checkpoint, verify every format and write the bundle; returns the report."""
+    checkpoint = resolve_checkpoint(cfg.checkpoint, cfg.run_dir)
+    model, metadata = load_checkpoint(checkpoint)
+    output_dir = Path(cfg.output_dir)
+    bundle_dir = Path(cfg.bundle_dir) if cfg.bundle_dir else output_dir / "bundle"
+    size = list(cfg.input_size or metadata["input_size"])
+    print(f"exporting {metadata.get('model', model.name)} from {checkpoint} at input size {size}")
+    bundle = write_bundle(model, metadata, bundle_dir, checkpoint, size, opset=cfg.onnx.opset,
+                          dynamo=cfg.onnx.dynamo, tolerance=cfg.onnx.tolerance)
+    diffs = bundle["onnx_max_abs_diff"]
+    print(f"ONNX Runtime vs PyTorch: max |diff| logits {diffs['logits']:.2e}, "
+          f"features {diffs['features']:.2e} (tolerance {cfg.onnx.tolerance:g}); "
+          f"argmax agreement {bundle['onnx']['argmax_agreement']:.5f}")
+    report = {"checkpoint": str(checkpoint), "bundle": str(bundle_dir), "onnx": str(bundle_dir / ONNX_FILE),
+              "onnx_max_abs_diff": diffs, "config": to_plain(cfg)}
+    if cfg.torchscript.enabled:
+        path = export_torchscript(model, output_dir / TORCHSCRIPT_FILE, size)
+        check = verify_torchscript(model, path, size, tolerance=cfg.torchscript.tolerance)
+        print(f"TorchScript vs PyTorch: max |diff| logits {check['max_abs_diff']['logits']:.2e}, "
+              f"features {check['max_abs_diff']['features']:.2e} -> {path}")
+        report["torchscript"] = str(path)
+        report["torchscript_max_abs_diff"] = check["max_abs_diff"]
+    write_json(output_dir / REPORT_FILE, report)
+    print(f"robot bundle -> {bundle_dir} (run it with deploy.runtime.BundleSegmenter)")
+    return report

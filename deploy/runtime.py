@@ -1,0 +1,124 @@
+"""Run a robot bundle with ONNX Runtime, NumPy and OpenCV alone (no torch, no model code).
+
+>>> seg = BundleSegmenter("outputs/export/bundle")
+>>> logits, features = seg.predict(rgb)          # rgb: uint8 (H, W, 3) or (B, H, W, 3)
+>>> labels = seg.labels(rgb)                      # uint8 (B, H, W) class ids at input_size
+>>> scores = seg.classify_features(mean_feature)  # (..., C) -> (..., K), the network's own classifier
+
+Nothing is unpickled: ``metadata.json`` is JSON, the classifier is safetensors, the network ONNX.
+The preprocessing is that of ``engine.preprocess.prepare`` (resize to ``input_size`` with area
+filtering when shrinking, bilinear otherwise, then ``(x / 255 - mean) / std``), written here in
+NumPy because the robot side must not need torch; a test holds the two equal.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+import onnxruntime as ort
+from safetensors.numpy import load_file
+
+ONNX_FILE = "model.onnx"
+WEIGHTS_FILE = "weights.safetensors"
+CLASSIFIER_FILE = "classifier.safetensors"
+METADATA_FILE = "metadata.json"
+BUNDLE_FILES = (ONNX_FILE, WEIGHTS_FILE, CLASSIFIER_FILE, METADATA_FILE)
+
+
+def read_bundle_metadata(bundle_dir: str | os.PathLike) -> dict:
+    """``metadata.json`` of a bundle; errors name the missing or malformed file."""
+    bundle_dir = Path(bundle_dir)
+    missing = [name for name in BUNDLE_FILES if not (bundle_dir / name).is_file()]
+    if missing:
+        raise FileNotFoundError(f"{bundle_dir}: not a robot bundle, missing {', '.join(missing)} "
+                                "(make one with `python export.py`)")
+    path = bundle_dir / METADATA_FILE
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not valid JSON ({err})") from None
+
+
+class BundleSegmenter:
+    """The exported segmentation network of a bundle folder, with its classifier and metadata.
+
+    Attributes: ``metadata`` (the dict of metadata.json), ``class_names``, ``palette``,
+    ``input_size`` (H, W), ``mean``, ``std``, ``feature_dim`` (C), ``feature_stride``,
+    ``classifier_weight`` (K, C) and ``classifier_bias`` (K,) as float32 arrays.
+    """
+
+    def __init__(self, bundle_dir: str | os.PathLike, providers: Sequence[str] | None = None,
+                 threads: int | None = None) -> None:
+        self.bundle_dir = Path(bundle_dir)
+        self.metadata = read_bundle_metadata(self.bundle_dir)
+        meta = self.metadata
+        self.class_names: tuple[str, ...] = tuple(meta["classes"]["names"])
+        self.palette: tuple[tuple[int, int, int], ...] = tuple(tuple(c) for c in meta["classes"]["palette"])
+        self.input_size: tuple[int, int] = (int(meta["input_size"][0]), int(meta["input_size"][1]))
+        self.mean = np.asarray(meta["mean"], np.float32)
+        self.std = np.asarray(meta["std"], np.float32)
+        self.feature_dim = int(meta["feature_dim"])
+        self.feature_stride = int(meta["feature_stride"])
+        classifier = load_file(str(self.bundle_dir / CLASSIFIER_FILE))
+        self.classifier_weight = classifier["weight"].astype(np.float32)
+        self.classifier_bias = classifier["bias"].astype(np.float32)
+        options = ort.SessionOptions()
+        if threads:
+            options.intra_op_num_threads = threads
+        self.session = ort.InferenceSession(str(self.bundle_dir / ONNX_FILE), options,
+                                            providers=list(providers or ["CPUExecutionProvider"]))
+
+    @property
+    def num_classes(self) -> int:
+        return len(self.class_names)
+
+    def preprocess(self, rgb: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
+        """uint8 RGB ``(H, W, 3)``, ``(B, H, W, 3)`` or a list -> float32 ``(B, 3, h, w)`` at input_size."""
+        images = [rgb] if isinstance(rgb, np.ndarray) and rgb.ndim == 3 else list(rgb)
+        batch = []
+        for image in images:
+            image = np.asarray(image)
+            if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+                raise ValueError(f"expected uint8 RGB images (H, W, 3), got {image.dtype} {image.shape}")
+            batch.append(self._resize(image))
+        x = np.stack(batch).astype(np.float32) / np.float32(255.0)
+        x = (x - self.mean) / self.std
+        return np.ascontiguousarray(x.transpose(0, 3, 1, 2), dtype=np.float32)
+
+    def _resize(self, rgb: np.ndarray) -> np.ndarray:
+        h, w = self.input_size
+        if rgb.shape[:2] == (h, w):
+            return rgb
+        shrink = h * w < rgb.shape[0] * rgb.shape[1]
+        return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+    def run(self, pixel_values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised ``(B, 3, H, W)`` float32 -> ``logits`` (B, K, H, W), ``features`` (B, C, H/s, W/s)."""
+        logits, features = self.session.run(["logits", "features"],
+                                            {"pixel_values": np.ascontiguousarray(pixel_values, np.float32)})
+        return logits, features
+
+    def predict(self, rgb: np.ndarray | Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """uint8 RGB image(s) -> ``(logits, features)``, always with a batch axis, at ``input_size``."""
+        return self.run(self.preprocess(rgb))
+
+    def labels(self, rgb: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
+        """uint8 class ids ``(B, H, W)`` at ``input_size``."""
+        return self.predict(rgb)[0].argmax(axis=1).astype(np.uint8)
+
+    def classify_features(self, features: np.ndarray) -> np.ndarray:
+        """Class scores of features with channels last: ``(..., C)`` -> ``(..., K)``.
+
+        This is the network's own 1x1 classifier, so per-pixel it reproduces the logits at the
+        feature resolution (before upsampling); averaged features give averaged scores.
+        """
+        features = np.asarray(features, np.float32)
+        if features.shape[-1] != self.feature_dim:
+            raise ValueError(f"features have {features.shape[-1]} channels, the classifier expects "
+                             f"{self.feature_dim} (channels last)")
+        return features @ self.classifier_weight.T + self.classifier_bias
