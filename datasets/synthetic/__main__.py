@@ -1,0 +1,36 @@
+"""Generate synthetic data: ``python -m datasets.synthetic [mode=segmentation|sequence|truth] [key=value]``.
+
+Examples::
+
+    python -m datasets.synthetic                                   # segmentation data set
+    python -m datasets.synthetic mode=sequence sequence.frames=120 # one RGB-D sequence
+    python -m datasets.synthetic mode=truth truth.hall_width=40 truth.growth_stage=14 out_dir=data/gh40
+"""
+
+from __future__ import annotations
+
+import hydra
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig
+
+from core.config import to_typed
+from datasets.synthetic.cli import SyntheticCLIConfig
+from datasets.synthetic.generate import generate_segmentation_dataset, generate_sequence, generate_truth
+
+ConfigStore.instance().store(name="synthetic_schema", node=SyntheticCLIConfig)
+
+
+@hydra.main(config_path="../../conf", config_name="synthetic", version_base="1.3")
+def main(raw: DictConfig) -> None:
+    cfg = to_typed(raw, SyntheticCLIConfig)
+    if cfg.mode == "segmentation":
+        out = generate_segmentation_dataset(cfg.dataset, cfg.output)
+    elif cfg.mode == "sequence":
+        out = generate_sequence(cfg.sequence, cfg.output)
+    else:
+        out = generate_truth(cfg.truth, cfg.output, cfg.truth_resolutions)
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""``make demo`` (``python -m demo``): the project's end-to-end demonstration."""
