@@ -1,0 +1,192 @@
+"""export.py: ONNX parity with PyTorch, TorchScript parity, the robot bundle and its torch-free runtime."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+import torch
+import torch.nn.functional as F
+from safetensors.numpy import load_file
+
+from core.classes import GREENHOUSE
+from deploy.bundle import write_bundle
+from deploy.formats import ExportVerificationError, example_inputs, verify_onnx
+from deploy.pipeline import ExportConfig, run_export
+from deploy.runtime import BUNDLE_FILES, BundleSegmenter
+from engine.checkpoint import load_checkpoint, save_checkpoint
+from engine.preprocess import IMAGENET_MEAN, IMAGENET_STD, prepare
+from models.registry import build_model
+
+REPO = Path(__file__).resolve().parents[1]
+INPUT_SIZE = [64, 96]
+
+
+def _metadata() -> dict:
+    return {"classes": GREENHOUSE.to_dict(), "mean": list(IMAGENET_MEAN), "std": list(IMAGENET_STD),
+            "input_size": INPUT_SIZE, "step": 0}
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """A random SegFormer-B0 checkpoint in a train.py-like run folder, exported with defaults."""
+    root = tmp_path_factory.mktemp("export")
+    torch.manual_seed(0)
+    model = build_model("segformer_b0", len(GREENHOUSE))
+    save_checkpoint(root / "run" / "checkpoints" / "best", model, _metadata())
+    report = run_export(ExportConfig(run_dir=str(root / "run"), output_dir=str(root / "out")))
+    return {"root": root, "report": report, "bundle": Path(report["bundle"]),
+            "checkpoint": root / "run" / "checkpoints" / "best"}
+
+
+def _images(n: int, size: tuple[int, int], seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 256, (n, *size, 3), dtype=np.uint8)
+
+
+def test_export_uses_latest_checkpoint_and_reports_parity(exported: dict) -> None:
+    report = exported["report"]
+    assert Path(report["checkpoint"]) == exported["checkpoint"]
+    assert set(report["onnx_max_abs_diff"]) == {"logits", "features"}
+    assert max(report["onnx_max_abs_diff"].values()) < 1e-3
+    assert max(report["torchscript_max_abs_diff"].values()) < 1e-4
+    assert json.loads((exported["root"] / "out" / "export.json").read_text())["bundle"] == report["bundle"]
+
+
+def test_onnx_matches_pytorch_at_another_batch_size(exported: dict) -> None:
+    model, _ = load_checkpoint(exported["checkpoint"])
+    session = ort.InferenceSession(str(exported["bundle"] / "model.onnx"), providers=["CPUExecutionProvider"])
+    assert [i.name for i in session.get_inputs()] == ["pixel_values"]
+    assert [o.name for o in session.get_outputs()] == ["logits", "features"]
+    x = example_inputs(4, INPUT_SIZE, seed=7)
+    logits, features = session.run(None, {"pixel_values": x.numpy()})
+    with torch.no_grad():
+        ref = model(x)
+    assert logits.shape == (4, len(GREENHOUSE), *INPUT_SIZE)
+    assert features.shape == (4, 256, INPUT_SIZE[0] // 4, INPUT_SIZE[1] // 4)
+    np.testing.assert_allclose(logits, ref.logits.numpy(), atol=1e-4)
+    np.testing.assert_allclose(features, ref.features.numpy(), atol=1e-4)
+
+
+def test_verification_fails_loudly_when_the_onnx_model_differs(exported: dict) -> None:
+    model, _ = load_checkpoint(exported["checkpoint"])
+    weight, _ = model.classifier_parameters()
+    with torch.no_grad():
+        model.net.decode_head.classifier.weight.add_(0.5)  # the exported graph no longer matches
+    assert weight.shape == (len(GREENHOUSE), 256)
+    with pytest.raises(ExportVerificationError, match="disagrees with PyTorch"):
+        verify_onnx(model, exported["bundle"] / "model.onnx", INPUT_SIZE, tolerance=1e-3)
+
+
+def test_torchscript_export_round_trips(exported: dict) -> None:
+    model, _ = load_checkpoint(exported["checkpoint"])
+    scripted = torch.jit.load(exported["report"]["torchscript"], map_location="cpu")
+    x = example_inputs(2, INPUT_SIZE, seed=3)
+    with torch.no_grad():
+        logits, features = scripted(x)
+        ref = model(x)
+    torch.testing.assert_close(logits, ref.logits, atol=1e-5, rtol=0)
+    torch.testing.assert_close(features, ref.features, atol=1e-5, rtol=0)
+
+
+def test_bundle_has_exactly_the_interface_files(exported: dict) -> None:
+    bundle = exported["bundle"]
+    assert sorted(p.name for p in bundle.iterdir()) == sorted(BUNDLE_FILES)
+    meta = json.loads((bundle / "metadata.json").read_text())
+    for key in ("classes", "mean", "std", "input_size", "feature_dim", "feature_stride", "source_checkpoint",
+                "versions", "onnx_max_abs_diff"):
+        assert key in meta, key
+    assert meta["classes"] == GREENHOUSE.to_dict()
+    assert (meta["feature_dim"], meta["feature_stride"], meta["input_size"]) == (256, 4, INPUT_SIZE)
+    assert Path(meta["source_checkpoint"]) == exported["checkpoint"].resolve()
+    assert {"torch", "onnxruntime", "transformers"} <= set(meta["versions"])
+
+
+def test_bundle_weights_and_classifier_equal_the_checkpoint(exported: dict, tmp_path: Path) -> None:
+    model, _ = load_checkpoint(exported["checkpoint"])
+    bundle = exported["bundle"]
+    classifier = load_file(str(bundle / "classifier.safetensors"))
+    weight, bias = model.classifier_parameters()
+    np.testing.assert_array_equal(classifier["weight"], weight.numpy())
+    np.testing.assert_array_equal(classifier["bias"], bias.numpy())
+    # weights.safetensors + metadata's model_config is the library's own checkpoint again.
+    (tmp_path / "config.json").write_text(json.dumps(json.loads((bundle / "metadata.json").read_text())
+                                                     ["model_config"]))
+    (tmp_path / "model.safetensors").write_bytes((bundle / "weights.safetensors").read_bytes())
+    rebuilt = type(model).from_pretrained(tmp_path)
+    for (name, a), (_, b) in zip(model.state_dict().items(), rebuilt.state_dict().items()):
+        assert torch.equal(a, b), name
+
+
+def test_bundle_runtime_predicts_like_the_checkpoint(exported: dict) -> None:
+    model, meta = load_checkpoint(exported["checkpoint"])
+    segmenter = BundleSegmenter(exported["bundle"])
+    images = _images(3, (120, 160))  # another size: both sides resize to input_size
+    logits, features = segmenter.predict(images)
+    with torch.no_grad():
+        ref = model(prepare(list(images), meta["input_size"], meta["mean"], meta["std"]))
+    np.testing.assert_allclose(logits, ref.logits.numpy(), atol=1e-4)
+    np.testing.assert_allclose(features, ref.features.numpy(), atol=1e-4)
+    np.testing.assert_array_equal(segmenter.labels(images), ref.logits.argmax(1).numpy())
+    # One image without a batch axis gives a batch of one.
+    assert segmenter.predict(images[0])[0].shape == (1, len(GREENHOUSE), *INPUT_SIZE)
+
+
+def test_bundle_classifier_reproduces_the_logits_from_features(exported: dict) -> None:
+    segmenter = BundleSegmenter(exported["bundle"])
+    logits, features = segmenter.predict(_images(2, tuple(INPUT_SIZE), seed=4))
+    scores = segmenter.classify_features(features.transpose(0, 2, 3, 1))  # (B, h, w, K)
+    upsampled = F.interpolate(torch.from_numpy(scores).permute(0, 3, 1, 2), size=INPUT_SIZE, mode="bilinear",
+                              align_corners=False)
+    np.testing.assert_allclose(upsampled.numpy(), logits, atol=1e-4)
+    with pytest.raises(ValueError, match="channels"):
+        segmenter.classify_features(features)  # channels first is a mistake the error explains
+
+
+@pytest.mark.parametrize("size", [(64, 96), (200, 300), (30, 50)])
+def test_runtime_preprocessing_equals_training(exported: dict, size: tuple[int, int]) -> None:
+    segmenter = BundleSegmenter(exported["bundle"])
+    images = _images(2, size, seed=5)
+    expected = prepare(list(images), INPUT_SIZE, IMAGENET_MEAN, IMAGENET_STD).numpy()
+    np.testing.assert_allclose(segmenter.preprocess(images), expected, atol=1e-6)
+
+
+def test_runtime_needs_no_torch(exported: dict) -> None:
+    code = ("import sys; from deploy.runtime import BundleSegmenter; import numpy as np; "
+            f"s = BundleSegmenter({str(exported['bundle'])!r}); s.labels(np.zeros((64, 96, 3), np.uint8)); "
+            "assert 'torch' not in sys.modules, 'torch was imported'")
+    subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True)
+
+
+def test_runtime_names_a_folder_that_is_no_bundle(tmp_path: Path) -> None:
+    (tmp_path / "model.onnx").write_bytes(b"")
+    with pytest.raises(FileNotFoundError, match="missing weights.safetensors"):
+        BundleSegmenter(tmp_path)
+
+
+def test_failed_export_keeps_the_previous_bundle(exported: dict, tmp_path: Path) -> None:
+    bundle = tmp_path / "bundle"
+    bundle.mkdir()
+    (bundle / "metadata.json").write_text("{}")
+    model, meta = load_checkpoint(exported["checkpoint"])
+    with pytest.raises(ExportVerificationError):
+        write_bundle(model, meta, bundle, exported["checkpoint"], dynamo=False, tolerance=1e-15)
+    assert sorted(p.name for p in bundle.iterdir()) == ["metadata.json"]
+
+
+def test_network_without_features_is_refused(tmp_path: Path) -> None:
+    model = build_model("pspnet", len(GREENHOUSE), encoder="resnet18")
+    with pytest.raises(ValueError, match="returns no features"):
+        write_bundle(model, _metadata(), tmp_path / "bundle", tmp_path)
+    assert not (tmp_path / "bundle").exists()
+
+
+def test_export_without_checkpoint_says_what_to_run(tmp_path: Path) -> None:
+    result = subprocess.run([sys.executable, "export.py", f"run_dir={tmp_path / 'none'}",
+                             f"output_dir={tmp_path / 'out'}"], cwd=REPO, capture_output=True, text=True)
+    assert result.returncode != 0
+    assert "train.py" in result.stderr
