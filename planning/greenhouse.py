@@ -152,3 +152,63 @@ def _strips(
             )
         )
     return out
+
+
+def clear_columns(grid: SemanticGridMap, layout: Layout, furrow: Strip, bed: Strip) -> tuple[int, int] | None:
+    """Columns ``[c0, c1]`` of ``furrow`` next to ``bed`` that are furrow or path over the bed's whole length.
+
+    A track must stay inside such columns because the robot cannot steer on the bed; poles and
+    ragged edges cut the furrow down to them.
+    """
+    iy0, iy1 = grid.world_to_cell(0.0, np.array([bed.y_min + 1e-9, bed.y_max - 1e-9]))[0]
+    rows = grid.classes[max(0, int(iy0)) : int(iy1) + 1, furrow.ix0 : furrow.ix1 + 1]
+    ok = (rows == grid.class_table.id("furrow")) | (rows == grid.class_table.id("paved_path"))
+    runs = _runs(ok.all(0))
+    if not runs:
+        return None
+    # the run closest to the bed
+    a, b = min(runs, key=lambda r: min(abs(furrow.ix0 + r[0] - bed.ix1), abs(furrow.ix0 + r[1] - bed.ix0)))
+    return furrow.ix0 + int(a), furrow.ix0 + int(b)
+
+
+def fit_robot_width(
+    grid: SemanticGridMap,
+    layout: Layout,
+    beds: list[int] | None,
+    track_width_m: float,
+    max_width_m: float = 5.0,
+) -> float:
+    """Robot width (an odd number of cells) whose tracks fit the clear furrow columns of the beds named.
+
+    With a width of ``2 half + 1`` cells and tracks of ``t`` cells, a robot centred on column
+    ``c`` has its tracks on columns ``[c - half, c - half + t - 1]`` and ``[c + half - t + 1,
+    c + half]``; a bed admits the width when some ``c`` puts both inside the clear columns of its
+    two furrows (see ``clear_columns``). The width admitted by the most of the beds (all beds
+    when ``beds`` is None) wins; among those, the middle one, which leaves the most room. Beds
+    it does not fit are then reported by the planner with their reason.
+    """
+    res = grid.resolution
+    t = max(1, int(np.floor(track_width_m / res + 0.5 + 1e-9)))
+    chosen = layout.beds if beds is None else [layout.bed(b) for b in beds]
+    spans = []
+    for bed in chosen:
+        left, right = layout.furrows_beside(bed)
+        lc = clear_columns(grid, layout, left, bed) if left is not None else None
+        rc = clear_columns(grid, layout, right, bed) if right is not None else None
+        if lc is not None and rc is not None:
+            spans.append((lc, rc))
+    halves = np.arange(t, int(max_width_m / res / 2) + 1)
+    admitted = np.array(
+        [
+            sum(max(a0 + h, b0 - h + t - 1) <= min(a1 + h - t + 1, b1 - h) for (a0, a1), (b0, b1) in spans)
+            for h in halves
+        ]
+    )
+    if admitted.size == 0 or admitted.max() == 0:
+        names = "any bed" if beds is None else f"any of beds {beds}"
+        raise ValueError(
+            f"no robot width lets {track_width_m} m tracks run in the clear furrow columns "
+            f"of {names}; give robot.width_m explicitly"
+        )
+    best = halves[admitted == admitted.max()]
+    return float((2 * int(best[len(best) // 2]) + 1) * res)

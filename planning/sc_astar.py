@@ -55,6 +55,9 @@ class SCAStar:
         start = time.perf_counter()
         self.tables: ConstraintTables = compute_tables(grid, robot, check_turn_sweep, turn_zone)
         self.precompute_s = time.perf_counter() - start
+        # The search reads the tables laid out (iy, ix, h): one cell's 8 states side by side.
+        self._state_ok = np.ascontiguousarray(self.tables.state_ok.transpose(1, 2, 0))
+        self._turn_ok = np.ascontiguousarray(self.tables.turn_ok.transpose(1, 2, 0))
         n = self.tables.state_ok.size
         self._g = np.full(n, np.inf)
         self._closed = np.zeros(n, np.uint8)
@@ -102,8 +105,8 @@ class SCAStar:
         sg = np.array([-1 if goal.theta is None else heading_index(goal.theta), iy, ix], np.int64)
         c = self.costs
         status, expansions, cost, states, actions = sc_astar_kernel(
-            self.tables.state_ok,
-            self.tables.turn_ok,
+            self._state_ok,
+            self._turn_ok,
             s0,
             sg,
             c.step,
@@ -144,8 +147,8 @@ class SCAStar:
 
     def waypoints(self, states: np.ndarray, actions: np.ndarray) -> list[Waypoint]:
         """Path states as metric waypoints with the action that reached each."""
-        ny, nx = self.tables.shape
-        h, cell = np.divmod(states, ny * nx)
+        _, nx = self.tables.shape
+        cell, h = np.divmod(states, 8)
         iy, ix = np.divmod(cell, nx)
         x, y = self.grid.cell_to_world(iy, ix)
         return [

@@ -29,19 +29,17 @@ def _now() -> float:
 
 
 @nb.njit(cache=True)
-def _predecessor(s: int, a: int, hw: int, n: int) -> int:
-    """State from which action ``a`` led to state ``s`` (``hw`` = cells per heading layer)."""
-    h = s // hw
-    cell = s - h * hw
-    iy = cell // n
-    ix = cell - iy * n
+def _predecessor(s: int, a: int, n: int) -> int:
+    """State from which action ``a`` led to state ``s = (iy * n + ix) * 8 + h``."""
+    h = s & 7
+    cell = s >> 3
     if a == FORWARD:
-        return h * hw + (iy - MOVE_DY[h]) * n + ix - MOVE_DX[h]
+        return (cell - MOVE_DY[h] * n - MOVE_DX[h]) * 8 + h
     if a == BACKWARD:
-        return h * hw + (iy + MOVE_DY[h]) * n + ix + MOVE_DX[h]
+        return (cell + MOVE_DY[h] * n + MOVE_DX[h]) * 8 + h
     if a == TURN_LEFT:
-        return ((h + 7) % 8) * hw + cell
-    return ((h + 1) % 8) * hw + cell
+        return cell * 8 + (h + 7) % 8
+    return cell * 8 + (h + 1) % 8
 
 
 @nb.njit(cache=True)
@@ -62,14 +60,15 @@ def sc_astar_kernel(
 ) -> tuple[int, int, float, np.ndarray, np.ndarray]:
     """A* from ``start`` to ``goal`` (``(h, iy, ix)``; goal heading -1 = any heading).
 
-    Returns ``(status, expansions, cost, path_states, path_actions)``; ``g``, ``closed`` and
-    ``act`` must come in reset (inf, 0, -1) and are reset again before returning.
+    ``state_ok`` and ``turn_ok`` are laid out ``(iy, ix, h)`` so that the states of one cell
+    share a cache line; state ``s = (iy * nx + ix) * 8 + h``. Returns ``(status, expansions,
+    cost, path_states, path_actions)``; ``g``, ``closed`` and ``act`` must come in reset
+    (inf, 0, -1) and are reset again before returning.
     """
     t0 = _now()
-    _, ny, nx = state_ok.shape
-    hw = ny * nx
+    ny, nx, _ = state_ok.shape
     gh, gy, gx = goal[0], goal[1], goal[2]
-    s0 = start[0] * hw + start[1] * nx + start[2]
+    s0 = (start[1] * nx + start[2]) * 8 + start[0]
     touched = np.empty(1024, np.int64)
     n_touched = 0
     hf, hh, hs = heap_new(1024)
@@ -87,8 +86,8 @@ def sc_astar_kernel(
         s, size = heap_pop(hf, hh, hs, size)
         if closed[s]:
             continue
-        h = s // hw
-        cell = s - h * hw
+        h = s & 7
+        cell = s >> 3
         iy = cell // nx
         ix = cell - iy * nx
         if iy == gy and ix == gx and (gh < 0 or h == gh):
@@ -109,7 +108,7 @@ def sc_astar_kernel(
                 sign = 1 if a == FORWARD else -1
                 yy = iy + sign * MOVE_DY[h]
                 xx = ix + sign * MOVE_DX[h]
-                if yy < 0 or yy >= ny or xx < 0 or xx >= nx or not state_ok[h, yy, xx]:
+                if yy < 0 or yy >= ny or xx < 0 or xx >= nx or not state_ok[yy, xx, h]:
                     continue
                 hn = h
                 length = resolution * (1.4142135623730951 if h % 2 else 1.0)
@@ -119,10 +118,10 @@ def sc_astar_kernel(
                 xx = ix
                 hn = (h + 1) % 8 if a == TURN_LEFT else (h + 7) % 8
                 # turn_ok[k] covers the turn between headings k and k + 1, in either direction.
-                if not turn_ok[h if a == TURN_LEFT else hn, iy, ix]:
+                if not turn_ok[iy, ix, h if a == TURN_LEFT else hn]:
                     continue
                 c = turn
-            sn = hn * hw + yy * nx + xx
+            sn = (yy * nx + xx) * 8 + hn
             if closed[sn]:
                 continue
             tentative = gs + c
@@ -145,7 +144,7 @@ def sc_astar_kernel(
         s = goal_state
         n_path = 1
         while act[s] != START:
-            s = _predecessor(s, act[s], hw, nx)
+            s = _predecessor(s, act[s], nx)
             n_path += 1
     path = np.empty(n_path, np.int64)
     actions = np.empty(n_path, np.int8)
@@ -155,7 +154,7 @@ def sc_astar_kernel(
             path[k] = s
             actions[k] = act[s]
             if k > 0:
-                s = _predecessor(s, act[s], hw, nx)
+                s = _predecessor(s, act[s], nx)
     for k in range(n_touched):
         t = touched[k]
         g[t] = np.inf

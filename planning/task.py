@@ -59,9 +59,12 @@ class Task:
 
 @dataclass(frozen=True)
 class Leg:
+    """One search: ``start`` to ``goal``; ``error`` says why no goal state exists (then not planned)."""
+
     name: str
     start: Pose
-    goal: Pose
+    goal: Pose | None
+    error: str = ""
 
 
 def _pose(value: object, where: str) -> Pose:
@@ -271,9 +274,11 @@ def task_legs(
             continue
         try:
             bed = layout.bed(goal.bed)  # type: ignore[union-attr]
-        except KeyError as err:
-            raise TaskError(str(err.args[0])) from None
-        entry, far = bed_states(tables, grid, layout, bed, end_tolerance_m)
+            entry, far = bed_states(tables, grid, layout, bed, end_tolerance_m)
+        except (KeyError, TaskError) as err:
+            # The robot stays where it is and the task goes on with the next goal.
+            legs.append(Leg(f"bed {goal.bed}", here, None, error=f"goal invalid: {err.args[0]}"))
+            continue
         if goal.operate:
             legs.append(Leg(f"bed {bed.index}: up to the far end", here, far))
             legs.append(Leg(f"bed {bed.index}: back to the path", far, entry))
