@@ -3,13 +3,13 @@
 Both treat the robot as its centre point. A centre cell is free when its class is one of
 ``centre_classes`` (default: anything but background, i.e. the body rule applied to the
 centre alone) and no background or unknown cell lies within a square of half-side
-``inflation_m`` around it (default: half the robot width). A* is 8-connected with moves of 1 and
-sqrt(2) cells and the Euclidean heuristic; by default a diagonal move may not cut the corner of
-a blocked cell (the rule of the public grid benchmarks). RRT grows a tree from the start with
-steps of ``step_m``, samples the goal with probability ``goal_bias`` and checks each edge at
-half-cell intervals. Their paths become waypoints whose heading is the direction of motion,
-with a turn in place wherever that direction changes, so the shared evaluator can count the
-states that break Theta.
+``inflation_m`` around it (default: the robot's inscribed radius, half its shorter side).
+A* is 8-connected with moves of 1 and sqrt(2) cells and the Euclidean heuristic; by default
+a diagonal move may not cut the corner of a blocked cell (the rule of the public grid
+benchmarks). RRT grows a tree from the start with steps of ``step_m``, samples the goal
+with probability ``goal_bias`` and checks each edge at half-cell intervals. Their paths
+become waypoints whose heading is the direction of motion, with a turn in place wherever
+that direction changes, so the shared evaluator can count the states that break Theta.
 """
 
 from __future__ import annotations
@@ -93,8 +93,11 @@ class _CentrePointPlanner:
     ) -> None:
         self.grid = grid
         self.robot = robot
-        self.inflation_m = robot.width_m / 2 if inflation_m is None else float(inflation_m)
+        self.inflation_m = (
+            min(robot.length_m, robot.width_m) / 2 if inflation_m is None else float(inflation_m)
+        )
         self.free = centre_free_mask(grid, self.inflation_m, centre_classes)
+        compile_baselines()
 
     def _check(self, start: Pose, goal: Pose, t0: float) -> PlanResult | None:
         for which, pose, status in (("start", start, START_INVALID), ("goal", goal, GOAL_INVALID)):
@@ -195,6 +198,13 @@ def grid_astar_kernel(
         cells[k, 1] = s % nx
         s = parent[s]
     return FOUND, expansions, g[sg], cells
+
+
+def compile_baselines() -> None:
+    """Compile (or load from numba's cache) both baselines so that plan times exclude compilation."""
+    free = np.ones((3, 3), np.bool_)
+    grid_astar_kernel(free, np.array([0, 0]), np.array([2, 2]), 1.0, False, 100)
+    rrt_kernel(free, np.array([0.5, 0.5]), np.array([2.5, 2.5]), 1.0, 0.5, 1.0, 10, 0)
 
 
 class GridAStar(_CentrePointPlanner):

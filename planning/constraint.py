@@ -14,6 +14,7 @@ run). The result is exact integer arithmetic, equal to checking the cells one by
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numba as nb
@@ -22,6 +23,10 @@ import numpy as np
 from core.classes import UNKNOWN
 from core.gridmap import SemanticGridMap
 from planning.robot import N_HEADINGS, Robot, difference, footprint, heading_angle, runs, swept_footprint
+
+# numba tries TBB first for parallel loops and warns when the installed TBB is too old; it then
+# falls back to OpenMP or its own work queue, which is all we need.
+warnings.filterwarnings("ignore", message="The TBB threading layer requires TBB", category=nb.NumbaWarning)
 
 TRACK_CLASSES = ("furrow", "paved_path")
 BODY_FORBIDDEN = ("background",)

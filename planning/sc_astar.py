@@ -10,7 +10,7 @@ from core.gridmap import SemanticGridMap
 from planning.constraint import ConstraintTables, compute_tables, describe, violations_of
 from planning.primitives import ACTION_NAMES, Costs
 from planning.robot import N_HEADINGS, Robot, footprint, heading_angle, heading_index
-from planning.search import FOUND, OUT_OF_EXPANSIONS, OUT_OF_TIME, sc_astar_kernel
+from planning.search import FOUND, OUT_OF_EXPANSIONS, OUT_OF_TIME, compile_search, sc_astar_kernel
 from planning.types import (
     BUDGET_EXHAUSTED,
     GOAL_INVALID,
@@ -59,6 +59,7 @@ class SCAStar:
         self._state_ok = np.ascontiguousarray(self.tables.state_ok.transpose(1, 2, 0))
         self._turn_ok = np.ascontiguousarray(self.tables.turn_ok.transpose(1, 2, 0))
         n = self.tables.state_ok.size
+        compile_search()
         self._g = np.full(n, np.inf)
         self._closed = np.zeros(n, np.uint8)
         self._act = np.full(n, -1, np.int8)

@@ -161,3 +161,24 @@ def sc_astar_kernel(
         closed[t] = 0
         act[t] = -1
     return status, expansions, cost, path, actions
+
+
+def compile_search() -> None:
+    """Compile (or load from numba's cache) the search once, so that plan times exclude compilation."""
+    ok = np.ones((3, 3, 8), np.bool_)
+    n = ok.size
+    sc_astar_kernel(
+        ok,
+        ok,
+        np.array([0, 1, 1]),
+        np.array([0, 1, 2]),
+        1.0,
+        1.0,
+        0.1,
+        1.0,
+        100,
+        0.0,
+        np.full(n, np.inf),
+        np.zeros(n, np.uint8),
+        np.full(n, -1, np.int8),
+    )

@@ -1,0 +1,46 @@
+# python -m planning [key=value ...]   (docs/planning.md)
+# No arguments: the paper's system test (entrance, bed 5, bed 15, exit) on the twin's 56 m
+# greenhouse, planned by SC-A*, A* and RRT, with the robot's width fitted to the beds.
+defaults:
+  - _self_
+  - override hydra/job_logging: stdout
+
+map: twin                   # or a map file: STEM.yaml, the authors' .csv, a MovingAI .map
+map_resolution: 1.0         # cell size of a MovingAI .map
+twin: {seed: 0, hall_width: 56.0, growth_stage: 21, resolution: 0.05}
+task: conf/tasks/paper_system_test.yaml
+planners: [sc_astar, astar, rrt]   # the first one writes plan.*; all go into comparison.*
+
+robot:                      # figure 7, metres
+  length_m: 0.8             # the paper's 80 cm chassis
+  width_m: null             # null = fitted so both tracks run in the furrows of the task's beds
+  track_width_m: 0.10       # the paper's tracks are 10 or 15 cm
+
+costs: {step: 1.0, reverse: 1.0, turn: 0.2}   # per metre forward, reverse factor, per 45 deg turn
+
+search:
+  check_turn_sweep: true    # the swept area of a turn in place must satisfy Theta too
+  turn_zone: [paved_path]   # turn only with the centre on these classes (null = wherever Theta allows)
+  max_expansions: 50000000
+  time_budget_s: 30.0
+
+baselines:
+  inflation_m: null         # square inflation of background/unknown; null = the inscribed radius min(L, W) / 2
+  centre_classes: [planting_bed, furrow, paved_path]
+  corner_cutting: false
+  rrt_seed: 0
+  rrt_step_m: 0.25
+  rrt_goal_bias: 0.1
+  rrt_goal_tolerance_m: 0.5
+  rrt_max_iterations: 20000
+
+bed_end_tolerance_m: 0.5    # working a bed must reach this close to its far end
+footprint_every_m: null     # robot drawn every this many metres in plan.png (null = map size / 12)
+output_dir: outputs/plan
+
+hydra:
+  run:
+    dir: outputs/plan
+  output_subdir: null
+  job:
+    chdir: false

@@ -1,0 +1,119 @@
+"""Typed config of ``python -m planning`` (conf/plan.yaml); defaults are the paper's values."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from core.config import require
+
+PLANNERS = ("sc_astar", "astar", "rrt")
+
+
+@dataclass
+class RobotConfig:
+    """Figure 7: chassis length, width (null = fitted to the task's beds) and track width, metres."""
+
+    length_m: float = 0.8
+    width_m: float | None = None
+    track_width_m: float = 0.10
+
+    def __post_init__(self) -> None:
+        require(self.length_m >= 0, "robot.length_m", "must be non-negative")
+        require(self.track_width_m >= 0, "robot.track_width_m", "must be non-negative")
+        require(
+            self.width_m is None or self.width_m >= 2 * self.track_width_m,
+            "robot.width_m",
+            "must be null (fit to the beds) or hold both tracks",
+        )
+
+
+@dataclass
+class CostConfig:
+    """Cost per metre forward, factor for reversing (>= 1), cost of a 45 degree turn (metre-equivalents)."""
+
+    step: float = 1.0
+    reverse: float = 1.0
+    turn: float = 0.2
+
+    def __post_init__(self) -> None:
+        require(self.step > 0, "costs.step", "must be positive")
+        require(self.reverse >= 1, "costs.reverse", "must be >= 1 (the heuristic assumes it)")
+        require(self.turn >= 0, "costs.turn", "must be non-negative")
+
+
+@dataclass
+class SearchConfig:
+    """SC-A* options: turn-sweep check, where turning is allowed, budgets."""
+
+    check_turn_sweep: bool = True
+    turn_zone: list[str] | None = field(default_factory=lambda: ["paved_path"])
+    max_expansions: int = 50_000_000
+    time_budget_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        require(self.max_expansions > 0, "search.max_expansions", "must be positive")
+        require(self.time_budget_s >= 0, "search.time_budget_s", "must be >= 0 (0 = no limit)")
+
+
+@dataclass
+class BaselineConfig:
+    """Centre-point baselines: inflation (null = inscribed radius min(L, W) / 2), classes, A*/RRT options."""
+
+    inflation_m: float | None = None
+    centre_classes: list[str] = field(default_factory=lambda: ["planting_bed", "furrow", "paved_path"])
+    corner_cutting: bool = False
+    rrt_seed: int = 0
+    rrt_step_m: float = 0.25
+    rrt_goal_bias: float = 0.1
+    rrt_goal_tolerance_m: float = 0.5
+    rrt_max_iterations: int = 20000
+
+    def __post_init__(self) -> None:
+        require(self.inflation_m is None or self.inflation_m >= 0, "baselines.inflation_m", "must be >= 0")
+        require(self.rrt_step_m > 0, "baselines.rrt_step_m", "must be positive")
+        require(0 <= self.rrt_goal_bias <= 1, "baselines.rrt_goal_bias", "must be in 0..1")
+        require(self.rrt_max_iterations > 0, "baselines.rrt_max_iterations", "must be positive")
+
+
+@dataclass
+class TwinMapConfig:
+    """The digital twin greenhouse planned on when ``map`` is ``twin``."""
+
+    seed: int = 0
+    hall_width: float = 56.0
+    growth_stage: int = 21
+    resolution: float = 0.05
+
+    def __post_init__(self) -> None:
+        require(self.resolution > 0, "twin.resolution", "must be positive")
+
+
+@dataclass
+class PlanConfig:
+    """``map``: a map file (.yaml, authors' .csv, MovingAI .map) or ``twin``; ``task``: a task YAML."""
+
+    map: str = "twin"
+    map_resolution: float = 1.0  # cell size of a MovingAI .map (they carry none)
+    twin: TwinMapConfig = field(default_factory=TwinMapConfig)
+    task: str = "conf/tasks/paper_system_test.yaml"
+    planners: list[str] = field(default_factory=lambda: list(PLANNERS))
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    costs: CostConfig = field(default_factory=CostConfig)
+    search: SearchConfig = field(default_factory=SearchConfig)
+    baselines: BaselineConfig = field(default_factory=BaselineConfig)
+    bed_end_tolerance_m: float = 0.5
+    footprint_every_m: float | None = None  # null = a twelfth of the map's longer side
+    output_dir: str = "outputs/plan"
+
+    def __post_init__(self) -> None:
+        require(
+            len(self.planners) >= 1 and all(p in PLANNERS for p in self.planners),
+            "planners",
+            f"must be a non-empty list drawn from {PLANNERS}",
+        )
+        require(self.bed_end_tolerance_m >= 0, "bed_end_tolerance_m", "must be >= 0")
+        require(
+            self.footprint_every_m is None or self.footprint_every_m > 0,
+            "footprint_every_m",
+            "must be null (automatic) or positive",
+        )

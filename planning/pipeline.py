@@ -1,0 +1,171 @@
+"""``python -m planning``: load a map, build the planners, plan the task, write plan files and pictures.
+
+Outputs (in ``output_dir``): ``plan.csv``, ``plan.json`` and ``plan.png`` of the first planner
+(SC-A* by default), ``<planner>/plan.{csv,json}`` for the others, ``comparison.json`` and
+``comparison.md`` (the Table 6 view: time, length, turns, violations per planner) and
+``comparison.png`` with one panel per planner.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from core.config import to_plain
+from core.gridmap import SemanticGridMap
+from core.io import write_json, write_text
+from planning.baselines import RRT, GridAStar
+from planning.config import PlanConfig
+from planning.draw import draw_plans
+from planning.greenhouse import Layout, detect_layout, fit_robot_width
+from planning.io import read_movingai_map, write_plan
+from planning.primitives import Costs
+from planning.robot import Robot
+from planning.runner import TaskOutcome, run_legs
+from planning.sc_astar import SCAStar
+from planning.task import Task, load_task, task_legs
+
+
+@dataclass
+class PlanRun:
+    out_dir: Path
+    outcomes: list[TaskOutcome]
+    robot: Robot
+
+
+def load_map(cfg: PlanConfig) -> tuple[SemanticGridMap, dict]:
+    """The map to plan on and, for the twin, its scene description (entrance, exit)."""
+    if cfg.map == "twin":
+        from datasets.synthetic import build_greenhouse
+        from datasets.synthetic.config import GreenhouseConfig
+
+        gh = build_greenhouse(
+            GreenhouseConfig(
+                seed=cfg.twin.seed, hall_width=cfg.twin.hall_width, growth_stage=cfg.twin.growth_stage
+            )
+        )
+        return gh.true_raster(cfg.twin.resolution), gh.scene_dict()
+    path = Path(cfg.map)
+    if path.suffix.lower() == ".map":
+        return read_movingai_map(path, cfg.map_resolution), {}
+    return SemanticGridMap.load(path), {}
+
+
+def _task_beds(task: Task) -> list[int] | None:
+    beds = [g.bed for g in task.goals if g.bed is not None]
+    return beds or None
+
+
+def make_robot(cfg: PlanConfig, grid: SemanticGridMap, layout: Layout | None, task: Task) -> Robot:
+    """The robot of the config; a null width is fitted to the beds of the task (greenhouse maps only)."""
+    r = cfg.robot
+    width = r.width_m
+    if width is None:
+        if layout is None:
+            raise ValueError("robot.width_m is null (fit to the beds) but the map shows no greenhouse layout")
+        width = fit_robot_width(grid, layout, _task_beds(task), r.track_width_m)
+    return Robot(r.length_m, width, r.track_width_m)
+
+
+def make_planner(
+    name: str, cfg: PlanConfig, grid: SemanticGridMap, robot: Robot
+) -> SCAStar | GridAStar | RRT:
+    b = cfg.baselines
+    if name == "sc_astar":
+        s = cfg.search
+        return SCAStar(
+            grid,
+            robot,
+            Costs(cfg.costs.step, cfg.costs.reverse, cfg.costs.turn),
+            s.check_turn_sweep,
+            s.turn_zone,
+            s.max_expansions,
+            s.time_budget_s,
+        )
+    if name == "astar":
+        return GridAStar(
+            grid, robot, b.inflation_m, b.centre_classes, b.corner_cutting, cfg.search.max_expansions
+        )
+    return RRT(
+        grid,
+        robot,
+        b.inflation_m,
+        b.centre_classes,
+        b.rrt_seed,
+        b.rrt_step_m,
+        b.rrt_goal_bias,
+        b.rrt_goal_tolerance_m,
+        b.rrt_max_iterations,
+    )
+
+
+def _detect(grid: SemanticGridMap) -> Layout | None:
+    try:
+        return detect_layout(grid)
+    except ValueError:
+        return None
+
+
+def comparison_table(outcomes: list[TaskOutcome]) -> str:
+    """Markdown table in the form of Table 6."""
+    lines = [
+        "| planner | status | time (ms) | length (m) | turns | violations | turn violations | legs ok |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for o in outcomes:
+        m = o.totals()
+        lines.append(
+            f"| {o.planner} | {m['status']} | {m['time_s'] * 1000:.1f} | {m['length_m']:.2f} | "
+            f"{m['turns']} | {m['violations']} | {m['turn_violations']} | {m['legs_ok']}/{m['legs']} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def run(cfg: PlanConfig) -> PlanRun:
+    """Plan the task of ``cfg`` with every planner listed and write the outputs."""
+    grid, scene = load_map(cfg)
+    task = load_task(cfg.task)
+    if scene:
+        task.entrance = task.entrance or tuple(scene["entrance"])
+        task.exit = task.exit or tuple(scene["exit"])
+    layout = _detect(grid)
+    robot = make_robot(cfg, grid, layout, task)
+    sc = SCAStar(
+        grid,
+        robot,
+        Costs(cfg.costs.step, cfg.costs.reverse, cfg.costs.turn),
+        cfg.search.check_turn_sweep,
+        cfg.search.turn_zone,
+        cfg.search.max_expansions,
+        cfg.search.time_budget_s,
+    )
+    # Goal states are placed with SC-A*'s tables, so every planner gets the same legs.
+    legs = task_legs(task, sc.tables, grid, layout, cfg.bed_end_tolerance_m)
+    outcomes = []
+    for name in cfg.planners:
+        planner = sc if name == "sc_astar" else make_planner(name, cfg, grid, robot)
+        outcomes.append(
+            run_legs(
+                planner, legs, grid, robot, cfg.search.check_turn_sweep, must_satisfy_theta=name == "sc_astar"
+            )
+        )
+    out = Path(cfg.output_dir)
+    info = {
+        "map": cfg.map,
+        "resolution": grid.resolution,
+        "shape": list(grid.shape),
+        "robot": {"length_m": robot.length_m, "width_m": robot.width_m, "track_width_m": robot.track_width_m},
+        "layout": layout.to_dict() if layout else None,
+        "config": to_plain(cfg),
+    }
+    for k, outcome in enumerate(outcomes):
+        write_plan(out if k == 0 else out / outcome.planner, outcome, info)
+    write_json(out / "comparison.json", {o.planner: o.totals() for o in outcomes})
+    write_text(out / "comparison.md", comparison_table(outcomes))
+    title = (
+        f"{cfg.map}: robot {robot.length_m:.2f} x {robot.width_m:.2f} m, tracks {robot.track_width_m:.2f} m"
+    )
+    draw_plans(grid, robot, outcomes[:1], out / "plan.png", cfg.footprint_every_m, title)
+    if len(outcomes) > 1:
+        draw_plans(grid, robot, outcomes, out / "comparison.png", cfg.footprint_every_m, title)
+    return PlanRun(out, outcomes, robot)
