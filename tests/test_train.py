@@ -1,0 +1,272 @@
+"""Training engine: overfitting, resume equivalence, DDP gradients, NaN stop, config errors."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import torch.multiprocessing as mp
+from hydra import compose, initialize_config_dir
+from safetensors.torch import load_file
+from seg_data import write_folder_dataset
+
+from core.classes import GREENHOUSE
+from core.config import ConfigError, to_typed
+from datasets.augment import AugmentConfig
+from datasets.folder import read_samples
+from datasets.segmentation import SegmentationDataset
+from engine import trainer as trainer_module
+from engine.checkpoint import read_metadata
+from engine.config import DatasetConfig, LossConfig, ModelConfig, TrainConfig
+from engine.distributed import init_world
+from engine.preprocess import normalize
+from engine.sampler import StepSampler
+from engine.schedule import OptimizerConfig, ScheduleConfig
+from engine.sweep import sweep_rows, to_markdown
+from losses import SegmentationLoss
+from models import build_model
+
+REPO = Path(__file__).resolve().parents[1]
+K = len(GREENHOUSE)
+SIZE = [32, 32]
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> Path:
+    return write_folder_dataset(
+        tmp_path_factory.mktemp("seg") / "data", {"train": 6, "val": 2, "test": 1}, size=(40, 40)
+    )
+
+
+def tiny_config(data: Path, run_dir: Path, **overrides) -> TrainConfig:
+    cfg = TrainConfig(
+        model=ModelConfig(options={}),
+        dataset=DatasetConfig(root=str(data), layout="folder", input_size=SIZE, num_workers=0),
+        loss=LossConfig(),
+        optimizer=OptimizerConfig(lr=1e-3),
+        schedule=ScheduleConfig(max_iters=6, warmup_iters=1),
+        batch_size=2,
+        val_every=3,
+        checkpoint_every=2,
+        overlays=1,
+        log_every=1,
+        device="cpu",
+        run_dir=str(run_dir),
+        progress=False,
+    )
+    for key, value in overrides.items():
+        setattr(cfg, key, value)
+    return cfg
+
+
+def test_loss_decreases_when_overfitting_one_batch(data):
+    torch.manual_seed(0)
+    batch = [SegmentationDataset(read_samples(data, "train"), K, SIZE)[i] for i in range(2)]
+    images = normalize(torch.stack([b["image"] for b in batch]))
+    labels = torch.stack([b["label"] for b in batch])
+    model = build_model("segformer_b0", K)
+    loss_fn = SegmentationLoss(alpha=0.7, class_weights=torch.ones(K))
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(25):
+        loss = loss_fn(model(images).logits, labels)["loss"]
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.5 * losses[0]
+
+
+def test_training_writes_checkpoints_logs_and_summary(data, tmp_path):
+    summary = trainer_module.run_training(tiny_config(data, tmp_path / "run"))
+    run = tmp_path / "run"
+    assert summary["iterations"] == 6 and 0 <= summary["best_miou"] <= 1
+    meta = read_metadata(run / "checkpoints" / "best")
+    assert meta["model"] == "segformer_b0" and meta["input_size"] == SIZE
+    assert meta["classes"]["names"] == list(GREENHOUSE.names) and len(meta["class_weights"]) == K
+    assert meta["step"] == summary["best_step"] and meta["metrics"]["miou"] == summary["best_miou"]
+    assert (run / "checkpoints" / "last" / "training_state.pt").is_file()
+    assert not (run / "checkpoints" / "best" / "training_state.pt").exists()
+    assert (run / "curves.png").stat().st_size > 0 and list((run / "tensorboard").iterdir())
+    logged = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert {"train/loss", "train/wce", "train/dice", "train/lr"} <= set().union(*logged)
+    assert any("val/iou/furrow" in row for row in logged)
+
+
+def test_resume_gives_the_same_weights_as_an_uninterrupted_run(data, tmp_path, monkeypatch):
+    # Augmentation, dropout and drop-path all on: the sampler, the RNG state and the optimizer
+    # state must all be restored for the weights to match bit for bit.
+    straight = tiny_config(data, tmp_path / "straight")
+    trainer_module.run_training(straight)
+
+    real_step = trainer_module.Trainer._train_step
+    calls = {"n": 0}
+
+    def killed_at_step_5(self, batch):
+        calls["n"] += 1
+        if calls["n"] == 5:
+            raise KeyboardInterrupt("killed")
+        return real_step(self, batch)
+
+    monkeypatch.setattr(trainer_module.Trainer, "_train_step", killed_at_step_5)
+    interrupted = tiny_config(data, tmp_path / "interrupted")
+    with pytest.raises(KeyboardInterrupt):
+        trainer_module.run_training(interrupted)
+    assert read_metadata(tmp_path / "interrupted" / "checkpoints" / "last")["step"] == 4
+    monkeypatch.setattr(trainer_module.Trainer, "_train_step", real_step)
+    interrupted.resume = True
+    summary = trainer_module.run_training(interrupted)
+    assert summary["iterations"] == 6
+
+    a = load_file(tmp_path / "straight" / "checkpoints" / "last" / "model.safetensors")
+    b = load_file(tmp_path / "interrupted" / "checkpoints" / "last" / "model.safetensors")
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def _ddp_worker(rank: int, world_size: int, port: int, data: str, out: str) -> None:
+    import os
+
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1",
+        MASTER_PORT=str(port),
+        RANK=str(rank),
+        WORLD_SIZE=str(world_size),
+        LOCAL_RANK=str(rank),
+    )
+    torch.set_num_threads(1)  # two processes share this machine's cores
+    world = init_world("cpu")
+    grads = _gradients(Path(data), world.rank, world.size)
+    if rank == 0:
+        torch.save(grads, out)
+    torch.distributed.destroy_process_group()
+
+
+def _gradients(data: Path, rank: int, world_size: int, global_batch: int = 4) -> dict[str, torch.Tensor]:
+    """Gradients of one training step on this rank's share of step 1's global batch."""
+    torch.manual_seed(0)
+    model = build_model("segformer_b0", K)
+    if world_size > 1:
+        model = torch.nn.parallel.DistributedDataParallel(model)
+    model.eval()  # batch-norm statistics are per process under gloo; compare the rest exactly
+    dataset = SegmentationDataset(read_samples(data, "train"), K, SIZE, AugmentConfig())
+    sampler = iter(StepSampler(len(dataset), global_batch, rank, world_size, seed=0, start_step=1))
+    items = [dataset[next(sampler)] for _ in range(global_batch // world_size)]
+    images = normalize(torch.stack([i["image"] for i in items]))
+    labels = torch.stack([i["label"] for i in items])
+    loss = SegmentationLoss(alpha=0.7, class_weights=torch.tensor([1.0, 2.0, 3.0, 0.5]))(
+        model(images).logits, labels
+    )
+    loss["loss"].backward()
+    return {n: p.grad.clone() for n, p in model.named_parameters()}
+
+
+def test_two_process_gloo_ddp_equals_one_process_on_the_combined_batch(data, tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "ddp_grads.pt"
+    mp.spawn(_ddp_worker, args=(2, port, str(data), str(out)), nprocs=2, join=True)
+    ddp = {k.removeprefix("module."): v for k, v in torch.load(out, weights_only=True).items()}
+    single = _gradients(data, rank=0, world_size=1)
+    assert ddp.keys() == single.keys()
+    for name, grad in single.items():
+        torch.testing.assert_close(ddp[name], grad, rtol=1e-4, atol=1e-6, msg=name)
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(data, tmp_path, monkeypatch):
+    class NaNFromStep3(SegmentationLoss):
+        calls = 0
+
+        def forward(self, logits, target):
+            terms = super().forward(logits, target)
+            NaNFromStep3.calls += 1
+            if NaNFromStep3.calls >= 3:
+                terms["loss"] = terms["loss"] * float("nan")
+            return terms
+
+    monkeypatch.setattr(trainer_module, "SegmentationLoss", NaNFromStep3)
+    run = tmp_path / "nan"
+    with pytest.raises(
+        trainer_module.TrainingDiverged, match=r"step 3: the loss is not finite.*last good checkpoint"
+    ):
+        trainer_module.run_training(tiny_config(data, run))
+    assert read_metadata(run / "checkpoints" / "last")["step"] == 2
+
+
+def _compose(*overrides: str):
+    with initialize_config_dir(str(REPO / "conf"), version_base="1.3"):
+        return compose("train", overrides=[*overrides, "run_dir=outputs/test_unused"])
+
+
+@pytest.mark.parametrize(
+    ("override", "key"),
+    [
+        ("model.name=segformer_b9", "model.name"),
+        ("optimizer.lr=-0.001", "optimizer.lr"),
+        ("loss.alpha=1.5", "loss.alpha"),
+        ("loss.alpha=-0.1", "loss.alpha"),
+        ("dataset.input_size=[100,128]", "dataset.input_size"),
+        ("schedule.warmup_iters=20000", "schedule.warmup_iters"),
+        ("loss.class_weights=median", "loss.class_weights"),
+    ],
+)
+def test_bad_config_values_name_the_key(override, key):
+    with pytest.raises(ConfigError, match=rf"^{key}:"):
+        to_typed(_compose(override), TrainConfig)
+
+
+def test_every_experiment_and_sweep_config_composes():
+    for overrides in (
+        [],
+        ["experiment=quick"],
+        ["experiment=paper"],
+        ["loss=ce"],
+        ["loss=dice"],
+        ["optimizer=sgd"],
+        ["model=pspnet"],
+    ):
+        to_typed(_compose(*overrides), TrainConfig)
+    paper = to_typed(_compose("experiment=paper"), TrainConfig)
+    assert (paper.dataset.input_size, paper.optimizer.lr, paper.schedule.max_iters) == (
+        [480, 640],
+        6e-5,
+        10_000,
+    )
+    assert (paper.schedule.warmup_iters, paper.batch_size, paper.optimizer.weight_decay) == (1500, 8, 0.01)
+
+
+def test_train_py_rejects_a_negative_lr_at_start_up():
+    run = subprocess.run(
+        [sys.executable, "train.py", "optimizer.lr=-1"], cwd=REPO, capture_output=True, text=True
+    )
+    assert run.returncode != 0 and "optimizer.lr: must be positive" in run.stderr
+
+
+def test_sweep_table_is_sorted_by_best_miou(tmp_path):
+    for job, (opt, lr, miou) in enumerate(
+        [("adamw", 1e-4, 0.61), ("sgd", 5e-4, 0.83), ("adamw", 5e-5, 0.72)]
+    ):
+        cfg = {
+            "model": {"name": "segformer_b0"},
+            "optimizer": {"name": opt, "lr": lr, "weight_decay": 0.01},
+            "loss": {"alpha": 0.7, "class_weights": "inverse_frequency"},
+        }
+        summary = {
+            "config": cfg,
+            "best_miou": miou,
+            "best_step": 10 * job,
+            "iterations": 30,
+            "best_metrics": {"per_class": {"furrow": {"iou": miou - 0.1}}},
+        }
+        (tmp_path / str(job)).mkdir()
+        (tmp_path / str(job) / "summary.json").write_text(json.dumps(summary))
+    rows = sweep_rows(tmp_path)
+    assert [r["best_miou"] for r in rows] == [0.83, 0.72, 0.61] and rows[0]["optimizer"] == "sgd"
+    table = to_markdown(rows)
+    assert table.splitlines()[2].startswith("| 1 | segformer_b0 | sgd | 5e-04 | 0.0100 | 0.7000")
