@@ -112,7 +112,7 @@ class DepthConfig:
     """D455 depth: no reading under 0.58 m, error std = relative_error_at_6m * z^2 / 6."""
 
     min_range: float = 0.58
-    max_range: float = 10.0
+    max_range: float = 6.0  # the D455 accuracy spec (2 %) covers 6 m; farther readings are dropped
     relative_error_at_6m: float = 0.02  # depth error std / depth at 6 m (grows linearly with z)
     edge_dropout: float = 0.5  # probability of a hole on a depth discontinuity
     edge_threshold: float = 0.05  # relative depth jump that counts as a discontinuity
@@ -176,6 +176,7 @@ class SequenceConfig:
     yaw_deg: float = 90.0  # heading of the optical axis: 0 = along +x (driving direction), 90 = at the beds
     jitter_deg: float = 0.5  # std of roll/pitch wobble of the tracked chassis
     map_resolution: float = 0.05
+    write_exact_depth: bool = True  # also write depth_gt/: the noise-free depth of every pixel
     greenhouse: GreenhouseConfig = field(default_factory=GreenhouseConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)

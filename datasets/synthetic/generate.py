@@ -1,8 +1,9 @@
 """Writers of the twin's outputs in the formats of INTERFACES.md.
 
 - ``generate_segmentation_dataset``: images/, labels/, splits.csv, dataset.json, scenes/;
-- ``generate_sequence``: a TUM RGB-D folder with labels/, groundtruth.txt, intrinsics.json,
-  scene.json and the true raster gt_map.{yaml,png,npy};
+- ``generate_sequence``: a TUM RGB-D folder with labels/, depth_gt/ (exact depth, same
+  format as depth/), groundtruth.txt, intrinsics.json, scene.json and the true raster
+  gt_map.{yaml,png,npy};
 - ``generate_truth``: scene.json and true rasters of one greenhouse, without rendering.
 
 Each output folder is assembled beside its destination and swapped in at the end
@@ -173,13 +174,15 @@ def generate_sequence(cfg: SequenceConfig, out_dir: str | Path) -> Path:
     names = [f"{t:.6f}.png" for t in stamps]
     K = greenhouse.intrinsics
     with atomic_path(folder) as tmp:
-        for sub in ("rgb", "depth", "labels"):
+        for sub in ("rgb", "depth", "labels") + (("depth_gt",) if cfg.write_exact_depth else ()):
             (tmp / sub).mkdir(parents=True)
         for pose, name in tqdm(list(zip(poses, names)), desc=f"sequence {cfg.name}", unit="frame"):
-            rgb, depth, labels = greenhouse.render(pose)
+            rgb, depth, labels, exact = greenhouse.render_with_truth(pose)
             write_png(tmp / "rgb" / name, rgb)
             write_png(tmp / "depth" / name, depth_to_png(depth, K.depth_scale))
             write_png(tmp / "labels" / name, labels)
+            if cfg.write_exact_depth:
+                write_png(tmp / "depth_gt" / name, depth_to_png(exact, K.depth_scale))
         write_file_list(tmp / "rgb.txt", stamps, [f"rgb/{n}" for n in names], "colour images")
         write_file_list(tmp / "depth.txt", stamps, [f"depth/{n}" for n in names], "depth images (mm)")
         write_trajectory(tmp / "groundtruth.txt", stamps, poses)

@@ -55,6 +55,11 @@ class Greenhouse:
         Sensor noise is seeded from the greenhouse seed and the pose unless ``noise_seed`` is
         given, so the same pose always renders the same bytes.
         """
+        return self.render_with_truth(camera_to_world, noise_seed)[:3]
+
+    def render_with_truth(self, camera_to_world: np.ndarray, noise_seed: int | None = None,
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``render`` plus the exact depth (true z of every ray's hit, 0 = no hit)."""
         T = np.asarray(camera_to_world, np.float64)
         if T.shape != (4, 4):
             raise ValueError(f"camera_to_world must be a 4x4 matrix, got shape {T.shape}")

@@ -127,8 +127,9 @@ class Layout:
     def raster(self, resolution: float) -> np.ndarray:
         """Top-down class ids (int8, row 0 = smallest y) of the hall at ``resolution``.
 
-        A cell is the class at its centre, except that every cell a wall or pole overlaps is
-        background: the robot must not touch them, and their surface points fall in those cells.
+        A cell is the class at its centre, except that every cell a wall or pole overlaps or
+        touches is background: the robot must not touch them, and their surface points (which
+        lie on the cell borders for walls) fall in those cells.
         """
         c = self.cfg
         nx = int(round(c.hall_width / resolution))
@@ -140,19 +141,20 @@ class Layout:
         wt = c.wall_thickness
         lo_x, hi_x = xs - resolution / 2, xs + resolution / 2
         lo_y, hi_y = ys - resolution / 2, ys + resolution / 2
-        wall_x = (lo_x < wt) | (hi_x > c.hall_width - wt)
-        wall_y = (lo_y < wt) | (hi_y > c.hall_length - wt)
+        eps = 1e-6 * max(c.hall_width, c.hall_length)
+        wall_x = (lo_x <= wt + eps) | (hi_x >= c.hall_width - wt - eps)
+        wall_y = (lo_y <= wt + eps) | (hi_y >= c.hall_length - wt - eps)
         door = (lo_y >= self.path_y0) & (hi_y <= self.path_y1)
         grid[np.ix_(~door, wall_x)] = BACKGROUND
         grid[wall_y, :] = BACKGROUND
         # poles: background wherever they overlap a cell
         r = c.pole_radius
         for px, py in self.poles:
-            ix0, ix1 = np.searchsorted(hi_x, px - r), np.searchsorted(lo_x, px + r)
-            iy0, iy1 = np.searchsorted(hi_y, py - r), np.searchsorted(lo_y, py + r)
+            ix0, ix1 = np.searchsorted(hi_x, px - r - eps), np.searchsorted(lo_x, px + r + eps, "right")
+            iy0, iy1 = np.searchsorted(hi_y, py - r - eps), np.searchsorted(lo_y, py + r + eps, "right")
             cx = np.clip(px, lo_x[ix0:ix1], hi_x[ix0:ix1])
             cy = np.clip(py, lo_y[iy0:iy1], hi_y[iy0:iy1])
-            near = (cx[None, :] - px) ** 2 + (cy[:, None] - py) ** 2 < r * r
+            near = (cx[None, :] - px) ** 2 + (cy[:, None] - py) ** 2 <= (r + eps) ** 2
             grid[iy0:iy1, ix0:ix1][near] = BACKGROUND
         return grid
 

@@ -41,7 +41,7 @@ def plant_positions(layout: Layout, rng: np.random.Generator) -> np.ndarray:
 
 
 def plant_mesh(layout: Layout, rng: np.random.Generator) -> Mesh:
-    """All leaves of all plants as one mesh; every leaf is a 3 x 3 vertex strip (8 triangles)."""
+    """All leaves of all plants as one mesh (4 triangles per leaf)."""
     radius, leaves, green = STAGES[layout.cfg.growth_stage]
     centres = plant_positions(layout, rng)
     n = len(centres)
@@ -56,23 +56,19 @@ def plant_mesh(layout: Layout, rng: np.random.Generator) -> Mesh:
     length = size[:, None] * (1.0 - 0.45 * inner) * rng.uniform(0.85, 1.05, (n, leaves))
     lift = np.radians(25 + 45 * inner + rng.normal(0, 5, (n, leaves)))
     droop = 0.35 * (1 - inner) * rng.uniform(0.6, 1.2, (n, leaves))
-    t = np.array([0.0, 0.5, 1.0])
-    half_w = np.array([0.08, 0.32, 0.22])  # half width / length along the leaf
-    s = np.array([-1.0, 0.0, 1.0])
-    # midrib: horizontal reach and height along t; edges raised a little (a cupped leaf)
+    # a leaf is a cupped diamond: base, three vertices across its widest part, tip (4 triangles)
+    t = np.array([0.0, 0.55, 0.55, 0.55, 1.0])
+    s = np.array([0.0, -1.0, 0.0, 1.0, 0.0])
     reach = length[..., None] * t * np.cos(lift)[..., None]
     height = length[..., None] * (t * np.sin(lift)[..., None] - droop[..., None] * t**2)
-    width = length[..., None] * half_w
-    ca, sa = np.cos(azimuth)[..., None, None], np.sin(azimuth)[..., None, None]
-    along = reach[..., :, None]
-    across = width[..., :, None] * s
-    vx = centres[:, 0, None, None, None] + along * ca - across * sa
-    vy = centres[:, 1, None, None, None] + along * sa + across * ca
-    vz = base_z[:, None, None, None] + height[..., :, None] + 0.25 * np.abs(across)
+    across = 0.3 * length[..., None] * s
+    ca, sa = np.cos(azimuth)[..., None], np.sin(azimuth)[..., None]
+    vx = centres[:, 0, None, None] + reach * ca - across * sa
+    vy = centres[:, 1, None, None] + reach * sa + across * ca
+    vz = base_z[:, None, None] + height + 0.25 * np.abs(across)  # raised edges: a cupped leaf
     vertices = np.stack([vx, vy, vz], axis=-1).reshape(-1, 3)
-    a = np.array([0, 1, 3, 4])  # top-left vertex of each quad in the 3 x 3 strip
-    per_leaf = np.concatenate([np.stack([a, a + 1, a + 3], 1), np.stack([a + 1, a + 4, a + 3], 1)])
-    faces = (np.arange(n * leaves)[:, None, None] * 9 + per_leaf[None]).reshape(-1, 3)
+    per_leaf = np.array([[0, 1, 2], [0, 2, 3], [1, 4, 2], [2, 4, 3]])
+    faces = (np.arange(n * leaves)[:, None, None] * 5 + per_leaf[None]).reshape(-1, 3)
     shade = rng.uniform(0.85, 1.1, (n, 1)) * (1 + 0.25 * inner)  # hearts are lighter
     shade = shade * rng.uniform(0.92, 1.08, (n, leaves))
     colours = np.clip(np.asarray(green)[None, None, :] * shade[..., None], 0, 255).astype(np.uint8)

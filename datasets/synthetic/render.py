@@ -30,7 +30,7 @@ from datasets.synthetic.mesh import (
 )
 from datasets.synthetic.textures import fractal_noise, uniform_field
 
-_FINE = 512  # texels of the fine texture (1 cm each: 5.12 m tile)
+_FINE = 512  # texels of the fine texture (4 mm each: 2.05 m tile)
 _COARSE = 256  # texels of the coarse texture (10 cm each: 25.6 m tile)
 _SKY_RGB = (0.88, 0.9, 0.92)
 _WATER_RGB = np.array([0.30, 0.32, 0.33], np.float32)
@@ -64,9 +64,13 @@ def _sample(texture: np.ndarray, u: np.ndarray, v: np.ndarray, texels_per_m: flo
 
 
 class Renderer:
-    """Renders one greenhouse mesh; reusable for any number of camera poses."""
+    """Renders one greenhouse mesh; reusable for any number of camera poses.
 
-    def __init__(self, mesh: Mesh, layout: Layout, camera: CameraConfig, depth: DepthConfig,
+    ``layout`` labels plant pixels by the ground under them; it may be None for meshes
+    without plants (test scenes).
+    """
+
+    def __init__(self, mesh: Mesh, layout: Layout | None, camera: CameraConfig, depth: DepthConfig,
                  condition: str, seed: int) -> None:
         self.layout, self.camera, self.depth, self.condition = layout, camera, depth, condition
         self.scene = o3d.t.geometry.RaycastingScene()
@@ -85,8 +89,11 @@ class Renderer:
         h, w = camera.height, camera.width
         K = intrinsics(camera)
         u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-        # z = 1 in the camera frame, so the hit distance t is the depth z itself
-        self.rays_cam = np.stack([(u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones_like(u)], -1).reshape(-1, 3)
+        # z = 1 in the camera frame, so the hit distance t is the depth z itself; a pixel's
+        # direction in the world is ray_u * R[:, 0] + ray_v * R[:, 1] + R[:, 2]
+        self.ray_u = ((np.arange(w) - K.cx) / K.fx).astype(np.float32)
+        self.ray_v = ((np.arange(h) - K.cy) / K.fy).astype(np.float32)
+        self._rays = np.empty((h, w, 6), np.float32)  # reused ray buffer (origin, direction)
         r2 = ((u - K.cx) / (w / 2)) ** 2 + ((v - K.cy) / (h / 2)) ** 2
         self.vignette = (1 - 0.12 * r2).reshape(-1, 1).astype(np.float32)
         # noise banks, cropped at a random offset per frame (drawing fresh noise costs more)
@@ -102,18 +109,20 @@ class Renderer:
         """Rays of a pose: ``(origins (3,), directions (N, 3), depth t (N,), triangle (N,), normals)``."""
         R = np.asarray(camera_to_world, np.float32)[:3, :3]
         origin = np.asarray(camera_to_world, np.float32)[:3, 3]
-        dirs = self.rays_cam @ R.T
-        rays = np.empty((len(dirs), 6), np.float32)
-        rays[:, :3] = origin
-        rays[:, 3:] = dirs
-        hit = self.scene.cast_rays(o3d.core.Tensor(rays))
-        t = hit["t_hit"].numpy()
-        tri = np.minimum(hit["primitive_ids"].numpy(), self.n_triangles).astype(np.int64)
-        return origin, dirs, t, tri, hit["primitive_normals"].numpy()
+        rays = self._rays
+        rays[:, :, :3] = origin
+        for k in range(3):
+            rays[:, :, 3 + k] = self.ray_u[None, :] * R[k, 0] + (self.ray_v[:, None] * R[k, 1] + R[k, 2])
+        dirs = rays.reshape(-1, 6)[:, 3:]
+        hit = self.scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
+        t = hit["t_hit"].numpy().reshape(-1)
+        tri = np.minimum(hit["primitive_ids"].numpy().reshape(-1), self.n_triangles).astype(np.int64)
+        return origin, dirs, t, tri, hit["primitive_normals"].numpy().reshape(-1, 3)
 
     def render(self, camera_to_world: np.ndarray,
-               noise_seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(rgb uint8 HxWx3, depth_m float32 HxW with 0 = no reading, labels uint8 HxW)``."""
+               noise_seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(rgb uint8 HxWx3, depth_m float32 HxW with 0 = no reading, labels uint8 HxW,
+        exact depth float32 HxW)``; the exact depth is the true z of every hit (0 = no hit)."""
         h, w = self.camera.height, self.camera.width
         rng = np.random.default_rng(noise_seed)
         origin, dirs, t, tri, normals = self.cast(camera_to_world)
@@ -122,15 +131,18 @@ class Renderer:
         points = origin + dirs * t[:, None]
         labels = self.labels[tri]
         plant = labels == PLANT
-        labels[plant] = self.layout.class_at(points[plant, 0], points[plant, 1])
+        if plant.any():
+            if self.layout is None:
+                raise ValueError("a mesh with plants needs the layout to label the ground under them")
+            labels[plant] = self.layout.class_at(points[plant, 0], points[plant, 1])
         material = self.materials[tri]
         # normals facing the camera (triangle winding is not consistent across parts)
-        facing = np.einsum("ij,ij->i", normals, dirs)
+        facing = normals[:, 0] * dirs[:, 0] + normals[:, 1] * dirs[:, 1] + normals[:, 2] * dirs[:, 2]
         normals *= np.where(facing > 0, -1.0, 1.0).astype(np.float32)[:, None]
         albedo, water = self._albedo(points, normals, material, tri)
         rgb = self._shade(albedo, points, normals, water, hit, rng)
         depth = self._depth(t, albedo, water, hit, rng)
-        return rgb.reshape(h, w, 3), depth.reshape(h, w), labels.reshape(h, w)
+        return rgb.reshape(h, w, 3), depth.reshape(h, w), labels.reshape(h, w), t.reshape(h, w)
 
     # ------------------------------------------------------------------ appearance
     def _albedo(self, points: np.ndarray, normals: np.ndarray, material: np.ndarray, tri: np.ndarray,
@@ -144,7 +156,7 @@ class Renderer:
         flat = np.abs(normals[:, 2]) > 0.6
         u = np.where(flat, x, x + y)
         v = np.where(flat, y, z)
-        fine = _sample(self.fine, u, v, 100.0)
+        fine = _sample(self.fine, u, v, 250.0)
         coarse = _sample(self.coarse, u, v, 10.0)
         factor = (1 + _FINE_CONTRAST[material] * (fine - 0.5)) * (
             1 + _COARSE_CONTRAST[material] * (coarse - 0.5))

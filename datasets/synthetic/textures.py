@@ -21,9 +21,13 @@ def fractal_noise(rng: np.random.Generator, size: int, exponent: float, low_cut:
 
 
 def uniform_field(rng: np.random.Generator, shape: tuple[int, int], exponent: float) -> np.ndarray:
-    """Smooth noise of ``shape`` with a uniform 0..1 marginal (ranks), for clumpy dropouts."""
+    """Noise of ``shape`` with a uniform 0..1 marginal (ranks) and blobs of up to ~1/16 of it.
+
+    Frequencies below 16 cycles per side are cut, so any large window keeps a nearly uniform
+    marginal (a hole probability p then removes about p of the pixels) while holes come in clumps.
+    """
     size = int(2 ** np.ceil(np.log2(max(shape))))
-    img = fractal_noise(rng, size, exponent)[: shape[0], : shape[1]]
+    img = fractal_noise(rng, size, exponent, low_cut=16.0)[: shape[0], : shape[1]]
     ranks = np.empty(img.size, np.float32)
     ranks[np.argsort(img, axis=None)] = (np.arange(img.size) + 0.5) / img.size
     return ranks.reshape(shape)
