@@ -6,16 +6,22 @@
 
 from __future__ import annotations
 
+import sys
+
 import hydra
 from omegaconf import DictConfig
 
-from core.config import to_typed
+from core.config import ConfigError, to_typed
+from deploy.formats import ExportVerificationError
 from deploy.pipeline import ExportConfig, run_export
 
 
 @hydra.main(config_path="conf", config_name="export", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    run_export(to_typed(cfg, ExportConfig))
+    try:
+        run_export(to_typed(cfg, ExportConfig))
+    except (ConfigError, FileNotFoundError, ExportVerificationError) as err:
+        sys.exit(f"export.py: {err}")
 
 
 if __name__ == "__main__":

@@ -55,13 +55,15 @@ class ExportConfig:
 
 
 def resolve_checkpoint(checkpoint: str | None, run_dir: str) -> Path:
-    """The explicit checkpoint folder, or the latest one of ``run_dir`` (clear error if none)."""
+    """A checkpoint folder from ``checkpoint`` (a checkpoint or a run folder) or the latest of ``run_dir``."""
     if checkpoint is None:
         return latest_checkpoint(run_dir)
     path = Path(checkpoint)
+    if (path / "checkpoints").is_dir():
+        return latest_checkpoint(path)
     if not path.is_dir():
         raise FileNotFoundError(f"checkpoint: {path} is not a folder (give a checkpoint folder such as "
-                                f"{DEFAULT_RUN_DIR}/checkpoints/best)")
+                                f"{DEFAULT_RUN_DIR}/checkpoints/best, or a run folder)")
     return path
 
 

@@ -1,0 +1,1 @@
+"""Evaluation of trained checkpoints: test-split metrics, cost (params, GFLOPs, FPS), tables, pictures."""
