@@ -1,0 +1,54 @@
+# python infer_rgbd.py [group=option ...] [key=value ...]   (docs/mapping.md)
+# No arguments: the default synthetic survey (rendered on first use), the training run's
+# checkpoint if one exists (else ground-truth labels, with a warning), the sequence's poses.
+# Group rgbd (synthetic | sevenscenes | redwood) picks the input; poses.source=odometry tracks.
+defaults:
+  - rgbd: synthetic
+  - _self_
+  - override hydra/job_logging: stdout
+
+poses:
+  source: auto              # auto = given if the sequence has a trajectory, else odometry
+  keyframe_translation: 0.10
+  keyframe_rotation: 10.0
+  odometry_scale: 2
+  odometry_max_depth: 4.0
+  odometry_depth_diff: 0.07
+
+semantics:
+  source: auto              # auto | labels | checkpoint | bundle | none
+  checkpoint: null          # a train.py checkpoint folder (default: the latest of run_dir)
+  bundle: null              # an export.py robot bundle folder (onnxruntime only)
+  run_dir: outputs/train/segformer_b0
+  device: cpu
+
+fusion:
+  stride: 2                 # pixel stride of the back-projection
+  min_depth: 0.3
+  max_depth: 8.0
+  outlier_radius: 0.05
+  rho: 4                    # noise filter: keep points with >= rho neighbours within outlier_radius
+  outlier_method: voxel     # voxel | open3d
+  voxel_size: 0.0
+
+align:
+  ground: true              # RANSAC ground plane -> z = 0 (eq. 9-10)
+  yaw: true                 # beds along y, paved path at small y
+  ransac_threshold: 0.03
+  ransac_iterations: 500
+
+raster:
+  resolution: 0.05          # d0
+  h0: 0.5                   # height band [-h0, h0]
+  method: scores            # scores (running sums) | features (paper) | majority (slow baseline)
+
+output:
+  dir: outputs/infer_rgbd
+  clouds: true
+
+hydra:
+  run:
+    dir: outputs/infer_rgbd
+  output_subdir: null
+  job:
+    chdir: false

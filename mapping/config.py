@@ -1,0 +1,139 @@
+"""Typed configuration of ``infer_rgbd.py`` (conf/infer_rgbd.yaml); checked at start-up."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from core.config import require
+
+DEFAULT_SEQUENCE = "data/synthetic/sequences/survey_56m"
+
+
+@dataclass
+class InputConfig:
+    """Where frames come from. An empty ``sequence`` means the default synthetic survey drive,
+    rendered by the digital twin on first use."""
+
+    sequence: str = ""
+    trajectory: str | None = None  # TUM trajectory (e.g. ORB-SLAM3's) replacing the sequence's own poses
+    max_dt: float = 0.02  # s, colour/depth/pose association tolerance
+    first: int = 0
+    last: int = -1  # inclusive; -1 = to the end
+    step: int = 1
+    rgb_topic: str | None = None  # rosbags only; found by type and name when null
+    depth_topic: str | None = None
+    info_topic: str | None = None
+    pose_topic: str | None = None
+
+    def __post_init__(self) -> None:
+        require(self.max_dt > 0, "input.max_dt", "must be positive")
+        require(self.first >= 0, "input.first", "must be >= 0")
+        require(self.last == -1 or self.last >= self.first, "input.last", "must be -1 or >= input.first")
+        require(self.step >= 1, "input.step", "must be >= 1")
+
+
+@dataclass
+class PosesConfig:
+    """``given``: the sequence's trajectory; ``odometry``: the built-in RGB-D odometry;
+    ``auto``: given when the sequence has poses, else odometry."""
+
+    source: str = "auto"
+    keyframe_translation: float = 0.10  # m moved since the last keyframe
+    keyframe_rotation: float = 10.0  # degrees turned since the last keyframe
+    odometry_scale: int = 2  # track on images shrunk by this factor
+    odometry_max_depth: float = 4.0  # m; farther depth is too noisy for tracking
+    odometry_depth_diff: float = 0.07  # m, largest depth difference of a correspondence
+
+    def __post_init__(self) -> None:
+        require(
+            self.source in ("auto", "given", "odometry"), "poses.source", "must be auto, given or odometry"
+        )
+        require(self.keyframe_translation >= 0, "poses.keyframe_translation", "must be >= 0")
+        require(self.keyframe_rotation >= 0, "poses.keyframe_rotation", "must be >= 0")
+        require(self.odometry_scale in (1, 2, 4), "poses.odometry_scale", "must be 1, 2 or 4")
+        require(self.odometry_max_depth > 0, "poses.odometry_max_depth", "must be positive")
+
+
+@dataclass
+class SemanticsConfig:
+    """``auto``: the training run's checkpoint if one exists, else ground-truth labels, else
+    ``none`` (geometry only)."""
+
+    source: str = "auto"
+    checkpoint: str | None = None
+    bundle: str | None = None
+    run_dir: str = "outputs/train/segformer_b0"
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        require(
+            self.source in ("auto", "labels", "checkpoint", "bundle", "none"),
+            "semantics.source",
+            "must be auto, labels, checkpoint, bundle or none",
+        )
+
+
+@dataclass
+class FusionConfig:
+    stride: int = 2  # back-project every stride-th pixel in both directions
+    min_depth: float = 0.3  # m, sensor range
+    max_depth: float = 8.0
+    outlier_radius: float = 0.05  # m, neighbourhood of the noise filter
+    rho: int = 4  # neighbour threshold of the paper's noise filter (0 = off)
+    outlier_method: str = "voxel"  # voxel (grid neighbourhood) or open3d (KD-tree ball)
+    voxel_size: float = 0.0  # m, 0 = keep every point
+
+    def __post_init__(self) -> None:
+        require(self.stride >= 1, "fusion.stride", "must be >= 1")
+        require(0 <= self.min_depth < self.max_depth, "fusion.min_depth", "must be in [0, max_depth)")
+        require(self.outlier_radius > 0, "fusion.outlier_radius", "must be positive")
+        require(self.rho >= 0, "fusion.rho", "must be >= 0")
+        require(
+            self.outlier_method in ("voxel", "open3d"), "fusion.outlier_method", "must be voxel or open3d"
+        )
+        require(self.voxel_size >= 0, "fusion.voxel_size", "must be >= 0")
+
+
+@dataclass
+class AlignConfig:
+    ground: bool = True  # RANSAC dominant plane -> z = 0 (eq. 9-10)
+    yaw: bool = True  # turn beds onto the grid's y axis, path at small y
+    ransac_threshold: float = 0.03  # m
+    ransac_iterations: int = 500
+
+    def __post_init__(self) -> None:
+        require(self.ransac_threshold > 0, "align.ransac_threshold", "must be positive")
+        require(self.ransac_iterations >= 1, "align.ransac_iterations", "must be >= 1")
+
+
+@dataclass
+class RasterConfig:
+    resolution: float = 0.05  # d0, m
+    h0: float = 0.5  # height band [-h0, h0], m
+    method: str = "scores"  # scores (running sums, b), features (paper, a), majority (c)
+
+    def __post_init__(self) -> None:
+        require(self.resolution > 0, "raster.resolution", "must be positive")
+        require(self.h0 > 0, "raster.h0", "must be positive")
+        require(
+            self.method in ("scores", "features", "majority"),
+            "raster.method",
+            "must be scores, features or majority",
+        )
+
+
+@dataclass
+class OutputConfig:
+    dir: str = "outputs/infer_rgbd"  # a folder per sequence name goes below
+    clouds: bool = True  # write the PLY clouds
+
+
+@dataclass
+class InferRGBDConfig:
+    input: InputConfig = field(default_factory=InputConfig)
+    poses: PosesConfig = field(default_factory=PosesConfig)
+    semantics: SemanticsConfig = field(default_factory=SemanticsConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    align: AlignConfig = field(default_factory=AlignConfig)
+    raster: RasterConfig = field(default_factory=RasterConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)

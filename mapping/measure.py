@@ -1,0 +1,236 @@
+"""Measuring the greenhouse from the semantic grid map (paper section 3.2) and scoring the map.
+
+The map is expected in the aligned map frame of ``mapping.ground`` (beds along y, the paved path
+at small y). Measured from the map alone:
+
+- the paved path width: path cells per column across the path band (columns where both edges
+  are observed), trimmed mean;
+- bed and furrow widths at 1, 3 and 5 m from the path's far edge: runs of bed / furrow cells
+  along x in the rows of a +-0.25 m band, bounded on both sides by the neighbouring class
+  (furrow beside bed, bed beside furrow), grouped across rows by their centre;
+- support poles: small background blobs enclosed by known ground; spacing between pole lines
+  (x) and along a line (y).
+
+With the scene description (scene.json of the twin) and the map-to-world transform, each
+measurement is matched to the true bed, furrow or pole and MAE / MRE are reported as in the
+paper's Table 5. ``map_accuracy`` compares the map cell by cell with the true raster.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from core.classes import IGNORE_LABEL, UNKNOWN
+from core.gridmap import SemanticGridMap
+from core.metrics import confusion_matrix, segmentation_metrics
+
+DISTANCES = (1.0, 3.0, 5.0)
+
+
+def _to_world(T_world_map: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    p = np.stack([x, y, np.zeros_like(x), np.ones_like(x)]) if np.ndim(x) else np.array([x, y, 0.0, 1.0])
+    w = T_world_map @ p
+    return w[0], w[1]
+
+
+def _runs(row: np.ndarray) -> list[tuple[int, int, int]]:
+    """``(start, end_exclusive, class)`` runs of equal values in a 1-D array."""
+    change = np.flatnonzero(np.diff(row)) + 1
+    starts = np.r_[0, change]
+    ends = np.r_[change, len(row)]
+    return [(int(s), int(e), int(row[s])) for s, e in zip(starts, ends)]
+
+
+def path_band(m: SemanticGridMap) -> tuple[int, int] | None:
+    """Rows ``(first, last)`` of the paved path: the longest run of rows that are mostly path."""
+    path = m.mask("paved_path")
+    known = m.classes != UNKNOWN
+    frac = path.sum(axis=1) / np.maximum(known.sum(axis=1), 1)
+    rows = (frac > 0.5) & (known.sum(axis=1) >= 10)
+    best = None
+    for s, e, v in _runs(rows.astype(np.int8)):
+        if v and (best is None or e - s > best[1] - best[0] + 1):
+            best = (s, e - 1)
+    return best
+
+
+def measure_path_width(m: SemanticGridMap, band: tuple[int, int]) -> dict | None:
+    """Path width from the columns where the band and a margin on both sides are observed."""
+    r0, r1 = band
+    margin = max(2, int(round(0.2 / m.resolution)))
+    lo, hi = max(r0 - margin, 0), min(r1 + margin, m.shape[0] - 1)
+    if r0 - margin < 0 or r1 + margin >= m.shape[0]:
+        return None
+    block = m.classes[lo : hi + 1]
+    complete = (
+        (block != UNKNOWN).all(axis=0)
+        & (block[0] != m.class_table.id("paved_path"))
+        & (block[-1] != m.class_table.id("paved_path"))
+    )
+    if complete.sum() < 5:
+        return None
+    widths = (block[:, complete] == m.class_table.id("paved_path")).sum(axis=0) * m.resolution
+    lo_q, hi_q = np.quantile(widths, [0.1, 0.9])
+    trimmed = widths[(widths >= lo_q) & (widths <= hi_q)]
+    return {"width": float(trimmed.mean()), "columns": int(complete.sum())}
+
+
+def measure_strips(
+    m: SemanticGridMap, band: tuple[int, int], distances=DISTANCES, half_band: float = 0.25
+) -> list[dict]:
+    """Widths of beds and furrows at each distance from the path's far edge (map frame)."""
+    bed, furrow = m.class_table.id("planting_bed"), m.class_table.id("furrow")
+    neighbour = {bed: furrow, furrow: bed}
+    edge_y = m.origin[1] + (band[1] + 1) * m.resolution
+    out = []
+    for d in distances:
+        y_lo, y_hi = edge_y + d - half_band, edge_y + d + half_band
+        rows = [r for r in range(m.shape[0]) if y_lo <= m.origin[1] + (r + 0.5) * m.resolution < y_hi]
+        found = []  # (class, centre x, width)
+        for r in rows:
+            runs = _runs(m.classes[r])
+            for k in range(1, len(runs) - 1):
+                s, e, c = runs[k]
+                if c in neighbour and runs[k - 1][2] == neighbour[c] and runs[k + 1][2] == neighbour[c]:
+                    found.append((c, m.origin[0] + (s + e) / 2 * m.resolution, (e - s) * m.resolution))
+        for c in (bed, furrow):
+            items = sorted((x, w) for cc, x, w in found if cc == c)
+            for group in _group_by_centre(items, gap=0.15):
+                if len(group) < max(2, len(rows) // 2):
+                    continue
+                xs, ws = np.array(group).T
+                out.append(
+                    {
+                        "class": m.class_table.names[c],
+                        "distance": d,
+                        "x": float(np.mean(xs)),
+                        "y": float(edge_y + d),
+                        "width": float(np.mean(ws)),
+                        "rows": len(group),
+                    }
+                )
+    return out
+
+
+def _group_by_centre(items: list[tuple[float, float]], gap: float) -> list[list[tuple[float, float]]]:
+    groups: list[list[tuple[float, float]]] = []
+    for x, w in items:
+        if groups and x - groups[-1][-1][0] <= gap:
+            groups[-1].append((x, w))
+        else:
+            groups.append([(x, w)])
+    return groups
+
+
+def detect_poles(m: SemanticGridMap, max_diameter: float = 0.25) -> np.ndarray:
+    """Centres ``(N, 2)`` (map frame) of small background blobs enclosed by known ground."""
+    background = m.classes == m.class_table.id("background")
+    labels, n = ndimage.label(background, structure=np.ones((3, 3)))
+    if n == 0:
+        return np.zeros((0, 2))
+    max_cells = (max_diameter / m.resolution) ** 2
+    centres = []
+    for k, sl in enumerate(ndimage.find_objects(labels), start=1):
+        blob = labels[sl] == k
+        if blob.sum() > max_cells or max(blob.shape) * m.resolution > max_diameter:
+            continue
+        y0, x0 = max(sl[0].start - 1, 0), max(sl[1].start - 1, 0)
+        y1, x1 = min(sl[0].stop + 1, m.shape[0]), min(sl[1].stop + 1, m.shape[1])
+        window = labels[y0:y1, x0:x1] == k
+        ring = ndimage.binary_dilation(window, np.ones((3, 3))) & ~window
+        around = m.classes[y0:y1, x0:x1][ring]
+        if len(around) == 0 or (around == UNKNOWN).any() or (around == m.class_table.id("background")).any():
+            continue
+        iy, ix = np.nonzero(window)
+        cx, cy = m.cell_to_world(iy + y0, ix + x0)
+        centres.append((cx.mean(), cy.mean()))
+    return np.asarray(centres).reshape(-1, 2)
+
+
+def pole_spacing(poles: np.ndarray, line_gap: float = 0.5) -> dict:
+    """Spacing between pole lines (x) and along each line (y), from pole centres."""
+    out: dict = {"poles": int(len(poles))}
+    if len(poles) < 2:
+        return out
+    lines = _group_by_centre(sorted((float(x), float(y)) for x, y in poles), gap=line_gap)
+    xs = [np.mean([p[0] for p in line]) for line in lines]
+    if len(xs) >= 2:
+        out["spacing_x"] = float(np.mean(np.diff(xs)))
+    along = [d for line in lines for d in np.diff(sorted(p[1] for p in line))]
+    if along:
+        out["spacing_y"] = float(np.mean(along))
+    return out
+
+
+def _errors(pairs: list[tuple[float, float]]) -> dict:
+    if not pairs:
+        return {"count": 0}
+    m, t = np.array(pairs).T
+    return {
+        "count": len(pairs),
+        "mae": float(np.mean(np.abs(m - t))),
+        "mre": float(np.mean(np.abs(m - t) / t)),
+        "mean_deviation": float(np.mean((m - t) / t)),
+    }
+
+
+def _truth_strip(items: list[dict], x: float, distance: float) -> float | None:
+    for item in items:
+        if item["x_min"] <= x <= item["x_max"]:
+            return float(item.get("width_at", {}).get(f"{distance:g}", item["width"]))
+    return None
+
+
+def measure_map(m: SemanticGridMap, scene: dict | None = None, T_world_map: np.ndarray | None = None) -> dict:
+    """All section-3.2 measurements of a map, with errors against ``scene`` when given."""
+    band = path_band(m)
+    result: dict = {"path_band_found": band is not None}
+    if band is None:
+        return result
+    path = measure_path_width(m, band)
+    strips = measure_strips(m, band)
+    poles = detect_poles(m)
+    result.update({"path": path, "strips": strips, "poles": pole_spacing(poles)})
+    if scene is None or T_world_map is None:
+        return result
+    errors: dict = {"bed": [], "furrow": []}
+    for s in strips:
+        wx, _ = _to_world(T_world_map, s["x"], s["y"])
+        truth = _truth_strip(
+            scene["beds"] if s["class"] == "planting_bed" else scene["furrows"], float(wx), s["distance"]
+        )
+        s["world_x"], s["truth"] = float(wx), truth
+        if truth is not None:
+            errors["bed" if s["class"] == "planting_bed" else "furrow"].append((s["width"], truth))
+    summary = {"bed_width": _errors(errors["bed"]), "furrow_width": _errors(errors["furrow"])}
+    if path:
+        summary["path_width"] = _errors([(path["width"], float(scene["path"]["width"]))])
+    spacing = result["poles"]
+    if "spacing_x" in spacing:
+        summary["pole_spacing"] = _errors([(spacing["spacing_x"], float(scene["pole_spacing"]))])
+    if "spacing_y" in spacing and "pole_spacing_y" in scene:
+        summary["pole_spacing_y"] = _errors([(spacing["spacing_y"], float(scene["pole_spacing_y"]))])
+    result["errors"] = summary
+    return result
+
+
+def map_accuracy(m: SemanticGridMap, truth: SemanticGridMap, T_world_map: np.ndarray) -> dict:
+    """Cell accuracy and mIoU of the map's observed cells against the true raster.
+
+    Each observed cell's centre is taken to the world frame and compared with the truth cell
+    there; truth-unknown cells and cells outside the truth are left out.
+    """
+    iy, ix = np.nonzero(m.classes != UNKNOWN)
+    x, y = m.cell_to_world(iy, ix)
+    wx, wy = _to_world(T_world_map, x.astype(float), y.astype(float))
+    ty, tx = truth.world_to_cell(wx, wy)
+    inside = (ty >= 0) & (ty < truth.shape[0]) & (tx >= 0) & (tx < truth.shape[1])
+    target = np.full(len(iy), IGNORE_LABEL, np.int64)
+    t = truth.classes[ty[inside], tx[inside]].astype(np.int64)
+    target[inside] = np.where(t == UNKNOWN, IGNORE_LABEL, t)
+    cm = confusion_matrix(target, m.classes[iy, ix].astype(np.int64), len(m.class_table))
+    metrics = segmentation_metrics(cm, m.class_table.names)
+    metrics["observed_area_m2"] = float(len(iy) * m.resolution**2)
+    metrics["compared_cells"] = int((target != IGNORE_LABEL).sum())
+    return metrics

@@ -1,0 +1,381 @@
+"""The whole mapping run behind ``infer_rgbd.py`` (paper Algorithm 1 plus equations 9-12).
+
+For each frame, in order: pose (given trajectory or built-in odometry), keyframe decision,
+and for keyframes: semantics, back-projection and fusion. Then the noise filter (rho), optional
+voxels, ground alignment and bed yaw, rasterization, and the outputs: grid map (YAML/PNG/NPY),
+the authors' CSV, a map picture, the PLY clouds, the poses used, timings and metrics (trajectory
+error, map accuracy and section-3.2 measurements whenever ground truth exists).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from core.config import to_plain
+from core.gridmap import SemanticGridMap
+from core.io import atomic_path, read_json, write_json
+from core.tum import write_trajectory
+from mapping.cloud import (
+    SemanticCloud,
+    radius_outlier_mask,
+    radius_outlier_mask_open3d,
+    softmax_confidence,
+    voxel_downsample,
+    write_clouds,
+)
+from mapping.config import DEFAULT_SEQUENCE, InferRGBDConfig
+from mapping.geometry import backproject
+from mapping.ground import bed_yaw, ground_transform, ransac_plane, yaw_matrix
+from mapping.measure import map_accuracy, measure_map
+from mapping.odometry import KeyframeSelector, RGBDOdometry, trajectory_errors
+from mapping.raster import GridSpec, rasterize_features, rasterize_majority, rasterize_scores
+from mapping.readers import RGBDSequence, open_sequence
+from mapping.semantics import SemanticSource, make_source
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Timer:
+    """Wall-clock seconds per named stage."""
+
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    @contextmanager
+    def __call__(self, name: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
+
+
+@dataclass
+class Trajectory:
+    """Poses used for every tracked frame and which of them were keyframes."""
+
+    indices: list[int] = field(default_factory=list)
+    timestamps: list[float] = field(default_factory=list)
+    poses: list[np.ndarray] = field(default_factory=list)
+    keyframes: list[int] = field(default_factory=list)  # frame indices
+
+
+@dataclass
+class MappingResult:
+    grid: SemanticGridMap
+    cloud: SemanticCloud
+    trajectory: Trajectory
+    map_from_input: np.ndarray
+    metrics: dict
+    timings: dict
+    out_dir: Path
+
+
+def resolve_sequence(cfg: InferRGBDConfig) -> RGBDSequence:
+    """Open the configured sequence (rendering the default survey on first use)."""
+    path = cfg.input.sequence
+    if not path:
+        from mapping.survey import ensure_default_sequence
+
+        path = str(ensure_default_sequence(DEFAULT_SEQUENCE))
+    topics = {k: getattr(cfg.input, k) for k in ("rgb_topic", "depth_topic", "info_topic", "pose_topic")}
+    topics = {k: v for k, v in topics.items() if v}
+    return open_sequence(path, cfg.input.trajectory, cfg.input.max_dt, **topics)
+
+
+def _frame_indices(cfg: InferRGBDConfig, n: int) -> list[int]:
+    last = n - 1 if cfg.input.last < 0 else min(cfg.input.last, n - 1)
+    return list(range(cfg.input.first, last + 1, cfg.input.step))
+
+
+def fuse_sequence(
+    seq: RGBDSequence,
+    source: SemanticSource,
+    cfg: InferRGBDConfig,
+    timer: Timer,
+    use_odometry: bool,
+    with_features: bool,
+) -> tuple[SemanticCloud, Trajectory, dict]:
+    """Stream the frames: pose, keyframe decision, semantics, back-projection, fusion."""
+    p, f = cfg.poses, cfg.fusion
+    odometry = (
+        RGBDOdometry(
+            seq.intrinsics,
+            p.keyframe_translation,
+            p.keyframe_rotation,
+            max_depth=p.odometry_max_depth,
+            depth_diff_max=p.odometry_depth_diff,
+            scale=p.odometry_scale,
+        )
+        if use_odometry
+        else None
+    )
+    is_keyframe = KeyframeSelector(p.keyframe_translation, p.keyframe_rotation)
+    cloud, traj = SemanticCloud(), Trajectory()
+    skipped = {"no_pose": 0, "empty_depth": 0, "no_points": 0}
+    indices = _frame_indices(cfg, len(seq))
+    for frame in tqdm(seq.frames(indices), total=len(indices), desc="mapping", unit="frame"):
+        if not (frame.depth > 0).any():
+            log.warning("frame %s: depth image is empty (no valid reading), skipped", frame.name)
+            skipped["empty_depth"] += 1
+            continue
+        with timer("poses"):
+            if odometry is not None:
+                tracked = odometry.step(frame)
+                if tracked is None:
+                    skipped["empty_depth"] += 1
+                    continue
+                pose, key = tracked
+            else:
+                pose = frame.pose
+                if pose is None or not np.isfinite(pose).all():
+                    log.warning("frame %s: no pose in the trajectory, skipped", frame.name)
+                    skipped["no_pose"] += 1
+                    continue
+                key = is_keyframe(pose)
+        traj.indices.append(frame.index)
+        traj.timestamps.append(frame.timestamp)
+        traj.poses.append(pose)
+        if not key:
+            continue
+        with timer("semantics"):
+            sem = source.predict(frame, with_features)
+        with timer("fusion"):
+            bp = backproject(
+                frame.depth, seq.intrinsics, pose, f.stride, f.min_depth, f.max_depth, seq.depth_intrinsics
+            )
+            added = cloud.add_frame(bp, frame.rgb, sem, frame.index, with_features)
+        if added == 0:
+            skipped["no_points"] += 1
+            continue
+        traj.keyframes.append(frame.index)
+    if not cloud.chunks:
+        raise ValueError(f"{seq.path}: no keyframe produced any point (skipped: {skipped})")
+    return cloud, traj, {"skipped": skipped, "odometry_failures": odometry.failures if odometry else 0}
+
+
+def filter_cloud(cloud: SemanticCloud, cfg: InferRGBDConfig, timer: Timer) -> SemanticCloud:
+    f = cfg.fusion
+    with timer("outliers"):
+        if f.rho > 0:
+            method = radius_outlier_mask if f.outlier_method == "voxel" else radius_outlier_mask_open3d
+            keep = method(cloud.points(), f.outlier_radius, f.rho)
+            log.info(
+                "noise filter (rho=%d, r=%.3f m) keeps %d of %d points",
+                f.rho,
+                f.outlier_radius,
+                keep.sum(),
+                len(keep),
+            )
+            cloud = cloud.split(keep)
+    if f.voxel_size > 0:
+        with timer("voxels"):
+            cloud = voxel_downsample(cloud, f.voxel_size)
+    return cloud
+
+
+def alignment(
+    cloud: SemanticCloud, traj: Trajectory, source: SemanticSource, cfg: InferRGBDConfig, timer: Timer
+) -> tuple[np.ndarray, dict]:
+    """``map_from_input``: RANSAC ground (eq. 9-10) then the bed yaw; and what was found."""
+    info: dict = {}
+    T = np.eye(4)
+    centres = np.array([P[:3, 3] for P in traj.poses])
+    with timer("align"):
+        if cfg.align.ground:
+            plane = ransac_plane(cloud.points(), cfg.align.ransac_threshold, cfg.align.ransac_iterations)
+            T = ground_transform(plane, centres)
+            info["plane"] = {
+                "normal": plane.normal.tolist(),
+                "offset": plane.offset,
+                "inliers": plane.inliers,
+            }
+        if cfg.align.yaw:
+            pts = cloud.points() @ T[:3, :3].T.astype(np.float32) + T[:3, 3].astype(np.float32)
+            band = np.abs(pts[:, 2]) < cfg.raster.h0
+            cls, _ = softmax_confidence(cloud.scores()[band])
+            theta = bed_yaw(pts[band, :2], cls, source.class_table, cfg.raster.resolution)
+            info["yaw_rad"] = theta
+            if theta is None:
+                log.info("no planting beds in the cloud: the map keeps the input's heading")
+            else:
+                T = yaw_matrix(theta) @ T
+    return T, info
+
+
+def rasterize(
+    cloud: SemanticCloud, source: SemanticSource, cfg: InferRGBDConfig, timer: Timer
+) -> tuple[np.ndarray, GridSpec]:
+    r = cfg.raster
+    pts = cloud.points()
+    band = np.abs(pts[:, 2]) < r.h0
+    spec = GridSpec.covering(pts[band, :2], r.resolution)
+    k = len(source.class_table)
+    with timer("raster"):
+        if r.method == "scores":
+            classes = rasterize_scores(((c.points, c.scores) for c in cloud.chunks), spec, k, r.h0).classes()
+        elif r.method == "features":
+            W, b = source.classifier()
+            classes, _ = rasterize_features(((c.points, c.features) for c in cloud.chunks), spec, W, b, r.h0)
+        else:
+            classes = rasterize_majority(
+                ((c.points, c.scores.argmax(axis=1)) for c in cloud.chunks), spec, k, r.h0
+            )
+    return classes, spec
+
+
+def evaluate(
+    seq: RGBDSequence, traj: Trajectory, grid: SemanticGridMap, map_from_input: np.ndarray, use_odometry: bool
+) -> dict:
+    """Trajectory error (odometry vs given poses) and map scores vs the twin's ground truth."""
+    metrics: dict = {}
+    world_from_input = np.eye(4) if not use_odometry else None
+    if use_odometry and seq.poses is not None:
+        truth = seq.poses[np.asarray(traj.indices)]
+        fps = 1.0 / np.median(np.diff(traj.timestamps)) if len(traj.timestamps) > 1 else None
+        err = trajectory_errors(np.stack(traj.poses), truth, fps)
+        metrics["trajectory"] = err
+        world_from_input = np.asarray(err["alignment"])
+        log.info("odometry ATE RMSE %.4f m over %d frames", err["ate_rmse_m"], err["frames"])
+    if seq.scene_dir is not None and world_from_input is not None:
+        world_from_map = world_from_input @ np.linalg.inv(map_from_input)
+        truth_map = SemanticGridMap.load(seq.scene_dir / "gt_map.yaml")
+        scene = read_json(seq.scene_dir / "scene.json")
+        metrics["map"] = map_accuracy(grid, truth_map, world_from_map)
+        metrics["measurements"] = measure_map(grid, scene, world_from_map)
+    return metrics
+
+
+def save_picture(path: Path, grid: SemanticGridMap, traj: Trajectory, map_from_input: np.ndarray) -> None:
+    """Map picture with axes in metres, a class legend and the keyframe positions."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    x0, x1, y0, y1 = grid.extent
+    fig, ax = plt.subplots(figsize=(10, 10 * (y1 - y0) / max(x1 - x0, 1e-6) + 1))
+    ax.imshow(grid.to_rgb(), extent=(x0, x1, y0, y1), interpolation="nearest")
+    key = set(traj.keyframes)
+    centres = np.array([(map_from_input @ P)[:3, 3] for i, P in zip(traj.indices, traj.poses) if i in key])
+    if len(centres):
+        ax.plot(centres[:, 0], centres[:, 1], "w.", ms=2, label="keyframes")
+    table = grid.class_table
+    handles = [Patch(color=np.array(c) / 255, label=n) for n, c in zip(table.names, table.palette)]
+    handles.append(Patch(color=(0.5, 0.5, 0.5), label="unknown"))
+    ax.legend(handles=handles, loc="upper right", fontsize=8)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"semantic grid map, d0 = {grid.resolution} m")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=150, bbox_inches="tight", format="png")
+    plt.close(fig)
+
+
+def run(cfg: InferRGBDConfig) -> MappingResult:
+    """Map one sequence end to end and write every output; returns what was built."""
+    timer = Timer()
+    start = time.perf_counter()
+    seq = resolve_sequence(cfg)
+    use_odometry = cfg.poses.source == "odometry" or (cfg.poses.source == "auto" and seq.poses is None)
+    if cfg.poses.source == "given" and seq.poses is None:
+        raise ValueError(
+            f"poses.source=given but {seq.path} has no trajectory; "
+            "set input.trajectory or poses.source=odometry"
+        )
+    source = make_source(
+        cfg.semantics.source,
+        cfg.semantics.checkpoint,
+        cfg.semantics.bundle,
+        seq.has_labels,
+        cfg.semantics.run_dir,
+        cfg.semantics.device,
+    )
+    log.info(
+        "sequence %s (%s, %d frames), poses from %s, semantics from %s",
+        seq.path,
+        seq.kind,
+        len(seq),
+        "odometry" if use_odometry else "the given trajectory",
+        source.name,
+    )
+    with_features = cfg.raster.method == "features"
+    cloud, traj, info = fuse_sequence(seq, source, cfg, timer, use_odometry, with_features)
+    fused_points = len(cloud)
+    cloud = filter_cloud(cloud, cfg, timer)
+    map_from_input, align_info = alignment(cloud, traj, source, cfg, timer)
+    cloud = cloud.transformed(map_from_input)
+    classes, spec = rasterize(cloud, source, cfg, timer)
+    mode = "odometry" if use_odometry else "given"
+    name = Path(seq.path).name or "sequence"
+    out_dir = Path(cfg.output.dir) / f"{name}_{mode}"
+    grid = spec.to_map(
+        classes,
+        source.class_table,
+        {
+            "sequence": str(seq.path),
+            "poses": mode,
+            **source.describe(),
+            "raster_method": cfg.raster.method,
+            "h0": cfg.raster.h0,
+            "map_from_input": map_from_input.tolist(),
+        },
+    )
+    with timer("evaluate"):
+        metrics = evaluate(seq, traj, grid, map_from_input, use_odometry)
+    metrics.update(
+        {
+            "frames_tracked": len(traj.poses),
+            "keyframes": len(traj.keyframes),
+            "points_fused": fused_points,
+            "points_kept": len(cloud),
+            **info,
+            "alignment": align_info,
+        }
+    )
+    with timer("write"):
+        write_outputs(out_dir, grid, cloud, traj, map_from_input, cfg, metrics, source)
+    timings = {k: round(v, 4) for k, v in timer.seconds.items()}
+    timings["total"] = round(time.perf_counter() - start, 3)
+    kf = max(len(traj.keyframes), 1)
+    timings["fusion_ms_per_keyframe"] = round(1000 * timer.seconds.get("fusion", 0.0) / kf, 3)
+    timings["semantics_ms_per_keyframe"] = round(1000 * timer.seconds.get("semantics", 0.0) / kf, 3)
+    write_json(out_dir / "timings.json", timings)
+    log.info("map %s written to %s (%.1f s)", grid.shape, out_dir, timings["total"])
+    return MappingResult(grid, cloud, traj, map_from_input, metrics, timings, out_dir)
+
+
+def write_outputs(
+    out_dir: Path,
+    grid: SemanticGridMap,
+    cloud: SemanticCloud,
+    traj: Trajectory,
+    map_from_input: np.ndarray,
+    cfg: InferRGBDConfig,
+    metrics: dict,
+    source: SemanticSource,
+) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    grid.save(out_dir / "grid_map.yaml")
+    grid.save_csv(out_dir / "grid_map.csv")
+    save_picture(out_dir / "map.png", grid, traj, map_from_input)
+    if cfg.output.clouds:
+        write_clouds(out_dir, cloud, source.class_table)
+    stamps = np.asarray(traj.timestamps)
+    write_trajectory(out_dir / "poses.txt", stamps, np.stack(traj.poses))
+    key = set(traj.keyframes)
+    kf = [k for k, i in enumerate(traj.indices) if i in key]
+    write_trajectory(out_dir / "keyframes.txt", stamps[kf], np.stack(traj.poses)[kf])
+    write_json(
+        out_dir / "alignment.json", {"map_from_input": map_from_input.tolist(), **metrics["alignment"]}
+    )
+    write_json(out_dir / "metrics.json", metrics)
+    write_json(out_dir / "config.json", to_plain(cfg))

@@ -1,0 +1,163 @@
+"""Rasterization of the ground-aligned semantic cloud (paper equations 11-12) in three forms.
+
+Cells are squares of side ``d0`` on the ground plane; only points with ``-h0 < z < h0`` count.
+
+- (a) ``rasterize_features``: the paper's form, the mean 256-d feature of a cell's points,
+  then SegFormer's own linear classifier once per cell;
+- (b) ``ScoreGrid``: the running form, per-cell sums of the points' class scores and a count,
+  updated chunk by chunk (frame by frame). The classifier is affine, so
+  ``W mean(f) + b = mean(W f + b)``: (b) gives the class of (a) without keeping any features;
+- (c) ``rasterize_majority``: the paper's slow baseline, point-by-point statistics of the
+  class proportions in each cell (majority class).
+
+Cells without points are ``UNKNOWN`` (-1).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.classes import UNKNOWN, ClassTable
+from core.gridmap import SemanticGridMap
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """Cells ``(iy, ix)`` of side ``resolution`` from ``origin``; ``shape = (ny, nx)``."""
+
+    origin: tuple[float, float]
+    resolution: float
+    shape: tuple[int, int]
+
+    @classmethod
+    def covering(cls, xy: np.ndarray, resolution: float, margin: int = 1) -> GridSpec:
+        """The smallest grid, aligned to multiples of ``resolution``, holding all of ``xy``."""
+        if len(xy) == 0:
+            raise ValueError("no points inside the height band: nothing to rasterize")
+        lo = np.floor(xy.min(axis=0) / resolution) - margin
+        hi = np.floor(xy.max(axis=0) / resolution) + margin + 1
+        shape = (int(hi[1] - lo[1]), int(hi[0] - lo[0]))
+        return cls((float(lo[0] * resolution), float(lo[1] * resolution)), resolution, shape)
+
+    @property
+    def size(self) -> int:
+        return self.shape[0] * self.shape[1]
+
+    def flat_index(self, points: np.ndarray, h0: float) -> tuple[np.ndarray, np.ndarray]:
+        """Flat cell index of each point in the band and inside the grid, and the kept mask."""
+        ix = np.floor((points[:, 0] - self.origin[0]) / self.resolution).astype(np.int64)
+        iy = np.floor((points[:, 1] - self.origin[1]) / self.resolution).astype(np.int64)
+        keep = (
+            (np.abs(points[:, 2]) < h0) & (ix >= 0) & (ix < self.shape[1]) & (iy >= 0) & (iy < self.shape[0])
+        )
+        return iy[keep] * self.shape[1] + ix[keep], keep
+
+    def to_map(self, classes: np.ndarray, table: ClassTable, metadata: dict | None = None) -> SemanticGridMap:
+        return SemanticGridMap(
+            classes.reshape(self.shape), self.resolution, self.origin, table, metadata or {}
+        )
+
+
+class ScoreGrid:
+    """(b) Running per-cell sums of class scores and point counts."""
+
+    def __init__(self, spec: GridSpec, num_classes: int, h0: float = 0.5) -> None:
+        self.spec, self.h0 = spec, h0
+        self.sums = np.zeros((num_classes, spec.size), np.float64)
+        self.counts = np.zeros(spec.size, np.int64)
+
+    def add(self, points: np.ndarray, scores: np.ndarray) -> int:
+        """Accumulate one chunk (e.g. a keyframe); returns the number of points that counted."""
+        idx, keep = self.spec.flat_index(points, self.h0)
+        s = scores[keep]
+        for k in range(self.sums.shape[0]):
+            self.sums[k] += np.bincount(idx, weights=s[:, k], minlength=self.spec.size)
+        self.counts += np.bincount(idx, minlength=self.spec.size)
+        return len(idx)
+
+    def mean_scores(self) -> np.ndarray:
+        """``(K, ny, nx)`` mean class scores (NaN in unobserved cells)."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = self.sums / self.counts
+        return mean.reshape(-1, *self.spec.shape)
+
+    def classes(self) -> np.ndarray:
+        cls = self.sums.argmax(axis=0).astype(np.int8)  # argmax of sums = argmax of means (count > 0)
+        cls[self.counts == 0] = UNKNOWN
+        return cls.reshape(self.spec.shape)
+
+
+def rasterize_scores(
+    chunks: Iterable[tuple[np.ndarray, np.ndarray]], spec: GridSpec, num_classes: int, h0: float = 0.5
+) -> ScoreGrid:
+    """(b) over ``(points, scores)`` chunks, one ``ScoreGrid.add`` per chunk."""
+    grid = ScoreGrid(spec, num_classes, h0)
+    for points, scores in chunks:
+        grid.add(points, scores)
+    return grid
+
+
+def rasterize_features(
+    chunks: Iterable[tuple[np.ndarray, np.ndarray]],
+    spec: GridSpec,
+    weight: np.ndarray,
+    bias: np.ndarray,
+    h0: float = 0.5,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(a) Mean feature per cell, then the classifier: ``(classes (ny, nx), scores (K, ny, nx))``.
+
+    Feature sums are kept only for observed cells (sorted-segment sums per chunk), so memory is
+    ``observed cells x C`` rather than ``grid x C``.
+    """
+    idx_parts, feat_parts = [], []
+    for points, feats in chunks:
+        idx, keep = spec.flat_index(points, h0)
+        idx_parts.append(idx)
+        feat_parts.append(feats[keep])
+    idx = np.concatenate(idx_parts) if idx_parts else np.zeros(0, np.int64)
+    cells, inverse = np.unique(idx, return_inverse=True)
+    C = weight.shape[1]
+    sums = np.zeros((len(cells), C), np.float64)
+    counts = np.bincount(inverse, minlength=len(cells)).astype(np.float64)
+    start = 0
+    for feats in feat_parts:
+        inv = inverse[start : start + len(feats)]
+        start += len(feats)
+        if len(inv) == 0:
+            continue
+        order = np.argsort(inv, kind="stable")
+        seg = np.flatnonzero(np.r_[True, inv[order][1:] != inv[order][:-1]])
+        sums[inv[order][seg]] += np.add.reduceat(feats[order].astype(np.float32), seg, axis=0)
+    mean = sums / np.maximum(counts, 1)[:, None]
+    cell_scores = mean @ weight.T.astype(np.float64) + bias.astype(np.float64)
+    classes = np.full(spec.size, UNKNOWN, np.int8)
+    classes[cells] = cell_scores.argmax(axis=1)
+    scores = np.full((weight.shape[0], spec.size), np.nan)
+    scores[:, cells] = cell_scores.T
+    return classes.reshape(spec.shape), scores.reshape(-1, *spec.shape)
+
+
+def rasterize_majority(
+    chunks: Iterable[tuple[np.ndarray, np.ndarray]], spec: GridSpec, num_classes: int, h0: float = 0.5
+) -> np.ndarray:
+    """(c) The paper's point-by-point statistics: count each point's class in its cell, then take
+    the class with the largest share (ties: the smaller id). Deliberately per point, as the
+    baseline the paper timed at over 300 s per greenhouse."""
+    stats: dict[tuple[int, int], list[int]] = defaultdict(lambda: [0] * num_classes)
+    res, (x0, y0) = spec.resolution, spec.origin
+    ny, nx = spec.shape
+    for points, labels in chunks:
+        for (x, y, z), label in zip(points.tolist(), labels.tolist()):
+            if not -h0 < z < h0:
+                continue
+            ix, iy = int((x - x0) // res), int((y - y0) // res)
+            if 0 <= ix < nx and 0 <= iy < ny:
+                stats[(iy, ix)][label] += 1
+    classes = np.full(spec.shape, UNKNOWN, np.int8)
+    for (iy, ix), counts in stats.items():
+        classes[iy, ix] = max(range(num_classes), key=lambda k: (counts[k], -k))
+    return classes

@@ -1,0 +1,300 @@
+"""Where per-pixel semantics come from, behind one small interface.
+
+A ``SemanticSource`` turns a frame into ``PixelSemantics``: class scores ``(K, h, w)`` (logits of
+the classifier) and, for the paper's rasterization, the ``(C, h, w)`` features they were computed
+from, both on a grid ``stride`` times coarser than the image (SegFormer: 4). ``classifier`` is
+the affine map ``scores = W @ features + b`` that the source applies, so a cell's class can be
+taken from mean features (paper, eq. 12) or from mean scores (our running form).
+
+Sources:
+
+- ``LabelSource``: ground-truth label images from disk (one-hot scores, identity classifier),
+  so mapping can be tested without a network;
+- ``CheckpointSource``: a ``train.py`` checkpoint (SegFormer features and its own classifier);
+- ``BundleSource``: the ONNX robot bundle of ``export.py`` run with onnxruntime alone;
+- ``GeometrySource``: none (every point background), for real data without labels or a model.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from core.classes import GREENHOUSE, IGNORE_LABEL, ClassTable
+from core.io import read_json
+from mapping.readers import Frame
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class PixelSemantics:
+    """Scores (and features) of one frame on a grid ``stride`` times coarser than the image."""
+
+    scores: np.ndarray  # (K, h, w) float32 logits
+    features: np.ndarray | None  # (C, h, w) float32, or None when not asked for
+    image_size: tuple[int, int]  # (H, W) of the frame
+    valid: np.ndarray | None = None  # (H, W) bool, False where no semantics (ignore labels)
+
+    def sample(
+        self, rows: np.ndarray, cols: np.ndarray, with_features: bool
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Scores ``(N, K)`` and features ``(N, C)`` at image pixels, bilinear on the coarse grid.
+
+        Bilinear interpolation is affine in the values, so interpolated scores equal the
+        classifier applied to interpolated features (what SegFormer's upsampling does).
+        """
+        h, w = self.scores.shape[1:]
+        H, W = self.image_size
+        if (h, w) == (H, W):
+            scores = self.scores[:, rows, cols].T
+            feats = self.features[:, rows, cols].T if with_features and self.features is not None else None
+            return np.ascontiguousarray(scores), feats
+        y = np.clip((rows + 0.5) * (h / H) - 0.5, 0, h - 1)
+        x = np.clip((cols + 0.5) * (w / W) - 0.5, 0, w - 1)
+        y0 = np.minimum(np.floor(y).astype(np.int64), h - 2) if h > 1 else np.zeros(len(y), np.int64)
+        x0 = np.minimum(np.floor(x).astype(np.int64), w - 2) if w > 1 else np.zeros(len(x), np.int64)
+        wy = (y - y0).astype(np.float32)
+        wx = (x - x0).astype(np.float32)
+        y1, x1 = np.minimum(y0 + 1, h - 1), np.minimum(x0 + 1, w - 1)
+
+        def interp(grid: np.ndarray) -> np.ndarray:
+            top = grid[:, y0, x0] * (1 - wx) + grid[:, y0, x1] * wx
+            bottom = grid[:, y1, x0] * (1 - wx) + grid[:, y1, x1] * wx
+            return np.ascontiguousarray((top * (1 - wy) + bottom * wy).T)
+
+        feats = interp(self.features) if with_features and self.features is not None else None
+        return interp(self.scores), feats
+
+
+class SemanticSource:
+    """Interface: ``predict(frame, with_features)`` plus the class table and the classifier."""
+
+    name = ""
+    class_table: ClassTable = GREENHOUSE
+
+    def classifier(self) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
+        """Weight ``(K, C)`` and bias ``(K,)`` with ``scores = W @ features + b``."""
+        raise NotImplementedError
+
+    def predict(self, frame: Frame, with_features: bool = False) -> PixelSemantics:  # pragma: no cover
+        raise NotImplementedError
+
+    def describe(self) -> dict:
+        return {"source": self.name}
+
+
+def _scores_from_features(features: np.ndarray, weight: np.ndarray, bias: np.ndarray) -> np.ndarray:
+    C, h, w = features.shape
+    return (weight @ features.reshape(C, -1) + bias[:, None]).reshape(-1, h, w).astype(np.float32)
+
+
+class LabelSource(SemanticSource):
+    """Ground-truth label images: one-hot features, identity classifier; 255 pixels get none."""
+
+    name = "labels"
+
+    def __init__(self, class_table: ClassTable = GREENHOUSE) -> None:
+        self.class_table = class_table
+
+    def classifier(self) -> tuple[np.ndarray, np.ndarray]:
+        k = len(self.class_table)
+        return np.eye(k, dtype=np.float32), np.zeros(k, np.float32)
+
+    def predict(self, frame: Frame, with_features: bool = False) -> PixelSemantics:
+        if frame.labels is None:
+            raise ValueError(
+                f"frame {frame.name} has no label image; semantics.source=labels needs a labels/ folder"
+            )
+        labels = frame.labels
+        k = len(self.class_table)
+        bad = (labels >= k) & (labels != IGNORE_LABEL)
+        if bad.any():
+            raise ValueError(
+                f"labels of frame {frame.name} hold ids {np.unique(labels[bad]).tolist()} outside 0..{k - 1}"
+            )
+        valid = labels != IGNORE_LABEL
+        onehot = (labels[None] == np.arange(k, dtype=labels.dtype)[:, None, None]).astype(np.float32)
+        return PixelSemantics(onehot, onehot if with_features else None, labels.shape, valid)
+
+
+class GeometrySource(SemanticSource):
+    """No semantics (real data without labels or a model): every point scores background, so
+    the map is an occupancy map of observed cells."""
+
+    name = "none"
+
+    def __init__(self, class_table: ClassTable = GREENHOUSE) -> None:
+        self.class_table = class_table
+
+    def classifier(self) -> tuple[np.ndarray, np.ndarray]:
+        k = len(self.class_table)
+        return np.zeros((k, 1), np.float32), np.zeros(k, np.float32)
+
+    def predict(self, frame: Frame, with_features: bool = False) -> PixelSemantics:
+        k = len(self.class_table)
+        zeros = np.zeros((k, 1, 1), np.float32)
+        return PixelSemantics(
+            zeros, np.zeros((1, 1, 1), np.float32) if with_features else None, frame.depth.shape
+        )
+
+
+class _NetworkSource(SemanticSource):
+    """Shared by checkpoint and bundle: resize, normalise, run, split features and scores."""
+
+    def __init__(
+        self,
+        mean: list[float],
+        std: list[float],
+        input_size: list[int] | None,
+        class_table: ClassTable,
+        weight: np.ndarray,
+        bias: np.ndarray,
+    ) -> None:
+        self.mean = np.asarray(mean, np.float32).reshape(3, 1, 1)
+        self.std = np.asarray(std, np.float32).reshape(3, 1, 1)
+        self.input_size = tuple(input_size) if input_size else None
+        self.class_table = class_table
+        self.weight, self.bias = weight.astype(np.float32), bias.astype(np.float32)
+
+    def classifier(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.weight, self.bias
+
+    def _pixels(self, rgb: np.ndarray) -> np.ndarray:
+        import cv2
+
+        if self.input_size and rgb.shape[:2] != self.input_size:
+            rgb = cv2.resize(rgb, self.input_size[::-1], interpolation=cv2.INTER_LINEAR)
+        x = rgb.astype(np.float32).transpose(2, 0, 1) / 255.0
+        return ((x - self.mean) / self.std)[None]
+
+    def _features(self, pixels: np.ndarray) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    def predict(self, frame: Frame, with_features: bool = False) -> PixelSemantics:
+        features = self._features(self._pixels(frame.rgb))
+        scores = _scores_from_features(features, self.weight, self.bias)
+        return PixelSemantics(scores, features if with_features else None, frame.rgb.shape[:2])
+
+
+class CheckpointSource(_NetworkSource):
+    """A train.py checkpoint folder: SegFormer features and its own 1x1 classifier (torch)."""
+
+    name = "checkpoint"
+
+    def __init__(self, folder: str | os.PathLike, device: str = "cpu") -> None:
+        import torch
+
+        from engine.checkpoint import load_checkpoint
+
+        self.folder = Path(folder)
+        self.model, meta = load_checkpoint(self.folder, device=device)
+        self.model.eval()
+        self.device = device
+        weight, bias = (t.detach().cpu().numpy() for t in self.model.classifier_parameters())
+        table = ClassTable.from_dict(meta["classes"]) if "classes" in meta else GREENHOUSE
+        super().__init__(
+            meta["mean"],
+            meta["std"],
+            meta.get("input_size"),
+            table,
+            weight.reshape(weight.shape[0], -1),
+            bias,
+        )
+        self._torch = torch
+
+    def _features(self, pixels: np.ndarray) -> np.ndarray:
+        with self._torch.inference_mode():
+            out = self.model(self._torch.from_numpy(pixels).to(self.device))
+        if out.features is None:
+            raise ValueError(
+                f"{self.folder}: model {self.model.name} gives no features; mapping needs SegFormer"
+            )
+        return out.features[0].float().cpu().numpy()
+
+    def describe(self) -> dict:
+        return {"source": self.name, "checkpoint": str(self.folder)}
+
+
+class BundleSource(_NetworkSource):
+    """The robot bundle (model.onnx + classifier.safetensors + metadata.json), onnxruntime only."""
+
+    name = "bundle"
+
+    def __init__(self, folder: str | os.PathLike, providers: list[str] | None = None) -> None:
+        import onnxruntime as ort
+        from safetensors.numpy import load_file
+
+        self.folder = Path(folder)
+        meta = read_json(self.folder / "metadata.json")
+        head = load_file(str(self.folder / "classifier.safetensors"))
+        self.session = ort.InferenceSession(
+            str(self.folder / "model.onnx"), providers=providers or ["CPUExecutionProvider"]
+        )
+        table = ClassTable.from_dict(meta["classes"]) if "classes" in meta else GREENHOUSE
+        weight = head["weight"].reshape(head["weight"].shape[0], -1)
+        super().__init__(meta["mean"], meta["std"], meta.get("input_size"), table, weight, head["bias"])
+
+    def _features(self, pixels: np.ndarray) -> np.ndarray:
+        (features,) = self.session.run(["features"], {"pixel_values": pixels})
+        return features[0].astype(np.float32)
+
+    def describe(self) -> dict:
+        return {"source": self.name, "bundle": str(self.folder)}
+
+
+def default_checkpoint(run_dir: str = "outputs/train/segformer_b0") -> Path | None:
+    """The training run's best/last checkpoint, or None when training has not produced one."""
+    try:
+        from engine.checkpoint import latest_checkpoint
+    except ImportError:
+        return None
+    try:
+        return Path(latest_checkpoint(run_dir))
+    except (FileNotFoundError, ValueError):
+        return None
+
+
+def make_source(
+    kind: str,
+    checkpoint: str | None,
+    bundle: str | None,
+    has_labels: bool,
+    run_dir: str = "outputs/train/segformer_b0",
+    device: str = "cpu",
+) -> SemanticSource:
+    """Build the source named by ``kind`` (auto: checkpoint if one exists, else labels, else none)."""
+    if kind == "auto":
+        found = Path(checkpoint) if checkpoint else default_checkpoint(run_dir)
+        if found is not None and found.exists():
+            kind, checkpoint = "checkpoint", str(found)
+        elif has_labels:
+            log.warning(
+                "no segmentation checkpoint under %s yet: mapping with GROUND-TRUTH LABELS from disk", run_dir
+            )
+            kind = "labels"
+        else:
+            log.warning(
+                "no checkpoint under %s and no labels in the sequence: geometry only (every cell "
+                "background); train a model or set semantics.checkpoint / semantics.bundle",
+                run_dir,
+            )
+            kind = "none"
+    if kind == "labels":
+        return LabelSource()
+    if kind == "none":
+        return GeometrySource()
+    if kind == "checkpoint":
+        folder = checkpoint or default_checkpoint(run_dir)
+        if folder is None:
+            raise FileNotFoundError(f"semantics.checkpoint: no checkpoint given and none under {run_dir}")
+        return CheckpointSource(folder, device)
+    if kind == "bundle":
+        if not bundle:
+            raise ValueError("semantics.bundle: give the robot bundle folder (e.g. outputs/export/bundle)")
+        return BundleSource(bundle)
+    raise ValueError(f"semantics.source: unknown source {kind!r} (auto, labels, checkpoint, bundle, none)")
