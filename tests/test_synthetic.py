@@ -206,10 +206,9 @@ def test_depth_holes_at_edges_dark_and_wet_surfaces() -> None:
     albedo[h // 2:, : w // 4] = 0.01  # dark patch (luminance 0.01)
     water = np.zeros((h, w), bool)
     water[h // 2:, w // 2 + 20:] = True
-    hit = np.ones(h * w, bool)
     rates = {"edge": [], "dark": [], "water": [], "plain": []}
     for seed in range(20):
-        d = renderer._depth(t.ravel(), albedo.reshape(-1, 3), water.ravel(), hit,
+        d = renderer._depth(t.ravel(), albedo.reshape(-1, 3), water.ravel(),
                             np.random.default_rng(seed)).reshape(h, w)
         holes = d == 0
         rates["edge"].append(holes[:, w // 2 - 1: w // 2 + 1].mean())

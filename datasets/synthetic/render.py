@@ -1,6 +1,6 @@
 """Ray-cast rendering of colour, D455-like depth and labels with Open3D's RaycastingScene.
 
-One ray per pixel; everything after the cast is vectorised NumPy on the hit arrays:
+One ray per pixel; everything after the cast runs in fused Numba kernels (shading.py):
 albedo from the hit triangle's colour and procedural textures, lighting per condition
 (overcast sky light, direct sun with cast shadows and overexposure, wet soil with standing
 water and moss), and the depth sensor model of ``DepthConfig``. Labels are the class of the
@@ -28,6 +28,7 @@ from datasets.synthetic.mesh import (
     WALL,
     Mesh,
 )
+from datasets.synthetic.shading import colour_kernel, depth_kernel, surface_kernel
 from datasets.synthetic.textures import fractal_noise, uniform_field
 
 _FINE = 512  # texels of the fine texture (4 mm each: 2.05 m tile)
@@ -55,12 +56,6 @@ _FINE_CONTRAST = _material_table({SOIL_TOP: 0.55, SOIL_LOW: 0.55, CONCRETE: 0.25
                                   STEEL: 0.2, LEAF: 0.25})
 _COARSE_CONTRAST = _material_table({SOIL_TOP: 0.35, SOIL_LOW: 0.35, CONCRETE: 0.2, KERB: 0.1, WALL: 0.1,
                                     STEEL: 0.05, LEAF: 0.1})
-
-
-def _sample(texture: np.ndarray, u: np.ndarray, v: np.ndarray, texels_per_m: float) -> np.ndarray:
-    """Nearest-texel lookup of a square power-of-two tileable texture at metric coordinates."""
-    mask = texture.shape[0] - 1
-    return texture[(v * texels_per_m).astype(np.int32) & mask, (u * texels_per_m).astype(np.int32) & mask]
 
 
 class Renderer:
@@ -95,7 +90,7 @@ class Renderer:
         self.ray_v = ((np.arange(h) - K.cy) / K.fy).astype(np.float32)
         self._rays = np.empty((h, w, 6), np.float32)  # reused ray buffer (origin, direction)
         r2 = ((u - K.cx) / (w / 2)) ** 2 + ((v - K.cy) / (h / 2)) ** 2
-        self.vignette = (1 - 0.12 * r2).reshape(-1, 1).astype(np.float32)
+        self.vignette = (1 - 0.12 * r2).reshape(-1).astype(np.float32)
         # noise banks, cropped at a random offset per frame (drawing fresh noise costs more)
         self.colour_noise = rng.standard_normal((2 * h * w, 3)).astype(np.float32) * camera.sensor_noise / 255
         self.depth_noise = rng.standard_normal(2 * h * w).astype(np.float32)
@@ -125,102 +120,59 @@ class Renderer:
         exact depth float32 HxW)``; the exact depth is the true z of every hit (0 = no hit)."""
         h, w = self.camera.height, self.camera.width
         rng = np.random.default_rng(noise_seed)
-        origin, dirs, t, tri, normals = self.cast(camera_to_world)
-        hit = tri < self.n_triangles
-        t = np.where(hit, t, 0.0).astype(np.float32)
-        points = origin + dirs * t[:, None]
+        origin, _, t, tri, normals = self.cast(camera_to_world)
+        R = np.asarray(camera_to_world, np.float32)[:3, :3]
+        n = len(t)
+        exact = np.empty(n, np.float32)
+        points = np.empty((n, 3), np.float32)
+        albedo = np.empty((n, 3), np.float32)
+        water = np.empty(n, np.bool_)
+        surface_kernel(origin, R, self.ray_u, self.ray_v, t, tri, normals, self.n_triangles, self.materials,
+                       self.colours, self.fine, self.coarse, 250.0, 10.0, _FINE_CONTRAST, _COARSE_CONTRAST,
+                       self.condition == "wet", _WATER_RGB, _MOSS_RGB, exact, points, albedo, water)
         labels = self.labels[tri]
         plant = labels == PLANT
         if plant.any():
             if self.layout is None:
                 raise ValueError("a mesh with plants needs the layout to label the ground under them")
             labels[plant] = self.layout.class_at(points[plant, 0], points[plant, 1])
-        material = self.materials[tri]
-        # normals facing the camera (triangle winding is not consistent across parts)
-        facing = normals[:, 0] * dirs[:, 0] + normals[:, 1] * dirs[:, 1] + normals[:, 2] * dirs[:, 2]
-        normals *= np.where(facing > 0, -1.0, 1.0).astype(np.float32)[:, None]
-        albedo, water = self._albedo(points, normals, material, tri)
-        rgb = self._shade(albedo, points, normals, water, hit, rng)
-        depth = self._depth(t, albedo, water, hit, rng)
-        return rgb.reshape(h, w, 3), depth.reshape(h, w), labels.reshape(h, w), t.reshape(h, w)
+        rgb = self._colour(albedo, points, normals, water, exact, rng)
+        depth = self._depth(exact, albedo, water, rng)
+        return rgb.reshape(h, w, 3), depth.reshape(h, w), labels.reshape(h, w), exact.reshape(h, w)
 
-    # ------------------------------------------------------------------ appearance
-    def _albedo(self, points: np.ndarray, normals: np.ndarray, material: np.ndarray, tri: np.ndarray,
-                ) -> tuple[np.ndarray, np.ndarray]:
-        """Base colour times texture, and the mask of standing water (wet condition only).
-
-        Bed and furrow soil share one colour and texture: only geometry and context tell them
-        apart (and, when wet, the water and moss that collect in furrows).
-        """
-        x, y, z = points[:, 0], points[:, 1], points[:, 2]
-        flat = np.abs(normals[:, 2]) > 0.6
-        u = np.where(flat, x, x + y)
-        v = np.where(flat, y, z)
-        fine = _sample(self.fine, u, v, 250.0)
-        coarse = _sample(self.coarse, u, v, 10.0)
-        factor = (1 + _FINE_CONTRAST[material] * (fine - 0.5)) * (
-            1 + _COARSE_CONTRAST[material] * (coarse - 0.5))
-        albedo = self.colours[tri] * factor[:, None]
-        water = np.zeros(len(material), bool)
-        if self.condition == "wet":
-            low, top = material == SOIL_LOW, material == SOIL_TOP
-            wetness = np.clip(coarse * 1.6 - 0.3, 0, 1)
-            dark = np.where(low, 0.15 + 0.5 * wetness, np.where(top, 0.3 * np.clip(wetness - 0.4, 0, 1), 0))
-            albedo *= (1 - dark)[:, None]
-            water = low & (coarse > 0.66)
-            moss = low & (coarse > 0.5) & ~water & (fine > 0.55)
-            albedo[water] = _WATER_RGB * (0.8 + 0.4 * fine[water, None])
-            albedo[moss] = _MOSS_RGB * factor[moss, None]
-        return albedo, water
-
-    def _shade(self, albedo: np.ndarray, points: np.ndarray, normals: np.ndarray, water: np.ndarray,
-               hit: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Lighting, exposure, vignetting and sensor noise; uint8 (N, 3)."""
-        sky = 0.5 + 0.5 * normals[:, 2]
+    def _colour(self, albedo: np.ndarray, points: np.ndarray, normals: np.ndarray, water: np.ndarray,
+                exact: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Lighting of the condition, exposure, vignetting and sensor noise; uint8 (N, 3)."""
+        n = len(albedo)
+        lambert = np.zeros(n, np.float32)
         if self.condition == "sunny":
             lambert = np.clip(normals @ self.sun, 0, None)
-            lit = hit & (lambert > 0)
-            if lit.any():
+            lit = (exact > 0) & (lambert > 0)
+            if lit.any():  # shadow rays towards the sun
                 rays = np.empty((int(lit.sum()), 6), np.float32)
                 rays[:, :3] = points[lit] + 0.01 * normals[lit]
                 rays[:, 3:] = self.sun
                 shadowed = self.scene.test_occlusions(o3d.core.Tensor(rays)).numpy()
                 lambert[np.flatnonzero(lit)[shadowed]] = 0
-            light = 0.3 + 0.3 * sky + 1.0 * lambert
-            exposure = rng.uniform(1.3, 1.6)  # the auto-exposure of a shaded view burns sunlit soil
+            # the auto-exposure of a partly shaded view burns the sunlit soil and concrete
+            ambient, sky_weight, sun_weight, exposure = 0.3, 0.3, 1.0, rng.uniform(1.3, 1.6)
         else:
-            light = 0.45 + 0.55 * sky
-            exposure = rng.uniform(0.9, 1.1)
-        light = np.where(hit, light, 1.0).astype(np.float32)
-        light[water] += 0.1  # sky reflected in standing water
-        n = len(albedo)
+            ambient, sky_weight, sun_weight, exposure = 0.45, 0.55, 0.0, rng.uniform(0.9, 1.1)
         offset = rng.integers(0, n)
-        colour = albedo * (light * exposure)[:, None] * self.vignette + self.colour_noise[offset:offset + n]
-        return (np.clip(colour, 0, 1) * 255 + 0.5).astype(np.uint8)
+        out = np.empty((n, 3), np.uint8)
+        colour_kernel(albedo, normals, water, exact, lambert, np.float32(ambient), np.float32(sky_weight),
+                      np.float32(sun_weight), np.float32(exposure), self.vignette,
+                      self.colour_noise[offset:offset + n], out)
+        return out
 
-    def _depth(self, t: np.ndarray, albedo: np.ndarray, water: np.ndarray, hit: np.ndarray,
+    def _depth(self, exact: np.ndarray, albedo: np.ndarray, water: np.ndarray,
                rng: np.random.Generator) -> np.ndarray:
-        """D455 model: noise std growing with z^2, range limits, holes at edges, dark and wet spots."""
-        d, (h, w), n = self.depth, (self.camera.height, self.camera.width), len(t)
-        z = t.copy()
-        if d.noise:
-            offset = rng.integers(0, n)
-            z += self.depth_noise[offset:offset + n] * d.error_std(t)
-        valid = hit & (z >= d.min_range) & (z <= d.max_range)
-        if not d.noise:
-            return np.where(valid, z, 0).astype(np.float32)
-        img = t.reshape(h, w)
-        jump = np.zeros((h, w), bool)
-        rel_x = np.abs(np.diff(img, axis=1)) > d.edge_threshold * np.minimum(img[:, 1:], img[:, :-1])
-        rel_y = np.abs(np.diff(img, axis=0)) > d.edge_threshold * np.minimum(img[1:], img[:-1])
-        jump[:, 1:] |= rel_x
-        jump[:, :-1] |= rel_x
-        jump[1:] |= rel_y
-        jump[:-1] |= rel_y
-        lum = albedo @ np.array([0.299, 0.587, 0.114], np.float32)
-        p = np.maximum(jump.ravel() * d.edge_dropout,
-                       d.dark_dropout * np.clip((d.dark_level - lum) / d.dark_level, 0, 1))
-        p = np.maximum(p, water * d.water_dropout)
-        oy, ox = rng.integers(0, h), rng.integers(0, w)
-        holes = self.dropout[oy:oy + h, ox:ox + w].ravel() < p
-        return np.where(valid & ~holes, z, 0).astype(np.float32)
+        """Sensor depth from the exact depth (DepthConfig; 0 = no reading)."""
+        d, (h, w), n = self.depth, (self.camera.height, self.camera.width), len(exact)
+        offset, oy, ox = rng.integers(0, n), rng.integers(0, h), rng.integers(0, w)
+        out = np.empty(n, np.float32)
+        depth_kernel(exact, albedo, water, w, self.depth_noise[offset:offset + n],
+                     np.float32(d.relative_error_at_6m / 6.0), d.noise, d.min_range, d.max_range,
+                     d.edge_threshold, d.edge_dropout, d.dark_dropout, d.dark_level, d.water_dropout,
+                     self.dropout[oy:oy + h, ox:ox + w], out)
+        return out

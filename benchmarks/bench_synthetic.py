@@ -1,0 +1,119 @@
+"""Digital twin rendering speed: colour + depth + labels at 640x480 (goal: 20 frames/s).
+
+Ours keeps one Open3D RaycastingScene per greenhouse and shades the hits with vectorised
+NumPy. The reference, measured in the same run on the same poses, is the naive path that
+rebuilds the scene (and the renderer's textures and noise banks) for every frame, as a
+script rendering frames independently would. The ray cast alone is reported as the floor.
+
+Run: ``python -m benchmarks.bench_synthetic``; writes outputs/bench/synthetic.json.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+import time
+
+import numpy as np
+
+from benchmarks.common import write_result
+from datasets.synthetic import CameraConfig, GreenhouseConfig, SegmentationDatasetConfig, SequenceConfig
+from datasets.synthetic.generate import generate_segmentation_dataset, sequence_poses
+from datasets.synthetic.greenhouse import build_greenhouse
+from datasets.synthetic.render import Renderer
+
+FRAMES = 20
+
+
+def _per_frame(fn, poses: list[np.ndarray]) -> float:  # noqa: ANN001 - any callable of a pose
+    """Median seconds per frame over ``poses`` after one warm-up frame."""
+    fn(poses[0])
+    times = []
+    for pose in poses:
+        start = time.perf_counter()
+        fn(pose)
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def _poses(greenhouse: object, frames: int) -> list[np.ndarray]:
+    cfg = SequenceConfig(frames=frames, fps=1.0, speed=1.0, start_x=5.0, greenhouse=greenhouse.cfg,
+                         camera=greenhouse.renderer.camera)
+    return list(sequence_poses(cfg, greenhouse))
+
+
+def main() -> None:
+    camera = CameraConfig()
+    base = GreenhouseConfig(growth_stage=21)
+    start = time.perf_counter()
+    greenhouse = build_greenhouse(base, camera)
+    build_s = time.perf_counter() - start
+    poses = _poses(greenhouse, FRAMES)
+    ours = _per_frame(greenhouse.render, poses)
+    cast = _per_frame(greenhouse.renderer.cast, poses)
+    r = greenhouse.renderer
+
+    def naive(pose: np.ndarray) -> None:
+        Renderer(greenhouse.mesh, greenhouse.layout, camera, r.depth, r.condition, base.seed).render(pose)
+
+    reference = _per_frame(naive, poses[:5])
+    conditions = {}
+    for condition in ("sunny", "wet"):
+        greenhouse.set_condition(condition)
+        conditions[condition] = _per_frame(greenhouse.render, poses)
+    stages, sizes = [], []
+    for stage in (7, 28):
+        gh = build_greenhouse(dataclasses.replace(base, growth_stage=stage), camera)
+        stages.append((stage, len(gh.mesh.faces), _per_frame(gh.render, poses)))
+    for w, h in ((160, 120), (320, 240)):
+        gh = build_greenhouse(base, dataclasses.replace(camera, width=w, height=h))
+        sizes.append((w, h, _per_frame(gh.render, poses)))
+    sizes.append((640, 480, ours))
+    small = SegmentationDatasetConfig(greenhouses=1, growth_stages=[21], views_per_condition=2)
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        generate_segmentation_dataset(small, tmp)
+        per_image = (time.perf_counter() - start) / (3 * 2)
+    default = SegmentationDatasetConfig()
+    default_images = default.greenhouses * len(default.growth_stages) * len(default.conditions) * \
+        default.views_per_condition
+
+    table = [
+        {"measure": "render 640x480 colour+depth+labels (overcast, 21 d)", "ours": 1 / ours, "unit": "frames/s",
+         "reference": 1 / reference, "reference_name": "scene rebuilt per frame", "ratio": reference / ours,
+         "goal": ">= 20 frames/s", "note": f"{len(greenhouse.mesh.faces):,} triangles, 56 m x 33 m hall"},
+        {"measure": "ray cast alone (Open3D, floor)", "ours": 1 / cast, "unit": "frames/s",
+         "note": f"{cast / ours:.0%} of our frame time"},
+        {"measure": "render, sunny (shadow rays)", "ours": 1 / conditions["sunny"], "unit": "frames/s"},
+        {"measure": "render, wet furrows", "ours": 1 / conditions["wet"], "unit": "frames/s"},
+        {"measure": "build 56 m greenhouse (layout, meshes, scene)", "ours": build_s, "unit": "s"},
+        {"measure": "segmentation data set, per image incl. PNG", "ours": per_image, "unit": "s",
+         "note": f"default {default_images} images: about {per_image * default_images / 60:.1f} min "
+                 "(+ one build per greenhouse x stage)"},
+    ]
+    scaling = [{"work": f"{w}x{h} image", "measure": "render time", "value": s * 1000, "unit": "ms"}
+               for w, h, s in sizes]
+    scaling += [{"work": f"growth stage {d} d ({n:,} triangles)", "measure": "render time", "value": s * 1000,
+                 "unit": "ms"} for d, n, s in stages]
+    notes = [
+        "Timings on the shared 2-core machine while other engineers train and test: see the load "
+        f"average at the start of the run ({_load()}).",
+        "The goal of 20 frames/s needs the machine to ourselves: the ray cast alone takes the share given above.",
+    ]
+    path = write_result("synthetic", {"title": "Digital twin rendering (issue 2)", "table": table,
+                                      "scaling": scaling, "notes": notes})
+    for row in table:
+        print(f"{row['measure']}: {row['ours']:.3g} {row['unit']}"
+              + (f" (reference {row['reference']:.3g}, ratio {row['ratio']:.1f})" if "reference" in row else ""))
+    print(f"wrote {path}")
+
+
+def _load() -> str:
+    try:
+        return "load average " + " ".join(open("/proc/loadavg").read().split()[:3])
+    except OSError:
+        return "load unknown"
+
+
+if __name__ == "__main__":
+    main()
