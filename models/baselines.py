@@ -51,6 +51,8 @@ class _SmpSegmenter(SegmentationModel):
     architecture: ClassVar[type[smp.base.SegmentationModel]]
     #: Whether the smp head is a 1x1 classifier over the decoder output.
     separable_head: ClassVar[bool]
+    #: Architecture options that differ from smp's defaults (overridable by config).
+    defaults: ClassVar[dict[str, Any]] = {}
 
     def __init__(
         self,
@@ -69,8 +71,9 @@ class _SmpSegmenter(SegmentationModel):
                 raise ValueError(f"model.pretrained: {pretrained} holds a {type(self.net).__name__}, "
                                  f"not a {self.architecture.__name__}")
         else:
+            options = {**self.defaults, **architecture_options}
             self.net = self.architecture(encoder_name=encoder, encoder_weights=encoder_weights,
-                                         classes=num_classes, **architecture_options)
+                                         classes=num_classes, **options)
 
     def _decode(self, pixel_values: torch.Tensor) -> torch.Tensor:
         """Decoder output for an input padded to the encoder's stride."""
@@ -110,10 +113,16 @@ class _SmpSegmenter(SegmentationModel):
 
 @register_model("pspnet")
 class PSPNet(_SmpSegmenter):
-    """PSPNet (Zhao et al. 2017) as smp builds it: encoder to 1/8, pyramid pooling, 3x3 head."""
+    """PSPNet (Zhao et al. 2017): dilated encoder at output stride 8, pyramid pooling, 3x3 head.
+
+    smp's own default stops the encoder after its third stage (``encoder_depth=3``), which keeps
+    the deeper stages' parameters unused; the defaults here are the paper architecture instead:
+    all five stages, the last two dilated so the pyramid pools a 1/8 map.
+    """
 
     architecture = smp.PSPNet
     separable_head = False
+    defaults = {"encoder_depth": 5, "output_stride": 8, "upsampling": 8}
 
 
 @register_model("deeplabv3plus")

@@ -4,3 +4,6 @@ pretrained: null          # null = random init; or an smp checkpoint folder / hu
 options:
   encoder: resnet50       # any smp encoder, e.g. resnet18 / resnet34 for a lighter network
   encoder_weights: null   # "imagenet" downloads smp's ImageNet encoder weights (needs network)
+  encoder_depth: 5        # all five stages (smp's own default 3 leaves stages 4-5 unused)
+  output_stride: 8        # dilated last stages: the pyramid pools a 1/8 map, as Zhao et al.
+  upsampling: 8
