@@ -43,6 +43,7 @@ def _poses(greenhouse: object, frames: int) -> list[np.ndarray]:
 
 
 def main() -> None:
+    load = _load()  # before our own work starts
     camera = CameraConfig()
     base = GreenhouseConfig(growth_stage=21)
     start = time.perf_counter()
@@ -79,9 +80,10 @@ def main() -> None:
         default.views_per_condition
 
     table = [
-        {"measure": "render 640x480 colour+depth+labels (overcast, 21 d)", "ours": 1 / ours, "unit": "frames/s",
-         "reference": 1 / reference, "reference_name": "scene rebuilt per frame", "ratio": reference / ours,
-         "goal": ">= 20 frames/s", "note": f"{len(greenhouse.mesh.faces):,} triangles, 56 m x 33 m hall"},
+        {"measure": "render 640x480 colour+depth+labels (overcast, 21 d)", "ours": 1 / ours,
+         "unit": "frames/s", "reference": 1 / reference, "reference_name": "scene rebuilt per frame",
+         "ratio": reference / ours, "goal": ">= 20 frames/s",
+         "note": f"{len(greenhouse.mesh.faces):,} triangles, 56 m x 33 m hall"},
         {"measure": "ray cast alone (Open3D, floor)", "ours": 1 / cast, "unit": "frames/s",
          "note": f"{cast / ours:.0%} of our frame time"},
         {"measure": "render, sunny (shadow rays)", "ours": 1 / conditions["sunny"], "unit": "frames/s"},
@@ -96,15 +98,15 @@ def main() -> None:
     scaling += [{"work": f"growth stage {d} d ({n:,} triangles)", "measure": "render time", "value": s * 1000,
                  "unit": "ms"} for d, n, s in stages]
     notes = [
-        "Timings on the shared 2-core machine while other engineers train and test: see the load "
-        f"average at the start of the run ({_load()}).",
-        "The goal of 20 frames/s needs the machine to ourselves: the ray cast alone takes the share given above.",
+        f"Measured on the shared machine while other engineers train and test ({load} at the start).",
+        "Under that load the Embree ray cast alone takes the share of the frame time given above; "
+        "shading and the depth model are fused Numba kernels.",
     ]
     path = write_result("synthetic", {"title": "Digital twin rendering (issue 2)", "table": table,
                                       "scaling": scaling, "notes": notes})
     for row in table:
-        print(f"{row['measure']}: {row['ours']:.3g} {row['unit']}"
-              + (f" (reference {row['reference']:.3g}, ratio {row['ratio']:.1f})" if "reference" in row else ""))
+        extra = f" (reference {row['reference']:.3g}, ratio {row['ratio']:.1f})" if "reference" in row else ""
+        print(f"{row['measure']}: {row['ours']:.3g} {row['unit']}{extra}")
     print(f"wrote {path}")
 
 

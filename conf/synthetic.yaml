@@ -4,8 +4,8 @@ defaults:
   - synthetic_schema
   - _self_
 
-mode: segmentation          # segmentation | sequence | truth
-out_dir: null               # null: data/synthetic/{segmentation,sequences,truth}
+mode: segmentation          # segmentation | sequence | truth | preview
+out_dir: null               # null: data/synthetic/{segmentation,sequences,truth}, outputs/synthetic/preview.png
 
 dataset:                    # 5 greenhouses x 5 growth stages x 3 conditions x 4 views = 300 images
   seed: 0

@@ -7,9 +7,9 @@ from dataclasses import dataclass, field
 from core.config import require
 from datasets.synthetic.config import GreenhouseConfig, SegmentationDatasetConfig, SequenceConfig
 
-MODES = ("segmentation", "sequence", "truth")
+MODES = ("segmentation", "sequence", "truth", "preview")
 DEFAULT_OUT = {"segmentation": "data/synthetic/segmentation", "sequence": "data/synthetic/sequences",
-               "truth": "data/synthetic/truth"}
+               "truth": "data/synthetic/truth", "preview": "outputs/synthetic/preview.png"}
 
 
 @dataclass
@@ -20,7 +20,7 @@ class SyntheticCLIConfig:
     out_dir: str | None = None
     dataset: SegmentationDatasetConfig = field(default_factory=SegmentationDatasetConfig)
     sequence: SequenceConfig = field(default_factory=SequenceConfig)
-    truth: GreenhouseConfig = field(default_factory=GreenhouseConfig)
+    truth: GreenhouseConfig = field(default_factory=GreenhouseConfig)  # also the preview's greenhouse
     truth_resolutions: list[float] = field(default_factory=lambda: [0.05])
 
     def __post_init__(self) -> None:

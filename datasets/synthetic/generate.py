@@ -4,7 +4,8 @@
 - ``generate_sequence``: a TUM RGB-D folder with labels/, depth_gt/ (exact depth, same
   format as depth/), groundtruth.txt, intrinsics.json, scene.json and the true raster
   gt_map.{yaml,png,npy};
-- ``generate_truth``: scene.json and true rasters of one greenhouse, without rendering.
+- ``generate_truth``: scene.json and true rasters of one greenhouse, without rendering;
+- ``generate_preview``: a contact sheet (colour | labels | depth) across stages and conditions.
 
 Each output folder is assembled beside its destination and swapped in at the end
 (``core.io.atomic_path``), so an interrupted run never leaves half a data set.
@@ -25,7 +26,12 @@ from core.classes import GREENHOUSE
 from core.config import to_plain
 from core.io import atomic_path, write_json, write_text
 from core.tum import write_file_list, write_trajectory
-from datasets.synthetic.config import GreenhouseConfig, SegmentationDatasetConfig, SequenceConfig
+from datasets.synthetic.config import (
+    CameraConfig,
+    GreenhouseConfig,
+    SegmentationDatasetConfig,
+    SequenceConfig,
+)
 from datasets.synthetic.greenhouse import Greenhouse, build_greenhouse, camera_pose
 
 SPLITS = ("train", "val", "test")
@@ -204,3 +210,24 @@ def generate_truth(cfg: GreenhouseConfig, out_dir: str | Path, resolutions: list
             greenhouse.true_raster(res).save(tmp / f"gt_map_{res * 100:g}cm.yaml")
         write_json(tmp / "generator.json", to_plain(cfg))
     return out_dir
+
+
+def generate_preview(cfg: GreenhouseConfig, out_path: str | Path,
+                     camera: CameraConfig | None = None) -> Path:
+    """A contact sheet PNG: one row per growth stage x condition, columns colour | labels | depth."""
+    camera = camera or CameraConfig(width=320, height=240)
+    rows = []
+    for stage, condition in zip((7, 14, 21, 28), ("overcast", "sunny", "wet", "overcast")):
+        variant = dataclasses.replace(cfg, growth_stage=stage, condition=condition)
+        greenhouse = build_greenhouse(variant, camera)
+        layout = greenhouse.layout
+        pose = camera_pose(min(10.0, cfg.hall_width / 2), (layout.path_y0 + layout.path_y1) / 2, 75.0, camera)
+        rgb, depth, labels = greenhouse.render(pose)
+        grey = (np.clip(depth / 6.0, 0, 1) * 255).astype(np.uint8)
+        depth_rgb = cv2.applyColorMap(grey, cv2.COLORMAP_VIRIDIS)[..., ::-1].copy()
+        depth_rgb[depth == 0] = 0
+        rows.append(np.concatenate([rgb, GREENHOUSE.colorize(labels), depth_rgb], axis=1))
+    out_path = Path(out_path)
+    with atomic_path(out_path) as tmp:
+        write_png(tmp, np.concatenate(rows, axis=0))
+    return out_path

@@ -155,7 +155,7 @@ class Renderer:
                 shadowed = self.scene.test_occlusions(o3d.core.Tensor(rays)).numpy()
                 lambert[np.flatnonzero(lit)[shadowed]] = 0
             # the auto-exposure of a partly shaded view burns the sunlit soil and concrete
-            ambient, sky_weight, sun_weight, exposure = 0.3, 0.3, 1.0, rng.uniform(1.3, 1.6)
+            ambient, sky_weight, sun_weight, exposure = 0.25, 0.25, 0.85, rng.uniform(1.1, 1.4)
         else:
             ambient, sky_weight, sun_weight, exposure = 0.45, 0.55, 0.0, rng.uniform(0.9, 1.1)
         offset = rng.integers(0, n)
