@@ -363,3 +363,48 @@ def test_real_csv_map_multi_bed_task(shared_data) -> None:
     astar = run_legs(GridAStar(grid, robot), legs, grid, robot).totals()
     assert sc["status"] == OK and sc["legs_ok"] == 7 and sc["violations"] == 0 and sc["turn_violations"] == 0
     assert astar["violations"] > 0  # Table 6: the centre-point baseline crosses the beds
+
+
+# ------------------------------------------------------------------ the command
+def test_pipeline_writes_plan_files(tmp_path) -> None:
+    import json
+
+    from core.config import to_typed
+    from planning.config import PlanConfig
+    from planning.pipeline import run
+
+    greenhouse_map().save(tmp_path / "map.yaml")
+    (tmp_path / "task.yaml").write_text("start: entrance\ngoals:\n  - {bed: 2, operate: true}\nend: exit\n")
+    cfg = to_typed(
+        {
+            "map": str(tmp_path / "map.yaml"),
+            "task": str(tmp_path / "task.yaml"),
+            "robot": {"length_m": 0.5, "track_width_m": 0.2},
+            "output_dir": str(tmp_path / "out"),
+            "planners": ["sc_astar", "astar"],
+        },
+        PlanConfig,
+    )
+    result = run(cfg)
+    out = tmp_path / "out"
+    assert result.robot.width_m == pytest.approx(0.9)
+    lines = (out / "plan.csv").read_text().splitlines()
+    assert lines[0] == "x,y,heading,action,leg" and len(lines) > 20
+    plan = json.loads((out / "plan.json").read_text())
+    m = plan["metrics"]
+    assert m["status"] == OK and m["violations"] == 0 and m["legs_ok"] == 3
+    assert set(m) >= {"time_s", "length_m", "turns", "violations", "expansions", "status", "reason"}
+    assert len(plan["waypoints"]) == len(lines) - 1
+    for name in ("plan.png", "comparison.png", "comparison.md", "astar/plan.json"):
+        assert (out / name).stat().st_size > 0
+    assert "| sc_astar | ok |" in (out / "comparison.md").read_text()
+
+
+def test_config_errors_name_the_key() -> None:
+    from core.config import ConfigError, to_typed
+    from planning.config import PlanConfig
+
+    with pytest.raises(ConfigError, match="costs.reverse"):
+        to_typed({"costs": {"reverse": 0.5}}, PlanConfig)
+    with pytest.raises(ConfigError, match="planners"):
+        to_typed({"planners": ["dijkstra"]}, PlanConfig)

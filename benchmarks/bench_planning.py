@@ -1,0 +1,346 @@
+"""SC-A* speed: compiled search on precomputed Theta vs the literal pure-Python Algorithm 2.
+
+    .venv/bin/python -m benchmarks.bench_planning [--quick]
+
+1. The twin's 56 m x 33 m greenhouse at 0.05 m, the paper's robot (80 cm long, 10 cm tracks,
+   width fitted to the beds): every leg of a two-bed task planned by our SC-A* (median of 5)
+   and by benchmarks/literal_sc_astar.py (once); the costs must agree.
+2. A 200 m x 200 m campus of ten such greenhouses joined by paved roads: precompute time,
+   memory and the search time of a leg inside one greenhouse and of a leg across the campus.
+
+Writes outputs/bench/planning.json; benchmarks/RESULTS.md gets the table by hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import time
+
+import numpy as np
+
+from benchmarks.common import machine_line, write_result
+from benchmarks.literal_sc_astar import LiteralSCAStar
+from core.classes import GREENHOUSE
+from core.gridmap import SemanticGridMap
+from planning.greenhouse import detect_layout, fit_robot_width
+from planning.primitives import Costs
+from planning.robot import Robot, heading_index
+from planning.sc_astar import SCAStar
+from planning.task import Leg, parse_task, task_legs
+
+BEDS = [4, 15]  # bed 5 of this twin greenhouse has a pole line in its furrow (see docs/planning.md)
+TRACK_M, LENGTH_M = 0.10, 0.8
+TURN_ZONE = ["paved_path"]
+
+
+def rss_mib() -> float:
+    """Peak resident memory of this process so far (MiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def twin_map(hall_width: float = 56.0, seed: int = 0) -> tuple[SemanticGridMap, dict]:
+    from datasets.synthetic import build_greenhouse
+    from datasets.synthetic.config import GreenhouseConfig
+
+    gh = build_greenhouse(GreenhouseConfig(seed=seed, hall_width=hall_width))
+    return gh.true_raster(0.05), gh.scene_dict()
+
+
+def campus(house: SemanticGridMap, scene: dict, size_m: float = 200.0) -> tuple[SemanticGridMap, list]:
+    """Ten copies of ``house`` on a ``size_m`` square: rows of three joined along their paved paths,
+    the path bands extended to a paved road along the campus' right edge; returns the offsets."""
+    res = house.resolution
+    n = int(round(size_m / res))
+    classes = np.full((n, n), GREENHOUSE.id("background"), np.int8)
+    hy, hx = house.shape
+    gap_x, gap_y = int(round(10 / res)), int(round(17 / res))
+    p0, p1 = (int(round(v / res)) for v in (scene["path"]["y_min"], scene["path"]["y_max"]))
+    offsets = [(r * (hy + gap_y), c * (hx + gap_x)) for r in range(4) for c in range(3)][:10]
+    road_x0 = n - int(round(8 / res))
+    for oy, ox in offsets:
+        classes[oy : oy + hy, ox : ox + hx] = house.classes
+        classes[oy + p0 : oy + p1, ox + hx : road_x0] = GREENHOUSE.id(
+            "paved_path"
+        )  # to the next house / road
+    classes[offsets[0][0] + p0 : offsets[-1][0] + p1, road_x0 : n - int(round(2 / res))] = GREENHOUSE.id(
+        "paved_path"
+    )
+    return SemanticGridMap(classes, res), offsets
+
+
+def literal_state(grid: SemanticGridMap, pose) -> tuple[int, int, int]:
+    iy, ix = grid.world_to_cell(pose.x, pose.y)
+    return int(ix), int(iy), heading_index(pose.theta)
+
+
+def time_legs(planner: SCAStar, legs: list[Leg], literal: LiteralSCAStar | None, repeats: int) -> list[dict]:
+    rows = []
+    here = legs[0].start
+    for leg in legs:
+        times = []
+        for _ in range(repeats):
+            result = planner.plan(here, leg.goal)
+            times.append(result.time_s)
+        row = {
+            "leg": leg.name,
+            "status": result.status,
+            "cost": result.cost,
+            "expansions": result.expansions,
+            "sc_astar_ms": 1000 * float(np.median(times)),
+            "sc_astar_min_ms": 1000 * float(min(times)),
+        }
+        if literal is not None:
+            start = time.perf_counter()
+            path, cost, expansions = literal.search(
+                literal_state(planner.grid, here), literal_state(planner.grid, leg.goal)
+            )
+            row.update(
+                literal_ms=1000 * (time.perf_counter() - start),
+                literal_cost=cost,
+                literal_expansions=expansions,
+                same_cost=bool(abs(cost - result.cost) < 1e-6),
+            )
+            row["speedup"] = row["literal_ms"] / row["sc_astar_ms"]
+        rows.append(row)
+        here = leg.goal
+        print(
+            "  " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items())
+        )
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="skip the literal reference and the campus")
+    args = parser.parse_args()
+    print(f"machine: {machine_line()}")
+    grid, scene = twin_map()
+    layout = detect_layout(grid)
+    robot = Robot(LENGTH_M, fit_robot_width(grid, layout, BEDS, TRACK_M), TRACK_M)
+    costs = Costs()
+    start = time.perf_counter()
+    planner = SCAStar(grid, robot, costs, True, TURN_ZONE)
+    precompute = time.perf_counter() - start
+    task = parse_task(
+        {
+            "goals": [{"bed": b} for b in BEDS],
+            "end": "exit",
+            "entrance": scene["entrance"],
+            "exit": scene["exit"],
+        }
+    )
+    legs = task_legs(task, planner.tables, grid, layout)
+    print(
+        f"greenhouse {grid.shape} cells at {grid.resolution} m, robot {robot}, Theta precompute "
+        f"{planner.precompute_s:.2f} s (planner set-up {precompute:.2f} s incl. JIT load)"
+    )
+    literal = None if args.quick else LiteralSCAStar(grid, robot, costs, True, TURN_ZONE)
+    rows = time_legs(planner, legs, literal, repeats=5)
+    search_ms = [r["sc_astar_ms"] for r in rows]
+    summary = {
+        "map_cells": list(grid.shape),
+        "resolution": grid.resolution,
+        "robot": robot.__dict__,
+        "beds": BEDS,
+        "precompute_s": planner.precompute_s,
+        "legs": rows,
+        "sc_astar_mean_ms_per_leg": float(np.mean(search_ms)),
+        "sc_astar_max_ms_per_leg": float(max(search_ms)),
+    }
+    if literal is not None:
+        lit = sum(r["literal_ms"] for r in rows)
+        summary.update(
+            literal_total_ms=lit,
+            speedup_search=lit / sum(search_ms),
+            speedup_with_precompute=lit / (sum(search_ms) + 1000 * planner.precompute_s),
+            all_same_cost=all(r["same_cost"] for r in rows),
+        )
+        print(
+            f"  search speed-up {summary['speedup_search']:.0f}x, with the precompute "
+            f"{summary['speedup_with_precompute']:.1f}x, same cost: {summary['all_same_cost']}"
+        )
+    if not args.quick:
+        summary["campus"] = bench_campus(grid, scene, robot, costs, legs)
+    summary.update(report(summary, grid))
+    path = write_result("planning", summary)
+    print(f"wrote {path}")
+
+
+def _load() -> str:
+    return ", ".join(f"{v:.1f}" for v in os.getloadavg())
+
+
+def report(summary: dict, grid: SemanticGridMap) -> dict:
+    """The title, table, scaling and notes that benchmarks/results.py renders into RESULTS.md."""
+    table = []
+    for row in summary["legs"]:
+        table.append(
+            {
+                "measure": f"SC-A* search, leg '{row['leg']}'",
+                "ours": row["sc_astar_ms"],
+                "unit": "ms",
+                "reference": row.get("literal_ms"),
+                "reference_name": "literal Algorithm 2 (pure Python)",
+                "ratio": row.get("speedup"),
+                "goal": "< 50 ms, >= 50x",
+                "note": f"{row['expansions']:,} expansions, same cost: {row.get('same_cost', '-')}",
+            }
+        )
+    table.append(
+        {
+            "measure": "Theta precompute, 8 headings + 8 turn sweeps (once per map)",
+            "ours": summary["precompute_s"] * 1000,
+            "unit": "ms",
+            "note": f"{grid.shape[1]} x {grid.shape[0]} cells",
+        }
+    )
+    if "literal_total_ms" in summary:
+        search = sum(r["sc_astar_ms"] for r in summary["legs"])
+        table.append(
+            {
+                "measure": "whole task, search only",
+                "ours": search,
+                "unit": "ms",
+                "reference": summary["literal_total_ms"],
+                "reference_name": "literal Algorithm 2",
+                "ratio": summary["speedup_search"],
+                "goal": ">= 50x",
+            }
+        )
+        table.append(
+            {
+                "measure": "whole task incl. the Theta precompute",
+                "ours": search + 1000 * summary["precompute_s"],
+                "unit": "ms",
+                "reference": summary["literal_total_ms"],
+                "reference_name": "literal Algorithm 2",
+                "ratio": summary["speedup_with_precompute"],
+                "goal": ">= 50x",
+            }
+        )
+    scaling = [
+        {
+            "work": f"56 m x 33 m ({grid.shape[1]} x {grid.shape[0]} cells)",
+            "measure": "Theta precompute",
+            "value": summary["precompute_s"],
+            "unit": "s",
+        },
+        {
+            "work": "56 m x 33 m",
+            "measure": "leg bed 4 -> bed 15 far end",
+            "value": summary["legs"][2]["sc_astar_ms"],
+            "unit": "ms",
+        },
+    ]
+    campus = summary.get("campus")
+    if campus:
+        n = campus["map_cells"]
+        scaling += [
+            {
+                "work": f"200 m x 200 m, 10 greenhouses ({n[1]} x {n[0]} cells)",
+                "measure": "Theta precompute",
+                "value": campus["precompute_s"],
+                "unit": "s",
+            },
+            {
+                "work": "200 m x 200 m",
+                "measure": "state arrays (tables, g, flags)",
+                "value": campus["state_arrays_mib"],
+                "unit": "MiB",
+            },
+            {
+                "work": "200 m x 200 m",
+                "measure": "peak RSS before -> after",
+                "value": f"{campus['peak_rss_mib_before']:.0f} -> {campus['peak_rss_mib_after']:.0f}",
+                "unit": "MiB",
+            },
+            {
+                "work": "200 m x 200 m",
+                "measure": "same leg bed 4 -> bed 15 far end",
+                "value": campus["inside one greenhouse"]["ms"],
+                "unit": "ms",
+            },
+            {
+                "work": "200 m x 200 m",
+                "measure": (
+                    f"leg across the campus ({campus['across the campus']['expansions']:,} expansions)"
+                ),
+                "value": campus["across the campus"]["ms"],
+                "unit": "ms",
+            },
+        ]
+    notes = [
+        f"Twin greenhouse (seed 0, 56 m), robot {summary['robot']['length_m']} m x "
+        f"{summary['robot']['width_m']:.2f} m with {summary['robot']['track_width_m']} m tracks "
+        f"(width fitted to beds {summary['beds']}), turn sweep checked, turns only on the paved path.",
+        "Bed 5 of this greenhouse cannot be worked with 10 cm tracks: the first pole line stands in its "
+        "furrow and leaves one 5 cm cell beside the bed; the benchmark works beds 4 and 15 instead.",
+        f"SC-A* times are medians of 5 runs, the literal version runs once; load average at the end "
+        f"{_load()} (2 shared cores).",
+        "The literal reference shares only the footprint rasterization; it expands exactly the same states.",
+    ]
+    return {"title": "SC-A* planning (issue 6)", "table": table, "scaling": scaling, "notes": notes}
+
+
+def bench_campus(
+    house: SemanticGridMap, scene: dict, robot: Robot, costs: Costs, house_legs: list[Leg]
+) -> dict:
+    before = rss_mib()
+    big, offsets = campus(house, scene)
+    start = time.perf_counter()
+    planner = SCAStar(big, robot, costs, True, TURN_ZONE)
+    setup = time.perf_counter() - start
+    arrays = sum(
+        a.nbytes
+        for a in (
+            planner.tables.state_ok,
+            planner.tables.turn_ok,
+            planner._state_ok,
+            planner._turn_ok,
+            planner._g,
+            planner._closed,
+            planner._act,
+        )
+    )
+    # the same leg as in the single greenhouse (first house at the origin), and one across the campus
+    inside = house_legs[2]
+    oy, ox = offsets[-1]
+    res = big.resolution
+    far = inside.goal.__class__(inside.goal.x + ox * res, inside.goal.y + oy * res, inside.goal.theta)
+    out = {
+        "map_cells": list(big.shape),
+        "greenhouses": len(offsets),
+        "precompute_s": planner.precompute_s,
+        "setup_s": setup,
+        "state_arrays_mib": arrays / 2**20,
+        "peak_rss_mib_before": before,
+        "peak_rss_mib_after": rss_mib(),
+    }
+    for name, leg in (
+        ("inside one greenhouse", Leg(inside.name, house_legs[1].goal, inside.goal)),
+        ("across the campus", Leg("entrance of house 1 to bed of house 10", house_legs[0].start, far)),
+    ):
+        times, result = [], None
+        for _ in range(3):
+            result = planner.plan(leg.start, leg.goal)
+            times.append(result.time_s)
+        out[name] = {
+            "status": result.status,
+            "reason": result.reason,
+            "expansions": result.expansions,
+            "ms": 1000 * float(np.median(times)),
+            "cost": result.cost,
+        }
+        print(f"  campus {name}: {out[name]}")
+    out["peak_rss_mib_after"] = rss_mib()
+    print(
+        f"  campus {big.shape}: precompute {planner.precompute_s:.1f} s, arrays {arrays / 2**20:.0f} MiB, "
+        f"peak RSS {before:.0f} -> {out['peak_rss_mib_after']:.0f} MiB"
+    )
+    return out
+
+
+if __name__ == "__main__":
+    main()
