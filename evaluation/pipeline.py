@@ -111,9 +111,6 @@ def evaluate_checkpoint(checkpoint: Path, label: str, cfg: EvaluateConfig, sampl
                         classes: ClassTable, device: torch.device) -> tuple[dict, SplitResult]:
     """Metrics and cost of one checkpoint; the entry is what the comparison table is made of."""
     model, metadata = load_checkpoint(checkpoint, device)
-    if ClassTable.from_dict(metadata["classes"]).names != classes.names:
-        raise ValueError(f"{checkpoint}: classes {metadata['classes']['names']} differ from the first "
-                         f"checkpoint's {list(classes.names)}; compare networks of one class table")
     result = evaluate_split(model, samples, classes, metadata["input_size"], metadata["mean"],
                             metadata["std"], device, cfg.data.batch_size, cfg.examples, cfg.progress)
     entry = {"label": label, "model": metadata.get("model", model.name), "checkpoint": str(checkpoint),
@@ -146,6 +143,10 @@ def run_evaluation(cfg: EvaluateConfig) -> dict:
     device = resolve_device(cfg.device)
     metadata = [read_metadata(c) for c in checkpoints]
     classes = ClassTable.from_dict(metadata[0]["classes"])
+    for checkpoint, meta in zip(checkpoints, metadata):
+        if tuple(meta["classes"]["names"]) != classes.names:
+            raise ValueError(f"{checkpoint}: classes {meta['classes']['names']} differ from the first "
+                             f"checkpoint's {list(classes.names)}; compare networks of one class table")
     root, layout = _dataset(cfg.data, metadata[0])
     samples = read_samples(root, cfg.data.split, layout)[: cfg.data.max_images]
     models = [m["model"] for m in metadata]

@@ -187,6 +187,7 @@ def test_network_without_features_is_refused(tmp_path: Path) -> None:
 
 def test_export_without_checkpoint_says_what_to_run(tmp_path: Path) -> None:
     result = subprocess.run([sys.executable, "export.py", f"run_dir={tmp_path / 'none'}",
-                             f"output_dir={tmp_path / 'out'}"], cwd=REPO, capture_output=True, text=True)
+                             f"output_dir={tmp_path / 'out'}", f"hydra.run.dir={tmp_path / 'hydra'}"],
+                            cwd=REPO, capture_output=True, text=True)
     assert result.returncode != 0
-    assert "train.py" in result.stderr
+    assert "train.py" in result.stderr and "no checkpoint" in result.stderr
