@@ -27,3 +27,39 @@ def test_layout_matches_the_twin_scene(small_greenhouse) -> None:
         assert bed.x_max == pytest.approx(truth["x_max"], abs=0.1)
     assert layout.path_y_min == pytest.approx(scene["path"]["y_min"], abs=0.06)
     assert layout.path_y_max == pytest.approx(scene["path"]["y_max"], abs=0.06)
+
+
+def test_paper_system_task_on_a_40m_twin_greenhouse() -> None:
+    """Section 3.4: entrance, work bed 5, work bed 15, exit, with zero violations of Theta."""
+    from datasets.synthetic.config import GreenhouseConfig
+    from planning.greenhouse import fit_robot_width
+    from planning.robot import Robot
+    from planning.runner import run_legs
+    from planning.sc_astar import SCAStar
+    from planning.task import parse_task, task_legs
+
+    gh = synthetic.build_greenhouse(GreenhouseConfig(seed=2, hall_width=40.0, growth_stage=10))
+    grid, scene = gh.true_raster(0.05), gh.scene_dict()
+    layout = detect_layout(grid)
+    # 5 cm tracks: the pole line in bed 5's furrow leaves one 5 cm cell beside the bed
+    robot = Robot(0.8, fit_robot_width(grid, layout, [5, 15], 0.05), 0.05)
+    planner = SCAStar(grid, robot, turn_zone=["paved_path"])
+    task = parse_task(
+        {
+            "goals": [{"bed": 5}, {"bed": 15}],
+            "end": "exit",
+            "entrance": scene["entrance"],
+            "exit": scene["exit"],
+        }
+    )
+    outcome = run_legs(
+        planner, task_legs(task, planner.tables, grid, layout), grid, robot, must_satisfy_theta=True
+    )
+    totals = outcome.totals()
+    assert totals["status"] == "ok" and totals["legs_ok"] == 5, totals["reason"]
+    assert totals["violations"] == 0 and totals["turn_violations"] == 0
+    # working bed 5 reaches within half a metre of its far end, between its own furrows
+    far = outcome.legs[0].result.waypoints[-1]
+    bed5 = next(b for b in scene["beds"] if b["index"] == 5)
+    assert bed5["x_min"] < far.x < bed5["x_max"]
+    assert far.y + robot.length_m / 2 > bed5["y_max"] - 0.5
