@@ -30,6 +30,7 @@ fusion:
   rho: 4                    # noise filter: keep points with >= rho neighbours within outlier_radius
   outlier_method: voxel     # voxel | open3d
   voxel_size: 0.0
+  depth_weighting: true     # weight points by their depth noise (1/depth^4) in the rasterization; false = paper
 
 align:
   ground: true              # RANSAC ground plane -> z = 0 (eq. 9-10)

@@ -29,13 +29,15 @@ class CloudChunk:
     scores: np.ndarray  # (N, K) float32
     features: np.ndarray | None = None  # (N, C) float16
     keyframe: int = -1
+    weights: np.ndarray | None = None  # (N,) float32 rasterization weights (None = 1 each)
 
     def __len__(self) -> int:
         return len(self.points)
 
     def subset(self, keep: np.ndarray) -> CloudChunk:
         feats = None if self.features is None else self.features[keep]
-        return CloudChunk(self.points[keep], self.colours[keep], self.scores[keep], feats, self.keyframe)
+        weights = None if self.weights is None else self.weights[keep]
+        return CloudChunk(self.points[keep], self.colours[keep], self.scores[keep], feats, self.keyframe, weights)
 
 
 @dataclass
@@ -54,15 +56,21 @@ class SemanticCloud:
         semantics: PixelSemantics,
         keyframe: int,
         with_features: bool = False,
+        depth_weighting: bool = False,
     ) -> int:
-        """Fuse one keyframe's back-projected points; returns the number of points added."""
-        rows, cols, points = bp.rows, bp.cols, bp.points
+        """Fuse one keyframe's back-projected points; returns the number of points added.
+
+        ``depth_weighting`` gives each point the inverse variance of a stereo depth reading,
+        ``(1 m / depth)^4`` (the error std grows with depth squared), used by the rasterization.
+        """
+        rows, cols, points, depths = bp.rows, bp.cols, bp.points, bp.depths
         if semantics.valid is not None:
             keep = semantics.valid[rows, cols]
-            rows, cols, points = rows[keep], cols[keep], points[keep]
+            rows, cols, points, depths = rows[keep], cols[keep], points[keep], depths[keep]
         if len(points) == 0:
             return 0
         scores, feats = semantics.sample(rows, cols, with_features)
+        weights = depths.astype(np.float32) ** -4 if depth_weighting else None
         self.chunks.append(
             CloudChunk(
                 points,
@@ -70,6 +78,7 @@ class SemanticCloud:
                 scores.astype(np.float32, copy=False),
                 None if feats is None else feats.astype(np.float16),
                 keyframe,
+                weights,
             )
         )
         return len(points)
@@ -97,7 +106,8 @@ class SemanticCloud:
     def transformed(self, T: np.ndarray) -> SemanticCloud:
         R, t = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
         return SemanticCloud(
-            [CloudChunk(c.points @ R.T + t, c.colours, c.scores, c.features, c.keyframe) for c in self.chunks]
+            [CloudChunk(c.points @ R.T + t, c.colours, c.scores, c.features, c.keyframe, c.weights)
+             for c in self.chunks]
         )
 
 
@@ -146,7 +156,8 @@ def radius_outlier_mask_open3d(points: np.ndarray, radius: float, rho: int) -> n
 
 
 def voxel_downsample(cloud: SemanticCloud, size: float) -> SemanticCloud:
-    """Average positions, colours, scores and features per voxel of side ``size`` (one chunk)."""
+    """Weighted means of positions, colours, scores and features per voxel of side ``size``
+    (one chunk whose weights are the voxels' total weights)."""
     if len(cloud) == 0:
         return cloud
     points = cloud.points()
@@ -154,19 +165,22 @@ def voxel_downsample(cloud: SemanticCloud, size: float) -> SemanticCloud:
     order = np.argsort(keys, kind="stable")
     sorted_keys = keys[order]
     starts = np.flatnonzero(np.r_[True, sorted_keys[1:] != sorted_keys[:-1]])
-    counts = np.diff(np.r_[starts, len(keys)]).astype(np.float32)[:, None]
+    weighted = all(c.weights is not None for c in cloud.chunks)
+    w = np.concatenate([c.weights for c in cloud.chunks]) if weighted else np.ones(len(points), np.float32)
+    w_sorted = w[order]
+    totals = np.add.reduceat(w_sorted, starts)
 
     def mean(values: np.ndarray, dtype) -> np.ndarray:
-        sums = np.add.reduceat(values[order].astype(np.float32), starts, axis=0)
-        return (sums / counts).astype(dtype)
+        sums = np.add.reduceat(values[order].astype(np.float32) * w_sorted[:, None], starts, axis=0)
+        return (sums / totals[:, None]).astype(dtype)
 
     feats = None
     if all(c.features is not None for c in cloud.chunks):
         feats = mean(np.concatenate([c.features for c in cloud.chunks]), np.float16)
     colours = np.rint(mean(cloud.colours(), np.float32)).astype(np.uint8)
-    return SemanticCloud(
-        [CloudChunk(mean(points, np.float32), colours, mean(cloud.scores(), np.float32), feats)]
-    )
+    # A voxel stands for all its points: it carries their total weight (their count if unweighted).
+    chunk = CloudChunk(mean(points, np.float32), colours, mean(cloud.scores(), np.float32), feats, -1, totals)
+    return SemanticCloud([chunk])
 
 
 def softmax_confidence(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

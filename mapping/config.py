@@ -82,6 +82,7 @@ class FusionConfig:
     rho: int = 4  # neighbour threshold of the paper's noise filter (0 = off)
     outlier_method: str = "voxel"  # voxel (grid neighbourhood) or open3d (KD-tree ball)
     voxel_size: float = 0.0  # m, 0 = keep every point
+    depth_weighting: bool = True  # weight points by (1 m / depth)^4 in the rasterization; false = paper
 
     def __post_init__(self) -> None:
         require(self.stride >= 1, "fusion.stride", "must be >= 1")

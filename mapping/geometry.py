@@ -57,6 +57,7 @@ def _backproject_kernel(
     points = np.empty((n_max, 3), np.float32)
     rows = np.empty(n_max, np.int64)
     cols = np.empty(n_max, np.int64)
+    depths = np.empty(n_max, np.float32)
     fx, fy, cx, cy = k_depth
     gx, gy, gcx, gcy = k_colour
     n = 0
@@ -82,8 +83,9 @@ def _backproject_kernel(
                 points[n, k] = rot[k, 0] * x + rot[k, 1] * y + rot[k, 2] * d + trans[k]
             rows[n] = r
             cols[n] = c
+            depths[n] = d
             n += 1
-    return points[:n], rows[:n], cols[:n]
+    return points[:n], rows[:n], cols[:n], depths[:n]
 
 
 @dataclass
@@ -93,6 +95,7 @@ class BackProjection:
     points: np.ndarray  # (N, 3) float32 world coordinates
     rows: np.ndarray  # (N,) int colour-image row of each point
     cols: np.ndarray  # (N,) int colour-image column
+    depths: np.ndarray  # (N,) float32 measured depth (m), for the noise model
 
 
 def backproject(
@@ -118,7 +121,7 @@ def backproject(
     # The pose is the colour camera's, so depth-frame points go through the extrinsic first.
     T = check_pose(camera_to_world) @ intrinsics.depth_to_color
     registered = depth_intrinsics is None and np.allclose(intrinsics.depth_to_color, np.eye(4))
-    points, rows, cols = _backproject_kernel(
+    points, rows, cols, depths = _backproject_kernel(
         np.ascontiguousarray(depth_m, dtype=np.float32),
         int(stride),
         np.array([dk.fx, dk.fy, dk.cx, dk.cy]),
@@ -131,4 +134,4 @@ def backproject(
         float(min_depth),
         float(max_depth),
     )
-    return BackProjection(points, rows, cols)
+    return BackProjection(points, rows, cols, depths)

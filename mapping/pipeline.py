@@ -151,7 +151,7 @@ def fuse_sequence(
             bp = backproject(
                 frame.depth, seq.intrinsics, pose, f.stride, f.min_depth, f.max_depth, seq.depth_intrinsics
             )
-            added = cloud.add_frame(bp, frame.rgb, sem, frame.index, with_features)
+            added = cloud.add_frame(bp, frame.rgb, sem, frame.index, with_features, f.depth_weighting)
         if added == 0:
             skipped["no_points"] += 1
             continue
@@ -220,10 +220,10 @@ def rasterize(
     k = len(source.class_table)
     with timer("raster"):
         if r.method == "scores":
-            classes = rasterize_scores(((c.points, c.scores) for c in cloud.chunks), spec, k, r.h0).classes()
+            classes = rasterize_scores(((c.points, c.scores, c.weights) for c in cloud.chunks), spec, k, r.h0).classes()
         elif r.method == "features":
             W, b = source.classifier()
-            classes, _ = rasterize_features(((c.points, c.features) for c in cloud.chunks), spec, W, b, r.h0)
+            classes, _ = rasterize_features(((c.points, c.features, c.weights) for c in cloud.chunks), spec, W, b, r.h0)
         else:
             classes = rasterize_majority(
                 ((c.points, c.scores.argmax(axis=1)) for c in cloud.chunks), spec, k, r.h0

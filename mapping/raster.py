@@ -7,6 +7,7 @@ Cells are squares of side ``d0`` on the ground plane; only points with ``-h0 < z
 - (b) ``ScoreGrid``: the running form, per-cell sums of the points' class scores and a count,
   updated chunk by chunk (frame by frame). The classifier is affine, so
   ``W mean(f) + b = mean(W f + b)``: (b) gives the class of (a) without keeping any features;
+  both take optional per-point weights (a weighted mean is as affine as a plain one);
 - (c) ``rasterize_majority``: the paper's slow baseline, point-by-point statistics of the
   class proportions in each cell (majority class).
 
@@ -62,77 +63,77 @@ class GridSpec:
         )
 
 
+Chunk = tuple[np.ndarray, np.ndarray, np.ndarray | None]  # (points, scores or features, weights or None)
+
+
 class ScoreGrid:
-    """(b) Running per-cell sums of class scores and point counts."""
+    """(b) Running per-cell (weighted) sums of class scores and of the point weights."""
 
     def __init__(self, spec: GridSpec, num_classes: int, h0: float = 0.5) -> None:
         self.spec, self.h0 = spec, h0
         self.sums = np.zeros((num_classes, spec.size), np.float64)
-        self.counts = np.zeros(spec.size, np.int64)
+        self.weights = np.zeros(spec.size, np.float64)
 
-    def add(self, points: np.ndarray, scores: np.ndarray) -> int:
+    def add(self, points: np.ndarray, scores: np.ndarray, weights: np.ndarray | None = None) -> int:
         """Accumulate one chunk (e.g. a keyframe); returns the number of points that counted."""
         idx, keep = self.spec.flat_index(points, self.h0)
-        s = scores[keep]
+        w = None if weights is None else weights[keep].astype(np.float64)
+        s = scores[keep] if w is None else scores[keep] * w[:, None]
         for k in range(self.sums.shape[0]):
             self.sums[k] += np.bincount(idx, weights=s[:, k], minlength=self.spec.size)
-        self.counts += np.bincount(idx, minlength=self.spec.size)
+        self.weights += np.bincount(idx, weights=w, minlength=self.spec.size)
         return len(idx)
 
     def mean_scores(self) -> np.ndarray:
-        """``(K, ny, nx)`` mean class scores (NaN in unobserved cells)."""
+        """``(K, ny, nx)`` (weighted) mean class scores, NaN in unobserved cells."""
         with np.errstate(invalid="ignore", divide="ignore"):
-            mean = self.sums / self.counts
+            mean = self.sums / self.weights
         return mean.reshape(-1, *self.spec.shape)
 
     def classes(self) -> np.ndarray:
-        cls = self.sums.argmax(axis=0).astype(np.int8)  # argmax of sums = argmax of means (count > 0)
-        cls[self.counts == 0] = UNKNOWN
+        cls = self.sums.argmax(axis=0).astype(np.int8)  # argmax of sums = argmax of means (weight > 0)
+        cls[self.weights == 0] = UNKNOWN
         return cls.reshape(self.spec.shape)
 
 
-def rasterize_scores(
-    chunks: Iterable[tuple[np.ndarray, np.ndarray]], spec: GridSpec, num_classes: int, h0: float = 0.5
-) -> ScoreGrid:
-    """(b) over ``(points, scores)`` chunks, one ``ScoreGrid.add`` per chunk."""
+def rasterize_scores(chunks: Iterable[Chunk], spec: GridSpec, num_classes: int, h0: float = 0.5) -> ScoreGrid:
+    """(b) over ``(points, scores, weights)`` chunks, one ``ScoreGrid.add`` per chunk."""
     grid = ScoreGrid(spec, num_classes, h0)
-    for points, scores in chunks:
-        grid.add(points, scores)
+    for points, scores, weights in chunks:
+        grid.add(points, scores, weights)
     return grid
 
 
 def rasterize_features(
-    chunks: Iterable[tuple[np.ndarray, np.ndarray]],
-    spec: GridSpec,
-    weight: np.ndarray,
-    bias: np.ndarray,
-    h0: float = 0.5,
+    chunks: Iterable[Chunk], spec: GridSpec, weight: np.ndarray, bias: np.ndarray, h0: float = 0.5
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(a) Mean feature per cell, then the classifier: ``(classes (ny, nx), scores (K, ny, nx))``.
+    """(a) (Weighted) mean feature per cell, then the classifier once per cell:
+    ``(classes (ny, nx), scores (K, ny, nx))``.
 
     Feature sums are kept only for observed cells (sorted-segment sums per chunk), so memory is
     ``observed cells x C`` rather than ``grid x C``.
     """
-    idx_parts, feat_parts = [], []
-    for points, feats in chunks:
+    idx_parts, feat_parts, w_parts = [], [], []
+    for points, feats, w in chunks:
         idx, keep = spec.flat_index(points, h0)
         idx_parts.append(idx)
         feat_parts.append(feats[keep])
+        w_parts.append(np.ones(len(idx), np.float32) if w is None else w[keep].astype(np.float32))
     idx = np.concatenate(idx_parts) if idx_parts else np.zeros(0, np.int64)
     cells, inverse = np.unique(idx, return_inverse=True)
-    C = weight.shape[1]
-    sums = np.zeros((len(cells), C), np.float64)
-    counts = np.bincount(inverse, minlength=len(cells)).astype(np.float64)
+    sums = np.zeros((len(cells), weight.shape[1]), np.float64)
+    totals = np.bincount(inverse, weights=np.concatenate(w_parts) if w_parts else None, minlength=len(cells))
     start = 0
-    for feats in feat_parts:
+    for feats, w in zip(feat_parts, w_parts):
         inv = inverse[start : start + len(feats)]
         start += len(feats)
         if len(inv) == 0:
             continue
         order = np.argsort(inv, kind="stable")
         seg = np.flatnonzero(np.r_[True, inv[order][1:] != inv[order][:-1]])
-        sums[inv[order][seg]] += np.add.reduceat(feats[order].astype(np.float32), seg, axis=0)
-    mean = sums / np.maximum(counts, 1)[:, None]
+        weighted = feats[order].astype(np.float32) * w[order, None]
+        sums[inv[order][seg]] += np.add.reduceat(weighted, seg, axis=0)
+    mean = sums / np.maximum(totals, 1e-30)[:, None]
     cell_scores = mean @ weight.T.astype(np.float64) + bias.astype(np.float64)
     classes = np.full(spec.size, UNKNOWN, np.int8)
     classes[cells] = cell_scores.argmax(axis=1)
