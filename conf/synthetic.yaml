@@ -19,7 +19,7 @@ dataset:                    # 5 greenhouses x 5 growth stages x 3 conditions x 4
 sequence:
   name: greenhouse_56m
   frames: 300
-  speed: 0.3
+  speed: 0.5
   yaw_deg: 90.0
   map_resolution: 0.05
 

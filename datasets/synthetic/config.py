@@ -170,7 +170,7 @@ class SequenceConfig:
     name: str = "greenhouse_56m"
     frames: int = 300
     fps: float = 30.0
-    speed: float = 0.3  # m/s along the path
+    speed: float = 0.5  # m/s along the path
     start_x: float = 1.0  # distance from the entrance wall where the drive starts
     lateral_offset: float = 0.0  # camera y relative to the path centre line
     yaw_deg: float = 90.0  # heading of the optical axis: 0 = along +x (driving direction), 90 = at the beds

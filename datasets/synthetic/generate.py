@@ -89,7 +89,7 @@ def _views(greenhouse: Greenhouse, n: int, furrow_fraction: float,
             bed = int(rng.integers(layout.bed_count))
             y = rng.uniform(layout.path_y1 + 0.5, max(layout.path_y1 + 0.6, layout.beds_y[1] - 5.0))
             left, right = layout.edges_at(np.array([y]))[0, 2 * bed: 2 * bed + 2]
-            j, _ = layout._row(np.array([y]))
+            j, _ = layout.row_at(np.array([y]))
             ground = float(layout.furrow_z[j[0], bed])
             poses.append(camera_pose((left + right) / 2 + rng.normal(0, 0.05), y, 90 + rng.normal(0, 8),
                                      camera, ground, roll, pitch))

@@ -69,7 +69,7 @@ class Layout:
     # ------------------------------------------------------------------ queries
     def edges_at(self, y: np.ndarray) -> np.ndarray:
         """Bed edges (N, 2 * beds) at the given y, linear between mesh rows like the mesh."""
-        j, f = self._row(y)
+        j, f = self.row_at(y)
         return self.edges[j] * (1 - f[..., None]) + self.edges[j + 1] * f[..., None]
 
     def __post_init__(self) -> None:
@@ -81,7 +81,7 @@ class Layout:
         reach = reach - np.arange(len(self._mean))
         self._window = int(reach.max()) if len(reach) else 0
 
-    def _row(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def row_at(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mesh row index below y and the fraction towards the next row."""
         y = np.clip(np.asarray(y, np.float64), self.rows_y[0], self.rows_y[-1])
         j = np.clip(np.searchsorted(self.rows_y, y, side="right") - 1, 0, len(self.rows_y) - 2)
@@ -90,7 +90,7 @@ class Layout:
     def bed_index_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Index of the bed that contains (x, y), or -1 in furrows (beds region only)."""
         x, y = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(y, np.float64))
-        j, f = self._row(y)
+        j, f = self.row_at(y)
         base = np.searchsorted(self._mean, x - self._dev)
         end = np.searchsorted(self._mean, x + self._dev)
         last = len(self._mean) - 1
@@ -119,7 +119,7 @@ class Layout:
 
     def ground_z_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Approximate bed-top height under plant positions (bed surface of the bed there)."""
-        j, _ = self._row(y)
+        j, _ = self.row_at(y)
         bed = np.clip(self.bed_index_at(x, y), 0, self.bed_count - 1)
         return self.bed_z[j, bed]
 

@@ -113,7 +113,7 @@ def ground_mesh(layout: Layout, rng: np.random.Generator) -> Mesh:
     vertices = np.stack([X, Y, Z], axis=-1).reshape(-1, 3)
     cols = X.shape[1]
     faces = grid_faces(rows, cols)
-    seg = np.tile(np.arange(cols - 1), (rows - 1) * 1)
+    seg = np.tile(np.arange(cols - 1), rows - 1)
     seg = np.concatenate([seg, seg])  # both triangles of a quad share its segment
     labels = np.asarray(seg_cls, np.uint8)[seg]
     materials = np.asarray(seg_mat, np.uint8)[seg]
