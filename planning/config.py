@@ -43,12 +43,13 @@ class CostConfig:
 
 @dataclass
 class SearchConfig:
-    """SC-A* options: turn-sweep check, where turning is allowed, budgets."""
+    """SC-A* options: turn-sweep check, where turning is allowed, budgets, dead-end pruning."""
 
     check_turn_sweep: bool = True
     turn_zone: list[str] | None = field(default_factory=lambda: ["paved_path"])
     max_expansions: int = 50_000_000
     time_budget_s: float = 30.0
+    prune_dead_ends: bool = True  # exact: skip moves into runs where the robot can never turn
 
     def __post_init__(self) -> None:
         require(self.max_expansions > 0, "search.max_expansions", "must be positive")

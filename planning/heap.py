@@ -25,7 +25,7 @@ def heap_new(capacity: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.empty(capacity, np.float64), np.empty(capacity, np.float64), np.empty(capacity, np.int64)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def heap_push(
     f: np.ndarray, h: np.ndarray, s: np.ndarray, size: int, fv: float, hv: float, sv: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
@@ -47,7 +47,7 @@ def heap_push(
     return f, h, s, size + 1
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def heap_pop(f: np.ndarray, h: np.ndarray, s: np.ndarray, size: int) -> tuple[int, int]:
     """Remove the smallest entry; returns its state and the new size (size must be > 0)."""
     top = s[0]

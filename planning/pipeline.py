@@ -81,6 +81,7 @@ def make_planner(
             s.turn_zone,
             s.max_expansions,
             s.time_budget_s,
+            s.prune_dead_ends,
         )
     if name == "astar":
         return GridAStar(
@@ -130,15 +131,7 @@ def run(cfg: PlanConfig) -> PlanRun:
         task.exit = task.exit or tuple(scene["exit"])
     layout = _detect(grid)
     robot = make_robot(cfg, grid, layout, task)
-    sc = SCAStar(
-        grid,
-        robot,
-        Costs(cfg.costs.step, cfg.costs.reverse, cfg.costs.turn),
-        cfg.search.check_turn_sweep,
-        cfg.search.turn_zone,
-        cfg.search.max_expansions,
-        cfg.search.time_budget_s,
-    )
+    sc = make_planner("sc_astar", cfg, grid, robot)
     # Goal states are placed with SC-A*'s tables, so every planner gets the same legs.
     legs = task_legs(task, sc.tables, grid, layout, cfg.bed_end_tolerance_m)
     outcomes = []

@@ -10,7 +10,7 @@ from core.gridmap import SemanticGridMap
 from planning.constraint import ConstraintTables, compute_tables, describe, violations_of
 from planning.primitives import ACTION_NAMES, Costs
 from planning.robot import N_HEADINGS, Robot, footprint, heading_angle, heading_index
-from planning.search import FOUND, OUT_OF_EXPANSIONS, OUT_OF_TIME, compile_search, sc_astar_kernel
+from planning.search import FOUND, OUT_OF_EXPANSIONS, OUT_OF_TIME, compile_search, dead_ends, sc_astar_kernel
 from planning.types import (
     BUDGET_EXHAUSTED,
     GOAL_INVALID,
@@ -46,6 +46,7 @@ class SCAStar:
         turn_zone: tuple[str, ...] | list[str] | None = None,
         max_expansions: int = 50_000_000,
         time_budget_s: float = 30.0,
+        prune_dead_ends: bool = True,
     ) -> None:
         self.grid = grid
         self.robot = robot
@@ -54,10 +55,14 @@ class SCAStar:
         self.time_budget_s = float(time_budget_s)
         start = time.perf_counter()
         self.tables: ConstraintTables = compute_tables(grid, robot, check_turn_sweep, turn_zone)
-        self.precompute_s = time.perf_counter() - start
         # The search reads the tables laid out (iy, ix, h): one cell's 8 states side by side.
         self._state_ok = np.ascontiguousarray(self.tables.state_ok.transpose(1, 2, 0))
         self._turn_ok = np.ascontiguousarray(self.tables.turn_ok.transpose(1, 2, 0))
+        if prune_dead_ends:
+            self._dead_fwd, self._dead_bwd = dead_ends(self._state_ok, self._turn_ok)
+        else:
+            self._dead_fwd = self._dead_bwd = np.zeros_like(self._state_ok)
+        self.precompute_s = time.perf_counter() - start
         n = self.tables.state_ok.size
         compile_search()
         self._g = np.full(n, np.inf)
@@ -108,6 +113,8 @@ class SCAStar:
         status, expansions, cost, states, actions = sc_astar_kernel(
             self._state_ok,
             self._turn_ok,
+            self._dead_fwd,
+            self._dead_bwd,
             s0,
             sg,
             c.step,

@@ -43,9 +43,56 @@ def _predecessor(s: int, a: int, n: int) -> int:
 
 
 @nb.njit(cache=True)
+def _goal_ahead(state_ok: np.ndarray, iy: int, ix: int, h: int, sign: int, gh: int, gy: int, gx: int) -> bool:
+    """The goal lies on the straight run of valid states from ``(iy, ix, h)`` moving by ``sign``."""
+    if gh >= 0 and gh != h:
+        return False
+    ny, nx, _ = state_ok.shape
+    while 0 <= iy < ny and 0 <= ix < nx and state_ok[iy, ix, h]:
+        if iy == gy and ix == gx:
+            return True
+        iy += sign * MOVE_DY[h]
+        ix += sign * MOVE_DX[h]
+    return False
+
+
+@nb.njit(cache=True)
+def dead_ends(state_ok: np.ndarray, turn_ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Valid states from which driving on (forward, resp. backward) never meets a state that can turn.
+
+    Laid out ``(iy, ix, h)`` like the tables. Such a run is a cul-de-sac (a bed entered from the
+    path, say): a path that enters it can only come back the way it went in, so unless the goal
+    lies on it no optimal path enters it, and the search may skip the move (exact pruning).
+    """
+    ny, nx, _ = state_ok.shape
+    dead = np.zeros((2, ny, nx, 8), np.bool_)
+    live = np.zeros((ny, nx), np.bool_)
+    for d in range(2):
+        sign = 1 if d == 0 else -1
+        for h in range(8):
+            dy, dx = sign * MOVE_DY[h], sign * MOVE_DX[h]
+            # visit the next cell along the motion before the cell itself
+            for k in range(ny):
+                iy = ny - 1 - k if dy > 0 else k
+                for j in range(nx):
+                    ix = nx - 1 - j if dx > 0 else j
+                    if not state_ok[iy, ix, h]:
+                        live[iy, ix] = False
+                        continue
+                    turnable = turn_ok[iy, ix, h] or turn_ok[iy, ix, (h + 7) % 8]
+                    y2, x2 = iy + dy, ix + dx
+                    ahead = 0 <= y2 < ny and 0 <= x2 < nx and state_ok[y2, x2, h] and live[y2, x2]
+                    live[iy, ix] = turnable or ahead
+                    dead[d, iy, ix, h] = not live[iy, ix]
+    return dead[0], dead[1]
+
+
+@nb.njit(cache=True)
 def sc_astar_kernel(
     state_ok: np.ndarray,
     turn_ok: np.ndarray,
+    dead_fwd: np.ndarray,
+    dead_bwd: np.ndarray,
     start: np.ndarray,
     goal: np.ndarray,
     step: float,
@@ -60,10 +107,11 @@ def sc_astar_kernel(
 ) -> tuple[int, int, float, np.ndarray, np.ndarray]:
     """A* from ``start`` to ``goal`` (``(h, iy, ix)``; goal heading -1 = any heading).
 
-    ``state_ok`` and ``turn_ok`` are laid out ``(iy, ix, h)`` so that the states of one cell
-    share a cache line; state ``s = (iy * nx + ix) * 8 + h``. Returns ``(status, expansions,
-    cost, path_states, path_actions)``; ``g``, ``closed`` and ``act`` must come in reset
-    (inf, 0, -1) and are reset again before returning.
+    ``dead_fwd`` / ``dead_bwd`` (from ``dead_ends``, or all False for the plain Algorithm 2)
+    let it skip moves into cul-de-sacs. All tables are laid out ``(iy, ix, h)`` so that the
+    states of one cell share a cache line; state ``s = (iy * nx + ix) * 8 + h``. Returns
+    ``(status, expansions, cost, path_states, path_actions)``; ``g``, ``closed`` and ``act``
+    must come in reset (inf, 0, -1) and are reset again before returning.
     """
     t0 = _now()
     ny, nx, _ = state_ok.shape
@@ -109,6 +157,9 @@ def sc_astar_kernel(
                 yy = iy + sign * MOVE_DY[h]
                 xx = ix + sign * MOVE_DX[h]
                 if yy < 0 or yy >= ny or xx < 0 or xx >= nx or not state_ok[yy, xx, h]:
+                    continue
+                dead = dead_fwd[yy, xx, h] if a == FORWARD else dead_bwd[yy, xx, h]
+                if dead and not _goal_ahead(state_ok, yy, xx, h, sign, gh, gy, gx):
                     continue
                 hn = h
                 length = resolution * (1.4142135623730951 if h % 2 else 1.0)
@@ -167,9 +218,12 @@ def compile_search() -> None:
     """Compile (or load from numba's cache) the search once, so that plan times exclude compilation."""
     ok = np.ones((3, 3, 8), np.bool_)
     n = ok.size
+    no = np.zeros_like(ok)
     sc_astar_kernel(
         ok,
         ok,
+        no,
+        no,
         np.array([0, 1, 1]),
         np.array([0, 1, 2]),
         1.0,

@@ -181,7 +181,7 @@ def test_sc_astar_is_optimal_against_dijkstra(seed: int) -> None:
     grid = SemanticGridMap(classes, 0.1)
     robot = Robot(0.3, 0.3, 0.1)  # 3 x 3 cells: tracks on the outer rows, the chassis in the middle
     costs = Costs(step=1.0, reverse=1.5, turn=0.07)
-    planner = SCAStar(grid, robot, costs, check_turn_sweep=bool(seed % 2))
+    planner = SCAStar(grid, robot, costs, check_turn_sweep=bool(seed % 2), prune_dead_ends=seed < 2)
     valid = [tuple(int(c) for c in v) for v in np.argwhere(planner.tables.state_ok)]
     pose = lambda v: Pose(*(float(c) for c in grid.cell_to_world(v[1], v[2])), heading_angle(v[0]))  # noqa: E731
     compared = 0
