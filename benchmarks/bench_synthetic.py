@@ -11,6 +11,7 @@ Run: ``python -m benchmarks.bench_synthetic``; writes outputs/bench/synthetic.js
 from __future__ import annotations
 
 import dataclasses
+import os
 import tempfile
 import time
 
@@ -25,14 +26,20 @@ from datasets.synthetic.render import Renderer
 FRAMES = 20
 
 
-def _per_frame(fn, poses: list[np.ndarray]) -> float:  # noqa: ANN001 - any callable of a pose
-    """Median seconds per frame over ``poses`` after one warm-up frame."""
+def _per_frame(fn, poses: list[np.ndarray], cpu: list | None = None) -> float:  # noqa: ANN001
+    """Median wall seconds per frame of ``fn(pose)`` over ``poses`` after one warm-up frame.
+
+    ``cpu`` (if given) receives the median CPU seconds per frame of this process (all threads).
+    """
     fn(poses[0])
-    times = []
+    times, cpu_times = [], []
     for pose in poses:
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fn(pose)
         times.append(time.perf_counter() - start)
+        cpu_times.append(time.process_time() - start_cpu)
+    if cpu is not None:
+        cpu.append(float(np.median(cpu_times)))
     return float(np.median(times))
 
 
@@ -50,8 +57,10 @@ def main() -> None:
     greenhouse = build_greenhouse(base, camera)
     build_s = time.perf_counter() - start
     poses = _poses(greenhouse, FRAMES)
-    ours = _per_frame(greenhouse.render, poses)
-    cast = _per_frame(greenhouse.renderer.cast, poses)
+    cpu: list[float] = []
+    ours = _per_frame(greenhouse.render, poses, cpu)
+    cast = _per_frame(greenhouse.renderer.cast, poses, cpu)
+    cores = len(os.sched_getaffinity(0))
     r = greenhouse.renderer
 
     def naive(pose: np.ndarray) -> None:
@@ -70,14 +79,15 @@ def main() -> None:
         gh = build_greenhouse(base, dataclasses.replace(camera, width=w, height=h))
         sizes.append((w, h, _per_frame(gh.render, poses)))
     sizes.append((640, 480, ours))
-    small = SegmentationDatasetConfig(greenhouses=1, growth_stages=[21], views_per_condition=2)
+    # one greenhouse x growth-stage group of the default data set: one build, 3 conditions x 4 views
+    default = SegmentationDatasetConfig()
+    groups = default.greenhouses * len(default.growth_stages)
+    one_group = dataclasses.replace(default, greenhouses=1, growth_stages=[21])
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
-        generate_segmentation_dataset(small, tmp)
-        per_image = (time.perf_counter() - start) / (3 * 2)
-    default = SegmentationDatasetConfig()
-    default_images = default.greenhouses * len(default.growth_stages) * len(default.conditions) * \
-        default.views_per_condition
+        generate_segmentation_dataset(one_group, tmp)
+        per_group = time.perf_counter() - start
+    images = len(default.conditions) * default.views_per_condition
 
     table = [
         {"measure": "render 640x480 colour+depth+labels (overcast, 21 d)", "ours": 1 / ours,
@@ -86,12 +96,15 @@ def main() -> None:
          "note": f"{len(greenhouse.mesh.faces):,} triangles, 56 m x 33 m hall"},
         {"measure": "ray cast alone (Open3D, floor)", "ours": 1 / cast, "unit": "frames/s",
          "note": f"{cast / ours:.0%} of our frame time"},
+        {"measure": "CPU time per frame (all threads)", "ours": cpu[0] * 1000, "unit": "ms",
+         "note": f"{cores} cores: at most {cores / cpu[0]:.0f} frames/s on an idle machine; "
+                 f"ray cast alone {cpu[1] * 1000:.0f} ms"},
         {"measure": "render, sunny (shadow rays)", "ours": 1 / conditions["sunny"], "unit": "frames/s"},
         {"measure": "render, wet furrows", "ours": 1 / conditions["wet"], "unit": "frames/s"},
         {"measure": "build 56 m greenhouse (layout, meshes, scene)", "ours": build_s, "unit": "s"},
-        {"measure": "segmentation data set, per image incl. PNG", "ours": per_image, "unit": "s",
-         "note": f"default {default_images} images: about {per_image * default_images / 60:.1f} min "
-                 "(+ one build per greenhouse x stage)"},
+        {"measure": f"segmentation data set: one group ({images} images, build + PNGs)", "ours": per_group,
+         "unit": "s", "note": f"default {groups} groups ({groups * images} images): about "
+                              f"{per_group * groups / 60:.1f} min"},
     ]
     scaling = [{"work": f"{w}x{h} image", "measure": "render time", "value": s * 1000, "unit": "ms"}
                for w, h, s in sizes]
