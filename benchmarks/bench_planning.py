@@ -75,10 +75,14 @@ def literal_state(grid: SemanticGridMap, pose) -> tuple[int, int, int]:
     return int(ix), int(iy), heading_index(pose.theta)
 
 
-def time_legs(planner: SCAStar, legs: list[Leg], literal: LiteralSCAStar | None, repeats: int) -> list[dict]:
+def time_legs(
+    planner: SCAStar, plain: SCAStar, legs: list[Leg], literal: LiteralSCAStar | None, repeats: int
+) -> list[dict]:
+    """Per leg: our SC-A* (dead-end pruning), the same without pruning, the literal reference."""
     rows = []
     here = legs[0].start
     for leg in legs:
+        unpruned = [plain.plan(here, leg.goal) for _ in range(repeats)]
         times = []
         for _ in range(repeats):
             result = planner.plan(here, leg.goal)
@@ -90,6 +94,9 @@ def time_legs(planner: SCAStar, legs: list[Leg], literal: LiteralSCAStar | None,
             "expansions": result.expansions,
             "sc_astar_ms": 1000 * float(np.median(times)),
             "sc_astar_min_ms": 1000 * float(min(times)),
+            "unpruned_ms": 1000 * float(np.median([r.time_s for r in unpruned])),
+            "unpruned_expansions": unpruned[0].expansions,
+            "unpruned_same_cost": bool(abs(unpruned[0].cost - result.cost) < 1e-6),
         }
         if literal is not None:
             start = time.perf_counter()
@@ -136,8 +143,9 @@ def main() -> None:
         f"greenhouse {grid.shape} cells at {grid.resolution} m, robot {robot}, Theta precompute "
         f"{planner.precompute_s:.2f} s (planner set-up {precompute:.2f} s incl. JIT load)"
     )
+    plain = SCAStar(grid, robot, costs, True, TURN_ZONE, prune_dead_ends=False)
     literal = None if args.quick else LiteralSCAStar(grid, robot, costs, True, TURN_ZONE)
-    rows = time_legs(planner, legs, literal, repeats=5)
+    rows = time_legs(planner, plain, legs, literal, repeats=5)
     search_ms = [r["sc_astar_ms"] for r in rows]
     summary = {
         "map_cells": list(grid.shape),
@@ -185,7 +193,9 @@ def report(summary: dict, grid: SemanticGridMap) -> dict:
                 "reference_name": "literal Algorithm 2 (pure Python)",
                 "ratio": row.get("speedup"),
                 "goal": "< 50 ms, >= 50x",
-                "note": f"{row['expansions']:,} expansions, same cost: {row.get('same_cost', '-')}",
+                "note": f"{row['expansions']:,} expansions (literal {row.get('literal_expansions', 0):,}), "
+                f"same cost: {row.get('same_cost', '-')}, fastest of 5 {row['sc_astar_min_ms']:.1f} ms; no pruning "
+                f"{row['unpruned_ms']:.1f} ms",
             }
         )
     table.append(
@@ -279,7 +289,8 @@ def report(summary: dict, grid: SemanticGridMap) -> dict:
         "furrow and leaves one 5 cm cell beside the bed; the benchmark works beds 4 and 15 instead.",
         f"SC-A* times are medians of 5 runs, the literal version runs once; load average at the end "
         f"{_load()} (2 shared cores).",
-        "The literal reference shares only the footprint rasterization; it expands exactly the same states.",
+        "The literal reference shares only the footprint rasterization. Without dead-end pruning our search "
+        "expands exactly the states the literal one expands; with it (the default, exact) fewer, same cost.",
     ]
     return {"title": "SC-A* planning (issue 6)", "table": table, "scaling": scaling, "notes": notes}
 

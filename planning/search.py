@@ -158,6 +158,9 @@ def sc_astar_kernel(
                 xx = ix + sign * MOVE_DX[h]
                 if yy < 0 or yy >= ny or xx < 0 or xx >= nx or not state_ok[yy, xx, h]:
                     continue
+                # closed first: the way back is the common case and needs no walk along the run
+                if closed[(yy * nx + xx) * 8 + h]:
+                    continue
                 dead = dead_fwd[yy, xx, h] if a == FORWARD else dead_bwd[yy, xx, h]
                 if dead and not _goal_ahead(state_ok, yy, xx, h, sign, gh, gy, gx):
                     continue
