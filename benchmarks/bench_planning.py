@@ -194,8 +194,8 @@ def report(summary: dict, grid: SemanticGridMap) -> dict:
                 "ratio": row.get("speedup"),
                 "goal": "< 50 ms, >= 50x",
                 "note": f"{row['expansions']:,} expansions (literal {row.get('literal_expansions', 0):,}), "
-                f"same cost: {row.get('same_cost', '-')}, fastest of 5 {row['sc_astar_min_ms']:.1f} ms; no pruning "
-                f"{row['unpruned_ms']:.1f} ms",
+                f"same cost: {row.get('same_cost', '-')}, fastest of 5 {row['sc_astar_min_ms']:.1f} ms; "
+                f"no pruning {row['unpruned_ms']:.1f} ms",
             }
         )
     table.append(
