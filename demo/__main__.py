@@ -15,11 +15,11 @@ OUT = Path("data/demo")
 
 
 def synthetic_demo(out: Path = OUT) -> tuple[Path, Path]:
-    """A 2-greenhouse x 5-stage segmentation set and a 60-frame drive, both in small halls."""
+    """A 2-greenhouse x 5-stage segmentation set (30 images) and a 40-frame drive, both in small halls."""
     dataset = SegmentationDatasetConfig(greenhouses=2, hall_widths=[12.0, 10.0], hall_length=10.0,
                                         views_per_condition=1)
     seg = generate_segmentation_dataset(dataset, out / "segmentation")
-    sequence = SequenceConfig(name="greenhouse_12m", frames=60,
+    sequence = SequenceConfig(name="greenhouse_12m", frames=40,
                               greenhouse=GreenhouseConfig(seed=7, hall_width=12.0, hall_length=10.0,
                                                           pole_spacing=6.0, growth_stage=21))
     seq = generate_sequence(sequence, out / "sequences")

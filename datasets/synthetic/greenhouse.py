@@ -11,7 +11,7 @@ from core.gridmap import SemanticGridMap
 from core.tum import Intrinsics
 from datasets.synthetic.config import CameraConfig, DepthConfig, GreenhouseConfig
 from datasets.synthetic.layout import Layout, build_layout
-from datasets.synthetic.mesh import Mesh, ground_mesh, structure_mesh
+from datasets.synthetic.mesh import SOIL_TOP, Mesh, greenhouse_palette, ground_mesh, structure_mesh
 from datasets.synthetic.plants import plant_mesh
 from datasets.synthetic.render import Renderer, intrinsics
 
@@ -75,7 +75,9 @@ def build_greenhouse(cfg: GreenhouseConfig | None = None, camera: CameraConfig |
     camera = camera or CameraConfig()
     depth = depth or DepthConfig()
     layout = build_layout(cfg)
-    ground = Mesh.concat([ground_mesh(layout, np.random.default_rng([cfg.seed, 2])), structure_mesh(layout)])
+    palette = greenhouse_palette(np.random.default_rng([cfg.seed, 4]))
+    soil = ground_mesh(layout, np.random.default_rng([cfg.seed, 2]), palette[SOIL_TOP])
+    ground = Mesh.concat([soil, structure_mesh(layout, palette)])
     plants = plant_mesh(layout, np.random.default_rng([cfg.seed, 3, cfg.growth_stage]))
     mesh = Mesh.concat([ground, plants]) if len(plants.faces) else ground
     renderer = Renderer(mesh, layout, camera, depth, cfg.condition, cfg.seed)

@@ -67,7 +67,7 @@ def box(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> tuple
     return v, f
 
 
-def ground_mesh(layout: Layout, rng: np.random.Generator) -> Mesh:
+def ground_mesh(layout: Layout, rng: np.random.Generator, soil: tuple[int, int, int]) -> Mesh:
     """Beds and furrows as one height field whose columns follow the bed edges row by row.
 
     Each bed contributes the slope foot, the slope middle (the class boundary, where the
@@ -117,18 +117,28 @@ def ground_mesh(layout: Layout, rng: np.random.Generator) -> Mesh:
     seg = np.concatenate([seg, seg])  # both triangles of a quad share its segment
     labels = np.asarray(seg_cls, np.uint8)[seg]
     materials = np.asarray(seg_mat, np.uint8)[seg]
-    colours = np.tile(np.asarray(SOIL_COLOUR, np.uint8), (len(faces), 1))
+    colours = np.tile(np.asarray(soil, np.uint8), (len(faces), 1))
     return Mesh(vertices.astype(np.float32), faces.astype(np.uint32), labels, materials, colours)
 
 
-SOIL_COLOUR = (112, 92, 74)
-CONCRETE_COLOUR = (150, 148, 142)
-KERB_COLOUR = (120, 118, 112)
-WALL_COLOUR = (196, 202, 198)
-STEEL_COLOUR = (150, 155, 160)
+#: nominal base colours; each greenhouse tints them (soils and concrete differ between halls)
+BASE_COLOURS = {SOIL_TOP: (112, 92, 74), CONCRETE: (150, 148, 142), KERB: (120, 118, 112),
+                WALL: (196, 202, 198), STEEL: (150, 155, 160)}
 
 
-def structure_mesh(layout: Layout) -> Mesh:
+def greenhouse_palette(rng: np.random.Generator) -> dict[int, tuple[int, int, int]]:
+    """Base colours of one greenhouse: brightness +/-15 % and a slight hue shift per material.
+
+    Bed and furrow soil share the one soil colour, so colour never tells them apart.
+    """
+    palette = {}
+    for material, rgb in BASE_COLOURS.items():
+        tint = rng.uniform(0.85, 1.15) * rng.uniform(0.94, 1.06, 3)
+        palette[material] = tuple(int(v) for v in np.clip(np.asarray(rgb) * tint, 0, 255))
+    return palette
+
+
+def structure_mesh(layout: Layout, palette: dict[int, tuple[int, int, int]]) -> Mesh:
     """Paved path, kerb, walls (with door gaps at both path ends) and the steel poles."""
     c = layout.cfg
     W, L, wt = c.hall_width, c.hall_length, c.wall_thickness
@@ -136,18 +146,18 @@ def structure_mesh(layout: Layout) -> Mesh:
     parts = []
     xs = np.linspace(0, W, int(np.ceil(W / 2.0)) + 1)
     pv = np.array([[x, y, 0.0] for y in (y0, y1) for x in xs])
-    parts.append(_uniform(grid_faces(2, len(xs)), pv, PATH, CONCRETE, CONCRETE_COLOUR))
+    parts.append(_uniform(grid_faces(2, len(xs)), pv, PATH, CONCRETE, palette[CONCRETE]))
     v, f = box((wt, wt, -0.5), (W - wt, y0, 0.08))
-    parts.append(_uniform(f, v, BACKGROUND, KERB, KERB_COLOUR))
+    parts.append(_uniform(f, v, BACKGROUND, KERB, palette[KERB]))
     walls = [((0, 0), (W, wt)), ((0, L - wt), (W, L)),
              ((0, wt), (wt, y0)), ((0, y1), (wt, L - wt)),
              ((W - wt, wt), (W, y0)), ((W - wt, y1), (W, L - wt))]
     for (ax, ay), (bx, by) in walls:
         v, f = box((ax, ay, -0.5), (bx, by, c.wall_height))
-        parts.append(_uniform(f, v, BACKGROUND, WALL, WALL_COLOUR))
+        parts.append(_uniform(f, v, BACKGROUND, WALL, palette[WALL]))
     if len(layout.poles):
         parts.append(_uniform(*_poles(layout.poles, c.pole_radius, c.pole_height), BACKGROUND, STEEL,
-                              STEEL_COLOUR))
+                              palette[STEEL]))
     return Mesh.concat(parts)
 
 
