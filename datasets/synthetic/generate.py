@@ -96,7 +96,7 @@ def _views(greenhouse: Greenhouse, n: int, furrow_fraction: float,
         else:
             x = rng.uniform(1.5, W - 1.5)
             y = path_mid + rng.uniform(-0.5, 0.5) * layout.cfg.path_width / 2
-            poses.append(camera_pose(x, y, 90 + rng.uniform(-40, 40), camera, 0.0, roll, pitch))
+            poses.append(camera_pose(x, y, 90 + rng.uniform(-55, 55), camera, 0.0, roll, pitch))
     return poses
 
 
