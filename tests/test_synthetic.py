@@ -26,7 +26,12 @@ from datasets.synthetic import (
     build_greenhouse,
     camera_pose,
 )
-from datasets.synthetic.generate import assign_splits, generate_segmentation_dataset, generate_sequence
+from datasets.synthetic.generate import (
+    assign_splits,
+    generate_preview,
+    generate_segmentation_dataset,
+    generate_sequence,
+)
 from datasets.synthetic.mesh import SOIL_LOW, SOIL_TOP, WALL, Mesh, box
 from datasets.synthetic.render import Renderer
 
@@ -379,3 +384,12 @@ def test_transformers_imports_beside_the_datasets_package() -> None:
     code = "import datasets.synthetic, transformers; from transformers import SegformerConfig; print('ok')"
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
     assert proc.returncode == 0 and "ok" in proc.stdout, proc.stderr
+
+
+def test_preview_contact_sheet(tmp_path: Path) -> None:
+    out = generate_preview(SMALL, tmp_path / "preview.png", CameraConfig(width=64, height=48))
+    sheet = cv2.imread(str(out))
+    assert sheet.shape == (4 * 48, 3 * 64, 3)
+    # the label column uses the class palette only (BGR on disk)
+    palette = {tuple(c[::-1]) for c in GREENHOUSE.palette}
+    assert {tuple(p) for p in sheet[:, 64:128].reshape(-1, 3)} <= palette
