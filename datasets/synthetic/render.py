@@ -100,8 +100,14 @@ class Renderer:
                              np.sin(elevation)], np.float32)
 
     # ------------------------------------------------------------------ casting
-    def cast(self, camera_to_world: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Rays of a pose: ``(origins (3,), directions (N, 3), depth t (N,), triangle (N,), normals)``."""
+    def cast(self, camera_to_world: np.ndarray,
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One ray per pixel: ``(origin (3,), directions (N, 3), t (N,), triangle (N,), normals (N, 3))``.
+
+        ``t`` is the depth z of the hit (directions have z = 1 in the camera frame), inf for a
+        miss; ``triangle`` is ``n_triangles`` for a miss. The directions view a buffer that the
+        next call overwrites.
+        """
         R = np.asarray(camera_to_world, np.float32)[:3, :3]
         origin = np.asarray(camera_to_world, np.float32)[:3, 3]
         rays = self._rays
