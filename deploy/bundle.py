@@ -27,6 +27,7 @@ import torch
 from safetensors.torch import save_file
 
 from core.io import atomic_path, write_json
+from deploy.fold import fold_for_export
 from deploy.formats import INPUT_NAME, OUTPUT_NAMES, example_inputs, export_onnx, exportable, verify_onnx
 from deploy.runtime import CLASSIFIER_FILE, METADATA_FILE, ONNX_FILE, WEIGHTS_FILE
 from models.registry import SegmentationModel
@@ -80,8 +81,12 @@ def write_bundle(
     opset: int = 18,
     dynamo: bool = True,
     tolerance: float = 1e-3,
+    fold_decoder: bool = True,
 ) -> dict:
     """Export, verify and write the bundle atomically; returns its metadata.
+
+    With ``fold_decoder`` a SegFormer is exported in its folded form (deploy.fold), and the
+    ONNX model is verified against the unchanged network.
 
     Raises ``deploy.formats.ExportVerificationError`` (and leaves any previous bundle in place)
     when ONNX Runtime disagrees with PyTorch by more than ``tolerance``.
@@ -92,7 +97,8 @@ def write_bundle(
     weight, bias = model.classifier_parameters()
     with atomic_path(bundle_dir) as tmp:
         tmp.mkdir()
-        export_onnx(model, tmp / ONNX_FILE, size, opset=opset, dynamo=dynamo)
+        exported = fold_for_export(model) if fold_decoder else model
+        export_onnx(exported, tmp / ONNX_FILE, size, opset=opset, dynamo=dynamo)
         check = verify_onnx(model, tmp / ONNX_FILE, size, tolerance=tolerance)
         model_config = _library_files(model, tmp)
         save_file({"weight": weight.detach().float().contiguous().cpu(),
@@ -109,6 +115,7 @@ def write_bundle(
             "versions": software_versions(),
             "onnx_max_abs_diff": check["max_abs_diff"],
             "onnx": {"opset": opset, "exporter": "dynamo" if dynamo else "torchscript",
+                     "folded_decoder": exported is not model,
                      "inputs": [INPUT_NAME], "outputs": list(OUTPUT_NAMES),
                      "argmax_agreement": check["argmax_agreement"], "tolerance": tolerance,
                      "verified_batch_sizes": check["batch_sizes"]},
