@@ -28,7 +28,7 @@ from datasets.synthetic.mesh import (
     WALL,
     Mesh,
 )
-from datasets.synthetic.shading import colour_kernel, depth_kernel, surface_kernel
+from datasets.synthetic.shading import colour_kernel, depth_kernel, rays_kernel, surface_kernel
 from datasets.synthetic.textures import fractal_noise, uniform_field
 
 _FINE = 512  # texels of the fine texture (4 mm each: 2.05 m tile)
@@ -111,9 +111,7 @@ class Renderer:
         R = np.asarray(camera_to_world, np.float32)[:3, :3]
         origin = np.asarray(camera_to_world, np.float32)[:3, 3]
         rays = self._rays
-        rays[:, :, :3] = origin
-        for k in range(3):
-            rays[:, :, 3 + k] = self.ray_u[None, :] * R[k, 0] + (self.ray_v[:, None] * R[k, 1] + R[k, 2])
+        rays_kernel(origin, R, self.ray_u, self.ray_v, rays)
         dirs = rays.reshape(-1, 6)[:, 3:]
         hit = self.scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
         t = hit["t_hit"].numpy().reshape(-1)

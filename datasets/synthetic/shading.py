@@ -19,6 +19,16 @@ _SOIL_TOP, _SOIL_LOW = 1, 2
 
 
 @njit(parallel=True, cache=True, fastmath=True)
+def rays_kernel(origin, R, ray_u, ray_v, rays):  # noqa: ANN001, ANN201
+    """Fill the (H, W, 6) ray buffer: the camera origin and ``R @ (ray_u, ray_v, 1)`` per pixel."""
+    for r in prange(rays.shape[0]):
+        for c in range(rays.shape[1]):
+            for k in range(3):
+                rays[r, c, k] = origin[k]
+                rays[r, c, 3 + k] = ray_u[c] * R[k, 0] + ray_v[r] * R[k, 1] + R[k, 2]
+
+
+@njit(parallel=True, cache=True, fastmath=True)
 def surface_kernel(origin, R, ray_u, ray_v, t, tri, normals, n_tri, materials, colours,  # noqa: ANN001
                    fine, coarse, fine_scale, coarse_scale, fine_contrast, coarse_contrast,
                    wet, water_rgb, moss_rgb, exact, points, albedo, water):
