@@ -303,18 +303,7 @@ def bench_campus(
     start = time.perf_counter()
     planner = SCAStar(big, robot, costs, True, TURN_ZONE)
     setup = time.perf_counter() - start
-    arrays = sum(
-        a.nbytes
-        for a in (
-            planner.tables.state_ok,
-            planner.tables.turn_ok,
-            planner._state_ok,
-            planner._turn_ok,
-            planner._g,
-            planner._closed,
-            planner._act,
-        )
-    )
+    arrays = planner.memory_bytes()
     # the same leg as in the single greenhouse (first house at the origin), and one across the campus
     inside = house_legs[2]
     oy, ox = offsets[-1]

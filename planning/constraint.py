@@ -66,13 +66,16 @@ def _theta_kernel(
     track_runs: np.ndarray,
     body_runs: np.ndarray,
     pad: int,
-    h: int,
-    w: int,
+    candidates: np.ndarray,
 ) -> np.ndarray:
-    """True where no run of the track footprint meets a track-forbidden cell and likewise the body."""
+    """True at candidate cells where no run of the track footprint meets a track-forbidden cell
+    and no run of the chassis a body-forbidden one."""
+    h, w = candidates.shape
     out = np.zeros((h, w), np.bool_)
     for iy in nb.prange(h):
         for ix in range(w):
+            if not candidates[iy, ix]:
+                continue
             ok = True
             for k in range(track_runs.shape[0]):
                 y = iy + pad + track_runs[k, 0]
@@ -104,12 +107,12 @@ def theta_map(
     track: np.ndarray,
     body: np.ndarray,
     pad: int,
-    shape: tuple[int, int],
+    candidates: np.ndarray,
 ) -> np.ndarray:
-    """Theta for one footprint (track offsets, body offsets) at every cell of the map."""
+    """Theta for one footprint (track offsets, body offsets) at the candidate cells (False elsewhere)."""
     # Body cells under a track are already checked by the stricter track rule.
     chassis = difference(body, track)
-    return _theta_kernel(prefixes[0], prefixes[1], runs(track), runs(chassis), pad, shape[0], shape[1])
+    return _theta_kernel(prefixes[0], prefixes[1], runs(track), runs(chassis), pad, candidates)
 
 
 @dataclass
@@ -146,17 +149,19 @@ def compute_tables(
     track_bad, body_bad = forbidden_masks(grid)
     prefixes = (_row_prefix(track_bad, pad), _row_prefix(body_bad, pad))
     state_ok = np.empty((N_HEADINGS, *grid.shape), bool)
+    everywhere = np.ones(grid.shape, bool)
     for h in range(N_HEADINGS):
-        state_ok[h] = theta_map(prefixes, *footprint(robot, res, heading_angle(h)), pad, grid.shape)
+        state_ok[h] = theta_map(prefixes, *footprint(robot, res, heading_angle(h)), pad, everywhere)
     turn_ok = state_ok & np.roll(state_ok, -1, axis=0)
-    if check_turn_sweep:
-        for h in range(N_HEADINGS):
-            turn_ok[h] &= theta_map(prefixes, *swept_footprint(robot, res, h), pad, grid.shape)
     if turn_zone:
         zone = np.zeros(grid.shape, bool)
         for name in turn_zone:
             zone |= grid.classes == grid.class_table.id(name)
         turn_ok &= zone[None]
+    if check_turn_sweep:
+        # the sweep only matters where both end states are valid (and in the turn zone)
+        for h in range(N_HEADINGS):
+            turn_ok[h] = theta_map(prefixes, *swept_footprint(robot, res, h), pad, turn_ok[h])
     return ConstraintTables(
         state_ok, turn_ok, res, grid.origin, robot, check_turn_sweep, tuple(turn_zone) if turn_zone else None
     )

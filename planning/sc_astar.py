@@ -69,6 +69,21 @@ class SCAStar:
         self._closed = np.zeros(n, np.uint8)
         self._act = np.full(n, -1, np.int8)
 
+    def memory_bytes(self) -> int:
+        """Bytes held for this map: Theta and turn tables (both layouts), dead ends, search state."""
+        arrays = (
+            self.tables.state_ok,
+            self.tables.turn_ok,
+            self._state_ok,
+            self._turn_ok,
+            self._dead_fwd,
+            self._dead_bwd,
+            self._g,
+            self._closed,
+            self._act,
+        )
+        return sum(a.nbytes for a in {id(a): a for a in arrays}.values())
+
     # ------------------------------------------------------------------ validation
     def state_reason(self, pose: Pose) -> str:
         """Why no valid state stands at the pose (empty string when one does)."""
