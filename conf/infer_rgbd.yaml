@@ -30,7 +30,6 @@ fusion:
   rho: 4                    # noise filter: keep points with >= rho neighbours within outlier_radius
   outlier_method: voxel     # voxel | open3d
   voxel_size: 0.0
-  depth_weighting: true     # weight points by their depth noise (1/depth^4) in the rasterization; false = paper
 
 align:
   ground: true              # RANSAC ground plane -> z = 0 (eq. 9-10)
@@ -42,6 +41,9 @@ raster:
   resolution: 0.05          # d0
   h0: 0.5                   # height band [-h0, h0]
   method: scores            # scores (running sums) | features (paper) | majority (slow baseline)
+  weighting: across_beds    # across_beds (inverse variance of the across-bed position) | none (paper)
+  depth_noise: 0.0033       # depth error std at 1 m, grows with depth^2 (D455: 2 % at 6 m)
+  noise_floor: 0.005        # m, smallest position std a point is credited with
 
 output:
   dir: outputs/infer_rgbd

@@ -30,6 +30,7 @@ class CloudChunk:
     features: np.ndarray | None = None  # (N, C) float16
     keyframe: int = -1
     weights: np.ndarray | None = None  # (N,) float32 rasterization weights (None = 1 each)
+    depths: np.ndarray | None = None  # (N,) float32 measured depth, for the noise model
 
     def __len__(self) -> int:
         return len(self.points)
@@ -37,7 +38,10 @@ class CloudChunk:
     def subset(self, keep: np.ndarray) -> CloudChunk:
         feats = None if self.features is None else self.features[keep]
         weights = None if self.weights is None else self.weights[keep]
-        return CloudChunk(self.points[keep], self.colours[keep], self.scores[keep], feats, self.keyframe, weights)
+        depths = None if self.depths is None else self.depths[keep]
+        return CloudChunk(
+            self.points[keep], self.colours[keep], self.scores[keep], feats, self.keyframe, weights, depths
+        )
 
 
 @dataclass
@@ -56,13 +60,8 @@ class SemanticCloud:
         semantics: PixelSemantics,
         keyframe: int,
         with_features: bool = False,
-        depth_weighting: bool = False,
     ) -> int:
-        """Fuse one keyframe's back-projected points; returns the number of points added.
-
-        ``depth_weighting`` gives each point the inverse variance of a stereo depth reading,
-        ``(1 m / depth)^4`` (the error std grows with depth squared), used by the rasterization.
-        """
+        """Fuse one keyframe's back-projected points; returns the number of points added."""
         rows, cols, points, depths = bp.rows, bp.cols, bp.points, bp.depths
         if semantics.valid is not None:
             keep = semantics.valid[rows, cols]
@@ -70,7 +69,6 @@ class SemanticCloud:
         if len(points) == 0:
             return 0
         scores, feats = semantics.sample(rows, cols, with_features)
-        weights = depths.astype(np.float32) ** -4 if depth_weighting else None
         self.chunks.append(
             CloudChunk(
                 points,
@@ -78,7 +76,8 @@ class SemanticCloud:
                 scores.astype(np.float32, copy=False),
                 None if feats is None else feats.astype(np.float16),
                 keyframe,
-                weights,
+                None,
+                depths,
             )
         )
         return len(points)
@@ -106,8 +105,12 @@ class SemanticCloud:
     def transformed(self, T: np.ndarray) -> SemanticCloud:
         R, t = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
         return SemanticCloud(
-            [CloudChunk(c.points @ R.T + t, c.colours, c.scores, c.features, c.keyframe, c.weights)
-             for c in self.chunks]
+            [
+                CloudChunk(
+                    c.points @ R.T + t, c.colours, c.scores, c.features, c.keyframe, c.weights, c.depths
+                )
+                for c in self.chunks
+            ]
         )
 
 

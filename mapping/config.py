@@ -82,7 +82,6 @@ class FusionConfig:
     rho: int = 4  # neighbour threshold of the paper's noise filter (0 = off)
     outlier_method: str = "voxel"  # voxel (grid neighbourhood) or open3d (KD-tree ball)
     voxel_size: float = 0.0  # m, 0 = keep every point
-    depth_weighting: bool = True  # weight points by (1 m / depth)^4 in the rasterization; false = paper
 
     def __post_init__(self) -> None:
         require(self.stride >= 1, "fusion.stride", "must be >= 1")
@@ -112,10 +111,18 @@ class RasterConfig:
     resolution: float = 0.05  # d0, m
     h0: float = 0.5  # height band [-h0, h0], m
     method: str = "scores"  # scores (running sums, b), features (paper, a), majority (c)
+    # across_beds: weight each point by the inverse variance of its position across the beds
+    # (depth noise along the ray, projected on the map's x axis); none: every point counts 1 (paper)
+    weighting: str = "across_beds"
+    depth_noise: float = 0.0033  # depth error std at 1 m (grows with depth^2): D455, 2 % at 6 m
+    noise_floor: float = 0.005  # m, smallest position std a point is credited with
 
     def __post_init__(self) -> None:
         require(self.resolution > 0, "raster.resolution", "must be positive")
         require(self.h0 > 0, "raster.h0", "must be positive")
+        require(self.weighting in ("none", "across_beds"), "raster.weighting", "must be none or across_beds")
+        require(self.depth_noise >= 0, "raster.depth_noise", "must be >= 0")
+        require(self.noise_floor > 0, "raster.noise_floor", "must be positive")
         require(
             self.method in ("scores", "features", "majority"),
             "raster.method",

@@ -8,8 +8,8 @@ at small y). Measured from the map alone:
 - bed and furrow widths at 1, 3 and 5 m from the path's far edge: runs of bed / furrow cells
   along x in the rows of a +-0.25 m band, bounded on both sides by the neighbouring class
   (furrow beside bed, bed beside furrow), grouped across rows by their centre;
-- support poles: small background blobs enclosed by known ground; spacing between pole lines
-  (x) and along a line (y).
+- support poles: small background blobs enclosed by known ground; spacing between neighbouring
+  poles of one row (x, between pole lines) and of one pole line (y).
 
 With the scene description (scene.json of the twin) and the map-to-world transform, each
 measurement is matched to the true bed, furrow or pole and MAE / MRE are reported as in the
@@ -55,8 +55,11 @@ def path_band(m: SemanticGridMap) -> tuple[int, int] | None:
     return best
 
 
-def measure_path_width(m: SemanticGridMap, band: tuple[int, int]) -> dict | None:
-    """Path width from the columns where the band and a margin on both sides are observed."""
+def measure_path_width(
+    m: SemanticGridMap, band: tuple[int, int], shares: np.ndarray | None = None
+) -> dict | None:
+    """Path width from the columns where the band and a margin on both sides are observed
+    (path cells per column, or the sum of their path shares)."""
     r0, r1 = band
     margin = max(2, int(round(0.2 / m.resolution)))
     lo, hi = max(r0 - margin, 0), min(r1 + margin, m.shape[0] - 1)
@@ -70,14 +73,31 @@ def measure_path_width(m: SemanticGridMap, band: tuple[int, int]) -> dict | None
     )
     if complete.sum() < 5:
         return None
-    widths = (block[:, complete] == m.class_table.id("paved_path")).sum(axis=0) * m.resolution
+    path = m.class_table.id("paved_path")
+    if shares is None:
+        widths = (block[:, complete] == path).sum(axis=0) * m.resolution
+    else:
+        widths = np.nansum(shares[path, lo : hi + 1][:, complete], axis=0) * m.resolution
     lo_q, hi_q = np.quantile(widths, [0.1, 0.9])
     trimmed = widths[(widths >= lo_q) & (widths <= hi_q)]
     return {"width": float(trimmed.mean()), "columns": int(complete.sum())}
 
 
+def _run_width(m: SemanticGridMap, shares: np.ndarray | None, c: int, r: int, s: int, e: int) -> float:
+    """Width of the run ``[s, e)`` of class ``c`` in row ``r``: whole cells, or, with per-cell class
+    shares, the class's share summed over the run and one cell either side (sub-cell edges)."""
+    if shares is None:
+        return (e - s) * m.resolution
+    part = shares[c, r, max(s - 1, 0) : min(e + 1, m.shape[1])]
+    return float(np.nansum(part)) * m.resolution
+
+
 def measure_strips(
-    m: SemanticGridMap, band: tuple[int, int], distances=DISTANCES, half_band: float = 0.25
+    m: SemanticGridMap,
+    band: tuple[int, int],
+    shares: np.ndarray | None = None,
+    distances=DISTANCES,
+    half_band: float = 0.25,
 ) -> list[dict]:
     """Widths of beds and furrows at each distance from the path's far edge (map frame)."""
     bed, furrow = m.class_table.id("planting_bed"), m.class_table.id("furrow")
@@ -93,7 +113,9 @@ def measure_strips(
             for k in range(1, len(runs) - 1):
                 s, e, c = runs[k]
                 if c in neighbour and runs[k - 1][2] == neighbour[c] and runs[k + 1][2] == neighbour[c]:
-                    found.append((c, m.origin[0] + (s + e) / 2 * m.resolution, (e - s) * m.resolution))
+                    found.append(
+                        (c, m.origin[0] + (s + e) / 2 * m.resolution, _run_width(m, shares, c, r, s, e))
+                    )
         for c in (bed, furrow):
             items = sorted((x, w) for cc, x, w in found if cc == c)
             for group in _group_by_centre(items, gap=0.15):
@@ -148,18 +170,24 @@ def detect_poles(m: SemanticGridMap, max_diameter: float = 0.25) -> np.ndarray:
     return np.asarray(centres).reshape(-1, 2)
 
 
+def _spacing_along(poles: np.ndarray, axis: int, gap: float) -> list[float]:
+    """Gaps between neighbouring poles along ``axis`` within each row of poles that share the
+    other coordinate (within ``gap``): a lone blob (a stray obstacle) forms no pair."""
+    other = 1 - axis
+    order = sorted((float(p[other]), float(p[axis])) for p in poles)
+    rows = _group_by_centre(order, gap=gap)
+    return [float(d) for row in rows if len(row) >= 2 for d in np.diff(sorted(v for _, v in row))]
+
+
 def pole_spacing(poles: np.ndarray, line_gap: float = 0.5) -> dict:
-    """Spacing between pole lines (x) and along each line (y), from pole centres."""
+    """Mean spacing of the poles along x (between pole lines) and along y (along a line), from
+    pairs of neighbouring poles in the same row or column of the pole grid."""
     out: dict = {"poles": int(len(poles))}
-    if len(poles) < 2:
-        return out
-    lines = _group_by_centre(sorted((float(x), float(y)) for x, y in poles), gap=line_gap)
-    xs = [np.mean([p[0] for p in line]) for line in lines]
-    if len(xs) >= 2:
-        out["spacing_x"] = float(np.mean(np.diff(xs)))
-    along = [d for line in lines for d in np.diff(sorted(p[1] for p in line))]
-    if along:
-        out["spacing_y"] = float(np.mean(along))
+    for name, axis in (("spacing_x", 0), ("spacing_y", 1)):
+        gaps = _spacing_along(poles, axis, line_gap)
+        if gaps:
+            out[name] = float(np.mean(gaps))
+            out[f"{name}_pairs"] = len(gaps)
     return out
 
 
@@ -182,14 +210,23 @@ def _truth_strip(items: list[dict], x: float, distance: float) -> float | None:
     return None
 
 
-def measure_map(m: SemanticGridMap, scene: dict | None = None, T_world_map: np.ndarray | None = None) -> dict:
-    """All section-3.2 measurements of a map, with errors against ``scene`` when given."""
+def measure_map(
+    m: SemanticGridMap,
+    scene: dict | None = None,
+    T_world_map: np.ndarray | None = None,
+    shares: np.ndarray | None = None,
+) -> dict:
+    """All section-3.2 measurements of a map, with errors against ``scene`` when given.
+
+    ``shares`` ``(K, ny, nx)``: each cell's (weighted) fraction of points per class, saved beside
+    the map as ``grid_map_shares.npy``; with it, widths are measured to a fraction of a cell.
+    """
     band = path_band(m)
     result: dict = {"path_band_found": band is not None}
     if band is None:
         return result
-    path = measure_path_width(m, band)
-    strips = measure_strips(m, band)
+    path = measure_path_width(m, band, shares)
+    strips = measure_strips(m, band, shares)
     poles = detect_poles(m)
     result.update({"path": path, "strips": strips, "poles": pole_spacing(poles)})
     if scene is None or T_world_map is None:

@@ -35,7 +35,13 @@ from mapping.geometry import backproject
 from mapping.ground import bed_yaw, ground_transform, ransac_plane, yaw_matrix
 from mapping.measure import map_accuracy, measure_map
 from mapping.odometry import KeyframeSelector, RGBDOdometry, trajectory_errors
-from mapping.raster import GridSpec, rasterize_features, rasterize_majority, rasterize_scores
+from mapping.raster import (
+    GridSpec,
+    across_bed_weights,
+    rasterize_features,
+    rasterize_majority,
+    rasterize_scores,
+)
 from mapping.readers import RGBDSequence, open_sequence
 from mapping.semantics import SemanticSource, make_source
 
@@ -151,7 +157,7 @@ def fuse_sequence(
             bp = backproject(
                 frame.depth, seq.intrinsics, pose, f.stride, f.min_depth, f.max_depth, seq.depth_intrinsics
             )
-            added = cloud.add_frame(bp, frame.rgb, sem, frame.index, with_features, f.depth_weighting)
+            added = cloud.add_frame(bp, frame.rgb, sem, frame.index, with_features)
         if added == 0:
             skipped["no_points"] += 1
             continue
@@ -161,24 +167,41 @@ def fuse_sequence(
     return cloud, traj, {"skipped": skipped, "odometry_failures": odometry.failures if odometry else 0}
 
 
-def filter_cloud(cloud: SemanticCloud, cfg: InferRGBDConfig, timer: Timer) -> SemanticCloud:
+def remove_noise(cloud: SemanticCloud, cfg: InferRGBDConfig, timer: Timer) -> SemanticCloud:
+    """The paper's noise filter: drop points with fewer than rho neighbours."""
     f = cfg.fusion
+    if f.rho == 0:
+        return cloud
     with timer("outliers"):
-        if f.rho > 0:
-            method = radius_outlier_mask if f.outlier_method == "voxel" else radius_outlier_mask_open3d
-            keep = method(cloud.points(), f.outlier_radius, f.rho)
-            log.info(
-                "noise filter (rho=%d, r=%.3f m) keeps %d of %d points",
-                f.rho,
-                f.outlier_radius,
-                keep.sum(),
-                len(keep),
-            )
-            cloud = cloud.split(keep)
-    if f.voxel_size > 0:
-        with timer("voxels"):
-            cloud = voxel_downsample(cloud, f.voxel_size)
-    return cloud
+        method = radius_outlier_mask if f.outlier_method == "voxel" else radius_outlier_mask_open3d
+        keep = method(cloud.points(), f.outlier_radius, f.rho)
+        log.info(
+            "noise filter (rho=%d, r=%.3f m) keeps %d of %d points",
+            f.rho,
+            f.outlier_radius,
+            keep.sum(),
+            len(keep),
+        )
+        return cloud.split(keep)
+
+
+def weigh_points(
+    cloud: SemanticCloud,
+    traj: Trajectory,
+    map_from_input: np.ndarray,
+    cfg: InferRGBDConfig,
+    beds_aligned: bool,
+) -> None:
+    """Set per-point rasterization weights (raster.weighting) on the map-frame cloud."""
+    r = cfg.raster
+    if r.weighting == "none":
+        return
+    if not beds_aligned:
+        log.info("raster.weighting=across_beds needs the bed direction; no beds found, every point counts 1")
+        return
+    centres = {i: (map_from_input @ P)[:3, 3] for i, P in zip(traj.indices, traj.poses)}
+    for c in cloud.chunks:
+        c.weights = across_bed_weights(c.points, c.depths, centres[c.keyframe], r.depth_noise, r.noise_floor)
 
 
 def alignment(
@@ -220,10 +243,14 @@ def rasterize(
     k = len(source.class_table)
     with timer("raster"):
         if r.method == "scores":
-            classes = rasterize_scores(((c.points, c.scores, c.weights) for c in cloud.chunks), spec, k, r.h0).classes()
+            classes = rasterize_scores(
+                ((c.points, c.scores, c.weights) for c in cloud.chunks), spec, k, r.h0
+            ).classes()
         elif r.method == "features":
             W, b = source.classifier()
-            classes, _ = rasterize_features(((c.points, c.features, c.weights) for c in cloud.chunks), spec, W, b, r.h0)
+            classes, _ = rasterize_features(
+                ((c.points, c.features, c.weights) for c in cloud.chunks), spec, W, b, r.h0
+            )
         else:
             classes = rasterize_majority(
                 ((c.points, c.scores.argmax(axis=1)) for c in cloud.chunks), spec, k, r.h0
@@ -231,8 +258,21 @@ def rasterize(
     return classes, spec
 
 
+def class_shares(cloud: SemanticCloud, spec: GridSpec, num_classes: int, h0: float) -> np.ndarray:
+    """``(K, ny, nx)`` (weighted) fraction of each cell's points whose own class is k: the
+    sub-cell information the width measurements use (a running score grid over one-hot votes)."""
+    eye = np.eye(num_classes, dtype=np.float32)
+    chunks = ((c.points, eye[c.scores.argmax(axis=1)], c.weights) for c in cloud.chunks)
+    return rasterize_scores(chunks, spec, num_classes, h0).mean_scores()
+
+
 def evaluate(
-    seq: RGBDSequence, traj: Trajectory, grid: SemanticGridMap, map_from_input: np.ndarray, use_odometry: bool
+    seq: RGBDSequence,
+    traj: Trajectory,
+    grid: SemanticGridMap,
+    map_from_input: np.ndarray,
+    use_odometry: bool,
+    shares: np.ndarray | None = None,
 ) -> dict:
     """Trajectory error (odometry vs given poses) and map scores vs the twin's ground truth."""
     metrics: dict = {}
@@ -249,8 +289,14 @@ def evaluate(
         truth_map = SemanticGridMap.load(seq.scene_dir / "gt_map.yaml")
         scene = read_json(seq.scene_dir / "scene.json")
         metrics["map"] = map_accuracy(grid, truth_map, world_from_map)
-        metrics["measurements"] = measure_map(grid, scene, world_from_map)
+        metrics["measurements"] = measure_map(grid, scene, world_from_map, shares)
     return metrics
+
+
+def save_npy(path: Path, array: np.ndarray) -> None:
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.save(f, array)
 
 
 def save_picture(path: Path, grid: SemanticGridMap, traj: Trajectory, map_from_input: np.ndarray) -> None:
@@ -310,9 +356,13 @@ def run(cfg: InferRGBDConfig) -> MappingResult:
     with_features = cfg.raster.method == "features"
     cloud, traj, info = fuse_sequence(seq, source, cfg, timer, use_odometry, with_features)
     fused_points = len(cloud)
-    cloud = filter_cloud(cloud, cfg, timer)
+    cloud = remove_noise(cloud, cfg, timer)
     map_from_input, align_info = alignment(cloud, traj, source, cfg, timer)
     cloud = cloud.transformed(map_from_input)
+    weigh_points(cloud, traj, map_from_input, cfg, align_info.get("yaw_rad") is not None)
+    if cfg.fusion.voxel_size > 0:
+        with timer("voxels"):
+            cloud = voxel_downsample(cloud, cfg.fusion.voxel_size)
     classes, spec = rasterize(cloud, source, cfg, timer)
     mode = "odometry" if use_odometry else "given"
     name = Path(seq.path).name or "sequence"
@@ -329,8 +379,10 @@ def run(cfg: InferRGBDConfig) -> MappingResult:
             "map_from_input": map_from_input.tolist(),
         },
     )
+    with timer("shares"):
+        shares = class_shares(cloud, spec, len(source.class_table), cfg.raster.h0)
     with timer("evaluate"):
-        metrics = evaluate(seq, traj, grid, map_from_input, use_odometry)
+        metrics = evaluate(seq, traj, grid, map_from_input, use_odometry, shares)
     metrics.update(
         {
             "frames_tracked": len(traj.poses),
@@ -343,6 +395,7 @@ def run(cfg: InferRGBDConfig) -> MappingResult:
     )
     with timer("write"):
         write_outputs(out_dir, grid, cloud, traj, map_from_input, cfg, metrics, source)
+        save_npy(out_dir / "grid_map_shares.npy", shares.astype(np.float16))
     timings = {k: round(v, 4) for k, v in timer.seconds.items()}
     timings["total"] = round(time.perf_counter() - start, 3)
     kf = max(len(traj.keyframes), 1)

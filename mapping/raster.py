@@ -16,6 +16,7 @@ Cells without points are ``UNKNOWN`` (-1).
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -50,8 +51,9 @@ class GridSpec:
 
     def flat_index(self, points: np.ndarray, h0: float) -> tuple[np.ndarray, np.ndarray]:
         """Flat cell index of each point in the band and inside the grid, and the kept mask."""
-        ix = np.floor((points[:, 0] - self.origin[0]) / self.resolution).astype(np.int64)
-        iy = np.floor((points[:, 1] - self.origin[1]) / self.resolution).astype(np.int64)
+        # float64, like the per-point baseline: points on a cell edge land in the same cell.
+        ix = np.floor((points[:, 0].astype(np.float64) - self.origin[0]) / self.resolution).astype(np.int64)
+        iy = np.floor((points[:, 1].astype(np.float64) - self.origin[1]) / self.resolution).astype(np.int64)
         keep = (
             (np.abs(points[:, 2]) < h0) & (ix >= 0) & (ix < self.shape[1]) & (iy >= 0) & (iy < self.shape[0])
         )
@@ -61,6 +63,23 @@ class GridSpec:
         return SemanticGridMap(
             classes.reshape(self.shape), self.resolution, self.origin, table, metadata or {}
         )
+
+
+def across_bed_weights(
+    points: np.ndarray, depths: np.ndarray, camera: np.ndarray, depth_noise: float, floor: float
+) -> np.ndarray:
+    """Inverse variance of each point's position across the beds (the map's x axis).
+
+    A depth reading errs along its ray with std ``depth_noise * depth^2``; across the beds that
+    is scaled by the ray's x component. Bed and furrow classes are constant along the beds (y),
+    so only this component moves points into the wrong class: a furrow seen from far to the
+    side is smeared with the wider, denser bed beside it and shrinks. ``floor`` bounds the
+    weight of near, head-on points.
+    """
+    ray = points - camera.astype(np.float32)
+    across = ray[:, 0] / np.maximum(np.linalg.norm(ray, axis=1), 1e-9)
+    sigma = depth_noise * depths.astype(np.float32) ** 2 * across
+    return (1.0 / (sigma**2 + floor**2)).astype(np.float32)
 
 
 Chunk = tuple[np.ndarray, np.ndarray, np.ndarray | None]  # (points, scores or features, weights or None)
@@ -155,7 +174,7 @@ def rasterize_majority(
         for (x, y, z), label in zip(points.tolist(), labels.tolist()):
             if not -h0 < z < h0:
                 continue
-            ix, iy = int((x - x0) // res), int((y - y0) // res)
+            ix, iy = math.floor((x - x0) / res), math.floor((y - y0) / res)
             if 0 <= ix < nx and 0 <= iy < ny:
                 stats[(iy, ix)][label] += 1
     classes = np.full(spec.shape, UNKNOWN, np.int8)

@@ -1,0 +1,211 @@
+"""Mapping end to end on a hand-made RGB-D sequence, map measurement, configuration errors."""
+
+from __future__ import annotations
+
+import logging
+
+import cv2
+import numpy as np
+import pytest
+
+from core.classes import GREENHOUSE, UNKNOWN
+from core.config import ConfigError, to_typed
+from core.gridmap import SemanticGridMap, read_authors_csv
+from core.tum import Intrinsics, write_file_list, write_trajectory
+from mapping.config import InferRGBDConfig
+from mapping.measure import detect_poles, map_accuracy, measure_map
+from mapping.pipeline import run
+
+BG, BED, FURROW, PATH = (GREENHOUSE.id(n) for n in GREENHOUSE.names)
+W, H, F = 80, 60, 50.0  # image size and focal length: a 1.6 m x 1.2 m footprint from 1 m
+
+
+def pattern(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Ground truth of the hand-made floor: beds 1.0 m and furrows 0.3 m along y, path at y < -0.4."""
+    cls = np.where(np.mod(x, 1.3) < 1.0, BED, FURROW)
+    return np.where(y < -0.4, PATH, cls)
+
+
+def write_floor_sequence(folder, xs, empty=(), missing=()):
+    """A camera 1 m above a flat floor looking straight down, moving along x (TUM layout)."""
+    for sub in ("rgb", "depth", "labels"):
+        (folder / sub).mkdir(parents=True)
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    poses, names = [], []
+    for k, x0 in enumerate(xs):
+        T = np.eye(4)
+        T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # camera x = world x, image down = world -y, forward = down
+        T[:3, 3] = [x0, 0.0, 1.0]
+        wx, wy = x0 + (u - W / 2) / F, -(v - H / 2) / F
+        labels = pattern(wx, wy).astype(np.uint8)
+        name = f"{k / 10:.6f}.png"
+        cv2.imwrite(str(folder / "rgb" / name), GREENHOUSE.colorize(labels)[..., ::-1])
+        cv2.imwrite(str(folder / "labels" / name), labels)
+        depth = np.zeros((H, W), np.uint16) if k in empty else np.full((H, W), 1000, np.uint16)
+        if k not in missing:
+            cv2.imwrite(str(folder / "depth" / name), depth)
+        poses.append(T)
+        names.append(name)
+    stamps = np.arange(len(xs)) / 10
+    write_file_list(folder / "rgb.txt", stamps, [f"rgb/{n}" for n in names], "colour")
+    write_file_list(folder / "depth.txt", stamps, [f"depth/{n}" for n in names], "depth")
+    write_trajectory(folder / "groundtruth.txt", stamps, np.stack(poses))
+    Intrinsics(F, F, W / 2, H / 2, W, H).save(folder / "intrinsics.json")
+    return folder
+
+
+def _config(tmp_path, seq, **overrides) -> InferRGBDConfig:
+    cfg = {
+        "input": {"sequence": str(seq)},
+        "semantics": {"source": "labels"},
+        "output": {"dir": str(tmp_path / "out")},
+        "fusion": {"rho": 2},
+    }
+    for key, value in overrides.items():
+        group, name = key.split(".")
+        cfg.setdefault(group, {})[name] = value
+    return to_typed(cfg, InferRGBDConfig)
+
+
+def _accuracy_vs_pattern(grid: SemanticGridMap) -> float:
+    T = np.linalg.inv(np.asarray(grid.metadata["map_from_input"]))
+    iy, ix = np.nonzero(grid.classes != UNKNOWN)
+    x, y = grid.cell_to_world(iy, ix)
+    w = T @ np.stack([x, y, np.zeros_like(x), np.ones_like(x)])
+    return float((pattern(w[0], w[1]) == grid.classes[iy, ix]).mean())
+
+
+def test_floor_sequence_end_to_end(tmp_path, caplog) -> None:
+    seq = write_floor_sequence(tmp_path / "floor", np.arange(0.0, 2.01, 0.2), empty=(3,), missing=(5,))
+    with caplog.at_level(logging.WARNING):
+        result = run(_config(tmp_path, seq))
+    assert "depth image is empty" in caplog.text and "is missing or unreadable" in caplog.text
+    assert result.metrics["skipped"]["empty_depth"] == 1
+    assert result.metrics["keyframes"] == 9  # 11 frames, one empty, one without depth
+    assert _accuracy_vs_pattern(result.grid) > 0.97
+    np.testing.assert_allclose(
+        result.map_from_input[:3, :3], np.eye(3), atol=1e-3
+    )  # already level, beds on y
+    out = result.out_dir
+    for name in (
+        "grid_map.yaml",
+        "grid_map.png",
+        "grid_map.npy",
+        "grid_map.csv",
+        "map.png",
+        "semantic_cloud.ply",
+        "rgb_cloud.ply",
+        "poses.txt",
+        "keyframes.txt",
+        "timings.json",
+        "metrics.json",
+        "alignment.json",
+    ):
+        assert (out / name).is_file(), name
+    loaded = SemanticGridMap.load(out / "grid_map.yaml")
+    np.testing.assert_array_equal(loaded.classes, result.grid.classes)
+    csv = read_authors_csv(out / "grid_map.csv")
+    assert (csv.classes != UNKNOWN).sum() == (loaded.classes != UNKNOWN).sum()
+
+
+def test_the_three_rasterizations_agree_on_labels(tmp_path) -> None:
+    seq = write_floor_sequence(tmp_path / "floor", np.arange(0.0, 0.81, 0.2))
+
+    def grid(method: str, weighting: str) -> np.ndarray:
+        over = {"raster.method": method, "raster.weighting": weighting, "output.clouds": False}
+        return run(_config(tmp_path / method / weighting, seq, **over)).grid.classes
+
+    plain = [grid(m, "none") for m in ("scores", "features", "majority")]
+    np.testing.assert_array_equal(plain[0], plain[1])
+    np.testing.assert_array_equal(plain[0], plain[2])
+    np.testing.assert_array_equal(grid("scores", "across_beds"), grid("features", "across_beds"))
+
+
+def test_tilted_and_turned_input_is_levelled(tmp_path) -> None:
+    """The same floor seen through a trajectory tilted 8 degrees and turned 30: the map still matches."""
+    seq = write_floor_sequence(tmp_path / "floor", np.arange(0.0, 1.21, 0.2))
+    from core.tum import read_trajectory
+
+    t, poses = read_trajectory(seq / "groundtruth.txt")
+    a, b = np.radians(8.0), np.radians(30.0)
+    tilt = np.array(
+        [[1, 0, 0, 0], [0, np.cos(a), -np.sin(a), 0], [0, np.sin(a), np.cos(a), 0.3], [0, 0, 0, 1]]
+    )
+    turn = np.array(
+        [[np.cos(b), -np.sin(b), 0, 2], [np.sin(b), np.cos(b), 0, -1], [0, 0, 1, 0], [0, 0, 0, 1]]
+    )
+    write_trajectory(seq / "other.txt", t, turn @ tilt @ poses)
+    result = run(_config(tmp_path, seq, **{"input.trajectory": str(seq / "other.txt")}))
+    map_from_floor = result.map_from_input @ turn @ tilt  # should be a pure translation
+    np.testing.assert_allclose(map_from_floor[2, :3], [0, 0, 1], atol=1e-4)  # tilt removed
+    assert np.degrees(np.arctan2(map_from_floor[1, 0], map_from_floor[0, 0])) == pytest.approx(0, abs=0.3)
+    # Back in the floor frame the classes are the pattern's, but for cells that straddle a bed edge
+    # (the map grid is no longer aligned with the edges: 2 of every 26 cells).
+    result.grid.metadata["map_from_input"] = map_from_floor.tolist()
+    assert _accuracy_vs_pattern(result.grid) > 0.9
+
+
+def test_bad_config_names_the_key() -> None:
+    with pytest.raises(ConfigError, match="raster.method"):
+        to_typed({"raster": {"method": "mode"}}, InferRGBDConfig)
+    with pytest.raises(ConfigError, match="fusion.stride"):
+        to_typed({"fusion": {"stride": 0}}, InferRGBDConfig)
+
+
+def test_missing_poses_in_given_mode_is_an_error(tmp_path) -> None:
+    seq = write_floor_sequence(tmp_path / "floor", [0.0, 0.2])
+    (seq / "groundtruth.txt").unlink()
+    with pytest.raises(ValueError, match="has no trajectory"):
+        run(_config(tmp_path, seq, **{"poses.source": "given"}))
+
+
+# ------------------------------------------------------------------ measuring the map
+def greenhouse_map() -> tuple[SemanticGridMap, dict]:
+    """Path 2.0 m (40 cells), then beds 1.1 m / furrows 0.3 m along y, poles 2x2 cells in furrows."""
+    res, ny = 0.05, 200
+    classes = np.full((ny, 300), FURROW, np.int8)
+    classes[:10] = BG  # kerb
+    classes[10:50] = PATH
+    beds, furrows = [], []
+    x = 10
+    while x + 22 + 6 <= 290:
+        classes[50:, x : x + 22] = BED
+        beds.append({"x_min": x * res, "x_max": (x + 22) * res, "width": 1.1})
+        furrows.append({"x_min": (x + 22) * res, "x_max": (x + 28) * res, "width": 0.3})
+        x += 28
+    poles = []
+    for fx in (furrows[1], furrows[6]):
+        for py in (4.5, 6.5):
+            ix, iy = int(round(fx["x_min"] / res)) + 2, int(round(py / res))
+            classes[iy : iy + 2, ix : ix + 2] = BG
+            poles.append((ix + 1) * res)
+    scene = {
+        "beds": beds,
+        "furrows": furrows,
+        "path": {"width": 2.0},
+        "pole_spacing": 5 * 1.4,
+        "pole_spacing_y": 2.0,
+    }
+    return SemanticGridMap(classes, res, (0.0, 0.0)), scene
+
+
+def test_measurements_of_a_drawn_map() -> None:
+    grid, scene = greenhouse_map()
+    result = measure_map(grid, scene, np.eye(4))
+    errors = result["errors"]
+    assert errors["path_width"]["mae"] < 1e-9
+    assert errors["bed_width"]["count"] >= 3 * 8 and errors["bed_width"]["mae"] < 1e-9
+    assert errors["furrow_width"]["count"] >= 3 * 8 and errors["furrow_width"]["mae"] < 1e-9
+    assert result["poles"]["poles"] == 4
+    assert errors["pole_spacing"]["mae"] < 1e-9 and errors["pole_spacing_y"]["mae"] < 1e-9
+    assert map_accuracy(grid, grid, np.eye(4))["miou"] == 1.0
+
+
+def test_pole_detection_needs_enclosed_small_blobs() -> None:
+    grid, _ = greenhouse_map()
+    classes = grid.classes.copy()
+    classes[120:126, 100:110] = UNKNOWN  # a pole next to unobserved cells does not count
+    iy, ix = np.nonzero(grid.classes[60:, :] == BG)
+    assert len(detect_poles(grid)) == 4
+    classes[80:88, 150:160] = BG  # a 0.4 m blob is no pole
+    assert len(detect_poles(SemanticGridMap(classes, grid.resolution))) <= 4
