@@ -3,7 +3,8 @@
 Measures, in one run and on the same 640x480 input at batch 1: parameters, GFLOPs and PyTorch
 FPS of SegFormer-B0, PSPNet-R50, DeepLabV3+-R50 and Swin-T + UperNet (conf/model defaults,
 random weights: speed does not depend on the weights), then SegFormer-B0 exported to ONNX
-(both exporters) and run with ONNX Runtime against the same network in PyTorch.
+(as export.py ships it, decoder folded, and two variants) in ONNX Runtime against the same
+network in PyTorch.
 
     python -m benchmarks.bench_segmentation [--repeats N] [--warmup N] [--size H W]
 """
@@ -21,6 +22,7 @@ import yaml
 
 from benchmarks.common import time_call, write_result
 from core.classes import GREENHOUSE
+from deploy.fold import fold_for_export
 from deploy.formats import example_inputs, export_onnx, verify_onnx
 from evaluation.profiling import PAPER_INPUT_SIZE, gflops, measure_fps, parameter_count
 from models.registry import build_model
@@ -61,22 +63,27 @@ def measure_networks(size: tuple[int, int], warmup: int, repeats: int) -> dict[s
     return figures
 
 
-def measure_onnx(size: tuple[int, int], warmup: int, repeats: int) -> dict[str, dict]:
-    """SegFormer-B0 through each exporter: ONNX Runtime FPS, PyTorch FPS in the same run, parity."""
+# (label, ONNX exporter, fold the decoder); the first is what export.py ships by default.
+ONNX_VARIANTS = (("dynamo export, folded decoder", True, True), ("dynamo export, unfolded", True, False),
+                 ("TorchScript-based export, folded decoder", False, True))
+
+
+def measure_onnx(size: tuple[int, int], warmup: int, repeats: int) -> dict:
+    """SegFormer-B0 in ONNX Runtime (each export variant) against the same network in PyTorch."""
     model = _build("segformer_b0")
-    results = {}
+    torch_fps = measure_fps(model, size, "cpu", warmup=warmup, repeats=repeats)["fps"]
+    variants = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for exporter, dynamo in (("dynamo", True), ("torchscript", False)):
-            path = export_onnx(model, Path(tmp) / f"{exporter}.onnx", size, dynamo=dynamo)
+        for i, (label, dynamo, fold) in enumerate(ONNX_VARIANTS):
+            exported = fold_for_export(model) if fold else model
+            path = export_onnx(exported, Path(tmp) / f"{i}.onnx", size, dynamo=dynamo)
             check = verify_onnx(model, path, size, batch_sizes=(1,))
-            ort_fps = _ort_fps(path, size, warmup, repeats)
-            torch_fps = measure_fps(model, size, "cpu", warmup=warmup, repeats=repeats)["fps"]
-            results[exporter] = {"ort_fps": ort_fps, "torch_fps": torch_fps,
-                                 "max_abs_diff": max(check["max_abs_diff"].values())}
-            print(f"SegFormer-B0 ONNX ({exporter} exporter): {ort_fps:.2f} FPS with ONNX Runtime vs "
-                  f"{torch_fps:.2f} FPS PyTorch; max |diff| {results[exporter]['max_abs_diff']:.1e}",
-                  flush=True)
-    return results
+            variants[label] = {"ort_fps": _ort_fps(path, size, warmup, repeats),
+                               "max_abs_diff": max(check["max_abs_diff"].values())}
+            print(f"SegFormer-B0 ONNX ({label}): {variants[label]['ort_fps']:.2f} FPS with ONNX Runtime; "
+                  f"max |diff| {variants[label]['max_abs_diff']:.1e}", flush=True)
+    print(f"SegFormer-B0 PyTorch: {torch_fps:.2f} FPS", flush=True)
+    return {"torch_fps": torch_fps, "variants": variants}
 
 
 def _row(measure: str, ours: float, unit: str, reference: float, reference_name: str, ratio: float, goal: str,
@@ -87,10 +94,10 @@ def _row(measure: str, ours: float, unit: str, reference: float, reference_name:
 
 def _table(networks: dict[str, dict], onnx: dict[str, dict], size: tuple[int, int]) -> list[dict]:
     ours = networks["segformer_b0"]
-    rows = [_row(f"SegFormer-B0 FPS, ONNX Runtime ({exporter} export) vs PyTorch", r["ort_fps"], "FPS",
-                 r["torch_fps"], "PyTorch eager, same network", r["ort_fps"] / r["torch_fps"],
+    rows = [_row(f"SegFormer-B0 FPS, ONNX Runtime ({label}) vs PyTorch", r["ort_fps"], "FPS",
+                 onnx["torch_fps"], "PyTorch eager, same network", r["ort_fps"] / onnx["torch_fps"],
                  f">= {GOAL_FPS:g} FPS at {size[1]}x{size[0]}", f"max abs diff {r['max_abs_diff']:.1e}")
-            for exporter, r in onnx.items()]
+            for label, r in onnx["variants"].items()]
     for name, base in networks.items():
         if name == "segformer_b0":
             continue
@@ -120,9 +127,10 @@ def main(argv: list[str] | None = None) -> None:
               "(PyTorch CPU)" for f in networks.values()]
     scaling = [{"work": f"{f['label']} at {size[1]}x{size[0]}", "measure": "PyTorch CPU time per image",
                 "value": f["median_s"], "unit": "s"} for f in networks.values()]
-    best = max(onnx.values(), key=lambda r: r["ort_fps"])["ort_fps"]
-    notes.append(f"goal >= {GOAL_FPS:g} FPS for SegFormer-B0 with ONNX Runtime: "
-                 f"{'met' if best >= GOAL_FPS else 'NOT met'} ({best:.2f} FPS)")
+    shipped = onnx["variants"][ONNX_VARIANTS[0][0]]["ort_fps"]
+    notes.append(f"goal >= {GOAL_FPS:g} FPS for SegFormer-B0 with ONNX Runtime (export.py's default export): "
+                 f"{'met' if shipped >= GOAL_FPS else 'NOT met'} ({shipped:.2f} FPS, load average "
+                 f"{os.getloadavg()[0]:.1f} at the end of the run)")
     path = write_result("segmentation", {
         "title": "Segmentation: SegFormer-B0 vs the Table 4 baselines, ONNX Runtime vs PyTorch",
         "table": _table(networks, onnx, size), "notes": notes, "scaling": scaling,
