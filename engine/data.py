@@ -20,7 +20,8 @@ def ensure_dataset(cfg: DatasetConfig, world: World) -> Path:
     root = Path(cfg.root)
     if not root.exists() and cfg.generate_synthetic:
         if world.is_main:
-            from datasets.synthetic import SegmentationDatasetConfig, generate_segmentation_dataset
+            from datasets.synthetic import SegmentationDatasetConfig
+            from datasets.synthetic.generate import generate_segmentation_dataset
 
             print(f"[train] {root} is missing: generating the synthetic greenhouse dataset there (once)")
             generate_segmentation_dataset(to_typed(cfg.synthetic, SegmentationDatasetConfig), root)

@@ -1,11 +1,16 @@
 # @package _global_
-# The default: measured CPU settings (docs/training.md explains each departure from the paper).
+# The default: settings measured to train SegFormer-B0 from random weights on this 2-core CPU
+# (docs/training.md, "CPU defaults"): smaller input, batch 4, higher lr, short schedule,
+# rotation limited to +/-10 degrees. experiment=paper restores every paper value.
 dataset:
-  input_size: [192, 256]
+  input_size: [128, 192]
+  augment:
+    rotate: 10.0
 optimizer:
   lr: 1.0e-3
 schedule:
-  max_iters: 1000
-  warmup_iters: 50
-val_every: 250
-checkpoint_every: 250
+  max_iters: 320
+  warmup_iters: 20
+batch_size: 4
+val_every: 40
+checkpoint_every: 40

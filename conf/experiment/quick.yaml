@@ -1,15 +1,16 @@
 # @package _global_
-# A usable model in a few minutes on a CPU, for the demo: small input, short schedule.
+# A usable model in a few minutes on a CPU, for the demo: the cpu settings with a smaller
+# input and a shorter schedule, written to its own run folder.
+defaults:
+  - cpu
+  - _self_
 dataset:
-  input_size: [128, 160]
-optimizer:
-  lr: 1.0e-3
+  input_size: [96, 128]
 schedule:
-  max_iters: 300
-  warmup_iters: 20
-val_every: 100
-checkpoint_every: 100
-run_dir: outputs/train/${model.name}_quick
+  max_iters: 150
+  warmup_iters: 10
+val_every: 50
+checkpoint_every: 50
 hydra:
   run:
     dir: outputs/train/${model.name}_quick
