@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit, prange
 
 from core.classes import GREENHOUSE
 from datasets.synthetic.config import GreenhouseConfig
@@ -90,17 +91,10 @@ class Layout:
     def bed_index_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Index of the bed that contains (x, y), or -1 in furrows (beds region only)."""
         x, y = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(y, np.float64))
-        j, f = self.row_at(y)
-        base = np.searchsorted(self._mean, x - self._dev)
-        end = np.searchsorted(self._mean, x + self._dev)
-        last = len(self._mean) - 1
-        count = base
-        for q in range(self._window):
-            e = np.minimum(base + q, last)
-            edge = self.edges[j, e] * (1 - f) + self.edges[j + 1, e] * f
-            count = count + ((base + q < end) & (edge < x))
-        # count is now the number of edges left of x: odd = inside a bed
-        return np.where(count % 2 == 1, count // 2, -1)
+        out = np.empty(x.size, np.int64)
+        _bed_index_kernel(np.ascontiguousarray(x).ravel(), np.ascontiguousarray(y).ravel(), self.rows_y,
+                          self.edges, self._mean, self._dev, self._window, out)
+        return out.reshape(x.shape)
 
     def class_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Ground class (uint8) of points, walls and poles included as background."""
@@ -210,6 +204,25 @@ class Layout:
             "exit": [c.hall_width, _r(path_mid)],
             "frame": "metres, z up; x along the paved path from the entrance, y along the beds",
         }
+
+
+@njit(parallel=True, cache=True)
+def _bed_index_kernel(x, y, rows_y, edges, mean, dev, window, out):  # noqa: ANN001, ANN202
+    """Per point: count the bed edges left of x on the row-interpolated edges at y (odd = bed)."""
+    last_row, last_edge = rows_y.shape[0] - 2, mean.shape[0] - 1
+    for i in prange(x.shape[0]):
+        yi = min(max(y[i], rows_y[0]), rows_y[-1])
+        j = min(max(np.searchsorted(rows_y, yi, side="right") - 1, 0), last_row)
+        f = (yi - rows_y[j]) / (rows_y[j + 1] - rows_y[j])
+        # edges with mean below x - dev are surely left of x, those above x + dev surely right
+        base = np.searchsorted(mean, x[i] - dev)
+        end = np.searchsorted(mean, x[i] + dev)
+        count = base
+        for q in range(window):
+            e = base + q
+            if e < end and e <= last_edge and edges[j, e] * (1 - f) + edges[j + 1, e] * f < x[i]:
+                count += 1
+        out[i] = count // 2 if count % 2 == 1 else -1
 
 
 def _r(v: float) -> float:
