@@ -22,6 +22,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from core.classes import UNKNOWN, ClassTable
 from core.gridmap import SemanticGridMap
@@ -85,6 +86,29 @@ def across_bed_weights(
 Chunk = tuple[np.ndarray, np.ndarray, np.ndarray | None]  # (points, scores or features, weights or None)
 
 
+@njit(cache=True, nogil=True)
+def _accumulate(points, scores, weights, weighted, x0, y0, res, nx, ny, h0, sums, totals):
+    """One pass over a chunk: each point in the band adds ``w * score`` to its cell's sums.
+
+    The cell index is computed as ``GridSpec.flat_index`` does (float64, floor)."""
+    n = 0
+    for i in range(points.shape[0]):
+        z = points[i, 2]
+        if not (-h0 < z < h0):
+            continue
+        ix = int(np.floor((np.float64(points[i, 0]) - x0) / res))
+        iy = int(np.floor((np.float64(points[i, 1]) - y0) / res))
+        if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
+            continue
+        cell = iy * nx + ix
+        w = weights[i] if weighted else 1.0
+        for k in range(scores.shape[1]):
+            sums[k, cell] += w * scores[i, k]
+        totals[cell] += w
+        n += 1
+    return n
+
+
 class ScoreGrid:
     """(b) Running per-cell (weighted) sums of class scores and of the point weights."""
 
@@ -95,13 +119,21 @@ class ScoreGrid:
 
     def add(self, points: np.ndarray, scores: np.ndarray, weights: np.ndarray | None = None) -> int:
         """Accumulate one chunk (e.g. a keyframe); returns the number of points that counted."""
-        idx, keep = self.spec.flat_index(points, self.h0)
-        w = None if weights is None else weights[keep].astype(np.float64)
-        s = scores[keep] if w is None else scores[keep] * w[:, None]
-        for k in range(self.sums.shape[0]):
-            self.sums[k] += np.bincount(idx, weights=s[:, k], minlength=self.spec.size)
-        self.weights += np.bincount(idx, weights=w, minlength=self.spec.size)
-        return len(idx)
+        spec = self.spec
+        return _accumulate(
+            np.ascontiguousarray(points, np.float32),
+            np.ascontiguousarray(scores, np.float32),
+            np.ones(1, np.float32) if weights is None else np.ascontiguousarray(weights, np.float32),
+            weights is not None,
+            spec.origin[0],
+            spec.origin[1],
+            spec.resolution,
+            spec.shape[1],
+            spec.shape[0],
+            self.h0,
+            self.sums,
+            self.weights,
+        )
 
     def mean_scores(self) -> np.ndarray:
         """``(K, ny, nx)`` (weighted) mean class scores, NaN in unobserved cells."""
