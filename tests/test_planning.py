@@ -408,3 +408,25 @@ def test_config_errors_name_the_key() -> None:
         to_typed({"costs": {"reverse": 0.5}}, PlanConfig)
     with pytest.raises(ConfigError, match="planners"):
         to_typed({"planners": ["dijkstra"]}, PlanConfig)
+
+
+def test_dead_ends_are_the_runs_without_a_turn() -> None:
+    from planning.search import dead_ends
+
+    grid = greenhouse_map()
+    planner = SCAStar(grid, Robot(0.5, 0.9, 0.2), turn_zone=["paved_path"])
+    ok = np.ascontiguousarray(planner.tables.state_ok.transpose(1, 2, 0))
+    turn = np.ascontiguousarray(planner.tables.turn_ok.transpose(1, 2, 0))
+    fwd, bwd = dead_ends(ok, turn)
+    # up bed 2 (centre column 11, heading +y): no turn ahead -> dead forward; backward leads to the path
+    assert fwd[18, 11, 2] and not bwd[18, 11, 2]
+    # facing -y in the bed: forward leads back to the path, reversing goes deeper into the bed
+    assert not fwd[18, 11, 6] and bwd[18, 11, 6]
+    # bed 1 hugs the map's edge: its column has no room to turn on the path, so it is dead both ways
+    assert fwd[18, 4, 2] and bwd[18, 4, 2]
+    # on the path where the robot can turn, nothing is dead
+    turnable = turn[:, :, 2] | turn[:, :, 1]
+    iy, ix = np.argwhere(turnable)[0]
+    assert not fwd[iy, ix, 2] and not bwd[iy, ix, 2]
+    # invalid states are never marked
+    assert not (fwd & ~ok).any() and not (bwd & ~ok).any()
