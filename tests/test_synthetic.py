@@ -190,6 +190,13 @@ def test_depth_minimum_range_and_noise_model() -> None:
         expected = depth.error_std(distance)
         assert 0.85 * expected < err.std() < 1.15 * expected, (distance, err.std(), expected)
         assert abs(err.mean()) < 0.1 * expected
+    # half of the error variance is spatially smooth (blur sigma w / 160 = 1.25 px here): the
+    # errors of horizontal neighbours correlate by 0.5 * exp(-1 / (4 sigma^2)) = 0.43
+    for fraction, lo, hi in ((0.5, 0.33, 0.53), (0.0, -0.05, 0.05)):
+        d = _wall_at(2.0, dataclasses.replace(depth, correlated_fraction=fraction), camera)
+        pair = (d[:, 1:] > 0) & (d[:, :-1] > 0)
+        corr = np.corrcoef(d[:, 1:][pair] - 2.0, d[:, :-1][pair] - 2.0)[0, 1]
+        assert lo < corr < hi, (fraction, corr)
     exact = _wall_at(3.0, dataclasses.replace(depth, noise=False), camera)
     assert np.allclose(exact, 3.0, atol=1e-5)
     # 2 % at 6 m, as the D455 specifies

@@ -114,6 +114,7 @@ class DepthConfig:
     min_range: float = 0.58
     max_range: float = 6.0  # the D455 accuracy spec (2 %) covers 6 m; farther readings are dropped
     relative_error_at_6m: float = 0.02  # depth error std / depth at 6 m (grows linearly with z)
+    correlated_fraction: float = 0.5  # share of the error variance that is smooth over the image
     edge_dropout: float = 0.5  # probability of a hole on a depth discontinuity
     edge_threshold: float = 0.05  # relative depth jump that counts as a discontinuity
     dark_dropout: float = 0.6  # hole probability on the darkest surfaces (falls to 0 at dark_level)
@@ -124,6 +125,7 @@ class DepthConfig:
     def __post_init__(self) -> None:
         require(0 <= self.min_range < self.max_range, "depth.min_range", "must be in 0..max_range")
         require(0 <= self.relative_error_at_6m < 0.5, "depth.relative_error_at_6m", "must be in 0..0.5")
+        require(0 <= self.correlated_fraction <= 1, "depth.correlated_fraction", "must be in 0..1")
         for key in ("edge_dropout", "dark_dropout", "water_dropout"):
             require(0 <= getattr(self, key) <= 1, f"depth.{key}", "must be a probability")
 

@@ -9,6 +9,7 @@ triangle each ray hits; plant pixels take the class of the ground under the hit 
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import open3d as o3d
 
@@ -94,6 +95,9 @@ class Renderer:
         # noise banks, cropped at a random offset per frame (drawing fresh noise costs more)
         self.colour_noise = rng.standard_normal((2 * h * w, 3)).astype(np.float32) * camera.sensor_noise / 255
         self.depth_noise = rng.standard_normal(2 * h * w).astype(np.float32)
+        # spatially correlated part of the depth error (blobs ~1/80 of the image width), unit std
+        smooth = cv2.GaussianBlur(rng.standard_normal((2 * h, 2 * w)).astype(np.float32), (0, 0), w / 160)
+        self.depth_smooth = smooth / smooth.std()
         self.dropout = uniform_field(rng, (2 * h, 2 * w), 1.2)
         elevation, azimuth = np.radians(rng.uniform(40, 65)), rng.uniform(0, 2 * np.pi)
         self.sun = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth),
@@ -174,8 +178,12 @@ class Renderer:
         """Sensor depth from the exact depth (DepthConfig; 0 = no reading)."""
         d, (h, w), n = self.depth, (self.camera.height, self.camera.width), len(exact)
         offset, oy, ox = rng.integers(0, n), rng.integers(0, h), rng.integers(0, w)
+        sy, sx = rng.integers(0, h), rng.integers(0, w)
+        c = d.correlated_fraction
+        noise = np.sqrt(1 - c) * self.depth_noise[offset:offset + n] + \
+            np.sqrt(c) * self.depth_smooth[sy:sy + h, sx:sx + w].ravel()
         out = np.empty(n, np.float32)
-        depth_kernel(exact, albedo, water, w, self.depth_noise[offset:offset + n],
+        depth_kernel(exact, albedo, water, w, noise.astype(np.float32),
                      np.float32(d.relative_error_at_6m / 6.0), d.noise, d.min_range, d.max_range,
                      d.edge_threshold, d.edge_dropout, d.dark_dropout, d.dark_level, d.water_dropout,
                      self.dropout[oy:oy + h, ox:ox + w], out)
