@@ -138,5 +138,6 @@ def difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Offsets of ``a`` that are not in ``b``."""
     if len(a) == 0 or len(b) == 0:
         return a
-    keep = ~(a[:, None, :] == b[None, :, :]).all(-1).any(1)
-    return a[keep]
+    # one integer per offset (|offset| < 2**20 on any sensible footprint), then a sorted membership test
+    key = lambda o: o[:, 0].astype(np.int64) * (1 << 21) + o[:, 1]  # noqa: E731
+    return a[~np.isin(key(a), key(b))]
