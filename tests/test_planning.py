@@ -430,3 +430,18 @@ def test_dead_ends_are_the_runs_without_a_turn() -> None:
     assert not fwd[iy, ix, 2] and not bwd[iy, ix, 2]
     # invalid states are never marked
     assert not (fwd & ~ok).any() and not (bwd & ~ok).any()
+
+
+def test_beds_towards_negative_y_are_worked_too() -> None:
+    grid = greenhouse_map()
+    flipped = SemanticGridMap(grid.classes[::-1].copy(), grid.resolution)  # path at the top, beds below
+    layout = detect_layout(flipped)
+    assert layout.beds_towards_y == -1 and [b.index for b in layout.beds] == [1, 2, 3]
+    robot = Robot(0.5, fit_robot_width(flipped, layout, [2], 0.2), 0.2)
+    planner = SCAStar(flipped, robot, turn_zone=["paved_path"])
+    legs = task_legs(parse_task({"goals": [{"bed": 2}]}), planner.tables, flipped, layout)
+    totals = run_legs(planner, legs, flipped, robot, must_satisfy_theta=True).totals()
+    assert totals["status"] == OK and totals["violations"] == 0
+    far = legs[0].goal
+    # the bed ends at y = 0.1 m: the far state is half a robot length (and a cell) beyond it
+    assert far.theta == pytest.approx(3 * math.pi / 2) and far.y < layout.path_y_min - 0.9
