@@ -443,5 +443,5 @@ def test_beds_towards_negative_y_are_worked_too() -> None:
     totals = run_legs(planner, legs, flipped, robot, must_satisfy_theta=True).totals()
     assert totals["status"] == OK and totals["violations"] == 0
     far = legs[0].goal
-    # the bed ends at y = 0.1 m: the far state is half a robot length (and a cell) beyond it
+    # the bed ends at y = 0.1 m; the far state stands half a robot length (and a cell) inside that end
     assert far.theta == pytest.approx(3 * math.pi / 2) and far.y < layout.path_y_min - 0.9
