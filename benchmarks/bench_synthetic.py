@@ -74,11 +74,16 @@ def main() -> None:
     stages, sizes = [], []
     for stage in (7, 28):
         gh = build_greenhouse(dataclasses.replace(base, growth_stage=stage), camera)
-        stages.append((stage, len(gh.mesh.faces), _per_frame(gh.render, poses)))
+        stage_cpu: list[float] = []
+        _per_frame(gh.render, poses, stage_cpu)
+        stages.append((stage, len(gh.mesh.faces), stage_cpu[0]))
+    stages.insert(1, (21, len(greenhouse.mesh.faces), cpu[0]))
     for w, h in ((160, 120), (320, 240)):
         gh = build_greenhouse(base, dataclasses.replace(camera, width=w, height=h))
-        sizes.append((w, h, _per_frame(gh.render, poses)))
-    sizes.append((640, 480, ours))
+        size_cpu: list[float] = []
+        _per_frame(gh.render, poses, size_cpu)
+        sizes.append((w, h, size_cpu[0]))
+    sizes.append((640, 480, cpu[0]))
     # one greenhouse x growth-stage group of the default data set: one build, 3 conditions x 4 views
     default = SegmentationDatasetConfig()
     groups = default.greenhouses * len(default.growth_stages)
@@ -106,10 +111,11 @@ def main() -> None:
          "unit": "s", "note": f"default {groups} groups ({groups * images} images): about "
                               f"{per_group * groups / 60:.1f} min"},
     ]
-    scaling = [{"work": f"{w}x{h} image", "measure": "render time", "value": s * 1000, "unit": "ms"}
+    # CPU time (all threads) per frame: less distorted by the other processes than wall time
+    scaling = [{"work": f"{w}x{h} image", "measure": "render CPU time", "value": s * 1000, "unit": "ms"}
                for w, h, s in sizes]
-    scaling += [{"work": f"growth stage {d} d ({n:,} triangles)", "measure": "render time", "value": s * 1000,
-                 "unit": "ms"} for d, n, s in stages]
+    scaling += [{"work": f"growth stage {d} d ({n:,} triangles)", "measure": "render CPU time",
+                 "value": s * 1000, "unit": "ms"} for d, n, s in stages]
     notes = [
         f"Measured on the shared machine while other engineers train and test ({load} at the start).",
         "Under that load the Embree ray cast alone takes the share of the frame time given above; "
