@@ -11,7 +11,8 @@ Sources:
 - ``LabelSource``: ground-truth label images from disk (one-hot scores, identity classifier),
   so mapping can be tested without a network;
 - ``CheckpointSource``: a ``train.py`` checkpoint (SegFormer features and its own classifier);
-- ``BundleSource``: the ONNX robot bundle of ``export.py`` run with onnxruntime alone;
+- ``BundleSource``: the ONNX robot bundle of ``export.py`` run with onnxruntime alone
+  (``deploy.runtime.BundleSegmenter``);
 - ``GeometrySource``: none (every point background), for real data without labels or a model.
 """
 
@@ -25,7 +26,6 @@ from pathlib import Path
 import numpy as np
 
 from core.classes import GREENHOUSE, IGNORE_LABEL, ClassTable
-from core.io import read_json
 from mapping.readers import Frame
 
 log = logging.getLogger(__name__)
@@ -144,45 +144,29 @@ class GeometrySource(SemanticSource):
 
 
 class _NetworkSource(SemanticSource):
-    """Shared by checkpoint and bundle: resize, normalise, run, split features and scores."""
+    """Shared by checkpoint and bundle: run the network, keep its features, apply its classifier."""
 
-    def __init__(
-        self,
-        mean: list[float],
-        std: list[float],
-        input_size: list[int] | None,
-        class_table: ClassTable,
-        weight: np.ndarray,
-        bias: np.ndarray,
-    ) -> None:
-        self.mean = np.asarray(mean, np.float32).reshape(3, 1, 1)
-        self.std = np.asarray(std, np.float32).reshape(3, 1, 1)
-        self.input_size = tuple(input_size) if input_size else None
+    def __init__(self, class_table: ClassTable, weight: np.ndarray, bias: np.ndarray) -> None:
         self.class_table = class_table
-        self.weight, self.bias = weight.astype(np.float32), bias.astype(np.float32)
+        self.weight = weight.reshape(weight.shape[0], -1).astype(np.float32)
+        self.bias = bias.astype(np.float32)
 
     def classifier(self) -> tuple[np.ndarray, np.ndarray]:
         return self.weight, self.bias
 
-    def _pixels(self, rgb: np.ndarray) -> np.ndarray:
-        import cv2
-
-        if self.input_size and rgb.shape[:2] != self.input_size:
-            rgb = cv2.resize(rgb, self.input_size[::-1], interpolation=cv2.INTER_LINEAR)
-        x = rgb.astype(np.float32).transpose(2, 0, 1) / 255.0
-        return ((x - self.mean) / self.std)[None]
-
-    def _features(self, pixels: np.ndarray) -> np.ndarray:  # pragma: no cover
+    def _features(self, rgb: np.ndarray) -> np.ndarray:  # pragma: no cover
+        """``(C, h, w)`` fused features of one uint8 RGB frame."""
         raise NotImplementedError
 
     def predict(self, frame: Frame, with_features: bool = False) -> PixelSemantics:
-        features = self._features(self._pixels(frame.rgb))
+        features = self._features(frame.rgb)
         scores = _scores_from_features(features, self.weight, self.bias)
         return PixelSemantics(scores, features if with_features else None, frame.rgb.shape[:2])
 
 
 class CheckpointSource(_NetworkSource):
-    """A train.py checkpoint folder: SegFormer features and its own 1x1 classifier (torch)."""
+    """A train.py checkpoint folder: SegFormer features and its own 1x1 classifier (torch), with
+    the training's own preprocessing (``engine.preprocess.prepare``)."""
 
     name = "checkpoint"
 
@@ -192,24 +176,21 @@ class CheckpointSource(_NetworkSource):
         from engine.checkpoint import load_checkpoint
 
         self.folder = Path(folder)
-        self.model, meta = load_checkpoint(self.folder, device=device)
-        self.model.eval()
+        self.model, self.meta = load_checkpoint(self.folder, device=device)
         self.device = device
         weight, bias = (t.detach().cpu().numpy() for t in self.model.classifier_parameters())
-        table = ClassTable.from_dict(meta["classes"]) if "classes" in meta else GREENHOUSE
-        super().__init__(
-            meta["mean"],
-            meta["std"],
-            meta.get("input_size"),
-            table,
-            weight.reshape(weight.shape[0], -1),
-            bias,
-        )
+        table = ClassTable.from_dict(self.meta["classes"]) if "classes" in self.meta else GREENHOUSE
+        super().__init__(table, weight, bias)
         self._torch = torch
 
-    def _features(self, pixels: np.ndarray) -> np.ndarray:
+    def _features(self, rgb: np.ndarray) -> np.ndarray:
+        from engine.preprocess import prepare
+
+        pixels = prepare(
+            rgb, self.meta.get("input_size") or rgb.shape[:2], self.meta["mean"], self.meta["std"]
+        )
         with self._torch.inference_mode():
-            out = self.model(self._torch.from_numpy(pixels).to(self.device))
+            out = self.model(pixels.to(self.device))
         if out.features is None:
             raise ValueError(
                 f"{self.folder}: model {self.model.name} gives no features; mapping needs SegFormer"
@@ -221,26 +202,21 @@ class CheckpointSource(_NetworkSource):
 
 
 class BundleSource(_NetworkSource):
-    """The robot bundle (model.onnx + classifier.safetensors + metadata.json), onnxruntime only."""
+    """The robot bundle of export.py, run by ``deploy.runtime.BundleSegmenter`` (onnxruntime only)."""
 
     name = "bundle"
 
-    def __init__(self, folder: str | os.PathLike, providers: list[str] | None = None) -> None:
-        import onnxruntime as ort
-        from safetensors.numpy import load_file
+    def __init__(self, folder: str | os.PathLike) -> None:
+        from deploy.runtime import BundleSegmenter
 
         self.folder = Path(folder)
-        meta = read_json(self.folder / "metadata.json")
-        head = load_file(str(self.folder / "classifier.safetensors"))
-        self.session = ort.InferenceSession(
-            str(self.folder / "model.onnx"), providers=providers or ["CPUExecutionProvider"]
-        )
-        table = ClassTable.from_dict(meta["classes"]) if "classes" in meta else GREENHOUSE
-        weight = head["weight"].reshape(head["weight"].shape[0], -1)
-        super().__init__(meta["mean"], meta["std"], meta.get("input_size"), table, weight, head["bias"])
+        self.segmenter = BundleSegmenter(self.folder)
+        seg = self.segmenter
+        table = ClassTable(seg.class_names, seg.palette)
+        super().__init__(table, seg.classifier_weight, seg.classifier_bias)
 
-    def _features(self, pixels: np.ndarray) -> np.ndarray:
-        (features,) = self.session.run(["features"], {"pixel_values": pixels})
+    def _features(self, rgb: np.ndarray) -> np.ndarray:
+        _, features = self.segmenter.predict(rgb)
         return features[0].astype(np.float32)
 
     def describe(self) -> dict:

@@ -106,15 +106,25 @@ def test_running_score_sums_equal_paper_feature_means(weighted: bool) -> None:
 
 def test_majority_baseline_by_hand() -> None:
     spec = GridSpec((0.0, 0.0), 1.0, (1, 3))
-    points = np.array([[0.5, 0.5, 0], [0.2, 0.1, 0], [0.7, 0.9, 0.1],  # cell 0: bed, bed, furrow
-                       [1.5, 0.5, 0], [1.4, 0.4, 0],                   # cell 1: tie path/furrow
-                       [2.5, 0.5, 0.9]], np.float32)                   # cell 2: above the band
+    points = np.array(
+        [
+            [0.5, 0.5, 0],
+            [0.2, 0.1, 0],
+            [0.7, 0.9, 0.1],  # cell 0: bed, bed, furrow
+            [1.5, 0.5, 0],
+            [1.4, 0.4, 0],  # cell 1: tie path/furrow
+            [2.5, 0.5, 0.9],
+        ],
+        np.float32,
+    )  # cell 2: above the band
     labels = np.array([BED, BED, FURROW, PATH, FURROW])
     labels = np.append(labels, BED)
     classes = rasterize_majority([(points, labels)], spec, 4, h0=0.5)
     assert classes.tolist() == [[BED, FURROW, UNKNOWN]]  # tie -> smaller id (furrow 2 < path 3)
     onehot = np.eye(4, dtype=np.float32)[labels]
-    assert rasterize_scores([(points, onehot, None)], spec, 4, 0.5).classes().tolist() == [[BED, FURROW, UNKNOWN]]
+    assert rasterize_scores([(points, onehot, None)], spec, 4, 0.5).classes().tolist() == [
+        [BED, FURROW, UNKNOWN]
+    ]
 
 
 def test_score_grid_ignores_points_outside_grid_and_band() -> None:
@@ -171,8 +181,9 @@ def test_voxel_downsample_weighted_means() -> None:
 
     pts = np.array([[0.01, 0.01, 0.01], [0.03, 0.01, 0.01], [0.5, 0.5, 0.5]], np.float32)
     scores = np.array([[1, 0], [0, 1], [1, 1]], np.float32)
-    cloud = SemanticCloud([CloudChunk(pts, np.zeros((3, 3), np.uint8), scores, None, 0,
-                                      np.array([1.0, 3.0, 2.0], np.float32))])
+    cloud = SemanticCloud(
+        [CloudChunk(pts, np.zeros((3, 3), np.uint8), scores, None, 0, np.array([1.0, 3.0, 2.0], np.float32))]
+    )
     out = voxel_downsample(cloud, 0.1)
     assert len(out) == 2
     first = np.argmin(out.points()[:, 0])
@@ -237,3 +248,65 @@ def test_bed_yaw_puts_beds_along_y_and_the_path_low(turn_deg: float) -> None:
     assert np.degrees(np.angle(np.exp(1j * (theta + np.radians(turn_deg))))) == pytest.approx(0.0, abs=0.5)
     assert np.median(back[classes == PATH, 1]) < np.median(back[classes == BED, 1])
     assert bed_yaw(turned, np.zeros(len(g), int), GREENHOUSE) is None  # nothing to align to
+
+
+# ------------------------------------------------------------------ network sources
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    """A randomly initialised SegFormer-B0 saved as a train.py checkpoint (64x64 input)."""
+    from engine.checkpoint import save_checkpoint
+    from models.registry import build_model
+
+    torch = pytest.importorskip("torch")
+    torch.manual_seed(0)
+    folder = tmp_path_factory.mktemp("run") / "checkpoints" / "best"
+    meta = {
+        "classes": GREENHOUSE.to_dict(),
+        "mean": [0.485, 0.456, 0.406],
+        "std": [0.229, 0.224, 0.225],
+        "input_size": [64, 64],
+    }
+    save_checkpoint(folder, build_model("segformer_b0", len(GREENHOUSE)), meta)
+    return folder
+
+
+def test_checkpoint_source_scores_are_the_networks_logits(tiny_checkpoint) -> None:
+    """Per-point scores from the stride-4 features + classifier equal SegFormer's upsampled logits."""
+    import torch
+
+    from engine.checkpoint import load_checkpoint
+    from engine.preprocess import prepare
+    from mapping.readers import Frame
+    from mapping.semantics import CheckpointSource, make_source
+
+    rgb = np.random.default_rng(6).integers(0, 255, (64, 64, 3)).astype(np.uint8)
+    frame = Frame(0, 0.0, rgb, np.ones((64, 64), np.float32), "f")
+    source = make_source("auto", None, None, False, run_dir=str(tiny_checkpoint.parents[1]))
+    assert isinstance(source, CheckpointSource)
+    sem = source.predict(frame, with_features=True)
+    assert sem.features.shape == (256, 16, 16) and sem.scores.shape == (4, 16, 16)
+    rows, cols = np.divmod(np.arange(64 * 64), 64)
+    scores, feats = sem.sample(rows, cols, True)
+    model, meta = load_checkpoint(tiny_checkpoint)
+    with torch.inference_mode():
+        logits = model(prepare(rgb, [64, 64], meta["mean"], meta["std"])).logits[0].numpy()
+    np.testing.assert_allclose(scores, logits.reshape(4, -1).T, atol=1e-4)
+    W, b = source.classifier()
+    np.testing.assert_allclose(feats @ W.T + b, scores, atol=1e-4)
+
+
+def test_bundle_source_matches_the_checkpoint(tiny_checkpoint, tmp_path) -> None:
+    """The ONNX robot bundle (onnxruntime only) gives the checkpoint's features and scores."""
+    from deploy.bundle import write_bundle
+    from engine.checkpoint import load_checkpoint
+    from mapping.readers import Frame
+    from mapping.semantics import BundleSource, CheckpointSource
+
+    model, meta = load_checkpoint(tiny_checkpoint)
+    write_bundle(model, meta, tmp_path / "bundle", tiny_checkpoint, input_size=[64, 64], dynamo=False)
+    rgb = np.random.default_rng(7).integers(0, 255, (64, 64, 3)).astype(np.uint8)
+    frame = Frame(0, 0.0, rgb, np.ones((64, 64), np.float32), "f")
+    ours = BundleSource(tmp_path / "bundle").predict(frame, with_features=True)
+    ref = CheckpointSource(tiny_checkpoint).predict(frame, with_features=True)
+    np.testing.assert_allclose(ours.features, ref.features, atol=2e-3)
+    np.testing.assert_allclose(ours.scores, ref.scores, atol=2e-3)
