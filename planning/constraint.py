@@ -22,7 +22,16 @@ import numpy as np
 
 from core.classes import UNKNOWN
 from core.gridmap import SemanticGridMap
-from planning.robot import N_HEADINGS, Robot, difference, footprint, heading_angle, runs, swept_footprint
+from planning.robot import (
+    N_HEADINGS,
+    Robot,
+    difference,
+    footprint,
+    heading_angle,
+    runs,
+    swept_between,
+    swept_footprint,
+)
 
 # numba tries TBB first for parallel loops and warns when the installed TBB is too old; it then
 # falls back to OpenMP or its own work queue, which is all we need.
@@ -209,10 +218,12 @@ def pose_violations(grid: SemanticGridMap, robot: Robot, x: float, y: float, the
     return violations_of(grid, *footprint(robot, grid.resolution, theta), int(iy), int(ix))
 
 
-def turn_violations(grid: SemanticGridMap, robot: Robot, x: float, y: float, h: int) -> dict[str, int]:
-    """Cells breaking the rule in the area swept turning between headings ``h`` and ``h + 1``."""
+def turn_violations(
+    grid: SemanticGridMap, robot: Robot, x: float, y: float, theta0: float, theta1: float
+) -> dict[str, int]:
+    """Cells breaking the rule in the area swept turning in place from ``theta0`` to ``theta1``."""
     iy, ix = grid.world_to_cell(x, y)
-    return violations_of(grid, *swept_footprint(robot, grid.resolution, h % N_HEADINGS), int(iy), int(ix))
+    return violations_of(grid, *swept_between(robot, grid.resolution, theta0, theta1), int(iy), int(ix))
 
 
 def describe(violations: dict[str, int]) -> str:

@@ -18,8 +18,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from core.gridmap import SemanticGridMap
-from planning.constraint import describe, violations_of
-from planning.robot import Robot, footprint, swept_between
+from planning.constraint import describe, pose_violations
+from planning.constraint import turn_violations as turn_violations_at
+from planning.robot import Robot
 from planning.types import Waypoint
 
 _SAME_PLACE = 1e-9
@@ -59,8 +60,7 @@ def evaluate_path(
     length = sum(math.hypot(b.x - a.x, b.y - a.y) for a, b in zip(waypoints, waypoints[1:]))
     violations, details = 0, []
     for x, y, theta in _states(waypoints, res):
-        iy, ix = grid.world_to_cell(x, y)
-        bad = violations_of(grid, *footprint(robot, res, theta), int(iy), int(ix))
+        bad = pose_violations(grid, robot, x, y, theta)
         if bad:
             violations += 1
             if len(details) < max_details:
@@ -72,11 +72,8 @@ def evaluate_path(
         if in_place:
             turns += 0 if turning else 1
             turn_angle += abs(rotation)
-            if check_turn_sweep:
-                iy, ix = grid.world_to_cell(a.x, a.y)
-                swept = swept_between(robot, res, a.theta, a.theta + rotation)
-                if violations_of(grid, *swept, int(iy), int(ix)):
-                    turn_violations += 1
+            if check_turn_sweep and turn_violations_at(grid, robot, a.x, a.y, a.theta, a.theta + rotation):
+                turn_violations += 1
         turning = in_place
     return {
         "length_m": float(length),

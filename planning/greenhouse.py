@@ -33,10 +33,6 @@ class Strip:
     def x_centre(self) -> float:
         return (self.x_min + self.x_max) / 2
 
-    @property
-    def width(self) -> float:
-        return self.x_max - self.x_min
-
 
 @dataclass(frozen=True)
 class Layout:
@@ -61,14 +57,6 @@ class Layout:
         left = [f for f in self.furrows if f.ix1 < bed.ix0 and bed.ix0 - f.ix1 <= 2]
         right = [f for f in self.furrows if f.ix0 > bed.ix1 and f.ix0 - bed.ix1 <= 2]
         return (left[-1] if left else None), (right[0] if right else None)
-
-    @property
-    def bed_pitch_m(self) -> float:
-        """Median distance between the centres of neighbouring furrows."""
-        centres = np.array([f.x_centre for f in self.furrows])
-        if len(centres) < 2:
-            raise ValueError("fewer than two furrows detected: cannot measure the bed pitch")
-        return float(np.median(np.diff(centres)))
 
     def to_dict(self) -> dict:
         return {

@@ -128,7 +128,9 @@ def test_theta_tables_equal_cell_by_cell_check() -> None:
             for ix in range(18):
                 assert tables.state_ok[h, iy, ix] == (not violations_of(grid, track, body, iy, ix))
                 x, y = grid.cell_to_world(iy, ix)
-                sweep_ok = not turn_violations(grid, robot, float(x), float(y), h)
+                sweep_ok = not turn_violations(
+                    grid, robot, float(x), float(y), heading_angle(h), heading_angle(h) + math.pi / 4
+                )
                 both = tables.state_ok[h, iy, ix] and tables.state_ok[(h + 1) % 8, iy, ix]
                 assert tables.turn_ok[h, iy, ix] == (both and sweep_ok)
 
