@@ -39,7 +39,8 @@ def plot_curves(metrics_file: Path, out_png: Path) -> None:
         if points:
             ax_loss.plot(*zip(*points), label=key.split("/")[1])
     ax_loss.set(xlabel="iteration", ylabel="loss", title="training loss")
-    ax_loss.legend()
+    if ax_loss.get_legend_handles_labels()[0]:
+        ax_loss.legend()
     val_keys = sorted({k for r in rows for k in r if k == "val/miou" or k.startswith("val/iou/")})
     for key in val_keys:
         points = [(r["step"], r[key]) for r in rows if key in r]
@@ -47,7 +48,8 @@ def plot_curves(metrics_file: Path, out_png: Path) -> None:
             *zip(*points), marker="o", label=key.removeprefix("val/"), lw=2 if key == "val/miou" else 1
         )
     ax_val.set(xlabel="iteration", ylabel="IoU", title="validation", ylim=(0, 1))
-    ax_val.legend(fontsize=8)
+    if val_keys:
+        ax_val.legend(fontsize=8)
     fig.tight_layout()
     with atomic_path(out_png) as tmp:
         fig.savefig(tmp, dpi=100, format="png")

@@ -98,7 +98,10 @@ class Trainer:
         self.optimizer = build_optimizer(self.model.parameters(), cfg.optimizer)
         self.scheduler = build_scheduler(self.optimizer, cfg.schedule)
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
-        self.step, self.best_miou, self.best_step, self.elapsed_s = 0, -math.inf, 0, 0.0
+        self.step, self.best_miou, self.best_step = 0, -math.inf, 0
+        # Wall and CPU seconds of the training loop over all sessions of the run; on a shared
+        # machine the CPU seconds are the load-independent cost.
+        self.elapsed_s, self.cpu_s = 0.0, 0.0
         self.last_metrics: dict[str, Any] = {}
         if cfg.resume and (self.run_dir / "checkpoints" / "last").is_dir():
             self._resume()
@@ -150,6 +153,7 @@ class Trainer:
         self.scaler.load_state_dict(state["scaler"])
         self.step, self.best_miou = int(state["step"]), float(state["best_miou"])
         self.best_step, self.elapsed_s = int(state["best_step"]), float(state["elapsed_s"])
+        self.cpu_s = float(state.get("cpu_s", 0.0))
         rng = state["rng"]
         if len(rng) != self.world.size:
             self._say(
@@ -192,7 +196,7 @@ class Trainer:
             desc="train",
             disable=not (cfg.progress and self.world.is_main),
         )
-        started = time.perf_counter()
+        self._clock = (time.perf_counter(), time.process_time())
         try:
             while self.step < cfg.schedule.max_iters:
                 lr = self.optimizer.param_groups[0]["lr"]
@@ -203,18 +207,23 @@ class Trainer:
                 if self.step % cfg.log_every == 0:
                     self._log({f"train/{k}": v for k, v in terms.items()} | {"train/lr": lr})
                 if self.step % cfg.val_every == 0 or self.step == cfg.schedule.max_iters:
-                    self.elapsed_s += time.perf_counter() - started
-                    started = time.perf_counter()
+                    self._tick()
                     self._validate_and_save()
                 elif self.step % cfg.checkpoint_every == 0:
-                    self.elapsed_s += time.perf_counter() - started
-                    started = time.perf_counter()
+                    self._tick()
                     self._save("last")
         finally:
             bar.close()
             if self.writer is not None:
                 self.writer.close()
         return self._finish()
+
+    def _tick(self) -> None:
+        """Add the wall and CPU time since the last tick to the run's totals."""
+        wall, cpu = time.perf_counter(), time.process_time()
+        self.elapsed_s += wall - self._clock[0]
+        self.cpu_s += cpu - self._clock[1]
+        self._clock = (wall, cpu)
 
     def _train_step(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         self.model.train()
@@ -275,6 +284,7 @@ class Trainer:
             "val/miou": metrics["miou"],
             "val/overall_accuracy": metrics["overall_accuracy"],
             "val/mean_accuracy": metrics["mean_accuracy"],
+            "time/train_minutes": self.elapsed_s / 60,
         }
         for name, per in metrics["per_class"].items():
             scalars[f"val/iou/{name}"] = per["iou"]
@@ -336,6 +346,7 @@ class Trainer:
                     "best_miou": self.best_miou,
                     "best_step": self.best_step,
                     "elapsed_s": self.elapsed_s,
+                    "cpu_s": self.cpu_s,
                     "optimizer": self.optimizer.state_dict(),
                     "scheduler": self.scheduler.state_dict(),
                     "scaler": self.scaler.state_dict(),
@@ -355,6 +366,7 @@ class Trainer:
             "best_step": self.best_step,
             "iterations": self.step,
             "wall_time_s": round(self.elapsed_s, 1),
+            "cpu_time_s": round(self.cpu_s, 1),
             "processes": self.world.size,
             "device": str(self.device),
             "best_metrics": best_meta,
