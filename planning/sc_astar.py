@@ -164,8 +164,8 @@ class SCAStar:
         if status == OUT_OF_TIME:
             return f"budget exhausted: time limit of {self.time_budget_s} s after {expansions} expansions"
         return (
-            f"unreachable: all {expansions} states reachable from the start satisfy Theta but none is "
-            "the goal"
+            f"unreachable: the search visited all {expansions} states that can be reached from the start "
+            "without breaking Theta, and the goal is not among them"
         )
 
     def waypoints(self, states: np.ndarray, actions: np.ndarray) -> list[Waypoint]:
