@@ -122,4 +122,6 @@ def write_bundle(
             "model_config": model_config,
         }
         write_json(tmp / METADATA_FILE, metadata)
+        for path in tmp.iterdir():
+            path.chmod(0o644)  # safetensors writes owner-only files; a bundle is copied to robots
     return metadata

@@ -10,8 +10,10 @@ SegFormer exports have been reported to lose accuracy silently, so no export is 
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +59,20 @@ def exportable(model: SegmentationModel) -> LogitsAndFeatures:
     return LogitsAndFeatures(model).eval()
 
 
+@contextlib.contextmanager
+def _quiet_exporter() -> Iterator[None]:
+    """Keep the ONNX optimiser's per-initializer INFO lines out of the log (Hydra logs INFO)."""
+    loggers = [logging.getLogger(name) for name in ("onnx_ir", "onnxscript", "torch.onnx")]
+    levels = [logger.level for logger in loggers]
+    for logger in loggers:
+        logger.setLevel(logging.WARNING)
+    try:
+        yield
+    finally:
+        for logger, level in zip(loggers, levels):
+            logger.setLevel(level)
+
+
 def export_onnx(
     model: SegmentationModel, path: str | os.PathLike, input_size: Sequence[int],
     opset: int = 18, dynamo: bool = True,
@@ -71,7 +87,7 @@ def export_onnx(
     wrapper = exportable(model)
     # torch.export specialises sizes 0 and 1, so the traced batch must be 2 for a dynamic batch.
     sample = (example_inputs(2, input_size),)
-    with torch.no_grad():
+    with torch.no_grad(), _quiet_exporter():
         if dynamo:
             batch = torch.export.Dim("batch", min=1, max=1024)
             torch.onnx.export(wrapper, sample, str(path), input_names=[INPUT_NAME],
