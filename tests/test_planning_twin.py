@@ -41,8 +41,8 @@ def test_paper_system_task_on_a_40m_twin_greenhouse() -> None:
     gh = synthetic.build_greenhouse(GreenhouseConfig(seed=2, hall_width=40.0, growth_stage=10))
     grid, scene = gh.true_raster(0.05), gh.scene_dict()
     layout = detect_layout(grid)
-    # 5 cm tracks: the pole line in bed 5's furrow leaves one 5 cm cell beside the bed
-    robot = Robot(0.8, fit_robot_width(grid, layout, [5, 15], 0.05), 0.05)
+    # the paper's 10 cm tracks: the twin's pole-line furrows leave room for a track beside the poles
+    robot = Robot(0.8, fit_robot_width(grid, layout, [5, 15], 0.10), 0.10)
     planner = SCAStar(grid, robot, turn_zone=["paved_path"])
     task = parse_task(
         {

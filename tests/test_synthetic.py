@@ -107,6 +107,8 @@ def test_config_errors_name_the_key() -> None:
         GreenhouseConfig(growth_stage=8)
     with pytest.raises(ConfigError, match="greenhouse.condition"):
         GreenhouseConfig(condition="night")
+    with pytest.raises(ConfigError, match="greenhouse.pole_furrow_width"):
+        GreenhouseConfig(pole_furrow_width=0.2)  # no room for the pole and the side slopes
     with pytest.raises(ConfigError, match="sequence.frames"):
         SequenceConfig(frames=10_000, greenhouse=SMALL)
 
@@ -339,7 +341,11 @@ def test_scene_json_matches_measured_geometry(small: object) -> None:
         assert abs(np.mean(surface) - 0.02 - bed["surface_height"]) < 0.01  # 2 cm crown at the centre
         assert abs(bed["surface_height"]) <= 0.10 + 1e-9
     for furrow in scene_json["furrows"]:
-        assert 0.12 < furrow["depth"] < 0.2 and 0.2 < furrow["width"] < 0.4
+        wide = (0.45, 0.55) if furrow["pole_line"] else (0.2, 0.4)  # pole lines: 0.50 m furrows
+        assert 0.12 < furrow["depth"] < 0.2 and wide[0] < furrow["width"] < wide[1]
+    # the pole line x = 6 runs down the middle of its furrow, the one marked as a pole line
+    (line,) = [f for f in scene_json["furrows"] if f["pole_line"]]
+    assert line["x_min"] + 0.15 < 6.0 < line["x_max"] - 0.15
     # hall: horizontal rays from mid-hall hit the side walls at the wall thickness
     wall = scene_json["hall"]["wall_thickness"]
     origin = np.array([[5.0, 8.0, 1.5]])  # off the pole line at x = 6
@@ -359,6 +365,20 @@ def test_scene_json_matches_measured_geometry(small: object) -> None:
     assert all(a["x_max"] < b["x_min"] for a, b in zip(scene_json["beds"], scene_json["beds"][1:]))
 
 
+def test_pole_line_leaves_room_for_a_track_on_each_side(small: object) -> None:
+    """In the true raster at 0.05 m, beside the pole cells of the x = 6 m line, whole columns of
+    furrow along the full bed length hold a 0.15 m track (3 cells) on either side."""
+    res = 0.05
+    grid = small.true_raster(res).classes
+    y0, y1 = small.layout.beds_y
+    rows = grid[int(np.ceil(y0 / res)) + 1: int(y1 / res) - 1]
+    clear = (rows == FURROW).all(axis=0)
+    pole = int(6.0 / res)  # the pole covers columns pole - 2 .. pole + 1 (cells touching it)
+    assert not clear[pole - 2: pole + 2].any() and (rows[:, pole - 2: pole + 2] == 0).any()
+    left, right = clear[pole - 5: pole - 2], clear[pole + 2: pole + 5]
+    assert left.all() and right.all(), (clear[pole - 8: pole + 8])
+
+
 def test_default_layout_follows_the_paper() -> None:
     for width in (56.0, 40.0):
         gh = build_greenhouse(GreenhouseConfig(hall_width=width, growth_stage=7), TINY_CAMERA)
@@ -366,10 +386,19 @@ def test_default_layout_follows_the_paper() -> None:
         assert s["hall"] == {"width": width, "length": 33.0, "wall_thickness": 0.2, "wall_height": 3.0}
         assert s["path"]["width"] == 2.0
         beds = np.array([b["width"] for b in s["beds"]])
-        furrows = np.array([f["width"] for f in s["furrows"]])
+        furrows = np.array([f["width"] for f in s["furrows"] if not f["pole_line"]])
         assert 0.95 < beds.mean() < 1.25 and 0.27 < furrows.mean() < 0.33
         assert np.all(np.abs(furrows - 0.30) <= 0.05 + 0.01)
         assert s["bed_count"] >= int(width / 1.6)
+        # one wide furrow per pole line (every 8 m), the poles in its middle
+        lines = [f for f in s["furrows"] if f["pole_line"]]
+        assert [round(v, 4) for v in s["zone_boundaries"]] == list(np.arange(8.0, width - 1.2, 8.0))
+        assert len(lines) == len(s["zone_boundaries"])
+        for line, x in zip(lines, s["zone_boundaries"]):
+            assert abs(line["width"] - 0.50) < 0.02 and line["x_min"] < x < line["x_max"]
+            # a 0.15 m track and 5 cm clearance fit between each bed edge and the pole
+            for gap in (x - 0.05 - line["x_min"], line["x_max"] - x - 0.05):
+                assert gap >= 0.15 + 0.05 - 0.01, gap
 
 
 # ---------------------------------------------------------------------- CLI and packaging

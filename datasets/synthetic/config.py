@@ -33,6 +33,10 @@ class GreenhouseConfig:
     pole_spacing_y: float = 4.0  # spacing of the poles along a pole line
     pole_radius: float = 0.05
     pole_height: float = 3.0
+    # Width of the furrow that carries a pole line (zone boundary): a 0.15 m track plus 0.05 m
+    # clearance on each side of the pole, 2 x (0.05 + 0.15 + 0.05) m, so a tracked robot working
+    # either neighbouring bed passes beside the poles, as in real multi-span greenhouses.
+    pole_furrow_width: float = 0.50
     bed_width: float = 1.1
     bed_width_jitter: float = 0.03  # std of a bed's width around the zone's fitted width
     furrow_width: float = 0.30
@@ -59,8 +63,11 @@ class GreenhouseConfig:
         require(0.3 <= self.bed_width <= 3.0, "greenhouse.bed_width", "must be in 0.3..3 m")
         require(0 < self.furrow_width_tolerance < self.furrow_width, "greenhouse.furrow_width_tolerance",
                 "must be positive and below furrow_width")
-        require(self.pole_radius * 2 < self.furrow_width - self.furrow_width_tolerance,
-                "greenhouse.pole_radius", "poles must fit into the narrowest furrow")
+        require(self.pole_radius > 0, "greenhouse.pole_radius", "must be positive")
+        require(self.pole_furrow_width >= 2 * (self.pole_radius + self.slope_width + self.edge_irregularity),
+                "greenhouse.pole_furrow_width", "poles and side slopes must fit into the pole-line furrow")
+        require(self.pole_furrow_width < self.pole_spacing / 2, "greenhouse.pole_furrow_width",
+                "must be below half the pole spacing")
         require(0 < self.slope_width < (self.furrow_width - self.furrow_width_tolerance) / 2,
                 "greenhouse.slope_width", "must be below half the narrowest furrow")
         require(0 <= self.edge_irregularity <= 0.05, "greenhouse.edge_irregularity", "must be in 0..0.05 m")

@@ -88,6 +88,13 @@ class Layout:
         j = np.clip(np.searchsorted(self.rows_y, y, side="right") - 1, 0, len(self.rows_y) - 2)
         return j, (y - self.rows_y[j]) / (self.rows_y[j + 1] - self.rows_y[j])
 
+    @property
+    def pole_furrows(self) -> list[int]:
+        """Indices of the furrows that carry a pole line (furrow f lies between beds f and f + 1)."""
+        # the furrow after the k beds whose mean right edge lies below the line
+        right = self.edges.mean(axis=0)[1::2]
+        return [int(np.searchsorted(right, b)) for b in self.zone_boundaries]
+
     def bed_index_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Index of the bed that contains (x, y), or -1 in furrows (beds region only)."""
         x, y = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(y, np.float64))
@@ -171,6 +178,7 @@ class Layout:
         x0, x1 = self.inner_x
         left_edges = np.concatenate([np.full((len(self.rows_y), 1), x0), self.edges[:, 1::2]], axis=1)
         right_edges = np.concatenate([self.edges[:, 0::2], np.full((len(self.rows_y), 1), x1)], axis=1)
+        pole_lines = set(self.pole_furrows)
         furrows = []
         for f in range(self.bed_count + 1):
             neighbours = [b for b in (f - 1, f) if 0 <= b < self.bed_count]
@@ -181,7 +189,7 @@ class Layout:
                 "width_at": {k: _r(np.append(e[0::2], x1)[f] - np.insert(e[1::2], 0, x0)[f])
                              for k, e in stations.items()},
                 "depth": _r(np.mean(bed_top - self.furrow_z[:, f])),
-                "y_min": _r(y0), "y_max": _r(y1),
+                "y_min": _r(y0), "y_max": _r(y1), "pole_line": f in pole_lines,
             })
         path_mid = (self.path_y0 + self.path_y1) / 2
         return {
@@ -264,15 +272,20 @@ def build_layout(cfg: GreenhouseConfig) -> Layout:
 
 def _nominal_edges(cfg: GreenhouseConfig, rng: np.random.Generator, x0: float, x1: float,
                    boundaries: np.ndarray) -> np.ndarray:
-    """Mean bed edges: each zone between pole lines (or walls) is filled with whole beds."""
+    """Mean bed edges: each zone between pole lines (or walls) is filled with whole beds.
+
+    A pole line runs down the middle of a ``pole_furrow_width`` furrow; the furrows inside a
+    zone and those at the walls are ``furrow_width +/- furrow_width_tolerance``.
+    """
     tol = cfg.furrow_width_tolerance
 
     def furrow() -> float:
         return rng.uniform(cfg.furrow_width - tol, cfg.furrow_width + tol)
 
-    pole_furrows = [furrow() for _ in boundaries]
-    zone_lo = [x0 + furrow()] + [b + w / 2 for b, w in zip(boundaries, pole_furrows)]
-    zone_hi = [b - w / 2 for b, w in zip(boundaries, pole_furrows)] + [x1 - furrow()]
+    # the pole-line furrows are wider than the others: a track passes beside the poles
+    half = cfg.pole_furrow_width / 2
+    zone_lo = [x0 + furrow()] + [b + half for b in boundaries]
+    zone_hi = [b - half for b in boundaries] + [x1 - furrow()]
     edges = []
     for lo, hi in zip(zone_lo, zone_hi):
         span = hi - lo
