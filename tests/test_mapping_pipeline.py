@@ -209,3 +209,10 @@ def test_pole_detection_needs_enclosed_small_blobs() -> None:
     assert len(detect_poles(grid)) == 4
     classes[80:88, 150:160] = BG  # a 0.4 m blob is no pole
     assert len(detect_poles(SemanticGridMap(classes, grid.resolution))) <= 4
+
+
+def test_voxel_downsampled_map_matches(tmp_path) -> None:
+    seq = write_floor_sequence(tmp_path / "floor", np.arange(0.0, 0.81, 0.2))
+    result = run(_config(tmp_path, seq, **{"fusion.voxel_size": 0.05, "output.clouds": False}))
+    assert result.metrics["points_fused"] > 2 * len(result.cloud)  # overlapping keyframes merged
+    assert _accuracy_vs_pattern(result.grid) > 0.97
