@@ -63,16 +63,21 @@ def machine_line(info: dict | None = None) -> str:
 
 
 def time_call(fn: Callable[[], object], repeats: int = 5, warmup: int = 1) -> dict:
-    """Median, min and max wall time of ``fn()`` in seconds after ``warmup`` untimed calls."""
+    """Median, min and max wall time of ``fn()`` in seconds after ``warmup`` untimed calls.
+
+    ``cpu_median_s`` is the median CPU time of the process (all threads) per call: on a shared,
+    loaded machine it moves far less than the wall time.
+    """
     for _ in range(warmup):
         fn()
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fn()
         times.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
     return {"median_s": float(np.median(times)), "min_s": float(min(times)), "max_s": float(max(times)),
-            "repeats": repeats}
+            "repeats": repeats, "cpu_median_s": float(np.median(cpu))}
 
 
 def write_result(part: str, data: dict) -> Path:
