@@ -24,6 +24,7 @@ from benchmarks.common import time_call, write_result
 from core.classes import GREENHOUSE
 from deploy.fold import fold_for_export
 from deploy.formats import example_inputs, export_onnx, verify_onnx
+from deploy.runtime import session_options
 from evaluation.profiling import PAPER_INPUT_SIZE, gflops, measure_fps, parameter_count
 from models.registry import build_model
 
@@ -40,13 +41,13 @@ def _build(name: str) -> torch.nn.Module:
     return build_model(cfg["name"], len(GREENHOUSE), pretrained=cfg["pretrained"], **cfg["options"]).eval()
 
 
-def _ort_fps(path: Path, size: tuple[int, int], warmup: int, repeats: int) -> float:
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = len(os.sched_getaffinity(0))
+def _ort_speed(path: Path, size: tuple[int, int], warmup: int, repeats: int, spinning: bool) -> dict:
+    """FPS and CPU-seconds per frame in ONNX Runtime with the bundle runtime's session options."""
+    options = session_options(len(os.sched_getaffinity(0)), spinning)
     session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
     x = example_inputs(1, size).numpy()
     timing = time_call(lambda: session.run(None, {"pixel_values": x}), repeats=repeats, warmup=warmup)
-    return 1.0 / timing["median_s"]
+    return {"fps": 1.0 / timing["median_s"], "cpu_s": timing["cpu_median_s"]}
 
 
 def measure_networks(size: tuple[int, int], warmup: int, repeats: int) -> dict[str, dict]:
@@ -56,34 +57,39 @@ def measure_networks(size: tuple[int, int], warmup: int, repeats: int) -> dict[s
         speed = measure_fps(model, size, "cpu", warmup=warmup, repeats=repeats)
         figures[name] = {"label": label, "params_m": parameter_count(model) / 1e6,
                          "gflops": gflops(model, size), "fps": speed["fps"], "median_s": speed["median_s"],
-                         "device": speed["device"]}
+                         "cpu_s": speed["cpu_median_s"], "device": speed["device"]}
         print(f"{label}: {figures[name]['params_m']:.2f} M params, {figures[name]['gflops']:.1f} GFLOPs, "
               f"{speed['fps']:.2f} FPS (PyTorch)", flush=True)
         del model
     return figures
 
 
-# (label, ONNX exporter, fold the decoder); the first is what export.py ships by default.
-ONNX_VARIANTS = (("dynamo export, folded decoder", True, True), ("dynamo export, unfolded", True, False),
-                 ("TorchScript-based export, folded decoder", False, True))
+# (label, ONNX exporter, fold the decoder, ONNX Runtime spin-waits); the first is what export.py
+# and deploy.runtime.BundleSegmenter ship by default.
+ONNX_VARIANTS = (("dynamo export, folded decoder", True, True, False),
+                 ("dynamo export, unfolded", True, False, False),
+                 ("TorchScript-based export, folded decoder", False, True, False),
+                 ("dynamo export, folded decoder, spinning threads", True, True, True))
 
 
 def measure_onnx(size: tuple[int, int], warmup: int, repeats: int) -> dict:
     """SegFormer-B0 in ONNX Runtime (each export variant) against the same network in PyTorch."""
     model = _build("segformer_b0")
-    torch_fps = measure_fps(model, size, "cpu", warmup=warmup, repeats=repeats)["fps"]
+    reference = measure_fps(model, size, "cpu", warmup=warmup, repeats=repeats)
     variants = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for i, (label, dynamo, fold) in enumerate(ONNX_VARIANTS):
+        for i, (label, dynamo, fold, spinning) in enumerate(ONNX_VARIANTS):
             exported = fold_for_export(model) if fold else model
             path = export_onnx(exported, Path(tmp) / f"{i}.onnx", size, dynamo=dynamo)
             check = verify_onnx(model, path, size, batch_sizes=(1,))
-            variants[label] = {"ort_fps": _ort_fps(path, size, warmup, repeats),
+            variants[label] = {**_ort_speed(path, size, warmup, repeats, spinning),
                                "max_abs_diff": max(check["max_abs_diff"].values())}
-            print(f"SegFormer-B0 ONNX ({label}): {variants[label]['ort_fps']:.2f} FPS with ONNX Runtime; "
-                  f"max |diff| {variants[label]['max_abs_diff']:.1e}", flush=True)
-    print(f"SegFormer-B0 PyTorch: {torch_fps:.2f} FPS", flush=True)
-    return {"torch_fps": torch_fps, "variants": variants}
+            r = variants[label]
+            print(f"SegFormer-B0 ONNX ({label}): {r['fps']:.2f} FPS, {r['cpu_s']:.3f} CPU-s per frame with "
+                  f"ONNX Runtime; max |diff| {r['max_abs_diff']:.1e}", flush=True)
+    print(f"SegFormer-B0 PyTorch: {reference['fps']:.2f} FPS, {reference['cpu_median_s']:.3f} CPU-s "
+          "per frame", flush=True)
+    return {"torch_fps": reference["fps"], "torch_cpu_s": reference["cpu_median_s"], "variants": variants}
 
 
 def _row(measure: str, ours: float, unit: str, reference: float, reference_name: str, ratio: float, goal: str,
@@ -94,10 +100,17 @@ def _row(measure: str, ours: float, unit: str, reference: float, reference_name:
 
 def _table(networks: dict[str, dict], onnx: dict[str, dict], size: tuple[int, int]) -> list[dict]:
     ours = networks["segformer_b0"]
-    rows = [_row(f"SegFormer-B0 FPS, ONNX Runtime ({label}) vs PyTorch", r["ort_fps"], "FPS",
-                 onnx["torch_fps"], "PyTorch eager, same network", r["ort_fps"] / onnx["torch_fps"],
+    cores = len(os.sched_getaffinity(0))
+    rows = [_row(f"SegFormer-B0 FPS, ONNX Runtime ({label}) vs PyTorch", r["fps"], "FPS", onnx["torch_fps"],
+                 "PyTorch eager, same network", r["fps"] / onnx["torch_fps"],
                  f">= {GOAL_FPS:g} FPS at {size[1]}x{size[0]}", f"max abs diff {r['max_abs_diff']:.1e}")
             for label, r in onnx["variants"].items()]
+    shipped = onnx["variants"][ONNX_VARIANTS[0][0]]
+    goal = f"<= {cores / GOAL_FPS:g} CPU s ({GOAL_FPS:g} FPS on {cores} cores)"
+    rows.append(_row("SegFormer-B0 CPU time per frame, ONNX Runtime (shipped export) vs PyTorch",
+                     shipped["cpu_s"], "CPU s", onnx["torch_cpu_s"], "PyTorch eager, same network",
+                     onnx["torch_cpu_s"] / shipped["cpu_s"], goal,
+                     "CPU time moves far less than wall time under load"))
     for name, base in networks.items():
         if name == "segformer_b0":
             continue
@@ -127,10 +140,12 @@ def main(argv: list[str] | None = None) -> None:
               "(PyTorch CPU)" for f in networks.values()]
     scaling = [{"work": f"{f['label']} at {size[1]}x{size[0]}", "measure": "PyTorch CPU time per image",
                 "value": f["median_s"], "unit": "s"} for f in networks.values()]
-    shipped = onnx["variants"][ONNX_VARIANTS[0][0]]["ort_fps"]
+    shipped = onnx["variants"][ONNX_VARIANTS[0][0]]
+    verdict = "met" if shipped["fps"] >= GOAL_FPS else "NOT met"
     notes.append(f"goal >= {GOAL_FPS:g} FPS for SegFormer-B0 with ONNX Runtime (export.py's default export): "
-                 f"{'met' if shipped >= GOAL_FPS else 'NOT met'} ({shipped:.2f} FPS, load average "
-                 f"{os.getloadavg()[0]:.1f} at the end of the run)")
+                 f"{verdict} in wall time ({shipped['fps']:.2f} FPS with load average "
+                 f"{os.getloadavg()[0]:.1f} on {len(os.sched_getaffinity(0))} cores at the end of the run); "
+                 f"{shipped['cpu_s']:.3f} CPU-s per frame")
     path = write_result("segmentation", {
         "title": "Segmentation: SegFormer-B0 vs the Table 4 baselines, ONNX Runtime vs PyTorch",
         "table": _table(networks, onnx, size), "notes": notes, "scaling": scaling,

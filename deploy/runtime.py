@@ -30,6 +30,21 @@ METADATA_FILE = "metadata.json"
 BUNDLE_FILES = (ONNX_FILE, WEIGHTS_FILE, CLASSIFIER_FILE, METADATA_FILE)
 
 
+def session_options(threads: int | None = None, spinning: bool = False) -> ort.SessionOptions:
+    """ONNX Runtime options: ``threads`` intra-op threads (None = its default), and no spin-waiting.
+
+    ONNX Runtime's worker threads spin between operators by default. On a robot computer that
+    also runs SLAM and mapping, and on any shared CPU, the spinning takes cores from the other
+    work and from the network itself: measured on this project's 2-core machine under load,
+    SegFormer-B0 ran 1.5x faster with spinning off (benchmarks/RESULTS.md).
+    """
+    options = ort.SessionOptions()
+    if threads:
+        options.intra_op_num_threads = threads
+    options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
+    return options
+
+
 def read_bundle_metadata(bundle_dir: str | os.PathLike) -> dict:
     """``metadata.json`` of a bundle; errors name the missing or malformed file."""
     bundle_dir = Path(bundle_dir)
@@ -53,7 +68,7 @@ class BundleSegmenter:
     """
 
     def __init__(self, bundle_dir: str | os.PathLike, providers: Sequence[str] | None = None,
-                 threads: int | None = None) -> None:
+                 threads: int | None = None, spinning: bool = False) -> None:
         self.bundle_dir = Path(bundle_dir)
         self.metadata = read_bundle_metadata(self.bundle_dir)
         meta = self.metadata
@@ -67,10 +82,8 @@ class BundleSegmenter:
         classifier = load_file(str(self.bundle_dir / CLASSIFIER_FILE))
         self.classifier_weight = classifier["weight"].astype(np.float32)
         self.classifier_bias = classifier["bias"].astype(np.float32)
-        options = ort.SessionOptions()
-        if threads:
-            options.intra_op_num_threads = threads
-        self.session = ort.InferenceSession(str(self.bundle_dir / ONNX_FILE), options,
+        self.session = ort.InferenceSession(str(self.bundle_dir / ONNX_FILE),
+                                            session_options(threads, spinning),
                                             providers=list(providers or ["CPUExecutionProvider"]))
 
     @property

@@ -129,8 +129,10 @@ def plot_overlays(images: Sequence[np.ndarray], labels: Sequence[np.ndarray],
     columns = 2 + len(names)
     height, width = images[0].shape[:2]
     scale = 3.2 / width
+    legend_in = 0.35  # inches below the grid for the class legend
+    grid_in = len(images) * height * scale
     fig, axes = plt.subplots(len(images), columns, squeeze=False,
-                             figsize=(columns * width * scale, len(images) * height * scale + 0.8))
+                             figsize=(columns * width * scale, grid_in + legend_in))
     for r, (image, label) in enumerate(zip(images, labels)):
         strips = [overlay_row(image, label, predictions[n][r], classes) for n in names]  # image|truth|pred
         panels = [strips[0][:, :width], strips[0][:, width:2 * width], *(s[:, 2 * width:] for s in strips)]
@@ -141,5 +143,5 @@ def plot_overlays(images: Sequence[np.ndarray], labels: Sequence[np.ndarray],
                 ax.set_title(["image", "ground truth", *names][c], fontsize=9)
     handles = [plt.Rectangle((0, 0), 1, 1, color=np.asarray(colour) / 255) for colour in classes.palette]
     fig.legend(handles, classes.names, loc="lower center", ncol=len(classes), fontsize=8, frameon=False)
-    fig.subplots_adjust(wspace=0.02, hspace=0.04, bottom=0.8 / (len(images) * height * scale + 0.8))
+    fig.subplots_adjust(wspace=0.02, hspace=0.04, bottom=legend_in / (grid_in + legend_in))
     return _save_figure(fig, Path(path))
