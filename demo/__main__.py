@@ -1,35 +1,38 @@
-"""``python -m demo``: generate a small synthetic segmentation data set and one short sequence.
+"""``python -m demo`` (``make demo``): the whole pipeline on the digital twin, with a report.
 
-Uses a small 12 m x 10 m greenhouse so the demo takes seconds; the full-size defaults are
-``python -m datasets.synthetic`` (see README.md).
+Generates the data, trains SegFormer-B0 with ``experiment=quick``, evaluates it, exports the
+robot bundle, maps an unseen synthetic greenhouse with the bundle on ONNX Runtime, plans the
+paper's task (entrance, bed 5, bed 15, exit) with SC-A* on the map it built, and writes
+``outputs/demo/report.md``. Options: conf/demo.yaml (e.g. ``python -m demo skip_existing=true``
+to rebuild only what is missing).
 """
 
 from __future__ import annotations
 
-from pathlib import Path
+import logging
+import sys
 
-from datasets.synthetic import GreenhouseConfig, SegmentationDatasetConfig, SequenceConfig
-from datasets.synthetic.generate import generate_segmentation_dataset, generate_sequence
+import hydra
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig
 
-OUT = Path("data/demo")
+from core.config import ConfigError, to_typed
+from demo.config import DemoConfig
+from demo.pipeline import StageFailed, run_demo
+from demo.report import build_report
 
-
-def synthetic_demo(out: Path = OUT) -> tuple[Path, Path]:
-    """A 2-greenhouse x 5-stage segmentation set (30 images) and a 40-frame drive, both in small halls."""
-    dataset = SegmentationDatasetConfig(greenhouses=2, hall_widths=[12.0, 10.0], hall_length=10.0,
-                                        views_per_condition=1)
-    seg = generate_segmentation_dataset(dataset, out / "segmentation")
-    sequence = SequenceConfig(name="greenhouse_12m", frames=40,
-                              greenhouse=GreenhouseConfig(seed=7, hall_width=12.0, hall_length=10.0,
-                                                          pole_spacing=6.0, growth_stage=21))
-    seq = generate_sequence(sequence, out / "sequences")
-    return seg, seq
+ConfigStore.instance().store(name="demo_schema", node=DemoConfig)
+log = logging.getLogger("demo")
 
 
-def main() -> None:
-    seg, seq = synthetic_demo()
-    print(f"synthetic segmentation data set: {seg} (images/, labels/, splits.csv)")
-    print(f"synthetic RGB-D sequence:        {seq} (TUM layout, labels/, scene.json, gt_map.*)")
+@hydra.main(version_base="1.3", config_path="../conf", config_name="demo")
+def main(cfg: DictConfig) -> None:
+    try:
+        layout = run_demo(to_typed(cfg, DemoConfig))
+    except (ConfigError, StageFailed) as err:
+        sys.exit(f"demo: {err}")
+    report = build_report(layout)
+    log.info("report: %s", report)
 
 
 if __name__ == "__main__":

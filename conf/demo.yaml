@@ -1,0 +1,27 @@
+# python -m demo (make demo): the whole pipeline on the digital twin, with a report.
+# Stages: data -> train (experiment=quick) -> evaluate -> export (robot bundle) -> map an unseen
+# greenhouse with the bundle (ONNX Runtime) -> plan the paper's task with SC-A* -> report.md.
+defaults:
+  - demo_schema
+  - _self_
+  - override hydra/job_logging: stdout
+
+out_dir: outputs/demo
+data_dir: data/demo
+survey_seed: 101          # an unseen greenhouse (the training set uses seeds 0..4)
+survey_hall_width: 28.0   # m; the task works bed 15, so at least ~24 m
+survey_end_x: 24.5        # m driven along the paved path
+survey_fps: 5.0           # frames per second of the 0.5 m/s drive (one frame every 0.1 m)
+train_overrides: [experiment=quick]
+evaluate_overrides: [profile.repeats=5]
+map_overrides: []
+plan_overrides: []
+task: conf/tasks/paper_system_test.yaml
+skip_existing: false
+
+hydra:
+  run:
+    dir: ${out_dir}
+  output_subdir: null
+  job:
+    chdir: false

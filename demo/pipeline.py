@@ -1,0 +1,147 @@
+"""The demo's stages: each one calls a user-facing entry point exactly as a user would.
+
+Every stage is a subprocess running ``train.py``, ``evaluate.py``, ``export.py``,
+``infer_rgbd.py`` or ``python -m planning`` with Hydra overrides that point it into the demo
+folder, so the report can only show what those commands produced.
+"""
+
+from __future__ import annotations
+
+import logging
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from core.io import read_json, write_json
+from demo.config import DemoConfig
+
+log = logging.getLogger(__name__)
+
+SURVEY_NAME = "demo_survey"
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where each stage of one demo run writes."""
+
+    out: Path
+    data: Path
+
+    @property
+    def train(self) -> Path:
+        return self.out / "train"
+
+    @property
+    def evaluate(self) -> Path:
+        return self.out / "evaluate"
+
+    @property
+    def export(self) -> Path:
+        return self.out / "export"
+
+    @property
+    def bundle(self) -> Path:
+        return self.export / "bundle"
+
+    @property
+    def sequence(self) -> Path:
+        return self.data / "sequences" / SURVEY_NAME
+
+    @property
+    def map(self) -> Path:
+        """infer_rgbd writes one folder per sequence and pose source below its output dir."""
+        return self.out / "map" / f"{SURVEY_NAME}_given"
+
+    @property
+    def plan(self) -> Path:
+        return self.out / "plan"
+
+    @property
+    def plan_truth(self) -> Path:
+        return self.out / "plan_on_truth"
+
+    @property
+    def stages(self) -> Path:
+        return self.out / "stages.json"
+
+
+class StageFailed(RuntimeError):
+    """A stage's command exited non-zero; the message names the stage and the command."""
+
+
+def _run(name: str, command: list[str]) -> float:
+    """Run one stage's command with its output shown; returns its wall time in seconds."""
+    log.info("== stage %s: %s", name, " ".join(command))
+    start = time.perf_counter()
+    proc = subprocess.run(command)
+    seconds = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise StageFailed(f"stage {name!r} failed (exit {proc.returncode}): {' '.join(command)}")
+    log.info("== stage %s done in %.0f s", name, seconds)
+    return seconds
+
+
+def _render_survey(cfg: DemoConfig, layout: Layout) -> None:
+    from mapping.survey import SurveyConfig, generate_survey
+
+    survey = SurveyConfig(name=SURVEY_NAME, seed=cfg.survey_seed, hall_width=cfg.survey_hall_width,
+                          end_x=cfg.survey_end_x, fps=cfg.survey_fps)
+    generate_survey(survey, layout.sequence.parent)
+
+
+def stage_commands(cfg: DemoConfig, layout: Layout) -> dict[str, list[str]]:
+    """The command line of every subprocess stage, in the order they run."""
+    py = sys.executable
+    plan_common = [f"task={cfg.task}"]
+    return {
+        "train": [py, "train.py", f"dataset.root={layout.data / 'segmentation'}", *cfg.train_overrides,
+                  f"hydra.run.dir={layout.train}", f"run_dir={layout.train}"],
+        "evaluate": [py, "evaluate.py", f"checkpoints=[{layout.train}]",
+                     f"output_dir={layout.evaluate}", *cfg.evaluate_overrides],
+        "export": [py, "export.py", f"run_dir={layout.train}", f"output_dir={layout.export}"],
+        "map": [py, "infer_rgbd.py", f"input.sequence={layout.sequence}", "poses.source=given",
+                "semantics.source=bundle", f"semantics.bundle={layout.bundle}",
+                f"output.dir={layout.map.parent}", *cfg.map_overrides],
+        "plan": [py, "-m", "planning", f"map={layout.map / 'grid_map.yaml'}", *plan_common,
+                 f"output_dir={layout.plan}", f"hydra.run.dir={layout.plan}", *cfg.plan_overrides],
+        "plan_on_truth": [py, "-m", "planning", f"map={layout.sequence / 'gt_map.yaml'}", *plan_common,
+                          f"output_dir={layout.plan_truth}", f"hydra.run.dir={layout.plan_truth}",
+                          *cfg.plan_overrides],
+    }
+
+
+def _done(name: str, layout: Layout) -> bool:
+    """Whether a stage's main output already exists (for ``skip_existing``)."""
+    marker = {
+        "data": layout.sequence / "groundtruth.txt",
+        "train": layout.train / "summary.json",
+        "evaluate": layout.evaluate / "comparison.json",
+        "export": layout.bundle / "metadata.json",
+        "map": layout.map / "metrics.json",
+        "plan": layout.plan / "plan.json",
+        "plan_on_truth": layout.plan_truth / "plan.json",
+    }[name]
+    return marker.is_file()
+
+
+def run_demo(cfg: DemoConfig) -> Layout:
+    """Run every stage, recording wall times in ``stages.json``; returns the run's layout."""
+    layout = Layout(Path(cfg.out_dir), Path(cfg.data_dir))
+    layout.out.mkdir(parents=True, exist_ok=True)
+    resume = cfg.skip_existing and layout.stages.is_file()
+    times: dict[str, float] = read_json(layout.stages) if resume else {}
+    commands = stage_commands(cfg, layout)
+    for name in ("data", *commands):
+        if cfg.skip_existing and _done(name, layout) and name in times:
+            log.info("== stage %s: outputs exist, skipped", name)
+            continue
+        if name == "data":
+            start = time.perf_counter()
+            _render_survey(cfg, layout)
+            times[name] = time.perf_counter() - start
+        else:
+            times[name] = _run(name, commands[name])
+        write_json(layout.stages, times)
+    return layout

@@ -1,0 +1,181 @@
+"""Build ``report.md`` of a demo run from the files its stages wrote.
+
+Every figure in the report is read from the run's own outputs (``stages.json``, the
+trainer's ``summary.json``, evaluate.py's ``comparison.json``, infer_rgbd.py's
+``metrics.json`` / ``timings.json``, the planner's ``comparison.json``); a missing file stops
+the build with an error naming it.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+from matplotlib.patches import Patch
+
+from benchmarks.common import machine_line
+from core.classes import UNKNOWN_COLOUR
+from core.gridmap import SemanticGridMap
+from core.io import read_json, write_text
+from demo.pipeline import Layout
+
+# Reference figures of the paper (Table 5, mean relative error of the reconstruction), shown
+# beside ours for orientation only.
+PAPER_MRE = {"bed_width": "5.28 %", "furrow_width": "7.37 %", "path_width": "< 2 %", "pole_spacing": "< 2 %"}
+MEASURES = {"bed_width": "bed width", "furrow_width": "furrow width", "path_width": "paved path width",
+            "pole_spacing": "support-pole spacing"}
+
+
+def _num(value: object, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and value != value):
+        return "-"
+    if isinstance(value, int):
+        return str(value)
+    return f"{value:.{digits}f}"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
+            *["| " + " | ".join(row) + " |" for row in rows], ""]
+
+
+def _rel(path: Path, root: Path) -> str:
+    return os.path.relpath(path, root)
+
+
+def segmentation_section(layout: Layout) -> list[str]:
+    """Training summary, the Table-4 style metrics, confusion matrix and overlays."""
+    summary = read_json(layout.train / "summary.json")
+    comparison = read_json(layout.evaluate / "comparison.json")
+    rows = comparison["rows"]
+    context = comparison.get("context", {})
+    lines = ["## 1. Segmentation (SegFormer-B0, `train.py experiment=quick`)", ""]
+    lines.append(
+        f"Trained {summary['iterations']} iterations in {summary['wall_time_s'] / 60:.1f} min on "
+        f"{summary['device']}; best validation mIoU {summary['best_miou']:.4f} "
+        f"at step {summary['best_step']}."
+    )
+    lines.append("")
+    lines.append(f"Test split: {context.get('images', '?')} images of `{context.get('dataset', '?')}`; "
+                 f"cost at {context.get('profile_size', '?')} (H, W), batch 1, "
+                 f"on {context.get('device', '?')}.")
+    lines.append("")
+    iou_cols = [c for c in comparison["columns"] if c.startswith("iou_")]
+    header = ["model", "params (M)", "GFLOPs", "FPS", "OA", "mIoU", "furrow IoU",
+              *[c.removeprefix("iou_").replace("_", " ") + " IoU" for c in iou_cols]]
+    table = [[r["model"], _num(r["params_m"], 2), _num(r["gflops"], 1), _num(r["fps"], 2),
+              _num(r["overall_accuracy"]), _num(r["miou"]), _num(r["furrow_iou"]),
+              *[_num(r[c]) for c in iou_cols]] for r in rows]
+    lines += _table(header, table)
+    for row in rows:
+        folder = layout.evaluate / row["model"]
+        for picture, caption in (("confusion_matrix.png", "confusion matrix"),
+                                 ("overlays.png", "image / ground truth / prediction")):
+            if (folder / picture).is_file():
+                lines += [f"![{row['model']} {caption}]({_rel(folder / picture, layout.out)})", ""]
+    return lines
+
+
+def draw_map_vs_truth(built: SemanticGridMap, truth: SemanticGridMap, path: Path) -> None:
+    """The built map beside the true raster, on the same axes."""
+    x0, x1, y0, y1 = built.extent
+    fig, axes = plt.subplots(1, 2, figsize=(14, 4.5), sharex=True, sharey=True)
+    for ax, grid, title in ((axes[0], built, "semantic map built by the demo"), (axes[1], truth, "true map")):
+        ax.imshow(grid.to_rgb(), extent=grid.extent, interpolation="nearest")
+        ax.set_title(title)
+        ax.set_xlabel("x [m]")
+    axes[0].set_ylabel("y [m]")
+    axes[0].set_xlim(x0, x1)
+    axes[0].set_ylim(y0, y1)
+    table = built.class_table
+    handles = [Patch(color=[c / 255 for c in colour], label=name)
+               for name, colour in zip(table.names, table.palette)]
+    handles.append(Patch(color=[c / 255 for c in UNKNOWN_COLOUR], label="unknown"))
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), frameon=False)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def map_section(layout: Layout) -> list[str]:
+    """Map quality against the true raster and the section-3.2 measurements (Tables 5 and 7)."""
+    metrics = read_json(layout.map / "metrics.json")
+    built = SemanticGridMap.load(layout.map / "grid_map.yaml")
+    truth = SemanticGridMap.load(layout.sequence / "gt_map.yaml")
+    picture = layout.out / "map_vs_truth.png"
+    draw_map_vs_truth(built, truth, picture)
+    quality = metrics["map"]
+    lines = ["## 2. Semantic map of an unseen greenhouse (robot bundle on ONNX Runtime)", "",
+             f"{metrics['keyframes']} keyframes of {metrics['frames_tracked']} frames, "
+             f"{metrics['points_kept']:,} points kept; {quality['observed_area_m2']:.0f} m² observed.", "",
+             f"![semantic map beside the true map]({_rel(picture, layout.out)})", ""]
+    names = list(quality["per_class"])
+    lines += _table(["map vs truth", "cell accuracy", "mIoU", *[f"{n.replace('_', ' ')} IoU" for n in names]],
+                    [["cells observed", _num(quality["overall_accuracy"]), _num(quality["miou"]),
+                      *[_num(quality["per_class"][n]["iou"]) for n in names]]])
+    errors = metrics["measurements"]["errors"]
+    rows = [[label, str(errors[key]["count"]), _num(100 * errors[key]["mae"], 1),
+             _num(100 * errors[key]["mre"], 2) + " %", PAPER_MRE[key]]
+            for key, label in MEASURES.items() if key in errors]
+    lines += ["Measured on the map, against the twin's `scene.json` (as the paper's Tables 5 and 7):", ""]
+    lines += _table(["dimension", "measurements", "MAE (cm)", "MRE", "paper's MRE"], rows)
+    return lines
+
+
+def _planner_rows(comparison: dict) -> list[list[str]]:
+    return [[name, m["status"], f"{m['legs_ok']}/{m['legs']}", _num(1000 * m["time_s"], 1),
+             _num(m["length_m"], 2), str(m["turns"]), str(m["violations"]),
+             str(m.get("turn_violations", "-"))]
+            for name, m in comparison.items()]
+
+
+def planning_section(layout: Layout) -> list[str]:
+    """SC-A* on the built map with the baselines (Table 6), and the same task on the true map."""
+    header = ["planner", "status", "legs ok", "search time (ms)", "length (m)", "turns", "violations",
+              "turn violations"]
+    lines = ["## 3. The paper's task (entrance, bed 5, bed 15, exit) planned on the built map", ""]
+    plan = read_json(layout.plan / "plan.json")
+    if plan["metrics"].get("reason"):
+        lines += [f"SC-A* status: **{plan['metrics']['status']}**: {plan['metrics']['reason']}", ""]
+    lines += [f"![planned path]({_rel(layout.plan / 'plan.png', layout.out)})", ""]
+    lines += _table(header, _planner_rows(read_json(layout.plan / "comparison.json")))
+    lines += ["The same task on the twin's true map:", ""]
+    lines += _table(header, _planner_rows(read_json(layout.plan_truth / "comparison.json")))
+    return lines
+
+
+def timings_section(layout: Layout) -> list[str]:
+    """Per-stage costs as the paper's Table 8, and the wall time of every demo stage."""
+    timings = read_json(layout.map / "timings.json")
+    plan = read_json(layout.plan / "plan.json")["metrics"]
+    conversion = sum(timings.get(k, 0.0) for k in ("outliers", "align", "raster"))
+    rows = [
+        ["segmentation per keyframe (ONNX Runtime)", _num(timings["semantics_ms_per_keyframe"], 1) + " ms"],
+        ["back-projection + fusion per keyframe", _num(timings["fusion_ms_per_keyframe"], 1) + " ms"],
+        ["map conversion (noise filter, ground alignment, rasterization)", _num(conversion, 2) + " s"],
+        ["  of which rasterization", _num(timings["raster"], 2) + " s"],
+        ["planning: constraint precompute", _num(plan.get("precompute_s"), 2) + " s"],
+        ["planning: SC-A* search, all legs", _num(1000 * plan["time_s"], 1) + " ms"],
+    ]
+    stages = read_json(layout.stages)
+    lines = ["## 4. Timings (as the paper's Table 8)", ""]
+    lines += _table(["stage", "time"], rows)
+    lines += _table(["demo stage", "wall time (s)"], [[k, _num(v, 1)] for k, v in stages.items()]
+                    + [["total", _num(sum(stages.values()), 1)]])
+    return lines
+
+
+def build_report(layout: Layout) -> Path:
+    """Write ``report.md`` (and its map picture) into the demo folder; returns its path."""
+    lines = ["# Demo report: greenhouse semantic mapping and SC-A* planning", "",
+             f"Run {time.strftime('%Y-%m-%d %H:%M %Z')} on {machine_line()}. Every figure below is read "
+             "from this run's own output files in this folder.", ""]
+    for section in (segmentation_section, map_section, planning_section, timings_section):
+        lines += section(layout)
+    path = layout.out / "report.md"
+    write_text(path, "\n".join(lines))
+    return path
+

@@ -1,0 +1,100 @@
+"""The demo report is built from a run's own files: every section, every number from them."""
+
+import numpy as np
+import pytest
+
+from core.gridmap import SemanticGridMap
+from core.io import write_json
+from demo.config import DemoConfig
+from demo.pipeline import Layout, stage_commands
+from demo.report import build_report
+
+
+def _planner(time_s, length, turns, violations):
+    return {"status": "ok", "legs": 5, "legs_ok": 5, "time_s": time_s, "length_m": length, "turns": turns,
+            "violations": violations, "turn_violations": 0, "precompute_s": 0.75, "reason": ""}
+
+
+@pytest.fixture
+def tiny_run(tmp_path) -> Layout:
+    layout = Layout(tmp_path / "demo", tmp_path / "data")
+    write_json(layout.train / "summary.json", {"iterations": 123, "wall_time_s": 456.0, "device": "cpu",
+                                               "best_miou": 0.8765, "best_step": 100})
+    write_json(layout.evaluate / "comparison.json", {
+        "columns": ["model", "params_m", "gflops", "fps", "overall_accuracy", "miou", "furrow_iou",
+                    "iou_background", "iou_planting_bed", "iou_furrow", "iou_paved_path"],
+        "rows": [{"model": "segformer_b0", "params_m": 3.715, "gflops": 8.4, "fps": 7.25,
+                  "overall_accuracy": 0.9512, "miou": 0.8911, "furrow_iou": 0.7777, "iou_background": 0.9,
+                  "iou_planting_bed": 0.93, "iou_furrow": 0.7777, "iou_paved_path": 0.99}],
+        "context": {"images": 24, "dataset": "data/x", "profile_size": [480, 640], "device": "cpu"},
+    })
+    classes = np.zeros((40, 60), np.int8)
+    classes[:10] = 3
+    classes[10:, ::4] = 2
+    classes[10:, 1::4] = 1
+    SemanticGridMap(classes, 0.05).save(layout.map / "grid_map.yaml")
+    SemanticGridMap(classes, 0.05).save(layout.sequence / "gt_map.yaml")
+    per_class = {n: {"iou": v} for n, v in
+                 [("background", 0.91), ("planting_bed", 0.97), ("furrow", 0.8642), ("paved_path", 0.98)]}
+    write_json(layout.map / "metrics.json", {
+        "keyframes": 250, "frames_tracked": 491, "points_kept": 1234567,
+        "map": {"overall_accuracy": 0.9713, "miou": 0.9321, "observed_area_m2": 182.0, "per_class": per_class},
+        "measurements": {"errors": {
+            "bed_width": {"count": 33, "mae": 0.0123, "mre": 0.0345},
+            "furrow_width": {"count": 36, "mae": 0.0111, "mre": 0.0456},
+            "path_width": {"count": 1, "mae": 0.01, "mre": 0.0055},
+            "pole_spacing": {"count": 1, "mae": 0.05, "mre": 0.0123}}},
+    })
+    write_json(layout.map / "timings.json", {"semantics_ms_per_keyframe": 61.5, "fusion_ms_per_keyframe": 12.3,
+                                             "outliers": 1.0, "align": 2.0, "raster": 0.25})
+    for folder, sc_time in ((layout.plan, 0.0421), (layout.plan_truth, 0.0333)):
+        write_json(folder / "plan.json", {"metrics": _planner(sc_time, 71.25, 9, 0)})
+        write_json(folder / "comparison.json", {"sc_astar": _planner(sc_time, 71.25, 9, 0),
+                                                "astar": _planner(0.0101, 60.5, 30, 17)})
+    write_json(layout.stages, {"data": 10.0, "train": 300.0, "map": 90.0})
+    return layout
+
+
+def test_report_has_every_section_and_the_run_numbers(tiny_run):
+    text = build_report(tiny_run).read_text()
+    for heading in ("## 1. Segmentation", "## 2. Semantic map", "## 3. The paper's task", "## 4. Timings"):
+        assert heading in text
+    # segmentation, from summary.json and comparison.json
+    assert "123 iterations" in text and "0.8765" in text
+    assert "| segformer_b0 | 3.71 | 8.4 | 7.25 | 0.951 | 0.891 | 0.778 |" in text
+    # map quality and measurements, from metrics.json
+    assert "| cells observed | 0.971 | 0.932 |" in text and "0.864" in text
+    assert "| bed width | 33 | 1.2 | 3.45 % |" in text
+    assert "| furrow width | 36 | 1.1 | 4.56 % |" in text
+    # planning, both maps, from comparison.json
+    assert "| sc_astar | ok | 5/5 | 42.1 | 71.25 | 9 | 0 |" in text
+    assert "| sc_astar | ok | 5/5 | 33.3 | 71.25 | 9 | 0 |" in text
+    assert "| astar | ok | 5/5 | 10.1 | 60.50 | 30 | 17 |" in text
+    # timings, from timings.json, plan.json and stages.json
+    assert "| segmentation per keyframe (ONNX Runtime) | 61.5 ms |" in text
+    assert "| map conversion (noise filter, ground alignment, rasterization) | 3.25 s |" in text
+    assert "| total | 400.0 |" in text
+    assert (tiny_run.out / "map_vs_truth.png").stat().st_size > 0
+
+
+def test_missing_stage_output_names_the_file(tiny_run):
+    (tiny_run.map / "metrics.json").unlink()
+    with pytest.raises(FileNotFoundError, match="metrics.json"):
+        build_report(tiny_run)
+
+
+def test_stage_commands_point_every_stage_into_the_demo_folder(tmp_path):
+    layout = Layout(tmp_path / "out", tmp_path / "data")
+    commands = stage_commands(DemoConfig(), layout)
+    assert list(commands) == ["train", "evaluate", "export", "map", "plan", "plan_on_truth"]
+    assert f"semantics.bundle={layout.bundle}" in commands["map"]
+    assert f"map={layout.map / 'grid_map.yaml'}" in commands["plan"]
+    for name, command in commands.items():
+        assert any(str(layout.out) in part for part in command), name
+
+
+def test_demo_config_rejects_a_hall_too_small_for_bed_15():
+    from core.config import ConfigError
+
+    with pytest.raises(ConfigError, match="survey_hall_width"):
+        DemoConfig(survey_hall_width=12.0)
