@@ -66,10 +66,10 @@ def measure_networks(size: tuple[int, int], warmup: int, repeats: int) -> dict[s
 
 # (label, ONNX exporter, fold the decoder, ONNX Runtime spin-waits); the first is what export.py
 # and deploy.runtime.BundleSegmenter ship by default.
-ONNX_VARIANTS = (("dynamo export, folded decoder", True, True, False),
-                 ("dynamo export, unfolded", True, False, False),
-                 ("TorchScript-based export, folded decoder", False, True, False),
-                 ("dynamo export, folded decoder, spinning threads", True, True, True))
+ONNX_VARIANTS = (("TorchScript-based export, folded decoder", False, True, False),
+                 ("TorchScript-based export, unfolded", False, False, False),
+                 ("dynamo export, folded decoder", True, True, False),
+                 ("TorchScript-based export, folded decoder, spinning threads", False, True, True))
 
 
 def measure_onnx(size: tuple[int, int], warmup: int, repeats: int) -> dict:

@@ -79,7 +79,7 @@ def write_bundle(
     source_checkpoint: str | os.PathLike,
     input_size: Sequence[int] | None = None,
     opset: int = 18,
-    dynamo: bool = True,
+    dynamo: bool = False,
     tolerance: float = 1e-3,
     fold_decoder: bool = True,
 ) -> dict:

@@ -75,12 +75,13 @@ def _quiet_exporter() -> Iterator[None]:
 
 def export_onnx(
     model: SegmentationModel, path: str | os.PathLike, input_size: Sequence[int],
-    opset: int = 18, dynamo: bool = True,
+    opset: int = 18, dynamo: bool = False,
 ) -> Path:
     """Write ``model`` as ONNX with input ``pixel_values`` and outputs ``logits``, ``features``.
 
-    ``dynamo=True`` uses torch.export (the maintained exporter); ``False`` the TorchScript-based
-    one, kept for models torch.export cannot capture.
+    ``dynamo=False`` (default) uses the TorchScript-based exporter: on this project's CPU its
+    SegFormer-B0 graph ran with about a quarter less CPU time in ONNX Runtime than the
+    torch.export-based one (``dynamo=True``, the exporter torch maintains; benchmarks/RESULTS.md).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

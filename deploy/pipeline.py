@@ -20,7 +20,7 @@ REPORT_FILE = "export.json"
 @dataclass
 class OnnxConfig:
     opset: int = 18
-    dynamo: bool = True  # torch.export-based exporter; false = the TorchScript-based one
+    dynamo: bool = False  # false = TorchScript-based exporter (faster graph here); true = torch.export
     tolerance: float = 1e-3  # max |ONNX Runtime - PyTorch| allowed on logits and features
 
     def __post_init__(self) -> None:

@@ -17,7 +17,7 @@ from safetensors.numpy import load_file
 from core.classes import GREENHOUSE
 from deploy.bundle import write_bundle
 from deploy.fold import fold_for_export
-from deploy.formats import ExportVerificationError, example_inputs, verify_onnx
+from deploy.formats import ExportVerificationError, example_inputs, export_onnx, verify_onnx
 from deploy.pipeline import ExportConfig, run_export
 from deploy.runtime import BUNDLE_FILES, BundleSegmenter
 from engine.checkpoint import load_checkpoint, save_checkpoint
@@ -82,6 +82,13 @@ def test_verification_fails_loudly_when_the_onnx_model_differs(exported: dict) -
     assert weight.shape == (len(GREENHOUSE), 256)
     with pytest.raises(ExportVerificationError, match="disagrees with PyTorch"):
         verify_onnx(model, exported["bundle"] / "model.onnx", INPUT_SIZE, tolerance=1e-3)
+
+
+def test_dynamo_exporter_passes_the_same_parity_check(tmp_path: Path) -> None:
+    model = build_model("deeplabv3plus", len(GREENHOUSE), encoder="resnet18").eval()
+    path = export_onnx(model, tmp_path / "dynamo.onnx", INPUT_SIZE, dynamo=True)
+    check = verify_onnx(model, path, INPUT_SIZE, tolerance=1e-4)
+    assert max(check["max_abs_diff"].values()) < 1e-4 and check["batch_sizes"] == [1, 3]
 
 
 def test_torchscript_export_round_trips(exported: dict) -> None:
@@ -199,7 +206,7 @@ def test_failed_export_keeps_the_previous_bundle(exported: dict, tmp_path: Path)
     (bundle / "metadata.json").write_text("{}")
     model, meta = load_checkpoint(exported["checkpoint"])
     with pytest.raises(ExportVerificationError):
-        write_bundle(model, meta, bundle, exported["checkpoint"], dynamo=False, tolerance=1e-15)
+        write_bundle(model, meta, bundle, exported["checkpoint"], tolerance=1e-15)
     assert sorted(p.name for p in bundle.iterdir()) == ["metadata.json"]
 
 
