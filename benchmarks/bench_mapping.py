@@ -109,7 +109,8 @@ def greenhouse_cloud(keyframes: int = 1200, per_keyframe: int = 2000, C: int = 2
                 rng.normal(0, 0.1, per_keyframe),
             ]
         ).astype(np.float32)
-        iy, ix = truth.world_to_cell(np.clip(pts[:, 0], x0, x1 - 1e-6), pts[:, 1])
+        iy, ix = truth.world_to_cell(pts[:, 0], pts[:, 1])
+        iy, ix = np.clip(iy, 0, truth.shape[0] - 1), np.clip(ix, 0, truth.shape[1] - 1)
         cls = np.maximum(truth.classes[iy, ix], 0).astype(np.int64)
         feats = (prototypes[cls] + rng.normal(0, 2.0, (per_keyframe, C)).astype(np.float32)).astype(
             np.float16
@@ -172,17 +173,23 @@ def bench_odometry() -> list[dict]:
 
 
 def survey_runs() -> list[dict]:
+    """metrics.json of the last infer_rgbd.py runs on the survey and on the twin's own drive."""
     out = []
-    for mode in ("given", "odometry"):
-        path = Path("outputs/infer_rgbd") / f"survey_56m_{mode}" / "metrics.json"
-        if path.is_file():
-            out.append(
-                {
-                    "mode": mode,
-                    "date": time.strftime("%Y-%m-%d %H:%M", time.gmtime(path.stat().st_mtime)),
-                    **read_json(path),
-                }
-            )
+    for name in ("survey_56m", "greenhouse_56m"):
+        for mode in ("given", "odometry"):
+            folder = Path("outputs/infer_rgbd") / f"{name}_{mode}"
+            if (folder / "metrics.json").is_file():
+                source = read_json(folder / "config.json")["semantics"]["source"]
+                date = time.strftime("%Y-%m-%d %H:%M", time.gmtime((folder / "metrics.json").stat().st_mtime))
+                out.append(
+                    {
+                        "name": name,
+                        "mode": mode,
+                        "date": date,
+                        "semantics": source,
+                        **read_json(folder / "metrics.json"),
+                    }
+                )
     return out
 
 
@@ -254,9 +261,10 @@ def main() -> None:
         m = run.get("map", {})
         errors = run.get("measurements", {}).get("errors", {})
         extra = f", ATE {100 * run['trajectory']['ate_rmse_m']:.1f} cm" if "trajectory" in run else ""
+        label = f"{run['name']}, {run['mode']} poses, semantics {run['semantics']}"
         table.append(
             {
-                "measure": f"survey map mIoU vs true raster, {run['mode']} poses",
+                "measure": f"map mIoU vs true raster, {label}",
                 "ours": m.get("miou"),
                 "unit": "",
                 "goal": ">= 0.90",
@@ -269,7 +277,7 @@ def main() -> None:
             if e.get("count"):
                 table.append(
                     {
-                        "measure": f"survey {key.replace('_', ' ')} MRE, {run['mode']} poses",
+                        "measure": f"{key.replace('_', ' ')} MRE, {label}",
                         "ours": 100 * e["mre"],
                         "unit": "%",
                         "goal": goal,
@@ -281,8 +289,9 @@ def main() -> None:
         f"Load average at the start: {load[0]:.1f} {load[1]:.1f} {load[2]:.1f} (shared 2-core machine).",
         "Paper (Table 8): about 350 ms per frame for point-cloud fusion, about 30 s per greenhouse map "
         "conversion, over 300 s with point-by-point statistics.",
-        "Survey rows: `python infer_rgbd.py` and `python infer_rgbd.py poses.source=odometry` (GT labels "
-        "until a checkpoint exists); widths measured at 1, 3, 5 m from the path.",
+        "Map rows: the last `infer_rgbd.py` runs (survey_56m = the default survey, greenhouse_56m = the "
+        "twin's own 3 m bed-facing drive), semantics as named (labels = the ground-truth label images); "
+        "widths at 1, 3, 5 m from the path.",
     ]
     scaling = [
         {

@@ -62,17 +62,18 @@ class SemanticCloud:
         with_features: bool = False,
     ) -> int:
         """Fuse one keyframe's back-projected points; returns the number of points added."""
-        rows, cols, points, depths = bp.rows, bp.cols, bp.points, bp.depths
+        pixels, points, depths = bp.pixels, bp.points, bp.depths
         if semantics.valid is not None:
-            keep = semantics.valid[rows, cols]
-            rows, cols, points, depths = rows[keep], cols[keep], points[keep], depths[keep]
+            keep = semantics.valid.reshape(-1).take(pixels)
+            if not keep.all():
+                pixels, points, depths = pixels[keep], points[keep], depths[keep]
         if len(points) == 0:
             return 0
-        scores, feats = semantics.sample(rows, cols, with_features)
+        scores, feats = semantics.sample(pixels, with_features)
         self.chunks.append(
             CloudChunk(
                 points,
-                rgb[rows, cols],
+                rgb.reshape(-1, 3).take(pixels, axis=0),
                 scores.astype(np.float32, copy=False),
                 None if feats is None else feats.astype(np.float16),
                 keyframe,

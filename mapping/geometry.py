@@ -55,8 +55,7 @@ def _backproject_kernel(
     h, w = depth.shape
     n_max = ((h + stride - 1) // stride) * ((w + stride - 1) // stride)
     points = np.empty((n_max, 3), np.float32)
-    rows = np.empty(n_max, np.int64)
-    cols = np.empty(n_max, np.int64)
+    pixels = np.empty(n_max, np.int64)
     depths = np.empty(n_max, np.float32)
     fx, fy, cx, cy = k_depth
     gx, gy, gcx, gcy = k_colour
@@ -81,11 +80,10 @@ def _backproject_kernel(
                     continue
             for k in range(3):
                 points[n, k] = rot[k, 0] * x + rot[k, 1] * y + rot[k, 2] * d + trans[k]
-            rows[n] = r
-            cols[n] = c
+            pixels[n] = r * colour_hw[1] + c
             depths[n] = d
             n += 1
-    return points[:n], rows[:n], cols[:n], depths[:n]
+    return points[:n], pixels[:n], depths[:n]
 
 
 @dataclass
@@ -93,9 +91,17 @@ class BackProjection:
     """World points of one frame and, for each, the colour-image pixel that gives its attributes."""
 
     points: np.ndarray  # (N, 3) float32 world coordinates
-    rows: np.ndarray  # (N,) int colour-image row of each point
-    cols: np.ndarray  # (N,) int colour-image column
+    pixels: np.ndarray  # (N,) int64 flat colour-image index (row * width + column) of each point
     depths: np.ndarray  # (N,) float32 measured depth (m), for the noise model
+    width: int  # colour image width
+
+    @property
+    def rows(self) -> np.ndarray:
+        return self.pixels // self.width
+
+    @property
+    def cols(self) -> np.ndarray:
+        return self.pixels % self.width
 
 
 def backproject(
@@ -121,7 +127,7 @@ def backproject(
     # The pose is the colour camera's, so depth-frame points go through the extrinsic first.
     T = check_pose(camera_to_world) @ intrinsics.depth_to_color
     registered = depth_intrinsics is None and np.allclose(intrinsics.depth_to_color, np.eye(4))
-    points, rows, cols, depths = _backproject_kernel(
+    points, pixels, depths = _backproject_kernel(
         np.ascontiguousarray(depth_m, dtype=np.float32),
         int(stride),
         np.array([dk.fx, dk.fy, dk.cx, dk.cy]),
@@ -134,4 +140,4 @@ def backproject(
         float(min_depth),
         float(max_depth),
     )
-    return BackProjection(points, rows, cols, depths)
+    return BackProjection(points, pixels, depths, intrinsics.width)

@@ -39,21 +39,21 @@ class PixelSemantics:
     features: np.ndarray | None  # (C, h, w) float32, or None when not asked for
     image_size: tuple[int, int]  # (H, W) of the frame
     valid: np.ndarray | None = None  # (H, W) bool, False where no semantics (ignore labels)
+    labels: np.ndarray | None = None  # (H, W) class ids when the scores are their one-hot (labels)
 
-    def sample(
-        self, rows: np.ndarray, cols: np.ndarray, with_features: bool
-    ) -> tuple[np.ndarray, np.ndarray | None]:
-        """Scores ``(N, K)`` and features ``(N, C)`` at image pixels, bilinear on the coarse grid.
+    def sample(self, pixels: np.ndarray, with_features: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """Scores ``(N, K)`` and features ``(N, C)`` at flat image pixels (``row * W + col``),
+        bilinear on the coarse grid.
 
         Bilinear interpolation is affine in the values, so interpolated scores equal the
         classifier applied to interpolated features (what SegFormer's upsampling does).
         """
         h, w = self.scores.shape[1:]
         H, W = self.image_size
-        if (h, w) == (H, W):
-            scores = self.scores[:, rows, cols].T
-            feats = self.features[:, rows, cols].T if with_features and self.features is not None else None
-            return np.ascontiguousarray(scores), feats
+        if self.labels is not None:  # one-hot of the label at each point, built only for the points
+            onehot = np.eye(self.scores.shape[0], dtype=np.float32)[self.labels.reshape(-1).take(pixels)]
+            return onehot, onehot if with_features else None
+        rows, cols = np.divmod(pixels, W)
         y = np.clip((rows + 0.5) * (h / H) - 0.5, 0, h - 1)
         x = np.clip((cols + 0.5) * (w / W) - 0.5, 0, w - 1)
         y0 = np.minimum(np.floor(y).astype(np.int64), h - 2) if h > 1 else np.zeros(len(y), np.int64)
@@ -118,8 +118,9 @@ class LabelSource(SemanticSource):
                 f"labels of frame {frame.name} hold ids {np.unique(labels[bad]).tolist()} outside 0..{k - 1}"
             )
         valid = labels != IGNORE_LABEL
-        onehot = (labels[None] == np.arange(k, dtype=labels.dtype)[:, None, None]).astype(np.float32)
-        return PixelSemantics(onehot, onehot if with_features else None, labels.shape, valid)
+        # Scores are the one-hot of the labels: kept as the label image, expanded per point.
+        grid = np.zeros((k, 1, 1), np.float32)
+        return PixelSemantics(grid, grid if with_features else None, labels.shape, valid, labels)
 
 
 class GeometrySource(SemanticSource):

@@ -141,7 +141,7 @@ def test_label_source_gives_one_hot_and_drops_ignore() -> None:
     frame = Frame(0, 0.0, np.zeros((2, 2, 3), np.uint8), np.ones((2, 2), np.float32), "f", labels)
     sem = LabelSource().predict(frame, with_features=True)
     assert sem.valid.tolist() == [[True, True], [False, True]]
-    scores, feats = sem.sample(np.array([0, 1]), np.array([1, 1]), True)
+    scores, feats = sem.sample(np.array([0 * 2 + 1, 1 * 2 + 1]), True)  # pixels (0, 1) and (1, 1)
     assert scores.argmax(axis=1).tolist() == [1, 3] and np.array_equal(scores, feats)
     frame.labels = np.array([[0, 9], [1, 1]], np.uint8)
     with pytest.raises(ValueError, match="outside 0..3"):
@@ -156,7 +156,7 @@ def test_bilinear_sampling_of_coarse_scores_is_affine() -> None:
     scores = (W @ feats.reshape(8, -1) + b[:, None]).reshape(4, 6, 5)
     sem = PixelSemantics(scores, feats, (24, 20))
     rows, cols = rng.integers(0, 24, 50), rng.integers(0, 20, 50)
-    s, f = sem.sample(rows, cols, True)
+    s, f = sem.sample(rows * 20 + cols, True)
     np.testing.assert_allclose(s, f @ W.T + b, atol=1e-4)
 
 
@@ -285,8 +285,7 @@ def test_checkpoint_source_scores_are_the_networks_logits(tiny_checkpoint) -> No
     assert isinstance(source, CheckpointSource)
     sem = source.predict(frame, with_features=True)
     assert sem.features.shape == (256, 16, 16) and sem.scores.shape == (4, 16, 16)
-    rows, cols = np.divmod(np.arange(64 * 64), 64)
-    scores, feats = sem.sample(rows, cols, True)
+    scores, feats = sem.sample(np.arange(64 * 64), True)
     model, meta = load_checkpoint(tiny_checkpoint)
     with torch.inference_mode():
         logits = model(prepare(rgb, [64, 64], meta["mean"], meta["std"])).logits[0].numpy()
