@@ -1,9 +1,11 @@
 """Digital twin rendering speed: colour + depth + labels at 640x480 (goal: 20 frames/s).
 
-Ours keeps one Open3D RaycastingScene per greenhouse and shades the hits with vectorised
-NumPy. The reference, measured in the same run on the same poses, is the naive path that
-rebuilds the scene (and the renderer's textures and noise banks) for every frame, as a
-script rendering frames independently would. The ray cast alone is reported as the floor.
+Ours keeps one Open3D RaycastingScene per greenhouse (cast on every core) and turns the hits
+into labels, colour and depth in one fused Numba kernel. The reference, measured in the same
+run on the same poses, is the naive path that rebuilds the scene (and the renderer's textures
+and noise banks) for every frame, as a script rendering frames independently would. The ray
+cast alone is reported as the floor. Wall and CPU time (all threads) are both given: on the
+shared machine the wall time mostly measures the other engineers' load.
 
 Run: ``python -m benchmarks.bench_synthetic``; writes outputs/bench/synthetic.json.
 """
@@ -103,7 +105,7 @@ def main() -> None:
          "note": f"{cast / ours:.0%} of our frame time"},
         {"measure": "CPU time per frame (all threads)", "ours": cpu[0] * 1000, "unit": "ms",
          "note": f"{cores} cores: at most {cores / cpu[0]:.0f} frames/s on an idle machine; "
-                 f"ray cast alone {cpu[1] * 1000:.0f} ms"},
+                 f"ray cast alone {cpu[1] * 1000:.0f} ms CPU"},
         {"measure": "render, sunny (shadow rays)", "ours": 1 / conditions["sunny"], "unit": "frames/s"},
         {"measure": "render, wet furrows", "ours": 1 / conditions["wet"], "unit": "frames/s"},
         {"measure": "build 56 m greenhouse (layout, meshes, scene)", "ours": build_s, "unit": "s"},
@@ -119,7 +121,8 @@ def main() -> None:
     notes = [
         f"Measured on the shared machine while other engineers train and test ({load} at the start).",
         "Under that load the Embree ray cast alone takes the share of the frame time given above; "
-        "shading and the depth model are fused Numba kernels.",
+        "labels, shading and the depth model are one fused Numba kernel (workqueue threads, which "
+        "sleep instead of spinning against Embree's threads).",
     ]
     path = write_result("synthetic", {"title": "Digital twin rendering (issue 2)", "table": table,
                                       "scaling": scaling, "notes": notes})

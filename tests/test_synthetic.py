@@ -222,8 +222,8 @@ def test_depth_holes_at_edges_dark_and_wet_surfaces() -> None:
     water[h // 2:, w // 2 + 20:] = True
     rates = {"edge": [], "dark": [], "water": [], "plain": []}
     for seed in range(20):
-        d = renderer._depth(t.ravel(), albedo.reshape(-1, 3), water.ravel(),
-                            np.random.default_rng(seed)).reshape(h, w)
+        d = renderer.sensor_depth(t.ravel(), albedo.reshape(-1, 3), water.ravel(),
+                                  np.random.default_rng(seed)).reshape(h, w)
         holes = d == 0
         rates["edge"].append(holes[:, w // 2 - 1: w // 2 + 1].mean())
         rates["dark"].append(holes[h // 2:, : w // 4].mean())
@@ -246,7 +246,8 @@ def test_bed_and_furrow_soil_look_alike() -> None:
     for x in (3.0, 6.0, 9.0):
         pose = camera_pose(x, 1.5, 90, camera)
         rgb, _, labels = gh.render(pose)
-        material = gh.renderer.materials[gh.renderer.cast(pose)[3]].reshape(labels.shape)
+        triangle = np.minimum(gh.renderer.cast(pose)[1], gh.renderer.n_triangles)
+        material = gh.renderer.materials[triangle].reshape(labels.shape)
         soil = (material == SOIL_TOP) | (material == SOIL_LOW)
         lum = rgb.astype(float).mean(axis=2)
         bed_px.append(lum[soil & (labels == BED)])

@@ -95,28 +95,27 @@ class Layout:
         right = self.edges.mean(axis=0)[1::2]
         return [int(np.searchsorted(right, b)) for b in self.zone_boundaries]
 
+    @property
+    def classifier(self) -> tuple:
+        """Arguments of ``ground_class`` after the point: the layout as plain arrays for Numba."""
+        y0, y1 = self.beds_y
+        x0, x1 = self.inner_x
+        frame = np.array([self.path_y0, self.path_y1, self.cfg.hall_width, y0, y1, x0, x1])
+        return frame, self.rows_y, self.edges, self._mean, self._dev, self._window
+
     def bed_index_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Index of the bed that contains (x, y), or -1 in furrows (beds region only)."""
-        x, y = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(y, np.float64))
+        x, y = _flat_points(x, y)
         out = np.empty(x.size, np.int64)
-        _bed_index_kernel(np.ascontiguousarray(x).ravel(), np.ascontiguousarray(y).ravel(), self.rows_y,
-                          self.edges, self._mean, self._dev, self._window, out)
+        _bed_index_kernel(x.ravel(), y.ravel(), *self.classifier[1:], out)
         return out.reshape(x.shape)
 
     def class_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Ground class (uint8) of points, walls and poles included as background."""
-        x = np.asarray(x, np.float64)
-        y = np.asarray(y, np.float64)
-        c = self.cfg
-        cls = np.full(np.broadcast(x, y).shape, BACKGROUND, np.uint8)
-        on_path = (y >= self.path_y0) & (y < self.path_y1) & (x >= 0) & (x < c.hall_width)
-        cls[on_path] = PATH
-        y0, y1 = self.beds_y
-        x0, x1 = self.inner_x
-        beds = (y >= y0) & (y < y1) & (x >= x0) & (x < x1)
-        xb, yb = np.broadcast_to(x, cls.shape)[beds], np.broadcast_to(y, cls.shape)[beds]
-        cls[beds] = np.where(self.bed_index_at(xb, yb) >= 0, BED, FURROW)
-        return cls
+        x, y = _flat_points(x, y)
+        out = np.empty(x.size, np.uint8)
+        _class_kernel(x.ravel(), y.ravel(), *self.classifier, out)
+        return out.reshape(x.shape)
 
     def ground_z_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Approximate bed-top height under plant positions (bed surface of the bed there)."""
@@ -214,23 +213,49 @@ class Layout:
         }
 
 
+def _flat_points(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    x, y = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(y, np.float64))
+    return np.ascontiguousarray(x), np.ascontiguousarray(y)
+
+
+@njit(cache=True)
+def bed_index(x, y, rows_y, edges, mean, dev, window):  # noqa: ANN001, ANN201
+    """Bed containing (x, y) or -1: the bed edges left of x on the row-interpolated edges at y (odd = bed)."""
+    last_row, last_edge = rows_y.shape[0] - 2, mean.shape[0] - 1
+    yi = min(max(y, rows_y[0]), rows_y[-1])
+    j = min(max(np.searchsorted(rows_y, yi, side="right") - 1, 0), last_row)
+    f = (yi - rows_y[j]) / (rows_y[j + 1] - rows_y[j])
+    # edges with mean below x - dev are surely left of x, those above x + dev surely right
+    base = np.searchsorted(mean, x - dev)
+    end = np.searchsorted(mean, x + dev)
+    count = base
+    for q in range(window):
+        e = base + q
+        if e < end and e <= last_edge and edges[j, e] * (1 - f) + edges[j + 1, e] * f < x:
+            count += 1
+    return count // 2 if count % 2 == 1 else -1
+
+
+@njit(cache=True)
+def ground_class(x, y, frame, rows_y, edges, mean, dev, window):  # noqa: ANN001, ANN201
+    """Class of the ground at (x, y); ``frame`` and the rest are ``Layout.classifier``."""
+    if frame[0] <= y < frame[1] and 0.0 <= x < frame[2]:
+        return PATH
+    if frame[3] <= y < frame[4] and frame[5] <= x < frame[6]:
+        return BED if bed_index(x, y, rows_y, edges, mean, dev, window) >= 0 else FURROW
+    return BACKGROUND
+
+
 @njit(parallel=True, cache=True)
 def _bed_index_kernel(x, y, rows_y, edges, mean, dev, window, out):  # noqa: ANN001, ANN202
-    """Per point: count the bed edges left of x on the row-interpolated edges at y (odd = bed)."""
-    last_row, last_edge = rows_y.shape[0] - 2, mean.shape[0] - 1
     for i in prange(x.shape[0]):
-        yi = min(max(y[i], rows_y[0]), rows_y[-1])
-        j = min(max(np.searchsorted(rows_y, yi, side="right") - 1, 0), last_row)
-        f = (yi - rows_y[j]) / (rows_y[j + 1] - rows_y[j])
-        # edges with mean below x - dev are surely left of x, those above x + dev surely right
-        base = np.searchsorted(mean, x[i] - dev)
-        end = np.searchsorted(mean, x[i] + dev)
-        count = base
-        for q in range(window):
-            e = base + q
-            if e < end and e <= last_edge and edges[j, e] * (1 - f) + edges[j + 1, e] * f < x[i]:
-                count += 1
-        out[i] = count // 2 if count % 2 == 1 else -1
+        out[i] = bed_index(x[i], y[i], rows_y, edges, mean, dev, window)
+
+
+@njit(parallel=True, cache=True)
+def _class_kernel(x, y, frame, rows_y, edges, mean, dev, window, out):  # noqa: ANN001, ANN202
+    for i in prange(x.shape[0]):
+        out[i] = ground_class(x[i], y[i], frame, rows_y, edges, mean, dev, window)
 
 
 def _r(v: float) -> float:

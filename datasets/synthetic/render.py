@@ -9,6 +9,8 @@ triangle each ray hits; plant pixels take the class of the ground under the hit 
 
 from __future__ import annotations
 
+import os
+
 import cv2
 import numpy as np
 import open3d as o3d
@@ -29,7 +31,7 @@ from datasets.synthetic.mesh import (
     WALL,
     Mesh,
 )
-from datasets.synthetic.shading import colour_kernel, depth_kernel, rays_kernel, surface_kernel
+from datasets.synthetic.shading import depth_kernel, frame_kernel, lit_kernel, rays_kernel, shadow_rays_kernel
 from datasets.synthetic.textures import fractal_noise, uniform_field
 
 _FINE = 512  # texels of the fine texture (4 mm each: 2.05 m tile)
@@ -37,6 +39,8 @@ _COARSE = 256  # texels of the coarse texture (10 cm each: 25.6 m tile)
 _SKY_RGB = (0.88, 0.9, 0.92)
 _WATER_RGB = np.array([0.30, 0.32, 0.33], np.float32)
 _MOSS_RGB = np.array([0.26, 0.34, 0.15], np.float32)
+#: ``Layout.classifier`` stand-in for meshes without plants (never read)
+_NO_LAYOUT = (np.zeros(7), np.zeros(2), np.zeros((2, 2)), np.zeros(2), 0.0, 0)
 
 
 def intrinsics(camera: CameraConfig) -> Intrinsics:
@@ -90,6 +94,13 @@ class Renderer:
         self.ray_u = ((np.arange(w) - K.cx) / K.fx).astype(np.float32)
         self.ray_v = ((np.arange(h) - K.cy) / K.fy).astype(np.float32)
         self._rays = np.empty((h, w, 6), np.float32)  # reused ray buffer (origin, direction)
+        self._rays_tensor = o3d.core.Tensor.from_numpy(self._rays)  # a view: no copy per frame
+        self.threads = len(os.sched_getaffinity(0))  # Embree on every core this process may use
+        self._classifier = layout.classifier if layout is not None else _NO_LAYOUT
+        # the order of shading.ERROR_K ... WATER_DROPOUT
+        self._sensor = np.array([depth.relative_error_at_6m / 6.0, depth.min_range, depth.max_range,
+                                 depth.edge_threshold, depth.edge_dropout, depth.dark_dropout,
+                                 depth.dark_level, depth.water_dropout], np.float32)
         r2 = ((u - K.cx) / (w / 2)) ** 2 + ((v - K.cy) / (h / 2)) ** 2
         self.vignette = (1 - 0.12 * r2).reshape(-1).astype(np.float32)
         # noise banks, cropped at a random offset per frame (drawing fresh noise costs more)
@@ -104,87 +115,79 @@ class Renderer:
                              np.sin(elevation)], np.float32)
 
     # ------------------------------------------------------------------ casting
-    def cast(self, camera_to_world: np.ndarray,
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """One ray per pixel: ``(origin (3,), directions (N, 3), t (N,), triangle (N,), normals (N, 3))``.
+    def cast(self, camera_to_world: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One ray per pixel: ``(t (N,), primitive (N,) uint32, normals (N, 3))``, Open3D's buffers.
 
         ``t`` is the depth z of the hit (directions have z = 1 in the camera frame), inf for a
-        miss; ``triangle`` is ``n_triangles`` for a miss. The directions view a buffer that the
-        next call overwrites.
+        miss; ``primitive`` is the hit triangle, ``>= n_triangles`` for a miss.
         """
         R = np.asarray(camera_to_world, np.float32)[:3, :3]
         origin = np.asarray(camera_to_world, np.float32)[:3, 3]
-        rays = self._rays
-        rays_kernel(origin, R, self.ray_u, self.ray_v, rays)
-        dirs = rays.reshape(-1, 6)[:, 3:]
-        hit = self.scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
-        t = hit["t_hit"].numpy().reshape(-1)
-        tri = np.minimum(hit["primitive_ids"].numpy().reshape(-1), self.n_triangles).astype(np.int64)
-        return origin, dirs, t, tri, hit["primitive_normals"].numpy().reshape(-1, 3)
+        rays_kernel(origin, R, self.ray_u, self.ray_v, self._rays)
+        hit = self.scene.cast_rays(self._rays_tensor, nthreads=self.threads)
+        return (hit["t_hit"].numpy().reshape(-1), hit["primitive_ids"].numpy().reshape(-1),
+                hit["primitive_normals"].numpy().reshape(-1, 3))
 
     def render(self, camera_to_world: np.ndarray,
                noise_seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(rgb uint8 HxWx3, depth_m float32 HxW with 0 = no reading, labels uint8 HxW,
         exact depth float32 HxW)``; the exact depth is the true z of every hit (0 = no hit)."""
         h, w = self.camera.height, self.camera.width
+        n = h * w
         rng = np.random.default_rng(noise_seed)
-        origin, _, t, tri, normals = self.cast(camera_to_world)
-        R = np.asarray(camera_to_world, np.float32)[:3, :3]
-        n = len(t)
-        exact = np.empty(n, np.float32)
-        points = np.empty((n, 3), np.float32)
-        albedo = np.empty((n, 3), np.float32)
-        water = np.empty(n, np.bool_)
-        surface_kernel(origin, R, self.ray_u, self.ray_v, t, tri, normals, self.n_triangles, self.materials,
-                       self.colours, self.fine, self.coarse, 250.0, 10.0, _FINE_CONTRAST, _COARSE_CONTRAST,
-                       self.condition == "wet", _WATER_RGB, _MOSS_RGB, exact, points, albedo, water)
-        labels = self.labels[tri]
-        plant = labels == PLANT
-        if plant.any():
-            if self.layout is None:
-                raise ValueError("a mesh with plants needs the layout to label the ground under them")
-            labels[plant] = self.layout.class_at(points[plant, 0], points[plant, 1])
-        rgb = self._colour(albedo, points, normals, water, exact, rng)
-        depth = self._depth(exact, albedo, water, rng)
+        T = np.asarray(camera_to_world, np.float32)
+        R, origin = np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
+        t, prim, normals = self.cast(camera_to_world)
+        light, shadowed = self._light(R, origin, t, prim, normals, rng)
+        colour_offset = rng.integers(0, n)
+        noise = self._depth_draws(rng)
+        exact, depth = np.empty(n, np.float32), np.empty(n, np.float32)
+        labels, rgb = np.empty(n, np.uint8), np.empty((n, 3), np.uint8)
+        has_layout = self.layout is not None
+        frame_kernel(origin, R, self.ray_u, self.ray_v, t, prim, normals, self.n_triangles, self.labels,
+                     self.materials, self.colours, self.fine, self.coarse, 250.0, 10.0, _FINE_CONTRAST,
+                     _COARSE_CONTRAST, self.condition == "wet", _WATER_RGB, _MOSS_RGB, has_layout,
+                     *self._classifier, light, self.sun, shadowed, self.vignette, self.colour_noise,
+                     colour_offset, *noise, exact, labels, rgb, depth)
+        if not has_layout and (labels == PLANT).any():
+            raise ValueError("a mesh with plants needs the layout to label the ground under them")
         return rgb.reshape(h, w, 3), depth.reshape(h, w), labels.reshape(h, w), exact.reshape(h, w)
 
-    def _colour(self, albedo: np.ndarray, points: np.ndarray, normals: np.ndarray, water: np.ndarray,
-                exact: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Lighting of the condition, exposure, vignetting and sensor noise; uint8 (N, 3)."""
-        n = len(albedo)
-        lambert = np.zeros(n, np.float32)
-        if self.condition == "sunny":
-            lambert = np.clip(normals @ self.sun, 0, None)
-            lit = (exact > 0) & (lambert > 0)
-            if lit.any():  # shadow rays towards the sun
-                rays = np.empty((int(lit.sum()), 6), np.float32)
-                rays[:, :3] = points[lit] + 0.01 * normals[lit]
-                rays[:, 3:] = self.sun
-                shadowed = self.scene.test_occlusions(o3d.core.Tensor(rays)).numpy()
-                lambert[np.flatnonzero(lit)[shadowed]] = 0
-            # the auto-exposure of a partly shaded view burns the sunlit soil and concrete
-            ambient, sky_weight, sun_weight, exposure = 0.25, 0.25, 0.85, rng.uniform(1.1, 1.4)
-        else:
-            ambient, sky_weight, sun_weight, exposure = 0.45, 0.55, 0.0, rng.uniform(0.9, 1.1)
-        offset = rng.integers(0, n)
-        out = np.empty((n, 3), np.uint8)
-        colour_kernel(albedo, normals, water, exact, lambert, np.float32(ambient), np.float32(sky_weight),
-                      np.float32(sun_weight), np.float32(exposure), self.vignette,
-                      self.colour_noise[offset:offset + n], out)
-        return out
+    def _light(self, R: np.ndarray, origin: np.ndarray, t: np.ndarray, prim: np.ndarray, normals: np.ndarray,
+               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Light weights of the condition (AMBIENT, SKY_WEIGHT, SUN_WEIGHT, EXPOSURE) and, in sun,
+        the pixels whose shadow ray towards the sun is blocked."""
+        if self.condition != "sunny":
+            light = (0.45, 0.55, 0.0, rng.uniform(0.9, 1.1))
+            return np.array(light, np.float32), np.zeros(1, np.bool_)
+        lit = np.empty(len(t), np.bool_)
+        lit_kernel(R, self.ray_u, self.ray_v, t, prim, normals, self.n_triangles, self.sun, lit)
+        pixels = np.flatnonzero(lit)
+        shadowed = np.zeros(len(t), np.bool_)
+        if len(pixels):
+            rays = np.empty((len(pixels), 6), np.float32)
+            shadow_rays_kernel(origin, R, self.ray_u, self.ray_v, t, normals, self.sun, pixels, rays)
+            blocked = self.scene.test_occlusions(o3d.core.Tensor.from_numpy(rays), nthreads=self.threads)
+            shadowed[pixels] = blocked.numpy()
+        # the auto-exposure of a partly shaded view burns the sunlit soil and concrete
+        return np.array((0.25, 0.25, 0.85, rng.uniform(1.1, 1.4)), np.float32), shadowed
 
-    def _depth(self, exact: np.ndarray, albedo: np.ndarray, water: np.ndarray,
-               rng: np.random.Generator) -> np.ndarray:
-        """Sensor depth from the exact depth (DepthConfig; 0 = no reading)."""
-        d, (h, w), n = self.depth, (self.camera.height, self.camera.width), len(exact)
-        offset, oy, ox = rng.integers(0, n), rng.integers(0, h), rng.integers(0, w)
+    def _depth_draws(self, rng: np.random.Generator) -> tuple:
+        """This frame's crops of the depth noise banks and the sensor parameters (``frame_kernel``'s
+        arguments from ``depth_noise`` to ``use_noise``)."""
+        d, (h, w) = self.depth, (self.camera.height, self.camera.width)
+        offset, oy, ox = rng.integers(0, h * w), rng.integers(0, h), rng.integers(0, w)
         sy, sx = rng.integers(0, h), rng.integers(0, w)
         c = d.correlated_fraction
-        noise = np.sqrt(1 - c) * self.depth_noise[offset:offset + n] + \
-            np.sqrt(c) * self.depth_smooth[sy:sy + h, sx:sx + w].ravel()
-        out = np.empty(n, np.float32)
-        depth_kernel(exact, albedo, water, w, noise.astype(np.float32),
-                     np.float32(d.relative_error_at_6m / 6.0), d.noise, d.min_range, d.max_range,
-                     d.edge_threshold, d.edge_dropout, d.dark_dropout, d.dark_level, d.water_dropout,
-                     self.dropout[oy:oy + h, ox:ox + w], out)
+        mix = np.array([np.sqrt(1 - c), np.sqrt(c)], np.float32)
+        return (self.depth_noise, offset, self.depth_smooth, sy, sx, self.dropout, oy, ox, mix,
+                self._sensor, d.noise)
+
+    def sensor_depth(self, exact: np.ndarray, albedo: np.ndarray, water: np.ndarray,
+                     rng: np.random.Generator) -> np.ndarray:
+        """The D455 model (DepthConfig; 0 = no reading) on given images of exact depth (N,),
+        albedo (N, 3) and standing water (N,), drawing its noise as ``render`` does."""
+        out = np.empty(len(exact), np.float32)
+        depth_kernel(np.ascontiguousarray(exact, np.float32), np.ascontiguousarray(albedo, np.float32),
+                     np.ascontiguousarray(water, np.bool_), self.camera.width, *self._depth_draws(rng), out)
         return out
