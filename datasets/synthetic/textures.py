@@ -5,17 +5,21 @@ from __future__ import annotations
 import numpy as np
 
 
-def fractal_noise(rng: np.random.Generator, size: int, exponent: float, low_cut: float = 1.0) -> np.ndarray:
-    """Tileable ``size x size`` noise with a 1/f^exponent spectrum, rescaled to 0..1 (float32).
+def fractal_noise(rng: np.random.Generator, size: int | tuple[int, int], exponent: float,
+                  low_cut: float = 1.0) -> np.ndarray:
+    """Tileable noise (``size x size`` or ``size = (h, w)``) with a 1/f^exponent spectrum, 0..1 float32.
 
     White noise filtered in the Fourier domain is periodic by construction, so the texture
-    tiles without seams.
+    tiles without seams. Frequencies count cycles along the longer side (isotropic blobs);
+    those below ``low_cut`` are removed.
     """
-    f = np.fft.fftfreq(size) * size
-    r = np.hypot(f[:, None], f[None, :])
-    spectrum = np.fft.fft2(rng.standard_normal((size, size)))
+    h, w = (size, size) if isinstance(size, int) else size
+    longest = max(h, w)
+    r = np.hypot(np.fft.fftfreq(h)[:, None] * longest, np.fft.rfftfreq(w)[None, :] * longest)
+    # the filter is symmetric in frequency, so the real FFT gives the same field at half the cost
+    spectrum = np.fft.rfft2(rng.standard_normal((h, w)))
     spectrum *= np.where(r >= low_cut, np.maximum(r, 1.0) ** -exponent, 0.0)
-    img = np.real(np.fft.ifft2(spectrum))
+    img = np.fft.irfft2(spectrum, s=(h, w))
     lo, hi = np.percentile(img, [1, 99])
     return np.clip((img - lo) / (hi - lo), 0, 1).astype(np.float32)
 
@@ -23,11 +27,11 @@ def fractal_noise(rng: np.random.Generator, size: int, exponent: float, low_cut:
 def uniform_field(rng: np.random.Generator, shape: tuple[int, int], exponent: float) -> np.ndarray:
     """Noise of ``shape`` with a uniform 0..1 marginal (ranks) and blobs of up to ~1/16 of it.
 
-    Frequencies below 16 cycles per side are cut, so any large window keeps a nearly uniform
-    marginal (a hole probability p then removes about p of the pixels) while holes come in clumps.
+    Frequencies below 16 cycles along the longer side are cut, so any large window keeps a
+    nearly uniform marginal (a hole probability p then removes about p of the pixels) while
+    holes come in clumps.
     """
-    size = int(2 ** np.ceil(np.log2(max(shape))))
-    img = fractal_noise(rng, size, exponent, low_cut=16.0)[: shape[0], : shape[1]]
+    img = fractal_noise(rng, shape, exponent, low_cut=16.0)
     ranks = np.empty(img.size, np.float32)
     ranks[np.argsort(img, axis=None)] = (np.arange(img.size) + 0.5) / img.size
     return ranks.reshape(shape)
