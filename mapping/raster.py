@@ -109,6 +109,16 @@ def _accumulate(points, scores, weights, weighted, x0, y0, res, nx, ny, h0, sums
     return n
 
 
+@njit(cache=True, nogil=True)
+def _accumulate_features(cell, feats, weights, sums, totals):
+    """``sums[cell[i]] += w_i f_i`` and ``totals[cell[i]] += w_i`` over one chunk's points."""
+    for i in range(cell.shape[0]):
+        c, w = cell[i], weights[i]
+        totals[c] += w
+        for k in range(feats.shape[1]):
+            sums[c, k] += w * feats[i, k]
+
+
 class ScoreGrid:
     """(b) Running per-cell (weighted) sums of class scores and of the point weights."""
 
@@ -161,8 +171,8 @@ def rasterize_features(
     """(a) (Weighted) mean feature per cell, then the classifier once per cell:
     ``(classes (ny, nx), scores (K, ny, nx))``.
 
-    Feature sums are kept only for observed cells (sorted-segment sums per chunk), so memory is
-    ``observed cells x C`` rather than ``grid x C``.
+    Feature sums are kept only for observed cells (float32), so memory is ``observed cells x C``
+    rather than ``grid x C``.
     """
     idx_parts, feat_parts, w_parts = [], [], []
     for points, feats, w in chunks:
@@ -172,19 +182,16 @@ def rasterize_features(
         w_parts.append(np.ones(len(idx), np.float32) if w is None else w[keep].astype(np.float32))
     idx = np.concatenate(idx_parts) if idx_parts else np.zeros(0, np.int64)
     cells, inverse = np.unique(idx, return_inverse=True)
-    sums = np.zeros((len(cells), weight.shape[1]), np.float64)
-    totals = np.bincount(inverse, weights=np.concatenate(w_parts) if w_parts else None, minlength=len(cells))
+    inverse = inverse.astype(np.int64).reshape(-1)
+    sums = np.zeros((len(cells), weight.shape[1]), np.float32)  # observed cells x C
+    totals = np.zeros(len(cells), np.float64)
     start = 0
     for feats, w in zip(feat_parts, w_parts):
-        inv = inverse[start : start + len(feats)]
+        # Numba has no float16: one chunk at a time in float32.
+        _accumulate_features(inverse[start : start + len(feats)], feats.astype(np.float32), w, sums, totals)
         start += len(feats)
-        if len(inv) == 0:
-            continue
-        order = np.argsort(inv, kind="stable")
-        seg = np.flatnonzero(np.r_[True, inv[order][1:] != inv[order][:-1]])
-        weighted = feats[order].astype(np.float32) * w[order, None]
-        sums[inv[order][seg]] += np.add.reduceat(weighted, seg, axis=0)
-    mean = sums / np.maximum(totals, 1e-30)[:, None]
+    sums /= np.maximum(totals, 1e-30)[:, None].astype(np.float32)  # in place: the mean feature per cell
+    mean = sums
     cell_scores = mean @ weight.T.astype(np.float64) + bias.astype(np.float64)
     classes = np.full(spec.size, UNKNOWN, np.int8)
     classes[cells] = cell_scores.argmax(axis=1)

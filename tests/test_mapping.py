@@ -302,7 +302,9 @@ def test_bundle_source_matches_the_checkpoint(tiny_checkpoint, tmp_path) -> None
     from mapping.semantics import BundleSource, CheckpointSource
 
     model, meta = load_checkpoint(tiny_checkpoint)
-    write_bundle(model, meta, tmp_path / "bundle", tiny_checkpoint, input_size=[64, 64], dynamo=False)
+    write_bundle(
+        model, meta, tmp_path / "bundle", tiny_checkpoint, input_size=[64, 64], exporter="torchscript"
+    )
     rgb = np.random.default_rng(7).integers(0, 255, (64, 64, 3)).astype(np.uint8)
     frame = Frame(0, 0.0, rgb, np.ones((64, 64), np.float32), "f")
     ours = BundleSource(tmp_path / "bundle").predict(frame, with_features=True)
