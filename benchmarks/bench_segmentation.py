@@ -80,7 +80,8 @@ def measure_onnx(size: tuple[int, int], warmup: int, repeats: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         for i, (label, dynamo, fold, spinning) in enumerate(ONNX_VARIANTS):
             exported = fold_for_export(model) if fold else model
-            path = export_onnx(exported, Path(tmp) / f"{i}.onnx", size, dynamo=dynamo)
+            path = Path(tmp) / f"{i}.onnx"
+            export_onnx(exported, path, size, exporter="dynamo" if dynamo else "torchscript")
             check = verify_onnx(model, path, size, batch_sizes=(1,))
             variants[label] = {**_ort_speed(path, size, warmup, repeats, spinning),
                                "max_abs_diff": max(check["max_abs_diff"].values())}

@@ -8,8 +8,8 @@ fold_decoder: true                # SegFormer: fold the decoder's projections, f
                                   # (deploy/fold.py): same outputs (verified), about 3x fewer FLOPs
 onnx:
   opset: 18
-  dynamo: false                   # false: TorchScript-based exporter (its graph runs ~25% cheaper here);
-                                  # true: the torch.export-based exporter
+  exporter: auto                  # auto: TorchScript-based (its SegFormer graph runs ~25% cheaper here),
+                                  # torch.export where that fails (Swin); or torchscript | dynamo
   tolerance: 1.0e-3               # max |ONNX Runtime - PyTorch| on logits and features, else the export fails
 torchscript:
   enabled: true

@@ -79,7 +79,7 @@ def write_bundle(
     source_checkpoint: str | os.PathLike,
     input_size: Sequence[int] | None = None,
     opset: int = 18,
-    dynamo: bool = False,
+    exporter: str = "auto",
     tolerance: float = 1e-3,
     fold_decoder: bool = True,
 ) -> dict:
@@ -98,7 +98,7 @@ def write_bundle(
     with atomic_path(bundle_dir) as tmp:
         tmp.mkdir()
         exported = fold_for_export(model) if fold_decoder else model
-        export_onnx(exported, tmp / ONNX_FILE, size, opset=opset, dynamo=dynamo)
+        used = export_onnx(exported, tmp / ONNX_FILE, size, opset=opset, exporter=exporter)
         check = verify_onnx(model, tmp / ONNX_FILE, size, tolerance=tolerance)
         model_config = _library_files(model, tmp)
         save_file({"weight": weight.detach().float().contiguous().cpu(),
@@ -114,7 +114,7 @@ def write_bundle(
             "source_checkpoint": str(Path(source_checkpoint).resolve()),
             "versions": software_versions(),
             "onnx_max_abs_diff": check["max_abs_diff"],
-            "onnx": {"opset": opset, "exporter": "dynamo" if dynamo else "torchscript",
+            "onnx": {"opset": opset, "exporter": used,
                      "folded_decoder": exported is not model,
                      "inputs": [INPUT_NAME], "outputs": list(OUTPUT_NAMES),
                      "argmax_agreement": check["argmax_agreement"], "tolerance": tolerance,

@@ -73,33 +73,43 @@ def _quiet_exporter() -> Iterator[None]:
             logger.setLevel(level)
 
 
+EXPORTERS = ("auto", "torchscript", "dynamo")
+
+
 def export_onnx(
     model: SegmentationModel, path: str | os.PathLike, input_size: Sequence[int],
-    opset: int = 18, dynamo: bool = False,
-) -> Path:
+    opset: int = 18, exporter: str = "auto",
+) -> str:
     """Write ``model`` as ONNX with input ``pixel_values`` and outputs ``logits``, ``features``.
 
-    ``dynamo=False`` (default) uses the TorchScript-based exporter: on this project's CPU its
-    SegFormer-B0 graph ran with about a quarter less CPU time in ONNX Runtime than the
-    torch.export-based one (``dynamo=True``, the exporter torch maintains; benchmarks/RESULTS.md).
+    ``exporter``: ``torchscript`` (torch's TorchScript-based exporter), ``dynamo`` (the
+    torch.export-based one torch maintains) or ``auto``: TorchScript-based, whose SegFormer-B0
+    graph ran with about a quarter less CPU time in ONNX Runtime here (benchmarks/RESULTS.md),
+    and torch.export for networks it cannot capture (Swin's adaptive pooling). Returns the
+    exporter used.
     """
+    if exporter not in EXPORTERS:
+        raise ValueError(f"onnx.exporter: {exporter!r} is not one of {EXPORTERS}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     wrapper = exportable(model)
     # torch.export specialises sizes 0 and 1, so the traced batch must be 2 for a dynamic batch.
     sample = (example_inputs(2, input_size),)
+    names = {"input_names": [INPUT_NAME], "output_names": list(OUTPUT_NAMES), "opset_version": opset}
     with torch.no_grad(), _quiet_exporter():
-        if dynamo:
-            batch = torch.export.Dim("batch", min=1, max=1024)
-            torch.onnx.export(wrapper, sample, str(path), input_names=[INPUT_NAME],
-                              output_names=list(OUTPUT_NAMES), opset_version=opset, dynamo=True,
-                              dynamic_shapes=({0: batch},), external_data=False, verbose=False)
-        else:
-            axes = {name: {0: "batch"} for name in (INPUT_NAME, *OUTPUT_NAMES)}
-            torch.onnx.export(wrapper, sample, str(path), input_names=[INPUT_NAME],
-                              output_names=list(OUTPUT_NAMES), opset_version=opset, dynamo=False,
-                              dynamic_axes=axes)
-    return path
+        if exporter in ("auto", "torchscript"):
+            try:
+                axes = {name: {0: "batch"} for name in (INPUT_NAME, *OUTPUT_NAMES)}
+                torch.onnx.export(wrapper, sample, str(path), dynamo=False, dynamic_axes=axes, **names)
+                return "torchscript"
+            except RuntimeError as err:  # torch.onnx.OnnxExporterError is one
+                if exporter == "torchscript":
+                    raise
+                print(f"TorchScript-based ONNX export failed ({type(err).__name__}); using torch.export")
+        batch = torch.export.Dim("batch", min=1, max=1024)
+        torch.onnx.export(wrapper, sample, str(path), dynamo=True, dynamic_shapes=({0: batch},),
+                          external_data=False, verbose=False, **names)
+    return "dynamo"
 
 
 def export_torchscript(model: SegmentationModel, path: str | os.PathLike, input_size: Sequence[int]) -> Path:

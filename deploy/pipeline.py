@@ -9,7 +9,7 @@ from core.config import require, to_plain
 from core.io import write_json
 from deploy.bundle import write_bundle
 from deploy.fold import fold_for_export
-from deploy.formats import export_torchscript, verify_torchscript
+from deploy.formats import EXPORTERS, export_torchscript, verify_torchscript
 from deploy.runtime import ONNX_FILE
 from engine.checkpoint import DEFAULT_RUN_DIR, latest_checkpoint, load_checkpoint
 
@@ -20,11 +20,12 @@ REPORT_FILE = "export.json"
 @dataclass
 class OnnxConfig:
     opset: int = 18
-    dynamo: bool = False  # false = TorchScript-based exporter (faster graph here); true = torch.export
+    exporter: str = "auto"  # auto | torchscript | dynamo (see deploy.formats.export_onnx)
     tolerance: float = 1e-3  # max |ONNX Runtime - PyTorch| allowed on logits and features
 
     def __post_init__(self) -> None:
         require(self.opset >= 14, "onnx.opset", f"must be >= 14 (got {self.opset})")
+        require(self.exporter in EXPORTERS, "onnx.exporter", f"{self.exporter!r} is not one of {EXPORTERS}")
         require(self.tolerance > 0, "onnx.tolerance", f"must be > 0 (got {self.tolerance})")
 
 
@@ -78,7 +79,8 @@ def run_export(cfg: ExportConfig) -> dict:
     size = list(cfg.input_size or metadata["input_size"])
     print(f"exporting {metadata.get('model', model.name)} from {checkpoint} at input size {size}")
     bundle = write_bundle(model, metadata, bundle_dir, checkpoint, size, opset=cfg.onnx.opset,
-                          dynamo=cfg.onnx.dynamo, tolerance=cfg.onnx.tolerance, fold_decoder=cfg.fold_decoder)
+                          exporter=cfg.onnx.exporter, tolerance=cfg.onnx.tolerance,
+                          fold_decoder=cfg.fold_decoder)
     diffs = bundle["onnx_max_abs_diff"]
     print(f"ONNX Runtime vs PyTorch: max |diff| logits {diffs['logits']:.2e}, "
           f"features {diffs['features']:.2e} (tolerance {cfg.onnx.tolerance:g}); "

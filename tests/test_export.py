@@ -17,7 +17,7 @@ from safetensors.numpy import load_file
 from core.classes import GREENHOUSE
 from deploy.bundle import write_bundle
 from deploy.fold import fold_for_export
-from deploy.formats import ExportVerificationError, example_inputs, export_onnx, verify_onnx
+from deploy.formats import ExportVerificationError, example_inputs, verify_onnx
 from deploy.pipeline import ExportConfig, run_export
 from deploy.runtime import BUNDLE_FILES, BundleSegmenter
 from engine.checkpoint import load_checkpoint, save_checkpoint
@@ -84,11 +84,19 @@ def test_verification_fails_loudly_when_the_onnx_model_differs(exported: dict) -
         verify_onnx(model, exported["bundle"] / "model.onnx", INPUT_SIZE, tolerance=1e-3)
 
 
-def test_dynamo_exporter_passes_the_same_parity_check(tmp_path: Path) -> None:
-    model = build_model("deeplabv3plus", len(GREENHOUSE), encoder="resnet18").eval()
-    path = export_onnx(model, tmp_path / "dynamo.onnx", INPUT_SIZE, dynamo=True)
-    check = verify_onnx(model, path, INPUT_SIZE, tolerance=1e-4)
-    assert max(check["max_abs_diff"].values()) < 1e-4 and check["batch_sizes"] == [1, 3]
+def test_swin_baseline_bundle_falls_back_to_torch_export(tmp_path: Path) -> None:
+    """Swin's adaptive pooling defeats the TorchScript-based exporter: auto uses torch.export."""
+    options = {"embed_dim": 24, "depths": [1, 1, 1, 1], "num_heads": [1, 1, 1, 1], "window_size": 4,
+               "hidden_size": 32}
+    model = build_model("swin_upernet", len(GREENHOUSE), **options).eval()
+    meta = write_bundle(model, _metadata(), tmp_path / "bundle", tmp_path)
+    assert meta["onnx"]["exporter"] == "dynamo" and meta["onnx"]["folded_decoder"] is False
+    assert (meta["feature_dim"], meta["feature_stride"]) == (32, 4)
+    images = _images(2, tuple(INPUT_SIZE), seed=6)
+    logits, _ = BundleSegmenter(tmp_path / "bundle").predict(images)
+    with torch.no_grad():
+        ref = model(prepare(list(images), INPUT_SIZE, IMAGENET_MEAN, IMAGENET_STD)).logits.numpy()
+    np.testing.assert_allclose(logits, ref, atol=1e-4)
 
 
 def test_torchscript_export_round_trips(exported: dict) -> None:
