@@ -27,6 +27,8 @@ def main(cfg: DictConfig) -> None:
         result = run(to_typed(cfg, PlanConfig))
     except (ConfigError, TaskError, FileNotFoundError, ValueError) as err:
         sys.exit(f"python -m planning: {err}")
+    except KeyError as err:  # a task names a bed the map does not show
+        sys.exit(f"python -m planning: {err.args[0]}")
     print(comparison_table(result.outcomes), end="")
     print(f"python -m planning: wrote {result.out_dir}")
 
