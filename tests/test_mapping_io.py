@@ -108,7 +108,11 @@ def test_rosbag_colour_depth_camera_info_and_poses(tmp_path, version) -> None:
     Header, Time = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
     Image, Info = T["sensor_msgs/msg/Image"], T["sensor_msgs/msg/CameraInfo"]
     Pose, PoseStamped = T["geometry_msgs/msg/Pose"], T["geometry_msgs/msg/PoseStamped"]
-    Point, Quat, Roi = T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/Quaternion"], T["sensor_msgs/msg/RegionOfInterest"]
+    Point, Quat, Roi = (
+        T["geometry_msgs/msg/Point"],
+        T["geometry_msgs/msg/Quaternion"],
+        T["sensor_msgs/msg/RegionOfInterest"],
+    )
     h, w = 4, 6
     rng = np.random.default_rng(0)
     rgbs = [rng.integers(0, 255, (h, w, 3)).astype(np.uint8) for _ in range(2)]
@@ -119,14 +123,28 @@ def test_rosbag_colour_depth_camera_info_and_poses(tmp_path, version) -> None:
         return Header(**kw, stamp=Time(sec=100 + k, nanosec=0), frame_id=frame)
 
     def image(k, data, enc, step):
-        return Image(header=header(k), height=h, width=w, encoding=enc, is_bigendian=0, step=step,
-                     data=np.frombuffer(data.tobytes(), np.uint8))
+        return Image(
+            header=header(k),
+            height=h,
+            width=w,
+            encoding=enc,
+            is_bigendian=0,
+            step=step,
+            data=np.frombuffer(data.tobytes(), np.uint8),
+        )
 
     kmat = np.array([50.0, 0, 3, 0, 50.0, 2, 0, 0, 1])
     names = ("D", "K", "R", "P") if version == 1 else ("d", "k", "r", "p")
-    info = Info(header=header(0), height=h, width=w, distortion_model="plumb_bob",
-                **dict(zip(names, (np.zeros(5), kmat, np.eye(3).ravel(), np.zeros(12)))),
-                binning_x=0, binning_y=0, roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+    info = Info(
+        header=header(0),
+        height=h,
+        width=w,
+        distortion_model="plumb_bob",
+        **dict(zip(names, (np.zeros(5), kmat, np.eye(3).ravel(), np.zeros(12)))),
+        binning_x=0,
+        binning_y=0,
+        roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+    )
     path = tmp_path / ("bag.bag" if version == 1 else "bag2")
     if version == 1:
         from rosbags.rosbag1 import Writer
@@ -138,8 +156,9 @@ def test_rosbag_colour_depth_camera_info_and_poses(tmp_path, version) -> None:
         writer = Writer(path, version=9)
     with writer:
         c_rgb = writer.add_connection("/camera/color/image_raw", Image.__msgtype__, typestore=store)
-        c_depth = writer.add_connection("/camera/aligned_depth_to_color/image_raw", Image.__msgtype__,
-                                        typestore=store)
+        c_depth = writer.add_connection(
+            "/camera/aligned_depth_to_color/image_raw", Image.__msgtype__, typestore=store
+        )
         c_info = writer.add_connection("/camera/color/camera_info", Info.__msgtype__, typestore=store)
         c_pose = writer.add_connection("/orb_slam3/camera_pose", PoseStamped.__msgtype__, typestore=store)
         ser = store.serialize_ros1 if version == 1 else store.serialize_cdr
@@ -148,8 +167,12 @@ def test_rosbag_colour_depth_camera_info_and_poses(tmp_path, version) -> None:
             writer.write(c_info, t, ser(info, Info.__msgtype__))
             writer.write(c_rgb, t, ser(image(k, rgbs[k][..., ::-1], "bgr8", 3 * w), Image.__msgtype__))
             writer.write(c_depth, t, ser(image(k, depths[k], "16UC1", 2 * w), Image.__msgtype__))
-            pose = Pose(position=Point(x=float(k), y=0.0, z=0.0), orientation=Quat(x=0.0, y=0.0, z=0.0, w=1.0))
-            writer.write(c_pose, t, ser(PoseStamped(header=header(k, "map"), pose=pose), PoseStamped.__msgtype__))
+            pose = Pose(
+                position=Point(x=float(k), y=0.0, z=0.0), orientation=Quat(x=0.0, y=0.0, z=0.0, w=1.0)
+            )
+            writer.write(
+                c_pose, t, ser(PoseStamped(header=header(k, "map"), pose=pose), PoseStamped.__msgtype__)
+            )
     seq = open_sequence(path)
     assert seq.kind == "rosbag" and len(seq) == 2
     assert (seq.intrinsics.fx, seq.intrinsics.cx, seq.intrinsics.width) == (50.0, 3.0, w)
@@ -165,11 +188,15 @@ def test_sevenscenes_and_redwood_readers(shared_data) -> None:
     seven = open_sequence(shared_data / "sevenscenes_redkitchen")
     assert seven.kind == "7scenes" and len(seven) == 300 and seven.intrinsics.fx == 585.0
     frame = next(seven.frames([0]))
-    raw = cv2.imread(str(shared_data / "sevenscenes_redkitchen" / "frame-000000.depth.png"), cv2.IMREAD_UNCHANGED)
+    raw = cv2.imread(
+        str(shared_data / "sevenscenes_redkitchen" / "frame-000000.depth.png"), cv2.IMREAD_UNCHANGED
+    )
     assert (frame.depth[raw == 65535] == 0).all() and frame.depth.max() < 10
     np.testing.assert_allclose(frame.pose[:3, :3].T @ frame.pose[:3, :3], np.eye(3), atol=1e-12)
     red = open_sequence(shared_data / "open3d_redwood" / "RGBD")
-    assert red.kind == "open3d" and len(red) == 5 and red.intrinsics.cx == 319.5 and red.poses.shape == (5, 4, 4)
+    assert (
+        red.kind == "open3d" and len(red) == 5 and red.intrinsics.cx == 319.5 and red.poses.shape == (5, 4, 4)
+    )
 
 
 def test_odometry_tracks_real_frames(shared_data) -> None:
