@@ -18,7 +18,7 @@ from omegaconf import DictConfig
 
 from core.config import ConfigError, to_typed
 from demo.config import DemoConfig
-from demo.pipeline import StageFailed, run_demo
+from demo.pipeline import CRITICAL, run_demo
 from demo.report import build_report
 
 ConfigStore.instance().store(name="demo_schema", node=DemoConfig)
@@ -28,11 +28,15 @@ log = logging.getLogger("demo")
 @hydra.main(version_base="1.3", config_path="../conf", config_name="demo")
 def main(cfg: DictConfig) -> None:
     try:
-        layout = run_demo(to_typed(cfg, DemoConfig))
-    except (ConfigError, StageFailed) as err:
+        layout, failed = run_demo(to_typed(cfg, DemoConfig))
+    except ConfigError as err:
         sys.exit(f"demo: {err}")
-    report = build_report(layout)
+    if any(stage in CRITICAL for stage in failed):
+        sys.exit("demo: " + "; ".join(failed.values()))
+    report = build_report(layout, failed)
     log.info("report: %s", report)
+    if failed:
+        sys.exit("demo: report written, but " + "; ".join(failed.values()))
 
 
 if __name__ == "__main__":

@@ -67,18 +67,27 @@ class Layout:
         return self.out / "stages.json"
 
 
+# Stages whose failure leaves nothing for the later ones to work on.
+CRITICAL = ("data", "train", "export", "map")
+
+
 class StageFailed(RuntimeError):
-    """A stage's command exited non-zero; the message names the stage and the command."""
+    """A stage's command exited non-zero; the message names the stage and its last error line."""
 
 
 def _run(name: str, command: list[str]) -> float:
     """Run one stage's command with its output shown; returns its wall time in seconds."""
     log.info("== stage %s: %s", name, " ".join(command))
     start = time.perf_counter()
-    proc = subprocess.run(command)
+    proc = subprocess.Popen(command, stderr=subprocess.PIPE, text=True, errors="replace")
+    last_lines: list[str] = []
+    for line in proc.stderr:  # echoed as it comes; the last lines explain a failure
+        sys.stderr.write(line)
+        if line.strip():
+            last_lines = (last_lines + [line.strip().split("\r")[-1]])[-3:]
     seconds = time.perf_counter() - start
-    if proc.returncode != 0:
-        raise StageFailed(f"stage {name!r} failed (exit {proc.returncode}): {' '.join(command)}")
+    if proc.wait() != 0:
+        raise StageFailed(f"stage {name!r} failed (exit {proc.returncode}): {' / '.join(last_lines)}")
     log.info("== stage %s done in %.0f s", name, seconds)
     return seconds
 
@@ -126,22 +135,33 @@ def _done(name: str, layout: Layout) -> bool:
     return marker.is_file()
 
 
-def run_demo(cfg: DemoConfig) -> Layout:
-    """Run every stage, recording wall times in ``stages.json``; returns the run's layout."""
+def run_demo(cfg: DemoConfig) -> tuple[Layout, dict[str, str]]:
+    """Run every stage, recording wall times and failures in ``stages.json``.
+
+    A failed planning stage is recorded and the others go on, so that the report shows why;
+    a failed critical stage (``CRITICAL``) stops the run. Returns the layout and the failures.
+    """
     layout = Layout(Path(cfg.out_dir), Path(cfg.data_dir))
     layout.out.mkdir(parents=True, exist_ok=True)
     resume = cfg.skip_existing and layout.stages.is_file()
-    times: dict[str, float] = read_json(layout.stages) if resume else {}
+    record = read_json(layout.stages) if resume else {"seconds": {}, "failed": {}}
+    times, failed = record["seconds"], record["failed"]
     commands = stage_commands(cfg, layout)
     for name in ("data", *commands):
         if cfg.skip_existing and _done(name, layout) and name in times:
             log.info("== stage %s: outputs exist, skipped", name)
             continue
-        if name == "data":
-            start = time.perf_counter()
-            _render_survey(cfg, layout)
-            times[name] = time.perf_counter() - start
-        else:
-            times[name] = _run(name, commands[name])
-        write_json(layout.stages, times)
-    return layout
+        failed.pop(name, None)
+        start = time.perf_counter()
+        try:
+            if name == "data":
+                _render_survey(cfg, layout)
+            else:
+                _run(name, commands[name])
+        except StageFailed as err:
+            failed[name] = str(err)
+        times[name] = time.perf_counter() - start
+        write_json(layout.stages, record)
+        if name in failed and name in CRITICAL:
+            break
+    return layout, failed

@@ -132,49 +132,63 @@ def _planner_rows(comparison: dict) -> list[list[str]]:
             for name, m in comparison.items()]
 
 
-def planning_section(layout: Layout) -> list[str]:
-    """SC-A* on the built map with the baselines (Table 6), and the same task on the true map."""
+def _plan_lines(folder: Path, stage: str, layout: Layout, failed: dict[str, str]) -> list[str]:
+    if stage in failed:
+        return [f"**The planning stage failed**: {failed[stage]}", ""]
     header = ["planner", "status", "legs ok", "search time (ms)", "length (m)", "turns", "violations",
               "turn violations"]
+    metrics = read_json(folder / "plan.json")["metrics"]
+    lines = []
+    if metrics.get("reason"):
+        lines += [f"SC-A* status: **{metrics['status']}**: {metrics['reason']}", ""]
+    lines += [f"![planned path on {stage}]({_rel(folder / 'plan.png', layout.out)})", ""]
+    return lines + _table(header, _planner_rows(read_json(folder / "comparison.json")))
+
+
+def planning_section(layout: Layout, failed: dict[str, str]) -> list[str]:
+    """SC-A* on the built map with the baselines (Table 6), and the same task on the true map."""
     lines = ["## 3. The paper's task (entrance, bed 5, bed 15, exit) planned on the built map", ""]
-    plan = read_json(layout.plan / "plan.json")
-    if plan["metrics"].get("reason"):
-        lines += [f"SC-A* status: **{plan['metrics']['status']}**: {plan['metrics']['reason']}", ""]
-    lines += [f"![planned path]({_rel(layout.plan / 'plan.png', layout.out)})", ""]
-    lines += _table(header, _planner_rows(read_json(layout.plan / "comparison.json")))
+    lines += _plan_lines(layout.plan, "plan", layout, failed)
     lines += ["The same task on the twin's true map:", ""]
-    lines += _table(header, _planner_rows(read_json(layout.plan_truth / "comparison.json")))
-    return lines
+    return lines + _plan_lines(layout.plan_truth, "plan_on_truth", layout, failed)
 
 
-def timings_section(layout: Layout) -> list[str]:
+def timings_section(layout: Layout, failed: dict[str, str]) -> list[str]:
     """Per-stage costs as the paper's Table 8, and the wall time of every demo stage."""
     timings = read_json(layout.map / "timings.json")
-    plan = read_json(layout.plan / "plan.json")["metrics"]
     conversion = sum(timings.get(k, 0.0) for k in ("outliers", "align", "raster"))
     rows = [
         ["segmentation per keyframe (ONNX Runtime)", _num(timings["semantics_ms_per_keyframe"], 1) + " ms"],
         ["back-projection + fusion per keyframe", _num(timings["fusion_ms_per_keyframe"], 1) + " ms"],
         ["map conversion (noise filter, ground alignment, rasterization)", _num(conversion, 2) + " s"],
         ["  of which rasterization", _num(timings["raster"], 2) + " s"],
-        ["planning: constraint precompute", _num(plan.get("precompute_s"), 2) + " s"],
-        ["planning: SC-A* search, all legs", _num(1000 * plan["time_s"], 1) + " ms"],
     ]
-    stages = read_json(layout.stages)
+    plans = ((layout.plan, "plan", "built map"), (layout.plan_truth, "plan_on_truth", "true map"))
+    for folder, stage, where in plans:
+        if stage not in failed:
+            plan = read_json(folder / "plan.json")["metrics"]
+            rows += [[f"planning ({where}): constraint precompute", _num(plan.get("precompute_s"), 2) + " s"],
+                     [f"planning ({where}): SC-A* search, all legs", _num(1000 * plan["time_s"], 1) + " ms"]]
+    seconds = read_json(layout.stages)["seconds"]
     lines = ["## 4. Timings (as the paper's Table 8)", ""]
     lines += _table(["stage", "time"], rows)
-    lines += _table(["demo stage", "wall time (s)"], [[k, _num(v, 1)] for k, v in stages.items()]
-                    + [["total", _num(sum(stages.values()), 1)]])
+    lines += _table(["demo stage", "wall time (s)"], [[k, _num(v, 1)] for k, v in seconds.items()]
+                    + [["total", _num(sum(seconds.values()), 1)]])
     return lines
 
 
-def build_report(layout: Layout) -> Path:
-    """Write ``report.md`` (and its map picture) into the demo folder; returns its path."""
+def build_report(layout: Layout, failed: dict[str, str] | None = None) -> Path:
+    """Write ``report.md`` (and its map picture) into the demo folder; returns its path.
+
+    ``failed`` maps the stages that failed to their error, which the report shows in place of
+    their results.
+    """
+    failed = failed or {}
     lines = ["# Demo report: greenhouse semantic mapping and SC-A* planning", "",
              f"Run {time.strftime('%Y-%m-%d %H:%M %Z')} on {machine_line()}. Every figure below is read "
              "from this run's own output files in this folder.", ""]
-    for section in (segmentation_section, map_section, planning_section, timings_section):
-        lines += section(layout)
+    lines += segmentation_section(layout) + map_section(layout)
+    lines += planning_section(layout, failed) + timings_section(layout, failed)
     path = layout.out / "report.md"
     write_text(path, "\n".join(lines))
     return path

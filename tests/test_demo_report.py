@@ -38,20 +38,22 @@ def tiny_run(tmp_path) -> Layout:
                  [("background", 0.91), ("planting_bed", 0.97), ("furrow", 0.8642), ("paved_path", 0.98)]}
     write_json(layout.map / "metrics.json", {
         "keyframes": 250, "frames_tracked": 491, "points_kept": 1234567,
-        "map": {"overall_accuracy": 0.9713, "miou": 0.9321, "observed_area_m2": 182.0, "per_class": per_class},
+        "map": {"overall_accuracy": 0.9713, "miou": 0.9321, "observed_area_m2": 182.0,
+                "per_class": per_class},
         "measurements": {"errors": {
             "bed_width": {"count": 33, "mae": 0.0123, "mre": 0.0345},
             "furrow_width": {"count": 36, "mae": 0.0111, "mre": 0.0456},
             "path_width": {"count": 1, "mae": 0.01, "mre": 0.0055},
             "pole_spacing": {"count": 1, "mae": 0.05, "mre": 0.0123}}},
     })
-    write_json(layout.map / "timings.json", {"semantics_ms_per_keyframe": 61.5, "fusion_ms_per_keyframe": 12.3,
+    write_json(layout.map / "timings.json", {"semantics_ms_per_keyframe": 61.5,
+                                             "fusion_ms_per_keyframe": 12.3,
                                              "outliers": 1.0, "align": 2.0, "raster": 0.25})
     for folder, sc_time in ((layout.plan, 0.0421), (layout.plan_truth, 0.0333)):
         write_json(folder / "plan.json", {"metrics": _planner(sc_time, 71.25, 9, 0)})
         write_json(folder / "comparison.json", {"sc_astar": _planner(sc_time, 71.25, 9, 0),
                                                 "astar": _planner(0.0101, 60.5, 30, 17)})
-    write_json(layout.stages, {"data": 10.0, "train": 300.0, "map": 90.0})
+    write_json(layout.stages, {"seconds": {"data": 10.0, "train": 300.0, "map": 90.0}, "failed": {}})
     return layout
 
 
@@ -75,6 +77,15 @@ def test_report_has_every_section_and_the_run_numbers(tiny_run):
     assert "| map conversion (noise filter, ground alignment, rasterization) | 3.25 s |" in text
     assert "| total | 400.0 |" in text
     assert (tiny_run.out / "map_vs_truth.png").stat().st_size > 0
+
+
+def test_failed_planning_stage_is_shown_with_its_reason(tiny_run):
+    for name in ("plan.json", "comparison.json"):
+        (tiny_run.plan / name).unlink()
+    reason = "stage 'plan' failed (exit 1): python -m planning: bed 5 not found; the map shows beds 1..2"
+    text = build_report(tiny_run, {"plan": reason}).read_text()
+    assert f"**The planning stage failed**: {reason}" in text
+    assert "| sc_astar | ok | 5/5 | 33.3 | 71.25 | 9 | 0 |" in text  # the true-map plan still shown
 
 
 def test_missing_stage_output_names_the_file(tiny_run):
