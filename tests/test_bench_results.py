@@ -9,8 +9,8 @@ def test_results_page_renders_every_part_and_scaling(tmp_path):
     for part, title in [("planning", "Planning"), ("mapping", "Mapping")]:
         (tmp_path / f"{part}.json").write_text(json.dumps({
             "part": part, "title": title, "machine": machine,
-            "table": [{"measure": "time per leg", "ours": 0.0123, "reference": 1.5, "reference_name": "literal",
-                       "ratio": 122.0, "unit": "s", "goal": "< 0.05 s"}],
+            "table": [{"measure": "time per leg", "ours": 0.0123, "reference": 1.5,
+                       "reference_name": "literal", "ratio": 122.0, "unit": "s", "goal": "< 0.05 s"}],
             "scaling": [{"work": "56 m x 33 m", "measure": "time", "value": 0.02, "unit": "s"}],
         }))
     page = render_results(tmp_path)
