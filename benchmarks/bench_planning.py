@@ -3,12 +3,14 @@
     .venv/bin/python -m benchmarks.bench_planning [--quick]
 
 1. The twin's 56 m x 33 m greenhouse at 0.05 m, the paper's robot (80 cm long, 10 cm tracks,
-   width fitted to the beds): every leg of a two-bed task planned by our SC-A* (median of 5)
-   and by benchmarks/literal_sc_astar.py (once); the costs must agree.
+   width fitted to the beds): every leg of the paper's task (entrance, work beds 5 and 15, exit)
+   planned by our SC-A* (median of 5) and by benchmarks/literal_sc_astar.py (once); the costs
+   must agree.
 2. A 200 m x 200 m campus of ten such greenhouses joined by paved roads: precompute time,
    memory and the search time of a leg inside one greenhouse and of a leg across the campus.
 
-Writes outputs/bench/planning.json; benchmarks/RESULTS.md gets the table by hand.
+Writes outputs/bench/planning.json; ``python -m benchmarks --render-only`` renders it into
+benchmarks/RESULTS.md.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from planning.robot import Robot, heading_index
 from planning.sc_astar import SCAStar
 from planning.task import Leg, parse_task, task_legs
 
-BEDS = [4, 15]  # bed 5 of this twin greenhouse has a pole line in its furrow (see docs/planning.md)
+BEDS = [5, 15]  # the paper's system test (section 3.4)
 TRACK_M, LENGTH_M = 0.10, 0.8
 TURN_ZONE = ["paved_path"]
 
@@ -180,6 +182,11 @@ def _load() -> str:
     return ", ".join(f"{v:.1f}" for v in os.getloadavg())
 
 
+def _inside_leg_name(beds: list[int]) -> str:
+    """The leg timed on both maps: from the first bed's entry to the second bed's far end."""
+    return f"leg bed {beds[0]} -> bed {beds[1]} far end"
+
+
 def report(summary: dict, grid: SemanticGridMap) -> dict:
     """The title, table, scaling and notes that benchmarks/results.py renders into RESULTS.md."""
     table = []
@@ -239,7 +246,7 @@ def report(summary: dict, grid: SemanticGridMap) -> dict:
         },
         {
             "work": "56 m x 33 m",
-            "measure": "leg bed 4 -> bed 15 far end",
+            "measure": _inside_leg_name(summary["beds"]),
             "value": summary["legs"][2]["sc_astar_ms"],
             "unit": "ms",
         },
@@ -268,7 +275,7 @@ def report(summary: dict, grid: SemanticGridMap) -> dict:
             },
             {
                 "work": "200 m x 200 m",
-                "measure": "same leg bed 4 -> bed 15 far end",
+                "measure": "same " + _inside_leg_name(summary["beds"]),
                 "value": campus["inside one greenhouse"]["ms"],
                 "unit": "ms",
             },
@@ -285,8 +292,6 @@ def report(summary: dict, grid: SemanticGridMap) -> dict:
         f"Twin greenhouse (seed 0, 56 m), robot {summary['robot']['length_m']} m x "
         f"{summary['robot']['width_m']:.2f} m with {summary['robot']['track_width_m']} m tracks "
         f"(width fitted to beds {summary['beds']}), turn sweep checked, turns only on the paved path.",
-        "Bed 5 of this greenhouse cannot be worked with 10 cm tracks: the first pole line stands in its "
-        "furrow and leaves one 5 cm cell beside the bed; the benchmark works beds 4 and 15 instead.",
         f"SC-A* times are medians of 5 runs, the literal version runs once; load average at the end "
         f"{_load()} (2 shared cores).",
         "The literal reference shares only the footprint rasterization. Without dead-end pruning our search "
