@@ -36,6 +36,7 @@ align:
   yaw: true                 # beds along y, paved path at small y
   ransac_threshold: 0.03
   ransac_iterations: 500
+  sample_points: 1000000     # random points for the plane and the yaw fits
 
 raster:
   resolution: 0.05          # d0

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from core.classes import GREENHOUSE, ClassTable
 from core.io import atomic_path
@@ -95,24 +96,74 @@ class SemanticCloud:
 
     def split(self, keep: np.ndarray) -> SemanticCloud:
         """The cloud with only the points where the global mask ``keep`` is True."""
-        out, start = [], 0
-        for c in self.chunks:
-            part = keep[start : start + len(c)]
-            start += len(c)
-            if part.any():
+        ends = np.cumsum([len(c) for c in self.chunks])
+        return self.filtered(np.split(keep, ends[:-1]))
+
+    def filtered(self, masks: list[np.ndarray]) -> SemanticCloud:
+        """The cloud with only the points where each chunk's mask is True (a chunk kept whole is
+        shared, not copied)."""
+        out = []
+        for c, part in zip(self.chunks, masks):
+            if part.all():
+                out.append(c)
+            elif part.any():
                 out.append(c.subset(part))
         return SemanticCloud(out)
 
+    def sample(self, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Positions and scores of ``n`` points drawn uniformly (with replacement) from the
+        whole cloud, without concatenating it; all points when there are at most ``n``."""
+        if len(self) <= n:
+            return self.points(), self.scores()
+        ends = np.cumsum([len(c) for c in self.chunks])
+        picks = np.sort(np.random.default_rng(seed).integers(0, ends[-1], n))
+        bounds = np.searchsorted(picks, ends)
+        starts = np.r_[0, ends[:-1]]
+        points, scores = [], []
+        for c, lo, hi, first in zip(self.chunks, np.r_[0, bounds[:-1]], bounds, starts):
+            idx = picks[lo:hi] - first
+            points.append(c.points[idx])
+            scores.append(c.scores[idx])
+        return np.concatenate(points), np.concatenate(scores)
+
     def transformed(self, T: np.ndarray) -> SemanticCloud:
-        R, t = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
+        """The cloud moved by the 4x4 rigid transform ``T`` (new positions, other fields shared)."""
+        R, t = T[:3, :3].astype(np.float64), T[:3, 3].astype(np.float64)
         return SemanticCloud(
             [
                 CloudChunk(
-                    c.points @ R.T + t, c.colours, c.scores, c.features, c.keyframe, c.weights, c.depths
+                    _transform(c.points, R, t),
+                    c.colours,
+                    c.scores,
+                    c.features,
+                    c.keyframe,
+                    c.weights,
+                    c.depths,
                 )
                 for c in self.chunks
             ]
         )
+
+    def band_bounds(self, h0: float) -> np.ndarray | None:
+        """``[[x_min, y_min], [x_max, y_max]]`` of the points with ``|z| < h0``; None if there are none."""
+        lo, hi = [], []
+        for c in self.chunks:
+            xy = c.points[np.abs(c.points[:, 2]) < h0, :2]
+            if len(xy):
+                lo.append(xy.min(axis=0))
+                hi.append(xy.max(axis=0))
+        return np.array([np.min(lo, axis=0), np.max(hi, axis=0)]) if lo else None
+
+
+@njit(cache=True, nogil=True)
+def _transform(points: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``points @ R.T + t`` in one pass (float64 arithmetic, float32 result)."""
+    out = np.empty(points.shape, np.float32)
+    for i in range(points.shape[0]):
+        x, y, z = np.float64(points[i, 0]), np.float64(points[i, 1]), np.float64(points[i, 2])
+        for k in range(3):
+            out[i, k] = R[k, 0] * x + R[k, 1] * y + R[k, 2] * z + t[k]
+    return out
 
 
 def _cat(parts: list[np.ndarray], empty_shape: tuple[int, int], dtype) -> np.ndarray:
@@ -127,25 +178,106 @@ def _voxel_keys(points: np.ndarray, size: float) -> np.ndarray:
     return (v[:, 0] << 42) | (v[:, 1] << 21) | v[:, 2]
 
 
-def radius_outlier_mask(points: np.ndarray, radius: float, rho: int) -> np.ndarray:
-    """Keep points with at least ``rho`` other points nearby (paper: neighbour threshold rho).
+_HASH_MUL = 0x5851F42D4C957F2D  # odd 63-bit multiplier (Fibonacci-style hashing of voxel keys)
+_BITS = 21  # bits per axis in a voxel key
 
-    "Nearby" is the 3x3x3 block of voxels of side ``radius`` around a point's voxel: an
-    exact-count, grid-based neighbourhood that runs in O(N log N) on tens of millions of points
-    (a KD-tree radius search, ``method=open3d``, is slower by orders of magnitude there).
+
+@njit(cache=True, nogil=True)
+def _point_key(p: np.ndarray, inv: float) -> int:
+    """The voxel key of one point (21 bits per axis, offset so neighbours never underflow)."""
+    vx = int(np.floor(p[0] * inv)) + (1 << 20)
+    vy = int(np.floor(p[1] * inv)) + (1 << 20)
+    vz = int(np.floor(p[2] * inv)) + (1 << 20)
+    if min(vx, vy, vz) < 1 or max(vx, vy, vz) >= (1 << _BITS) - 1:
+        raise ValueError("the cloud spans more than 2^21 voxels along an axis")
+    return (vx << 42) | (vy << 21) | vz
+
+
+@njit(cache=True, nogil=True)
+def _slot(keys: np.ndarray, key: int) -> int:
+    """Slot of ``key`` in the open-addressing table ``keys`` (-1 = empty), or the empty slot for it."""
+    mask = len(keys) - 1
+    h = key * _HASH_MUL
+    i = (h ^ (h >> 29)) & mask
+    while keys[i] != -1 and keys[i] != key:
+        i = (i + 1) & mask
+    return i
+
+
+@njit(cache=True, nogil=True)
+def _count_points(points: np.ndarray, inv: float, keys: np.ndarray, counts: np.ndarray, used: int) -> int:
+    """Add every point to its voxel's count; returns the number of occupied slots."""
+    for n in range(len(points)):
+        key = _point_key(points[n], inv)
+        i = _slot(keys, key)
+        if keys[i] == -1:
+            keys[i] = key
+            used += 1
+        counts[i] += 1
+    return used
+
+
+@njit(cache=True, nogil=True)
+def _rehash(keys: np.ndarray, counts: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    new_keys = np.full(size, -1, np.int64)
+    new_counts = np.zeros(size, np.int64)
+    for i in range(len(keys)):
+        if keys[i] != -1:
+            j = _slot(new_keys, keys[i])
+            new_keys[j] = keys[i]
+            new_counts[j] = counts[i]
+    return new_keys, new_counts
+
+
+@njit(cache=True, nogil=True)
+def _block_totals(keys: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Per occupied voxel: the number of points in the 3x3x3 block of voxels around it."""
+    totals = np.zeros(len(keys), np.int64)
+    for i in range(len(keys)):
+        if keys[i] == -1:
+            continue
+        for dx in range(-1, 2):
+            for dy in range(-1, 2):
+                for dz in range(-1, 2):
+                    j = _slot(keys, keys[i] + (dx << 42) + (dy << 21) + dz)
+                    if keys[j] != -1:
+                        totals[i] += counts[j]
+    return totals
+
+
+@njit(cache=True, nogil=True)
+def _keep_mask(points: np.ndarray, inv: float, keys: np.ndarray, totals: np.ndarray, rho: int) -> np.ndarray:
+    keep = np.empty(len(points), np.bool_)
+    for n in range(len(points)):
+        keep[n] = totals[_slot(keys, _point_key(points[n], inv))] - 1 >= rho
+    return keep
+
+
+def radius_outlier_masks(chunks: list[np.ndarray], radius: float, rho: int) -> list[np.ndarray]:
+    """Keep points with at least ``rho`` other points nearby (paper: neighbour threshold rho),
+    one mask per chunk of points (a cloud need not be concatenated).
+
+    "Nearby" is the 3x3x3 block of voxels of side ``radius`` around a point's voxel: exact
+    counts on a voxel hash table (linear time, two compiled passes over the points, memory in
+    proportion to the occupied voxels), where a KD-tree ball search (``method=open3d``) is slower
+    by orders of magnitude on tens of millions of points. The block holds the ball of ``radius``.
     """
-    if len(points) == 0:
-        return np.zeros(0, bool)
-    keys = _voxel_keys(points, radius)
-    uniq, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    total = np.zeros(len(uniq), np.int64)
-    for dx in (-1, 0, 1):
-        for dy in (-1, 0, 1):
-            for dz in (-1, 0, 1):
-                nb = uniq + ((dx << 42) + (dy << 21) + dz)
-                pos = np.clip(np.searchsorted(uniq, nb), 0, len(uniq) - 1)
-                total += np.where(uniq[pos] == nb, counts[pos], 0)
-    return (total - 1)[inverse] >= rho
+    inv = 1.0 / radius
+    size, used = 1 << 16, 0
+    keys, counts = np.full(size, -1, np.int64), np.zeros(size, np.int64)
+    for pts in chunks:
+        while 2 * (used + len(pts)) > size:  # load factor at most 1/2 even if every point is new
+            size *= 2
+        if size != len(keys):
+            keys, counts = _rehash(keys, counts, size)
+        used = _count_points(pts, inv, keys, counts, used)
+    totals = _block_totals(keys, counts)
+    return [_keep_mask(pts, inv, keys, totals, rho) for pts in chunks]
+
+
+def radius_outlier_mask(points: np.ndarray, radius: float, rho: int) -> np.ndarray:
+    """``radius_outlier_masks`` of one array of points."""
+    return radius_outlier_masks([points], radius, rho)[0]
 
 
 def radius_outlier_mask_open3d(points: np.ndarray, radius: float, rho: int) -> np.ndarray:

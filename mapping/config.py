@@ -100,10 +100,14 @@ class AlignConfig:
     yaw: bool = True  # turn beds onto the grid's y axis, path at small y
     ransac_threshold: float = 0.03  # m
     ransac_iterations: int = 500
+    # points drawn at random from the cloud for the plane and the yaw: a plane and a bed raster
+    # are fitted as well from a million points as from twenty (the transform then moves them all)
+    sample_points: int = 1_000_000
 
     def __post_init__(self) -> None:
         require(self.ransac_threshold > 0, "align.ransac_threshold", "must be positive")
         require(self.ransac_iterations >= 1, "align.ransac_iterations", "must be >= 1")
+        require(self.sample_points >= 1000, "align.sample_points", "must be >= 1000")
 
 
 @dataclass

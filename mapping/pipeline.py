@@ -24,9 +24,8 @@ from core.io import atomic_path, read_json, write_json
 from core.tum import write_trajectory
 from mapping.cloud import (
     SemanticCloud,
-    radius_outlier_mask,
     radius_outlier_mask_open3d,
-    softmax_confidence,
+    radius_outlier_masks,
     voxel_downsample,
     write_clouds,
 )
@@ -173,16 +172,20 @@ def remove_noise(cloud: SemanticCloud, cfg: InferRGBDConfig, timer: Timer) -> Se
     if f.rho == 0:
         return cloud
     with timer("outliers"):
-        method = radius_outlier_mask if f.outlier_method == "voxel" else radius_outlier_mask_open3d
-        keep = method(cloud.points(), f.outlier_radius, f.rho)
+        if f.outlier_method == "voxel":
+            kept = cloud.filtered(
+                radius_outlier_masks([c.points for c in cloud.chunks], f.outlier_radius, f.rho)
+            )
+        else:
+            kept = cloud.split(radius_outlier_mask_open3d(cloud.points(), f.outlier_radius, f.rho))
         log.info(
             "noise filter (rho=%d, r=%.3f m) keeps %d of %d points",
             f.rho,
             f.outlier_radius,
-            keep.sum(),
-            len(keep),
+            len(kept),
+            len(cloud),
         )
-        return cloud.split(keep)
+        return kept
 
 
 def weigh_points(
@@ -212,8 +215,9 @@ def alignment(
     T = np.eye(4)
     centres = np.array([P[:3, 3] for P in traj.poses])
     with timer("align"):
+        points, scores = cloud.sample(cfg.align.sample_points)
         if cfg.align.ground:
-            plane = ransac_plane(cloud.points(), cfg.align.ransac_threshold, cfg.align.ransac_iterations)
+            plane = ransac_plane(points, cfg.align.ransac_threshold, cfg.align.ransac_iterations)
             T = ground_transform(plane, centres)
             info["plane"] = {
                 "normal": plane.normal.tolist(),
@@ -221,9 +225,9 @@ def alignment(
                 "inliers": plane.inliers,
             }
         if cfg.align.yaw:
-            pts = cloud.points() @ T[:3, :3].T.astype(np.float32) + T[:3, 3].astype(np.float32)
+            pts = points @ T[:3, :3].T.astype(np.float32) + T[:3, 3].astype(np.float32)
             band = np.abs(pts[:, 2]) < cfg.raster.h0
-            cls, _ = softmax_confidence(cloud.scores()[band])
+            cls = scores[band].argmax(axis=1)
             theta = bed_yaw(pts[band, :2], cls, source.class_table, cfg.raster.resolution)
             info["yaw_rad"] = theta
             if theta is None:
@@ -237,9 +241,8 @@ def rasterize(
     cloud: SemanticCloud, source: SemanticSource, cfg: InferRGBDConfig, timer: Timer
 ) -> tuple[np.ndarray, GridSpec]:
     r = cfg.raster
-    pts = cloud.points()
-    band = np.abs(pts[:, 2]) < r.h0
-    spec = GridSpec.covering(pts[band, :2], r.resolution)
+    bounds = cloud.band_bounds(r.h0)
+    spec = GridSpec.covering(np.zeros((0, 2)) if bounds is None else bounds, r.resolution)
     k = len(source.class_table)
     with timer("raster"):
         if r.method == "scores":

@@ -176,6 +176,50 @@ def test_grid_noise_filter_matches_brute_force_and_open3d() -> None:
     assert not ball[-2:].any() and (ball <= keep).all()  # a ball lies inside the 3x3x3 voxel block
 
 
+def test_noise_filter_per_chunk_equals_whole_cloud_and_keeps_whole_chunks() -> None:
+    """Counting on the voxel hash chunk by chunk (the table grows and rehashes on the way) gives
+    the masks of the concatenated cloud; a chunk kept whole is shared, not copied."""
+    from mapping.cloud import CloudChunk, radius_outlier_masks
+
+    rng = np.random.default_rng(4)
+    pts = np.vstack([rng.normal(0, 0.1, (40_000, 3)), rng.uniform(-20, 20, (300, 3))]).astype(np.float32)
+    parts = np.array_split(pts, 9)
+    whole = radius_outlier_mask(pts, 0.05, 4)
+    np.testing.assert_array_equal(np.concatenate(radius_outlier_masks(parts, 0.05, 4)), whole)
+    assert not whole[-300:].any() and whole[:-300].mean() > 0.95  # scattered points go, the blob stays
+    chunks = [
+        CloudChunk(p, np.zeros((len(p), 3), np.uint8), np.zeros((len(p), 2), np.float32)) for p in parts
+    ]
+    masks = [np.ones(len(p), bool) for p in parts]
+    masks[3][:5] = False
+    out = SemanticCloud(chunks).filtered(masks)
+    assert out.chunks[0] is chunks[0] and len(out) == len(pts) - 5
+    np.testing.assert_array_equal(out.chunks[3].points, parts[3][5:])
+
+
+def test_cloud_sample_transform_and_band_bounds() -> None:
+    from mapping.cloud import CloudChunk
+
+    rng = np.random.default_rng(5)
+    parts = [rng.normal(size=(n, 3)).astype(np.float32) for n in (100, 1, 250, 40)]
+    chunks = [CloudChunk(p, np.zeros((len(p), 3), np.uint8), p[:, :2] * 2) for p in parts]
+    cloud = SemanticCloud(chunks)
+    points, scores = cloud.sample(150, seed=1)
+    assert points.shape == (150, 3)
+    np.testing.assert_array_equal(scores, points[:, :2] * 2)  # each drawn point keeps its own scores
+    assert {tuple(p) for p in points} <= {tuple(p) for p in cloud.points()}
+    assert len(cloud.sample(10_000)[0]) == len(cloud)  # small clouds: every point
+    T = yaw_matrix(0.3)
+    T[:3, 3] = [1.0, -2.0, 0.5]
+    np.testing.assert_allclose(
+        cloud.transformed(T).points(), cloud.points() @ T[:3, :3].T + T[:3, 3], atol=1e-5
+    )
+    all_xy = cloud.points()
+    band = all_xy[np.abs(all_xy[:, 2]) < 0.5, :2]
+    np.testing.assert_allclose(cloud.band_bounds(0.5), [band.min(axis=0), band.max(axis=0)])
+    assert cloud.band_bounds(1e-9) is None
+
+
 def test_voxel_downsample_weighted_means() -> None:
     from mapping.cloud import CloudChunk
 
