@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import write_result
+from benchmarks.common import time_call, write_result
 from core.io import read_json
 from mapping.cloud import SemanticCloud
 from mapping.geometry import backproject
@@ -126,22 +126,29 @@ def bench_conversion() -> dict:
     spec = GridSpec.covering(np.concatenate([p[:, :2] for p, _, _ in chunks]), 0.05)
     rasterize_scores([(scores[0][0][:10], scores[0][1][:10], None)], spec, len(b))  # compile
 
-    def timed(fn):
-        start = time.perf_counter()
-        out = fn()
-        return time.perf_counter() - start, out
+    def timed(fn, repeats: int = 1):
+        out = fn()  # the result; also the warm-up of the compiled kernels
+        return time_call(fn, repeats=repeats, warmup=0), out
 
     t_a, (cls_a, _) = timed(lambda: rasterize_features(((p, f, None) for p, f, _ in chunks), spec, W, b))
-    t_b, grid = timed(lambda: rasterize_scores(((p, s, None) for p, s in scores), spec, len(b)))
+    t_b, grid = timed(lambda: rasterize_scores(((p, s, None) for p, s in scores), spec, len(b)), 5)
+    t_final, cls_b = timed(grid.classes, 5)
     t_c, cls_c = timed(lambda: rasterize_majority(((p, s.argmax(axis=1)) for p, s in scores), spec, len(b)))
-    cls_b = grid.classes()
     return {
         "keyframes": len(chunks),
         "points": points,
         "cells": spec.size,
-        "a_s": t_a,
-        "b_s": t_b,
-        "c_s": t_c,
+        # CPU seconds of the process (median of the repeats): steadier than wall time under load
+        "a_s": t_a["cpu_median_s"],
+        "b_s": t_b["cpu_median_s"] + t_final["cpu_median_s"],
+        "b_final_s": t_final["cpu_median_s"],
+        "c_s": t_c["cpu_median_s"],
+        "wall_s": {
+            "a": t_a["median_s"],
+            "b_sums": t_b["median_s"],
+            "b_final": t_final["median_s"],
+            "c": t_c["median_s"],
+        },
         "a_equals_b": bool(np.array_equal(cls_a, cls_b)),
         "c_agrees": float((cls_c == cls_b).mean()),
     }
@@ -188,6 +195,9 @@ def survey_runs() -> list[dict]:
                         "date": date,
                         "semantics": source,
                         **read_json(folder / "metrics.json"),
+                        "timings": read_json(folder / "timings.json")
+                        if (folder / "timings.json").is_file()
+                        else {},
                     }
                 )
     return out
@@ -213,21 +223,35 @@ def main() -> None:
             f"{fusion['paper_last_ms']:.0f} ms/frame over the last 5 (the concatenation grows)",
         },
         {
-            "measure": "greenhouse -> grid, (b) running score sums",
+            "measure": "greenhouse -> grid, (b) running score sums: all keyframes' sums + argmax",
             "ours": conversion["b_s"],
-            "unit": "s",
+            "unit": "s CPU",
             "reference": conversion["c_s"],
             "reference_name": "(c) point-by-point majority",
             "ratio": conversion["c_s"] / conversion["b_s"],
             "goal": "(b) < 1 s, (c) >= 100x (b)",
             "note": f"{conversion['keyframes']} keyframes, {conversion['points']:,} points, "
-            f"{conversion['cells']:,} cells; (c) agrees with (b) on "
+            f"{conversion['cells']:,} cells; one compiled pass per keyframe chunk, then the per-cell argmax "
+            "(what infer_rgbd.py does once the map frame is known); (c) agrees with (b) on "
             f"{100 * conversion['c_agrees']:.1f} % of cells",
+        },
+        {
+            "measure": "greenhouse -> grid, (b) final step only: per-cell argmax + unknown mask",
+            "ours": conversion["b_final_s"],
+            "unit": "s CPU",
+            "reference": conversion["c_s"],
+            "reference_name": "(c) point-by-point majority",
+            "ratio": conversion["c_s"] / conversion["b_final_s"],
+            "goal": "(c) >= 100x (b)",
+            "note": "the running form's conversion when its sums are updated keyframe by keyframe as they "
+            "are fused (a map frame known in advance); the sums then cost "
+            f"{1000 * (conversion['b_s'] - conversion['b_final_s']) / conversion['keyframes']:.3f} ms "
+            "per keyframe during fusion",
         },
         {
             "measure": "greenhouse -> grid, (a) paper: mean 256-d features + classifier",
             "ours": conversion["a_s"],
-            "unit": "s",
+            "unit": "s CPU",
             "reference": conversion["c_s"],
             "reference_name": "(c) point-by-point majority",
             "ratio": conversion["c_s"] / conversion["a_s"],
@@ -272,6 +296,18 @@ def main() -> None:
                 f"{m.get('observed_area_m2', 0):.0f} m2 observed{extra}; infer_rgbd.py run of {run['date']}",
             }
         )
+        stages = ("outliers", "align", "raster", "shares")
+        if run["timings"] and all(k in run["timings"] for k in stages):
+            table.append(
+                {
+                    "measure": f"post-fusion conversion (noise filter, alignment, raster, shares), {label}",
+                    "ours": sum(run["timings"][k] for k in stages),
+                    "unit": "s",
+                    "goal": "a few s (paper ~30 s)",
+                    "note": ", ".join(f"{k} {run['timings'][k]:.2f} s" for k in stages)
+                    + f"; {run['points_fused']:,} points fused, wall time of that run",
+                }
+            )
         for key, goal in goals.items():
             e = errors.get(key, {})
             if e.get("count"):

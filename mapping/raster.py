@@ -87,11 +87,13 @@ Chunk = tuple[np.ndarray, np.ndarray, np.ndarray | None]  # (points, scores or f
 
 
 @njit(cache=True, nogil=True)
-def _accumulate(points, scores, weights, weighted, x0, y0, res, nx, ny, h0, sums, totals):
-    """One pass over a chunk: each point in the band adds ``w * score`` to its cell's sums.
+def _accumulate(points, scores, weights, weighted, x0, y0, res, nx, ny, h0, acc):
+    """One pass over a chunk: each point in the band adds ``w * score`` to its cell's sums and
+    ``w`` to its total (``acc[cell] = [sums..., total]``: one cache line per point).
 
     The cell index is computed as ``GridSpec.flat_index`` does (float64, floor)."""
     n = 0
+    num_classes = scores.shape[1]
     for i in range(points.shape[0]):
         z = points[i, 2]
         if not (-h0 < z < h0):
@@ -102,9 +104,9 @@ def _accumulate(points, scores, weights, weighted, x0, y0, res, nx, ny, h0, sums
             continue
         cell = iy * nx + ix
         w = weights[i] if weighted else 1.0
-        for k in range(scores.shape[1]):
-            sums[k, cell] += w * scores[i, k]
-        totals[cell] += w
+        for k in range(num_classes):
+            acc[cell, k] += w * scores[i, k]
+        acc[cell, num_classes] += w
         n += 1
     return n
 
@@ -123,9 +125,18 @@ class ScoreGrid:
     """(b) Running per-cell (weighted) sums of class scores and of the point weights."""
 
     def __init__(self, spec: GridSpec, num_classes: int, h0: float = 0.5) -> None:
-        self.spec, self.h0 = spec, h0
-        self.sums = np.zeros((num_classes, spec.size), np.float64)
-        self.weights = np.zeros(spec.size, np.float64)
+        self.spec, self.h0, self.num_classes = spec, h0, num_classes
+        self.acc = np.zeros((spec.size, num_classes + 1), np.float64)  # per cell: K score sums, weight
+
+    @property
+    def sums(self) -> np.ndarray:
+        """``(K, cells)`` (weighted) sums of the class scores (a view)."""
+        return self.acc[:, : self.num_classes].T
+
+    @property
+    def weights(self) -> np.ndarray:
+        """``(cells,)`` total point weight per cell (a view)."""
+        return self.acc[:, self.num_classes]
 
     def add(self, points: np.ndarray, scores: np.ndarray, weights: np.ndarray | None = None) -> int:
         """Accumulate one chunk (e.g. a keyframe); returns the number of points that counted."""
@@ -141,8 +152,7 @@ class ScoreGrid:
             spec.shape[1],
             spec.shape[0],
             self.h0,
-            self.sums,
-            self.weights,
+            self.acc,
         )
 
     def mean_scores(self) -> np.ndarray:
@@ -152,9 +162,26 @@ class ScoreGrid:
         return mean.reshape(-1, *self.spec.shape)
 
     def classes(self) -> np.ndarray:
-        cls = self.sums.argmax(axis=0).astype(np.int8)  # argmax of sums = argmax of means (weight > 0)
-        cls[self.weights == 0] = UNKNOWN
-        return cls.reshape(self.spec.shape)
+        """``(ny, nx)`` int8: the class of the largest score sum per cell, ``UNKNOWN`` where no
+        point fell (argmax of the sums = argmax of the means wherever the weight is positive)."""
+        return _argmax_classes(self.acc, self.num_classes).reshape(self.spec.shape)
+
+
+@njit(cache=True, nogil=True)
+def _argmax_classes(acc: np.ndarray, num_classes: int) -> np.ndarray:
+    """Per cell the first index of the largest of ``acc[cell, :K]`` (as ``np.argmax``), -1 where
+    ``acc[cell, K]`` (the weight) is 0: the whole of (b)'s conversion once the sums exist."""
+    out = np.empty(acc.shape[0], np.int8)
+    for c in range(acc.shape[0]):
+        if acc[c, num_classes] == 0:
+            out[c] = UNKNOWN
+            continue
+        best = 0
+        for k in range(1, num_classes):
+            if acc[c, k] > acc[c, best]:
+                best = k
+        out[c] = best
+    return out
 
 
 def rasterize_scores(chunks: Iterable[Chunk], spec: GridSpec, num_classes: int, h0: float = 0.5) -> ScoreGrid:
