@@ -36,6 +36,7 @@ baselines:
   rrt_max_iterations: 20000
 
 bed_end_tolerance_m: 0.5    # working a bed must reach this close to its far end
+fill_unknown_seams_m: 0.5   # fill enclosed unknown seams up to this thick along the beds (null = off; docs/planning.md)
 footprint_every_m: null     # robot drawn every this many metres in plan.png (null = map size / 12)
 output_dir: outputs/plan
 

@@ -181,6 +181,8 @@ def read_authors_csv(path: str | os.PathLike, table: ClassTable = GREENHOUSE) ->
             if not row:
                 continue
             line_nos.append(line_no)
+            if len(row) < 5:
+                raise ValueError(f"{path}:{line_no}: expected 5 fields x,y,R,G,B, got {len(row)}")
             try:
                 rows.append([float(v) for v in row[:5]])
             except ValueError:
@@ -196,11 +198,12 @@ def read_authors_csv(path: str | os.PathLike, table: ClassTable = GREENHOUSE) ->
     ix = np.rint((data[:, 0] - x0) / res - 0.5).astype(np.int64)
     iy = np.rint((data[:, 1] - y0) / res - 0.5).astype(np.int64)
     lut = {tuple(c): i for i, c in enumerate(table.palette)}
-    colours = data[:, 2:5].astype(np.int64)
+    colours = data[:, 2:5].astype(np.int64).tolist()  # plain ints, so that messages read (1, 2, 3)
     ids = np.empty(len(data), np.int8)
     for k, c in enumerate(map(tuple, colours)):
         if c not in lut:
-            raise ValueError(f"{path}:{line_nos[k]}: colour {c} is not in the palette {list(lut)}")
+            palette = ", ".join(f"{n} {tuple(p)}" for n, p in zip(table.names, table.palette))
+            raise ValueError(f"{path}:{line_nos[k]}: colour {c} is not in the palette ({palette})")
         ids[k] = lut[c]
     classes = np.full((iy.max() + 1, ix.max() + 1), UNKNOWN, np.int8)
     classes[iy, ix] = ids

@@ -17,6 +17,7 @@ from omegaconf import DictConfig
 
 from core.config import ConfigError, to_typed
 from planning.config import PlanConfig
+from planning.greenhouse import BedNotFoundError
 from planning.pipeline import comparison_table, run
 from planning.task import TaskError
 
@@ -25,11 +26,15 @@ from planning.task import TaskError
 def main(cfg: DictConfig) -> None:
     try:
         result = run(to_typed(cfg, PlanConfig))
-    except (ConfigError, TaskError, FileNotFoundError, ValueError) as err:
+    except (ConfigError, TaskError, FileNotFoundError, ValueError, BedNotFoundError) as err:
         sys.exit(f"python -m planning: {err}")
-    except KeyError as err:  # a task names a bed the map does not show
-        sys.exit(f"python -m planning: {err.args[0]}")
+    if result.filled_unknown_cells:
+        print(f"filled {result.filled_unknown_cells} cells of enclosed unknown seams (fill_unknown_seams_m)")
     print(comparison_table(result.outcomes), end="")
+    first = result.outcomes[0]  # the other planners' reasons are in their plan.json
+    for leg in first.legs:
+        if leg.result.status != "ok":
+            print(f"{first.planner}, {leg.leg.name}: {leg.result.reason}")
     print(f"python -m planning: wrote {result.out_dir}")
 
 

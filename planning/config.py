@@ -103,6 +103,8 @@ class PlanConfig:
     search: SearchConfig = field(default_factory=SearchConfig)
     baselines: BaselineConfig = field(default_factory=BaselineConfig)
     bed_end_tolerance_m: float = 0.5
+    # enclosed unknown seams at most this thick (m) are filled before planning (planning/seams.py); null = off
+    fill_unknown_seams_m: float | None = 0.5
     footprint_every_m: float | None = None  # null = a twelfth of the map's longer side
     output_dir: str = "outputs/plan"
 
@@ -113,6 +115,11 @@ class PlanConfig:
             f"must be a non-empty list drawn from {PLANNERS}",
         )
         require(self.bed_end_tolerance_m >= 0, "bed_end_tolerance_m", "must be >= 0")
+        require(
+            self.fill_unknown_seams_m is None or self.fill_unknown_seams_m > 0,
+            "fill_unknown_seams_m",
+            "must be null (off) or positive",
+        )
         require(
             self.footprint_every_m is None or self.footprint_every_m > 0,
             "footprint_every_m",

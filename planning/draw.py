@@ -76,7 +76,8 @@ def draw_plans(
         ax.set_ylim(y0, y1)
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
-        ax.legend(fontsize=6, loc="upper right")
+        if ax.get_legend_handles_labels()[0]:  # no leg planned: nothing to name
+            ax.legend(fontsize=6, loc="upper right")
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()

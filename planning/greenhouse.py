@@ -17,6 +17,13 @@ from core.classes import UNKNOWN
 from core.gridmap import SemanticGridMap
 
 
+class BedNotFoundError(KeyError):
+    """A bed index the layout detected on the map does not hold; the message says what was detected."""
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
 @dataclass(frozen=True)
 class Strip:
     """A bed or furrow: metres along x, the cell columns ``[ix0, ix1]``, and its y extent."""
@@ -50,7 +57,17 @@ class Layout:
         for b in self.beds:
             if b.index == index:
                 return b
-        raise KeyError(f"bed {index} not found; the map shows beds 1..{len(self.beds)}")
+        raise BedNotFoundError(f"bed {index} not found; {self.summary()}")
+
+    def summary(self) -> str:
+        """What was detected, in one line (beds are told apart by the furrow columns between them)."""
+        beds = ", ".join(f"{b.x_min:.2f}-{b.x_max:.2f}" for b in self.beds[:6])
+        more = f", ... ({len(self.beds) - 6} more)" if len(self.beds) > 6 else ""
+        return (
+            f"detected: paved path y {self.path_y_min:.2f}..{self.path_y_max:.2f} m, {len(self.beds)} beds "
+            f"(x {beds}{more} m) and {len(self.furrows)} furrows; beds are separated by columns that are "
+            "mostly furrow, so where furrows are mapped as bed or unknown, neighbouring beds merge"
+        )
 
     def furrows_beside(self, bed: Strip) -> tuple[Strip | None, Strip | None]:
         """The furrows touching the bed on its low-x and high-x sides (None where missing)."""
@@ -159,6 +176,14 @@ def clear_columns(grid: SemanticGridMap, layout: Layout, furrow: Strip, bed: Str
     return furrow.ix0 + int(a), furrow.ix0 + int(b)
 
 
+def _known_beds(layout: Layout, beds: list[int]) -> list[Strip]:
+    """The named beds the layout holds (the planner reports the others); an error if it holds none."""
+    found = {b.index: b for b in layout.beds}
+    if not any(b in found for b in beds):
+        layout.bed(beds[0])  # raises with what was detected
+    return [found[b] for b in beds if b in found]
+
+
 def fit_robot_width(
     grid: SemanticGridMap,
     layout: Layout,
@@ -177,7 +202,7 @@ def fit_robot_width(
     """
     res = grid.resolution
     t = max(1, int(np.floor(track_width_m / res + 0.5 + 1e-9)))
-    chosen = layout.beds if beds is None else [layout.bed(b) for b in beds]
+    chosen = layout.beds if beds is None else _known_beds(layout, beds)
     spans = []
     for bed in chosen:
         left, right = layout.furrows_beside(bed)

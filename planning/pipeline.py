@@ -23,6 +23,7 @@ from planning.primitives import Costs
 from planning.robot import Robot
 from planning.runner import TaskOutcome, run_legs
 from planning.sc_astar import SCAStar
+from planning.seams import fill_unknown_seams
 from planning.task import Task, load_task, task_legs
 
 
@@ -31,6 +32,7 @@ class PlanRun:
     out_dir: Path
     outcomes: list[TaskOutcome]
     robot: Robot
+    filled_unknown_cells: int = 0
 
 
 def load_map(cfg: PlanConfig) -> tuple[SemanticGridMap, dict]:
@@ -125,6 +127,9 @@ def comparison_table(outcomes: list[TaskOutcome]) -> str:
 def run(cfg: PlanConfig) -> PlanRun:
     """Plan the task of ``cfg`` with every planner listed and write the outputs."""
     grid, scene = load_map(cfg)
+    filled = 0
+    if cfg.fill_unknown_seams_m is not None:
+        grid, filled = fill_unknown_seams(grid, cfg.fill_unknown_seams_m)
     task = load_task(cfg.task)
     if scene:
         task.entrance = task.entrance or tuple(scene["entrance"])
@@ -147,6 +152,7 @@ def run(cfg: PlanConfig) -> PlanRun:
         "map": cfg.map,
         "resolution": grid.resolution,
         "shape": list(grid.shape),
+        "filled_unknown_cells": filled,
         "robot": {"length_m": robot.length_m, "width_m": robot.width_m, "track_width_m": robot.track_width_m},
         "layout": layout.to_dict() if layout else None,
         "config": to_plain(cfg),
@@ -161,4 +167,4 @@ def run(cfg: PlanConfig) -> PlanRun:
     draw_plans(grid, robot, outcomes[:1], out / "plan.png", cfg.footprint_every_m, title)
     if len(outcomes) > 1:
         draw_plans(grid, robot, outcomes, out / "comparison.png", cfg.footprint_every_m, title)
-    return PlanRun(out, outcomes, robot)
+    return PlanRun(out, outcomes, robot, filled)

@@ -55,6 +55,7 @@ class Task:
     end: str | Pose | None = "exit"
     entrance: tuple[float, float] | None = None
     exit: tuple[float, float] | None = None
+    source: str = "task"  # the file named in errors
 
 
 @dataclass(frozen=True)
@@ -86,9 +87,10 @@ def parse_task(data: dict, source: str = "task") -> Task:
     """Validate a task dictionary (the YAML content); errors name ``source`` and the entry."""
     if not isinstance(data, dict):
         raise TaskError(f"{source}: a task is a mapping with start, goals and end")
-    unknown = set(data) - {"start", "goals", "end", "entrance", "exit"}
+    keys = ("start", "goals", "end", "entrance", "exit")
+    unknown = set(data) - set(keys)
     if unknown:
-        raise TaskError(f"{source}: unknown keys {sorted(unknown)}")
+        raise TaskError(f"{source}: unknown keys {sorted(unknown)} (a task has {', '.join(keys)})")
     goals = []
     for k, g in enumerate(data.get("goals") or []):
         where = f"{source}: goals[{k}]"
@@ -110,13 +112,10 @@ def parse_task(data: dict, source: str = "task") -> Task:
     start = _place(data.get("start", "entrance"), f"{source}: start")
     if start is None:
         raise TaskError(f"{source}: start may not be null")
-    return Task(
-        start,
-        goals,
-        _place(data.get("end", "exit"), f"{source}: end"),
-        points.get("entrance"),
-        points.get("exit"),
-    )
+    end = _place(data.get("end", "exit"), f"{source}: end")
+    if not goals and end is None:
+        raise TaskError(f"{source}: nothing to plan (no goals and end: null)")
+    return Task(start, goals, end, points.get("entrance"), points.get("exit"), source)
 
 
 def load_task(path: str | os.PathLike) -> Task:
@@ -242,6 +241,19 @@ def bed_states(
     return Pose(float(entry_x), float(entry_y), theta), Pose(float(entry_x), float(far_y), theta)
 
 
+def _check_poses_inside(task: Task, grid: SemanticGridMap) -> None:
+    """A pose of the task outside the map is a mistake in the task (or the wrong map): say which."""
+    x0, x1, y0, y1 = grid.extent
+    named = [("start", task.start), ("end", task.end)]
+    named += [(f"goals[{k}]", g.pose) for k, g in enumerate(task.goals)]
+    for where, pose in named:
+        if isinstance(pose, Pose) and not (x0 <= pose.x <= x1 and y0 <= pose.y <= y1):
+            raise TaskError(
+                f"{task.source}: {where}: pose ({pose.x:g}, {pose.y:g}) lies outside the map "
+                f"(x {x0:.2f}..{x1:.2f} m, y {y0:.2f}..{y1:.2f} m)"
+            )
+
+
 def task_legs(
     task: Task,
     tables: ConstraintTables,
@@ -250,6 +262,7 @@ def task_legs(
     end_tolerance_m: float = 0.5,
 ) -> list[Leg]:
     """The legs of a task: one per pose goal, two per worked bed, one to the end."""
+    _check_poses_inside(task, grid)
     needs_layout = (
         task.start in ("entrance", "exit")
         or task.end in ("entrance", "exit")

@@ -1,0 +1,147 @@
+"""Planning on imperfect input: unknown seams on built maps, and bad files or tasks given to the CLI."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from core.classes import UNKNOWN
+from core.gridmap import SemanticGridMap
+from planning.greenhouse import BedNotFoundError, detect_layout, fit_robot_width
+from planning.robot import Robot
+from planning.runner import run_legs
+from planning.sc_astar import SCAStar
+from planning.seams import fill_axis, fill_unknown_seams
+from planning.task import TaskError, parse_task, task_legs
+from planning.types import GOAL_INVALID, OK
+from tests.test_planning import BED, FURROW, PATH, greenhouse_map
+
+
+def seamed_map() -> SemanticGridMap:
+    """The hand-made greenhouse (0.1 m cells) with what a drive along the path leaves unobserved:
+    a 2-row seam between path and beds (rows 13-14), the far end unknown up to the border, and a
+    0.6 m long hole in bed 3."""
+    grid = greenhouse_map(beds=3, bed_rows=20)
+    classes = grid.classes.copy()
+    classes[13:15, 3:20] = UNKNOWN  # seam: furrow columns 7-8 and 14-15 and parts of beds 1-3
+    classes[30:, :] = UNKNOWN  # far end, touches the border
+    classes[18:24, 17:19] = UNKNOWN  # inside bed 3, thicker than 0.5 m along the beds
+    return SemanticGridMap(classes, grid.resolution)
+
+
+def test_seams_are_filled_along_the_beds_and_real_gaps_stay_unknown() -> None:
+    grid = seamed_map()
+    assert fill_axis(grid.classes) == 0  # beds run along y: classes change least along the rows' axis
+    filled, n = fill_unknown_seams(grid, 0.5)
+    assert n == 2 * 17  # only the seam
+    seam = filled.classes[13:15, 3:20]
+    # each cell takes the nearer known cell of its column: row 13 the path below, row 14 the row above
+    assert (seam[0] == PATH).all()
+    assert (seam[1] == grid.classes[15, 3:20]).all()
+    assert (filled.classes[14, 7:9] == FURROW).all() and (filled.classes[14, 3:7] == BED).all()
+    assert (filled.classes[30:] == UNKNOWN).all() and (filled.classes[18:24, 17:19] == UNKNOWN).all()
+    assert (filled.classes[grid.classes != UNKNOWN] == grid.classes[grid.classes != UNKNOWN]).all()
+    assert fill_unknown_seams(greenhouse_map(), 0.5)[1] == 0  # nothing unknown: the same map
+
+
+def test_a_seam_blocks_the_bed_until_filled() -> None:
+    grid = seamed_map()
+    robot = Robot(0.5, 0.9, 0.2)
+    task = parse_task({"goals": [{"bed": 2}], "end": None})
+    statuses = []
+    for g in (grid, fill_unknown_seams(grid, 0.5)[0]):
+        planner = SCAStar(g, robot, turn_zone=["paved_path"])
+        layout = detect_layout(g)
+        legs = task_legs(task, planner.tables, g, layout, end_tolerance_m=1.0)
+        outcome = run_legs(planner, legs, g, robot, must_satisfy_theta=True)
+        statuses.append([leg.result.status for leg in outcome.legs])
+        if statuses[-1][0] != OK:
+            assert "unknown" in outcome.legs[0].result.reason
+        else:
+            assert outcome.totals()["violations"] == 0
+            # the far end is worked as far as mapped: up to the unknown far end, not into it
+            assert outcome.legs[0].result.waypoints[-1].y + robot.length_m / 2 <= 3.0 + 1e-9
+    assert statuses == [[GOAL_INVALID], [OK, OK]]
+
+
+def test_bed_not_on_the_map_says_what_was_detected() -> None:
+    grid = greenhouse_map(beds=3)
+    layout = detect_layout(grid)
+    with pytest.raises(BedNotFoundError) as err:
+        fit_robot_width(grid, layout, [5, 15], 0.2)
+    message = str(err.value)
+    assert message.startswith("bed 5 not found; detected: paved path y 0.10..1.30 m, 3 beds (x 0.20-0.70")
+    assert "3 beds" in message and "4 furrows" in message and "merge" in message
+    # beds the map holds are fitted, the others are left to the planner, which reports them
+    assert fit_robot_width(grid, layout, [2, 15], 0.2) == pytest.approx(0.9)
+
+
+def test_task_poses_outside_the_map_and_empty_tasks_are_errors() -> None:
+    grid = greenhouse_map()
+    planner = SCAStar(grid, Robot(0.5, 0.9, 0.2))
+    layout = detect_layout(grid)
+    for data, where in (
+        ({"start": {"pose": [-5.0, 0.5, 0.0]}, "goals": [{"bed": 1}]}, "start"),
+        ({"goals": [{"pose": [0.5, 0.5]}, {"pose": [0.5, 99.0]}]}, r"goals\[1\]"),
+        ({"goals": [], "end": {"pose": [40.0, 0.5, 0.0]}}, "end"),
+    ):
+        outside = rf"t\.yaml: {where}: pose .* lies outside the map \(x 0.00\.\.2\.30"
+        with pytest.raises(TaskError, match=outside):
+            task_legs(parse_task(data, "t.yaml"), planner.tables, grid, layout)
+    with pytest.raises(TaskError, match="nothing to plan"):
+        parse_task({"goals": [], "end": None}, "t.yaml")
+    with pytest.raises(TaskError, match=r"unknown keys \['foo'\] \(a task has start, goals, end"):
+        parse_task({"goals": [], "foo": 1}, "t.yaml")
+
+
+def _cli(*overrides: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "planning", *overrides], capture_output=True, text=True, timeout=300
+    )
+
+
+def test_cli_bad_files_end_with_one_line(tmp_path) -> None:
+    bad = tmp_path / "bad.csv"
+    bad.write_text("x,y,R,G,B\n0.015,0.015,0,127,0\n0.045,0.015,1,2,3\n")
+    for override, expected in (
+        (f"map={tmp_path / 'missing.yaml'}", "missing.yaml: grid map header not found"),
+        (f"map={bad}", "bad.csv:3: colour (1, 2, 3) is not in the palette (background (0, 0, 0),"),
+    ):
+        done = _cli(override, f"output_dir={tmp_path / 'out'}")
+        assert done.returncode != 0
+        assert "Traceback" not in done.stderr
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("python -m planning: ") and expected in lines[0]
+
+
+def test_csv_rows_with_missing_fields_name_the_line(tmp_path) -> None:
+    path = tmp_path / "short.csv"
+    path.write_text("x,y,R,G,B\n0.015,0.015,0,127,0\n0.045,0.015,0\n")
+    with pytest.raises(ValueError, match=r"short\.csv:3: expected 5 fields x,y,R,G,B, got 3"):
+        SemanticGridMap.load(path)
+
+
+def test_filled_cells_are_recorded_in_plan_json(tmp_path) -> None:
+    import json
+
+    from core.config import to_typed
+    from planning.config import PlanConfig
+    from planning.pipeline import run
+
+    seamed_map().save(tmp_path / "map.yaml")
+    (tmp_path / "task.yaml").write_text("goals:\n  - {bed: 2}\nend: null\n")
+    base = {
+        "map": str(tmp_path / "map.yaml"),
+        "task": str(tmp_path / "task.yaml"),
+        "robot": {"length_m": 0.5, "width_m": 0.9, "track_width_m": 0.2},
+        "planners": ["sc_astar"],
+        "bed_end_tolerance_m": 1.0,
+    }
+    for fill, filled, status in ((0.5, 34, OK), (None, 0, GOAL_INVALID)):
+        out = tmp_path / f"out_{filled}"
+        result = run(to_typed({**base, "fill_unknown_seams_m": fill, "output_dir": str(out)}, PlanConfig))
+        plan = json.loads((out / "plan.json").read_text())
+        assert result.filled_unknown_cells == plan["filled_unknown_cells"] == filled
+        assert plan["metrics"]["status"] == status
