@@ -159,16 +159,19 @@ def _strips(
     return out
 
 
-def clear_columns(grid: SemanticGridMap, layout: Layout, furrow: Strip, bed: Strip) -> tuple[int, int] | None:
+def clear_columns(
+    grid: SemanticGridMap, layout: Layout, furrow: Strip, bed: Strip, min_share: float = 1.0
+) -> tuple[int, int] | None:
     """Columns ``[c0, c1]`` of ``furrow`` next to ``bed`` that are furrow or path over the bed's whole length.
 
     A track must stay inside such columns because the robot cannot steer on the bed; poles and
-    ragged edges cut the furrow down to them.
+    ragged edges cut the furrow down to them. ``min_share`` < 1 accepts columns that are furrow or
+    path over that share of the bed's length (stray cells of a reconstructed map).
     """
     iy0, iy1 = grid.world_to_cell(0.0, np.array([bed.y_min + 1e-9, bed.y_max - 1e-9]))[0]
     rows = grid.classes[max(0, int(iy0)) : int(iy1) + 1, furrow.ix0 : furrow.ix1 + 1]
     ok = (rows == grid.class_table.id("furrow")) | (rows == grid.class_table.id("paved_path"))
-    runs = _runs(ok.all(0))
+    runs = _runs(ok.mean(0) >= min_share - 1e-9)
     if not runs:
         return None
     # the run closest to the bed
@@ -182,6 +185,28 @@ def _known_beds(layout: Layout, beds: list[int]) -> list[Strip]:
     if not any(b in found for b in beds):
         layout.bed(beds[0])  # raises with what was detected
     return [found[b] for b in beds if b in found]
+
+
+FALLBACK_CLEAR_SHARE = 0.95  # fit_robot_width on maps where no furrow column is clear end to end
+
+
+def _admitted_widths(
+    grid: SemanticGridMap, layout: Layout, beds: list[Strip], t: int, halves: np.ndarray, min_share: float
+) -> np.ndarray:
+    """For each half width, how many of ``beds`` let both tracks (``t`` cells) run in clear columns."""
+    spans = []
+    for bed in beds:
+        left, right = layout.furrows_beside(bed)
+        lc = clear_columns(grid, layout, left, bed, min_share) if left is not None else None
+        rc = clear_columns(grid, layout, right, bed, min_share) if right is not None else None
+        if lc is not None and rc is not None:
+            spans.append((lc, rc))
+    return np.array(
+        [
+            sum(max(a0 + h, b0 - h + t - 1) <= min(a1 + h - t + 1, b1 - h) for (a0, a1), (b0, b1) in spans)
+            for h in halves
+        ]
+    )
 
 
 def fit_robot_width(
@@ -198,26 +223,19 @@ def fit_robot_width(
     c + half]``; a bed admits the width when some ``c`` puts both inside the clear columns of its
     two furrows (see ``clear_columns``). The width admitted by the most of the beds (all beds
     when ``beds`` is None) wins; among those, the middle one, which leaves the most room. Beds
-    it does not fit are then reported by the planner with their reason.
+    it does not fit are then reported by the planner with their reason. On a reconstructed map,
+    where stray cells leave no column clear over a whole bed, columns clear over
+    ``FALLBACK_CLEAR_SHARE`` of the bed's length are used instead.
     """
     res = grid.resolution
     t = max(1, int(np.floor(track_width_m / res + 0.5 + 1e-9)))
     chosen = layout.beds if beds is None else _known_beds(layout, beds)
-    spans = []
-    for bed in chosen:
-        left, right = layout.furrows_beside(bed)
-        lc = clear_columns(grid, layout, left, bed) if left is not None else None
-        rc = clear_columns(grid, layout, right, bed) if right is not None else None
-        if lc is not None and rc is not None:
-            spans.append((lc, rc))
     halves = np.arange(t, int(max_width_m / res / 2) + 1)
-    admitted = np.array(
-        [
-            sum(max(a0 + h, b0 - h + t - 1) <= min(a1 + h - t + 1, b1 - h) for (a0, a1), (b0, b1) in spans)
-            for h in halves
-        ]
-    )
-    if admitted.size == 0 or admitted.max() == 0:
+    for share in (1.0, FALLBACK_CLEAR_SHARE):
+        admitted = _admitted_widths(grid, layout, chosen, t, halves, share)
+        if admitted.size and admitted.max() > 0:
+            break
+    else:
         names = "any bed" if beds is None else f"any of beds {beds}"
         raise ValueError(
             f"no robot width lets {track_width_m} m tracks run in the clear furrow columns "

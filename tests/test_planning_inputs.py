@@ -9,7 +9,7 @@ import pytest
 
 from core.classes import UNKNOWN
 from core.gridmap import SemanticGridMap
-from planning.greenhouse import BedNotFoundError, detect_layout, fit_robot_width
+from planning.greenhouse import BedNotFoundError, clear_columns, detect_layout, fit_robot_width
 from planning.robot import Robot
 from planning.runner import run_legs
 from planning.sc_astar import SCAStar
@@ -145,3 +145,16 @@ def test_filled_cells_are_recorded_in_plan_json(tmp_path) -> None:
         plan = json.loads((out / "plan.json").read_text())
         assert result.filled_unknown_cells == plan["filled_unknown_cells"] == filled
         assert plan["metrics"]["status"] == status
+
+
+def test_width_fit_tolerates_stray_cells_only_where_no_column_is_clear() -> None:
+    grid = greenhouse_map(beds=3, bed_rows=40)
+    classes = grid.classes.copy()
+    classes[20, [7, 8, 14, 15]] = BED  # one stray bed cell in every furrow column beside bed 2
+    strayed = SemanticGridMap(classes, grid.resolution)
+    layout = detect_layout(strayed)
+    assert clear_columns(strayed, layout, layout.furrows[1], layout.bed(2)) is None
+    assert fit_robot_width(strayed, layout, [2], 0.2) == pytest.approx(0.9)  # 39 of 40 rows clear
+    classes[20:23, [7, 8, 14, 15]] = BED  # 3 of 40 rows: more than the 5 % tolerated
+    with pytest.raises(ValueError, match="no robot width"):
+        fit_robot_width(SemanticGridMap(classes, grid.resolution), layout, [2], 0.2)
