@@ -14,6 +14,7 @@ poses:
   odometry_scale: 2
   odometry_max_depth: 4.0
   odometry_depth_diff: 0.07
+  odometry_term: hybrid      # hybrid (photometric + geometric) | color (photometric only)
 
 semantics:
   source: auto              # auto | labels | checkpoint | bundle | none

@@ -43,6 +43,7 @@ class PosesConfig:
     odometry_scale: int = 2  # track on images shrunk by this factor
     odometry_max_depth: float = 4.0  # m; farther depth is too noisy for tracking
     odometry_depth_diff: float = 0.07  # m, largest depth difference of a correspondence
+    odometry_term: str = "hybrid"  # Open3D Jacobian: hybrid (photometric + geometric) or color
 
     def __post_init__(self) -> None:
         require(
@@ -51,6 +52,7 @@ class PosesConfig:
         require(self.keyframe_translation >= 0, "poses.keyframe_translation", "must be >= 0")
         require(self.keyframe_rotation >= 0, "poses.keyframe_rotation", "must be >= 0")
         require(self.odometry_scale in (1, 2, 4), "poses.odometry_scale", "must be 1, 2 or 4")
+        require(self.odometry_term in ("color", "hybrid"), "poses.odometry_term", "must be color or hybrid")
         require(self.odometry_max_depth > 0, "poses.odometry_max_depth", "must be positive")
 
 

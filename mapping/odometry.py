@@ -1,10 +1,13 @@
 """Poses when no trajectory is given: Open3D RGB-D odometry, frame to keyframe; keyframe
 selection by motion thresholds; trajectory errors (ATE after rigid alignment, RPE).
 
-Each frame is registered to the current keyframe (initialised with the previous frame's
-estimate); a frame whose motion from the keyframe exceeds ``keyframe_translation`` metres or
-``keyframe_rotation`` degrees becomes the next keyframe. Registering to a keyframe rather than
-to the previous frame keeps the drift per keyframe, not per frame.
+Each frame is registered to the current keyframe, starting from a constant-velocity guess
+(the previous frame's pose advanced by the last frame-to-frame motion); a frame whose motion
+from the keyframe exceeds ``keyframe_translation`` metres or ``keyframe_rotation`` degrees
+becomes the next keyframe. Registering to a keyframe rather than to the previous frame keeps
+the drift per keyframe, not per frame. A registration that fails, or that departs from the
+guess by more than ``max_jump`` metres / ``max_jump_rotation`` degrees in one frame, is replaced
+by the guess (the motion prior) with a logged warning.
 """
 
 from __future__ import annotations
@@ -70,8 +73,12 @@ class OdometryResult:
     failures: int
 
 
+JACOBIANS = {"color": "RGBDOdometryJacobianFromColorTerm", "hybrid": "RGBDOdometryJacobianFromHybridTerm"}
+
+
 class RGBDOdometry:
-    """Frame-to-keyframe Open3D RGB-D odometry (hybrid photometric + geometric term)."""
+    """Frame-to-keyframe Open3D RGB-D odometry with a constant-velocity prior; ``term`` picks
+    Open3D's photometric (``color``) or photometric + geometric (``hybrid``) Jacobian."""
 
     def __init__(
         self,
@@ -83,6 +90,9 @@ class RGBDOdometry:
         depth_diff_max: float = 0.07,
         iterations: tuple[int, ...] = (20, 10, 5),
         scale: int = 2,
+        term: str = "hybrid",
+        max_jump: float = 0.3,
+        max_jump_rotation: float = 20.0,
     ) -> None:
         import open3d as o3d
 
@@ -104,12 +114,16 @@ class RGBDOdometry:
             depth_min=min_depth,
             depth_max=max_depth,
         )
-        self.jacobian = o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm()
+        if term not in JACOBIANS:
+            raise ValueError(f"odometry term must be one of {sorted(JACOBIANS)}, got {term!r}")
+        self.jacobian = getattr(o3d.pipelines.odometry, JACOBIANS[term])()
         self.kf_t, self.kf_r = keyframe_translation, keyframe_rotation
+        self.max_jump, self.max_jump_rotation = max_jump, max_jump_rotation
         self.max_depth = max_depth
         self.failures = 0
         self._kf_image = self._kf_pose = None
-        self._rel = np.eye(4)  # last frame relative to the keyframe: the next initial guess
+        self._rel = np.eye(4)  # last frame relative to the keyframe
+        self._velocity = np.eye(4)  # last frame-to-frame motion (previous camera -> current camera)
 
     def _rgbd(self, frame: Frame):
         o3d = self.o3d
@@ -142,13 +156,18 @@ class RGBDOdometry:
         if self._kf_image is None:
             self._kf_image, self._kf_pose, self._rel = image, np.eye(4), np.eye(4)
             return np.eye(4), True
-        ok, T = self.register(image, self._kf_image, self._rel)
+        guess = self._rel @ self._velocity  # constant velocity
+        ok, T = self.register(image, self._kf_image, guess)
         if not ok:
             ok, T = self.register(image, self._kf_image, np.eye(4))
+        if ok and motion_exceeds(np.linalg.inv(guess) @ T, self.max_jump, self.max_jump_rotation):
+            ok = False
+            log.warning("odometry: implausible jump at frame %s", frame.name)
         if not ok:
             self.failures += 1
-            log.warning("odometry lost at frame %s: keeping the previous relative pose", frame.name)
-            T = self._rel
+            log.warning("odometry lost at frame %s: the constant-velocity guess is used", frame.name)
+            T = guess
+        self._velocity = np.linalg.inv(self._rel) @ T
         pose = self._kf_pose @ T
         self._rel = T
         if not ok or motion_exceeds(T, self.kf_t, self.kf_r):

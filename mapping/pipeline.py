@@ -118,6 +118,7 @@ def fuse_sequence(
             max_depth=p.odometry_max_depth,
             depth_diff_max=p.odometry_depth_diff,
             scale=p.odometry_scale,
+            term=p.odometry_term,
         )
         if use_odometry
         else None

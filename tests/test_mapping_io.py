@@ -11,7 +11,7 @@ import pytest
 from core.tum import Intrinsics, write_file_list, write_trajectory
 from mapping.geometry import PoseError
 from mapping.odometry import RGBDOdometry, select_keyframes, trajectory_errors, umeyama
-from mapping.readers import interpolate_poses, open_sequence, read_open3d_log
+from mapping.readers import Frame, interpolate_poses, open_sequence, read_open3d_log
 
 
 def _write_tum(folder, rgb_t, depth_t, size=(6, 4), gt=None, labels=True, depth_size=None):
@@ -229,3 +229,38 @@ def test_keyframe_selection_by_motion() -> None:
     assert select_keyframes(poses, 0.1, 10.0).tolist() == [0, 3, 5]
     poses[4, :3, :3] = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]])  # a 90 degree turn
     assert select_keyframes(poses, 0.1, 10.0).tolist() == [0, 3, 4, 5]
+
+
+class _ScriptedOdometry(RGBDOdometry):
+    """Registration results from a script (None = Open3D reports failure), to test the prior."""
+
+    def __init__(self, script: list[np.ndarray | None]) -> None:
+        super().__init__(Intrinsics(50.0, 50.0, 15.5, 11.5, 32, 24), keyframe_translation=10.0, scale=1)
+        self.script, self.guesses = script, []
+
+    def register(self, source, target, init: np.ndarray) -> tuple[bool, np.ndarray]:
+        self.guesses.append(init.copy())
+        result = self.script[len(self.guesses) - 1] if len(self.guesses) <= len(self.script) else None
+        return (False, np.eye(4)) if result is None else (True, result)
+
+
+def _shift(x: float) -> np.ndarray:
+    T = np.eye(4)
+    T[0, 3] = x
+    return T
+
+
+def test_odometry_constant_velocity_prior_and_fallback(caplog) -> None:
+    """The guess is the last motion continued; a failed or implausible registration is replaced
+    by that guess (logged, counted), so a stalled stretch keeps the robot moving."""
+    frame = Frame(0, 0.0, np.full((24, 32, 3), 128, np.uint8), np.ones((24, 32), np.float32), "f", None, None)
+    # frames 1, 2 register at 5 cm per frame; frame 3 fails twice (prior and identity retry);
+    # frame 4 "jumps" 2 m from its guess
+    odo = _ScriptedOdometry([_shift(0.05), _shift(0.10), None, None, _shift(2.2)])
+    with caplog.at_level(logging.WARNING):
+        xs = [odo.step(frame)[0][0, 3] for _ in range(5)]
+    np.testing.assert_allclose(xs, [0.0, 0.05, 0.10, 0.15, 0.20], atol=1e-12)
+    np.testing.assert_allclose(odo.guesses[1][0, 3], 0.10)  # frame 2 starts at frame 1 + velocity
+    assert odo.failures == 2 and "implausible jump" in caplog.text
+    with pytest.raises(ValueError, match="term"):
+        RGBDOdometry(Intrinsics(50.0, 50.0, 15.5, 11.5, 32, 24), term="icp")
