@@ -127,8 +127,10 @@ class SemanticGridMap:
         array_file = path.parent / header.get("array", path.with_suffix(".npy").name)
         if array_file.is_file():
             classes = np.load(array_file, allow_pickle=False)
-        else:
+        elif "image" in header:
             classes = _classes_from_png(path.parent / header["image"], table)
+        else:
+            raise FileNotFoundError(f"{path}: neither the class array {array_file.name} nor an 'image' entry")
         try:
             return cls(classes, resolution, (origin[0], origin[1]), table, header.get("metadata", {}))
         except ValueError as err:

@@ -158,3 +158,9 @@ def test_width_fit_tolerates_stray_cells_only_where_no_column_is_clear() -> None
     classes[20:23, [7, 8, 14, 15]] = BED  # 3 of 40 rows: more than the 5 % tolerated
     with pytest.raises(ValueError, match="no robot width"):
         fit_robot_width(SemanticGridMap(classes, grid.resolution), layout, [2], 0.2)
+
+
+def test_map_header_without_its_class_array_names_what_is_missing(tmp_path) -> None:
+    (tmp_path / "m.yaml").write_text("resolution: 0.05\n")
+    with pytest.raises(FileNotFoundError, match=r"m\.yaml: neither the class array m\.npy nor an 'image'"):
+        SemanticGridMap.load(tmp_path / "m.yaml")
