@@ -3,8 +3,8 @@
 # checkpoint if one exists (else ground-truth labels, with a warning), the sequence's poses.
 # Group rgbd (synthetic | sevenscenes | redwood) picks the input; poses.source=odometry tracks.
 defaults:
+  - _self_                  # first: an rgbd group may set poses.* for its sensor
   - rgbd: synthetic
-  - _self_
   - override hydra/job_logging: stdout
 
 poses:
@@ -14,7 +14,7 @@ poses:
   odometry_scale: 2
   odometry_max_depth: 4.0
   odometry_depth_diff: 0.07
-  odometry_term: hybrid      # hybrid (photometric + geometric) | color (photometric only)
+  odometry_term: hybrid     # hybrid (photometric + geometric) | color (photometric only; rgbd=synthetic)
 
 semantics:
   source: auto              # auto | labels | checkpoint | bundle | none
