@@ -93,20 +93,24 @@ class DatasetConfig:
             )
 
 
+# loss.class_weights choices -> power applied to the eq.-(4) weights (losses.inverse_frequency_weights)
+CLASS_WEIGHT_POWERS = {"inverse_frequency": 1.0, "sqrt_inverse_frequency": 0.5}
+
+
 @dataclass
 class LossConfig:
     """Equation (2): alpha * weighted CE + (1 - alpha) * Dice."""
 
     alpha: float = 0.7
-    class_weights: str = "inverse_frequency"  # inverse_frequency (eq. 4) | none
+    class_weights: str = "inverse_frequency"  # inverse_frequency (eq. 4) | sqrt_inverse_frequency | none
     epsilon: float = 1.0
 
     def __post_init__(self) -> None:
         require(0.0 <= self.alpha <= 1.0, "loss.alpha", f"must lie in [0, 1], got {self.alpha}")
         require(
-            self.class_weights in ("inverse_frequency", "none"),
+            self.class_weights in CLASS_WEIGHT_POWERS or self.class_weights == "none",
             "loss.class_weights",
-            f"{self.class_weights!r} is not inverse_frequency or none",
+            f"{self.class_weights!r} is not {', '.join(CLASS_WEIGHT_POWERS)} or none",
         )
         require(self.epsilon > 0, "loss.epsilon", f"must be positive, got {self.epsilon}")
 

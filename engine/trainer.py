@@ -31,7 +31,7 @@ from core.io import write_json
 from core.metrics import confusion_matrix, segmentation_metrics
 from datasets.statistics import class_pixel_counts
 from engine.checkpoint import load_training_state, save_checkpoint, unwrap
-from engine.config import TrainConfig
+from engine.config import CLASS_WEIGHT_POWERS, TrainConfig
 from engine.data import ensure_dataset, split_samples, train_loader, val_loader
 from engine.distributed import World, all_reduce_sum, barrier, close_world, init_world
 from engine.plots import overlay_row, plot_curves
@@ -85,8 +85,8 @@ class Trainer:
         self.train_samples, self.val_samples = split_samples(cfg.dataset, root)
         self.pixel_counts = self._pixel_counts()
         weights = (
-            inverse_frequency_weights(self.pixel_counts)
-            if cfg.loss.class_weights == "inverse_frequency"
+            inverse_frequency_weights(self.pixel_counts, CLASS_WEIGHT_POWERS[cfg.loss.class_weights])
+            if cfg.loss.class_weights in CLASS_WEIGHT_POWERS
             else None
         )
         self.loss_fn = SegmentationLoss(cfg.loss.alpha, weights, cfg.loss.epsilon).to(self.device)

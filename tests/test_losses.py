@@ -85,6 +85,12 @@ def test_inverse_frequency_weights_by_hand_and_absent_class():
         inverse_frequency_weights(np.zeros(4))
 
 
+def test_square_root_weights_by_hand():
+    # power 0.5: sqrt(10 / (4 * N_m)); the absent class stays 0.
+    weights = inverse_frequency_weights([6, 3, 1, 0], power=0.5)
+    torch.testing.assert_close(weights, torch.tensor([(10 / 24) ** 0.5, (10 / 12) ** 0.5, 2.5**0.5, 0.0]))
+
+
 def test_size_mismatch_is_refused():
     with pytest.raises(ValueError, match="upsample"):
         weighted_cross_entropy(torch.zeros(1, 2, 4, 4), torch.zeros(1, 8, 8, dtype=torch.long))
