@@ -17,11 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from core.config import to_plain
-from core.io import atomic_path, write_json
-from core.tum import write_file_list, write_trajectory
 
 log = logging.getLogger(__name__)
 
@@ -60,31 +57,13 @@ def survey_poses(cfg: SurveyConfig, greenhouse, camera) -> np.ndarray:
 def generate_survey(cfg: SurveyConfig, out_dir: str | Path) -> Path:
     """Render the survey into ``out_dir/cfg.name`` (TUM layout with labels and ground truth)."""
     from datasets.synthetic import CameraConfig, GreenhouseConfig, build_greenhouse
-    from datasets.synthetic.generate import depth_to_png, write_png
+    from datasets.synthetic.generate import write_sequence
 
-    folder = Path(out_dir) / cfg.name
     camera = CameraConfig()
     greenhouse = build_greenhouse(GreenhouseConfig(seed=cfg.seed, hall_width=cfg.hall_width), camera)
     poses = survey_poses(cfg, greenhouse, camera)
-    stamps = np.arange(len(poses)) / cfg.fps
-    names = [f"{t:.6f}.png" for t in stamps]
-    K = greenhouse.intrinsics
-    with atomic_path(folder) as tmp:
-        for sub in ("rgb", "depth", "labels"):
-            (tmp / sub).mkdir(parents=True)
-        for pose, name in tqdm(list(zip(poses, names)), desc=f"rendering survey {cfg.name}", unit="frame"):
-            rgb, depth, labels = greenhouse.render(pose)
-            write_png(tmp / "rgb" / name, rgb)
-            write_png(tmp / "depth" / name, depth_to_png(depth, K.depth_scale))
-            write_png(tmp / "labels" / name, labels)
-        write_file_list(tmp / "rgb.txt", stamps, [f"rgb/{n}" for n in names], "colour images")
-        write_file_list(tmp / "depth.txt", stamps, [f"depth/{n}" for n in names], "depth images (mm)")
-        write_trajectory(tmp / "groundtruth.txt", stamps, poses)
-        K.save(tmp / "intrinsics.json")
-        write_json(tmp / "scene.json", greenhouse.scene_dict())
-        greenhouse.true_raster(cfg.map_resolution).save(tmp / "gt_map.yaml")
-        write_json(tmp / "generator.json", {"survey": to_plain(cfg)})
-    return folder
+    return write_sequence(greenhouse, poses, cfg.fps, Path(out_dir) / cfg.name, cfg.map_resolution,
+                          {"survey": to_plain(cfg)})
 
 
 def ensure_default_sequence(path: str | Path) -> Path:

@@ -171,32 +171,50 @@ def sequence_poses(cfg: SequenceConfig, greenhouse: Greenhouse) -> np.ndarray:
                      for k in range(n)])
 
 
-def generate_sequence(cfg: SequenceConfig, out_dir: str | Path) -> Path:
-    """Render a TUM RGB-D sequence into ``out_dir/cfg.name`` and return that folder."""
-    folder = Path(out_dir) / cfg.name
-    greenhouse = build_greenhouse(cfg.greenhouse, cfg.camera, cfg.depth)
-    poses = sequence_poses(cfg, greenhouse)
-    stamps = np.arange(cfg.frames) / cfg.fps
+def write_sequence(
+    greenhouse: Greenhouse,
+    poses: np.ndarray,
+    fps: float,
+    folder: str | Path,
+    map_resolution: float,
+    generator: dict,
+    write_exact_depth: bool = False,
+) -> Path:
+    """Render ``poses`` of ``greenhouse`` into ``folder`` in the TUM layout, with ground truth.
+
+    Writes rgb/, depth/ (mm), labels/ (and depth_gt/ with the exact depth), rgb.txt,
+    depth.txt, groundtruth.txt, intrinsics.json, scene.json, gt_map.* and ``generator`` as
+    generator.json; the folder appears only once complete.
+    """
+    folder = Path(folder)
+    stamps = np.arange(len(poses)) / fps
     names = [f"{t:.6f}.png" for t in stamps]
     K = greenhouse.intrinsics
     with atomic_path(folder) as tmp:
-        for sub in ("rgb", "depth", "labels") + (("depth_gt",) if cfg.write_exact_depth else ()):
+        for sub in ("rgb", "depth", "labels") + (("depth_gt",) if write_exact_depth else ()):
             (tmp / sub).mkdir(parents=True)
-        for pose, name in tqdm(list(zip(poses, names)), desc=f"sequence {cfg.name}", unit="frame"):
+        for pose, name in tqdm(list(zip(poses, names)), desc=f"sequence {folder.name}", unit="frame"):
             rgb, depth, labels, exact = greenhouse.render_with_truth(pose)
             write_png(tmp / "rgb" / name, rgb)
             write_png(tmp / "depth" / name, depth_to_png(depth, K.depth_scale))
             write_png(tmp / "labels" / name, labels)
-            if cfg.write_exact_depth:
+            if write_exact_depth:
                 write_png(tmp / "depth_gt" / name, depth_to_png(exact, K.depth_scale))
         write_file_list(tmp / "rgb.txt", stamps, [f"rgb/{n}" for n in names], "colour images")
         write_file_list(tmp / "depth.txt", stamps, [f"depth/{n}" for n in names], "depth images (mm)")
         write_trajectory(tmp / "groundtruth.txt", stamps, poses)
         K.save(tmp / "intrinsics.json")
         write_json(tmp / "scene.json", greenhouse.scene_dict())
-        greenhouse.true_raster(cfg.map_resolution).save(tmp / "gt_map.yaml")
-        write_json(tmp / "generator.json", to_plain(cfg))
+        greenhouse.true_raster(map_resolution).save(tmp / "gt_map.yaml")
+        write_json(tmp / "generator.json", generator)
     return folder
+
+
+def generate_sequence(cfg: SequenceConfig, out_dir: str | Path) -> Path:
+    """Render a TUM RGB-D sequence into ``out_dir/cfg.name`` and return that folder."""
+    greenhouse = build_greenhouse(cfg.greenhouse, cfg.camera, cfg.depth)
+    return write_sequence(greenhouse, sequence_poses(cfg, greenhouse), cfg.fps, Path(out_dir) / cfg.name,
+                          cfg.map_resolution, to_plain(cfg), cfg.write_exact_depth)
 
 
 def generate_truth(cfg: GreenhouseConfig, out_dir: str | Path, resolutions: list[float]) -> Path:
