@@ -239,6 +239,10 @@ def test_every_experiment_and_sweep_config_composes():
         10_000,
     )
     assert (paper.schedule.warmup_iters, paper.batch_size, paper.optimizer.weight_decay) == (1500, 8, 0.01)
+    assert paper.loss.class_weights == "inverse_frequency"
+    # The CPU default tempers the eq.-(4) weights; naming the loss group (as sweep=loss does) wins.
+    assert to_typed(_compose(), TrainConfig).loss.class_weights == "sqrt_inverse_frequency"
+    assert to_typed(_compose("loss=wce_dice"), TrainConfig).loss.class_weights == "inverse_frequency"
 
 
 def test_train_py_rejects_a_negative_lr_at_start_up():

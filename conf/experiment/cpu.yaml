@@ -1,7 +1,10 @@
 # @package _global_
 # The default: settings measured to train SegFormer-B0 from random weights on this 2-core CPU
 # (docs/training.md, "CPU defaults"): smaller input, batch 4, higher lr, short schedule,
-# rotation limited to +/-10 degrees. experiment=paper restores every paper value.
+# rotation limited to +/-10 degrees, square-root class weights (loss=sqrt_wce_dice; a loss
+# named on the command line replaces it). experiment=paper restores every paper value.
+defaults:
+  - override /loss: sqrt_wce_dice
 dataset:
   input_size: [128, 192]
   augment:
