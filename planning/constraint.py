@@ -68,6 +68,17 @@ def _row_prefix(mask: np.ndarray, pad: int) -> np.ndarray:
     return out
 
 
+@nb.njit(cache=True)
+def _runs_clear(prefix: np.ndarray, runs: np.ndarray, y0: int, x0: int) -> bool:
+    """No forbidden cell on any run ``(dy, dx_first, dx_last)`` of a footprint placed at ``(y0, x0)``
+    (``prefix`` = row-wise prefix counts of forbidden cells, padded)."""
+    for k in range(runs.shape[0]):
+        y = y0 + runs[k, 0]
+        if prefix[y, x0 + runs[k, 2] + 1] != prefix[y, x0 + runs[k, 1]]:
+            return False
+    return True
+
+
 @nb.njit(cache=True, parallel=True)
 def _theta_kernel(
     track_prefix: np.ndarray,
@@ -85,25 +96,9 @@ def _theta_kernel(
         for ix in range(w):
             if not candidates[iy, ix]:
                 continue
-            ok = True
-            for k in range(track_runs.shape[0]):
-                y = iy + pad + track_runs[k, 0]
-                if (
-                    track_prefix[y, ix + pad + track_runs[k, 2] + 1]
-                    != track_prefix[y, ix + pad + track_runs[k, 1]]
-                ):
-                    ok = False
-                    break
-            if ok:
-                for k in range(body_runs.shape[0]):
-                    y = iy + pad + body_runs[k, 0]
-                    if (
-                        body_prefix[y, ix + pad + body_runs[k, 2] + 1]
-                        != body_prefix[y, ix + pad + body_runs[k, 1]]
-                    ):
-                        ok = False
-                        break
-            out[iy, ix] = ok
+            out[iy, ix] = _runs_clear(track_prefix, track_runs, iy + pad, ix + pad) and _runs_clear(
+                body_prefix, body_runs, iy + pad, ix + pad
+            )
     return out
 
 
