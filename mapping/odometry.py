@@ -208,9 +208,20 @@ def umeyama(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     return T
 
 
+def frame_points(poses: np.ndarray, arm: float = 1.0) -> np.ndarray:
+    """``(4N, 3)``: each camera centre and the tips of its three axes at ``arm`` metres."""
+    centres = poses[:, :3, 3]
+    tips = centres[:, None, :] + arm * np.swapaxes(poses[:, :3, :3], 1, 2)  # rows: the axes
+    return np.concatenate([centres, tips.reshape(-1, 3)])
+
+
 def trajectory_errors(estimate: np.ndarray, truth: np.ndarray, fps: float | None = None) -> dict:
     """ATE (RMSE of positions after the best rigid alignment) and RPE per frame (and per second
-    when ``fps`` is known) between two pose lists of equal length; NaN truth poses are left out."""
+    when ``fps`` is known) between two pose lists of equal length; NaN truth poses are left out.
+
+    ``alignment`` is the ATE's fit of positions alone. Along a straight drive that fit leaves
+    the roll about the drive free, so ``frame_alignment`` also fits the camera axes
+    (``frame_points``): the transform to carry a map built on ``estimate`` into the truth."""
     ok = np.isfinite(truth).all(axis=(1, 2)) & np.isfinite(estimate).all(axis=(1, 2))
     est, gt = estimate[ok], truth[ok]
     if len(est) < 2:
@@ -224,6 +235,7 @@ def trajectory_errors(estimate: np.ndarray, truth: np.ndarray, fps: float | None
         "ate_mean_m": float(err.mean()),
         "ate_max_m": float(err.max()),
         "alignment": align.tolist(),
+        "frame_alignment": umeyama(frame_points(est), frame_points(gt)).tolist(),
         "path_length_m": float(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1).sum()),
     }
     deltas = {"frame": 1}

@@ -286,7 +286,7 @@ def evaluate(
         fps = 1.0 / np.median(np.diff(traj.timestamps)) if len(traj.timestamps) > 1 else None
         err = trajectory_errors(np.stack(traj.poses), truth, fps)
         metrics["trajectory"] = err
-        world_from_input = np.asarray(err["alignment"])
+        world_from_input = np.asarray(err["frame_alignment"])
         log.info("odometry ATE RMSE %.4f m over %d frames", err["ate_rmse_m"], err["frames"])
     if seq.scene_dir is not None and world_from_input is not None:
         world_from_map = world_from_input @ np.linalg.inv(map_from_input)

@@ -87,11 +87,12 @@ Chunk = tuple[np.ndarray, np.ndarray, np.ndarray | None]  # (points, scores or f
 
 
 @njit(cache=True, nogil=True)
-def _accumulate(points, scores, weights, weighted, x0, y0, res, nx, ny, h0, acc):
+def _accumulate(points, scores, weights, x0, y0, res, nx, ny, h0, acc):
     """One pass over a chunk: each point in the band adds ``w * score`` to its cell's sums and
     ``w`` to its total (``acc[cell] = [sums..., total]``: one cache line per point).
 
-    The cell index is computed as ``GridSpec.flat_index`` does (float64, floor)."""
+    ``weights`` None compiles its own specialisation (w = 1, no branch in the loop). The cell
+    index is computed as ``GridSpec.flat_index`` does (float64, floor)."""
     n = 0
     num_classes = scores.shape[1]
     for i in range(points.shape[0]):
@@ -103,7 +104,7 @@ def _accumulate(points, scores, weights, weighted, x0, y0, res, nx, ny, h0, acc)
         if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
             continue
         cell = iy * nx + ix
-        w = weights[i] if weighted else 1.0
+        w = np.float32(1.0) if weights is None else weights[i]
         for k in range(num_classes):
             acc[cell, k] += w * scores[i, k]
         acc[cell, num_classes] += w
@@ -126,7 +127,9 @@ class ScoreGrid:
 
     def __init__(self, spec: GridSpec, num_classes: int, h0: float = 0.5) -> None:
         self.spec, self.h0, self.num_classes = spec, h0, num_classes
-        self.acc = np.zeros((spec.size, num_classes + 1), np.float64)  # per cell: K score sums, weight
+        # Per cell: K score sums, then the weight. float32 halves the memory traffic of this
+        # random-access pass (1.6x faster, measured) and matches (a)'s float32 feature sums.
+        self.acc = np.zeros((spec.size, num_classes + 1), np.float32)
 
     @property
     def sums(self) -> np.ndarray:
@@ -144,8 +147,7 @@ class ScoreGrid:
         return _accumulate(
             np.ascontiguousarray(points, np.float32),
             np.ascontiguousarray(scores, np.float32),
-            np.ones(1, np.float32) if weights is None else np.ascontiguousarray(weights, np.float32),
-            weights is not None,
+            None if weights is None else np.ascontiguousarray(weights, np.float32),
             spec.origin[0],
             spec.origin[1],
             spec.resolution,

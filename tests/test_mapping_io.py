@@ -223,6 +223,19 @@ def test_trajectory_errors_by_hand() -> None:
     np.testing.assert_allclose(umeyama(truth[:, :3, 3], truth[:, :3, 3]), np.eye(4), atol=1e-9)
 
 
+def test_frame_alignment_fixes_the_roll_of_a_straight_drive() -> None:
+    """Positions on a line leave the roll about it free; the camera axes pin it down."""
+    truth = np.stack([np.eye(4)] * 10)
+    truth[:, 0, 3] = np.linspace(0, 9, 10)  # a straight drive along x
+    roll = np.radians(40)
+    moved = np.eye(4)
+    moved[1:3, 1:3] = [[np.cos(roll), -np.sin(roll)], [np.sin(roll), np.cos(roll)]]
+    moved[:3, 3] = [1, 2, 3]
+    err = trajectory_errors(np.linalg.inv(moved) @ truth, truth)
+    assert err["ate_rmse_m"] < 1e-9  # positions alone fit with any roll...
+    np.testing.assert_allclose(err["frame_alignment"], moved, atol=1e-9)  # ...the frames only with this one
+
+
 def test_keyframe_selection_by_motion() -> None:
     poses = np.stack([np.eye(4)] * 6)
     poses[:, 0, 3] = [0, 0.04, 0.08, 0.12, 0.13, 0.3]
