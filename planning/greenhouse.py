@@ -5,11 +5,16 @@ furrows run along y away from it. The path band is the longest run of rows that 
 paved path; the beds lie on the side of it with more bed cells (usually larger y). Columns of
 the bed area are labelled bed or furrow by majority; runs of bed columns are the beds,
 numbered 1, 2, ... from the x = 0 end of the path (the entrance side), as the twin numbers them.
+
+On a reconstructed map two things would shift that numbering: slivers of bed cells (a strip
+under half the median bed width, e.g. against a wall) are not beds, and two beds merged where
+their furrow was not mapped count as two (the strip keeps the first one's number, so asking
+for it fails on its furrows with a reason, and the beds after it keep theirs).
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -124,11 +129,30 @@ def detect_layout(grid: SemanticGridMap, min_strip_m: float = 0.05) -> Layout:
     labels = _majority_filter(labels, 1)
     min_cells = max(1, int(round(min_strip_m / grid.resolution)))
     y0 = iy1 + 1 if towards > 0 else 0
-    beds = _strips(grid, labels == 1, "planting_bed", min_cells, y0, area.shape[0])
+    beds = _numbered_beds(_strips(grid, labels == 1, "planting_bed", min_cells, y0, area.shape[0]))
     furrows = _strips(grid, labels == 2, "furrow", min_cells, y0, area.shape[0])
     _, _, gy0, _ = grid.extent
     res = grid.resolution
     return Layout(iy0, iy1, gy0 + iy0 * res, gy0 + (iy1 + 1) * res, towards, tuple(beds), tuple(furrows))
+
+
+SLIVER_SHARE = 0.5  # a bed strip narrower than this share of the median bed width is not a bed
+
+
+def _numbered_beds(strips: list[Strip]) -> list[Strip]:
+    """Drop slivers and number the beds by how many bed pitches (median bed plus median furrow
+    between strips) each strip spans."""
+    if len(strips) < 3:  # too few for a median to mean anything
+        return strips
+    widths = np.array([s.x_max - s.x_min for s in strips])
+    bed = float(np.median(widths))
+    kept = [s for s, w in zip(strips, widths) if w >= SLIVER_SHARE * bed]
+    gap = float(np.median([b.x_min - a.x_max for a, b in zip(kept, kept[1:])])) if len(kept) > 1 else 0.0
+    out, index = [], 1
+    for strip in kept:
+        out.append(replace(strip, index=index))
+        index += max(1, int(round((strip.x_max - strip.x_min + gap) / (bed + gap))))
+    return out
 
 
 def _strips(

@@ -297,6 +297,17 @@ def test_grid_astar_on_a_movingai_map(tmp_path) -> None:
     assert sc.plan(pose(scen["start"]), Pose(4.5, 0.5)).cost == pytest.approx(cut.cost)
 
 
+def test_layout_numbers_beds_past_slivers_and_merged_beds() -> None:
+    grid = greenhouse_map(beds=5, furrow_cells=3)  # beds of 5 cells at columns 3, 11, 19, 27, 35
+    classes = grid.classes.copy()
+    bed_rows = slice(13, 25)
+    classes[bed_rows, 0] = BED  # a 1-cell sliver against the wall: not a bed
+    classes[bed_rows, 16:19] = BED  # the furrow between beds 2 and 3 mapped as bed: they merge
+    layout = detect_layout(SemanticGridMap(classes, grid.resolution))
+    beds = [(b.index, b.ix0, b.ix1) for b in layout.beds]
+    assert beds == [(1, 3, 7), (2, 11, 23), (4, 27, 31), (5, 35, 39)]
+
+
 def test_rrt_is_seeded() -> None:
     grid = occupancy_grid(np.ones((30, 30), bool), 0.1)
     robot = Robot(0.0, 0.0, 0.0)
