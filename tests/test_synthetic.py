@@ -430,3 +430,16 @@ def test_preview_contact_sheet(tmp_path: Path) -> None:
     # the label column uses the class palette only (BGR on disk)
     palette = {tuple(c[::-1]) for c in GREENHOUSE.palette}
     assert {tuple(p) for p in sheet[:, 64:128].reshape(-1, 3)} <= palette
+
+
+def test_path_views_look_at_the_beds_or_along_the_path() -> None:
+    from datasets.synthetic.generate import _path_yaw
+
+    rng = np.random.default_rng(0)
+    at_beds = np.array([_path_yaw(0.0, rng) for _ in range(200)])
+    assert ((at_beds >= 35) & (at_beds <= 145)).all()
+    along = np.array([_path_yaw(1.0, rng) for _ in range(200)])
+    assert (((along >= -60) & (along <= 0)) | ((along >= 180) & (along <= 240))).all()
+    assert 0.3 < (along < 90).mean() < 0.7  # both directions along the path
+    mixed = np.array([_path_yaw(0.2, rng) for _ in range(2000)])
+    assert abs(((mixed < 35) | (mixed > 145)).mean() - 0.2) < 0.03

@@ -153,6 +153,9 @@ class SegmentationDatasetConfig:
     conditions: list[str] = field(default_factory=lambda: list(CONDITIONS))
     views_per_condition: int = 4
     furrow_view_fraction: float = 0.25  # share of views taken from inside a furrow
+    # share of the path views looking along the path towards the kerb (as the mapping survey's
+    # outbound leg does) instead of at the beds
+    along_path_view_fraction: float = 0.2
     split_ratios: list[float] = field(default_factory=lambda: [0.7, 0.2, 0.1])
     greenhouse: GreenhouseConfig = field(default_factory=GreenhouseConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -168,6 +171,8 @@ class SegmentationDatasetConfig:
                 f"must be a non-empty subset of {CONDITIONS}")
         require(self.views_per_condition >= 1, "dataset.views_per_condition", "must be at least 1")
         require(0 <= self.furrow_view_fraction <= 1, "dataset.furrow_view_fraction", "must be in 0..1")
+        require(0 <= self.along_path_view_fraction <= 1, "dataset.along_path_view_fraction",
+                "must be in 0..1")
         require(len(self.split_ratios) == 3 and all(r >= 0 for r in self.split_ratios)
                 and sum(self.split_ratios) > 0, "dataset.split_ratios", "need three non-negative ratios")
 

@@ -75,9 +75,18 @@ def assign_splits(groups: list[tuple], sizes: list[int], ratios: list[float], se
     return out
 
 
-def _views(greenhouse: Greenhouse, n: int, furrow_fraction: float,
+def _path_yaw(along_path_fraction: float, rng: np.random.Generator) -> float:
+    """Heading of a view from the path: at the beds (90 +/- 55 degrees) or, for a share of the
+    views, along the path in either direction, turned up to 60 degrees towards the kerb."""
+    if rng.random() < along_path_fraction:
+        return float(rng.uniform(-60, 0) if rng.random() < 0.5 else 180 + rng.uniform(0, 60))
+    return float(90 + rng.uniform(-55, 55))
+
+
+def _views(greenhouse: Greenhouse, n: int, furrow_fraction: float, along_path_fraction: float,
            rng: np.random.Generator) -> list[np.ndarray]:
-    """Camera poses: from the paved path looking at the beds, or from a furrow pair along a bed."""
+    """Camera poses: from the paved path (at the beds or along the path), or from a furrow pair
+    along a bed."""
     layout, camera = greenhouse.layout, greenhouse.renderer.camera
     W = layout.cfg.hall_width
     path_mid = (layout.path_y0 + layout.path_y1) / 2
@@ -96,7 +105,7 @@ def _views(greenhouse: Greenhouse, n: int, furrow_fraction: float,
         else:
             x = rng.uniform(1.5, W - 1.5)
             y = path_mid + rng.uniform(-0.5, 0.5) * layout.cfg.path_width / 2
-            poses.append(camera_pose(x, y, 90 + rng.uniform(-55, 55), camera, 0.0, roll, pitch))
+            poses.append(camera_pose(x, y, _path_yaw(along_path_fraction, rng), camera, 0.0, roll, pitch))
     return poses
 
 
@@ -126,7 +135,8 @@ def generate_segmentation_dataset(cfg: SegmentationDatasetConfig, out_dir: str |
             rng = np.random.default_rng([cfg.seed, g, stage])
             for condition in cfg.conditions:
                 greenhouse.set_condition(condition)
-                views = _views(greenhouse, cfg.views_per_condition, cfg.furrow_view_fraction, rng)
+                views = _views(greenhouse, cfg.views_per_condition, cfg.furrow_view_fraction,
+                               cfg.along_path_view_fraction, rng)
                 for k, pose in enumerate(views):
                     name = f"{gh_name}_d{stage:02d}_{condition}_{k:03d}"
                     rgb, _, labels = greenhouse.render(pose)
