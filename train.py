@@ -1,7 +1,7 @@
 """Train a segmentation network (SegFormer-B0 by default) on the greenhouse classes.
 
     python train.py                         # measured CPU defaults on the synthetic twin
-    python train.py experiment=quick        # a usable model in a few minutes
+    python train.py experiment=quick        # the demo's model (192x256, about 14 min on 2 cores)
     python train.py experiment=paper        # the paper's recipe (GPU)
     python train.py resume=true             # continue a killed run
     torchrun --nproc_per_node 2 train.py    # data parallel (gloo on CPU, NCCL on GPU)
