@@ -14,7 +14,7 @@ survey_end_x: 24.5        # m driven along the paved path
 survey_fps: 5.0           # frames per second of the 0.5 m/s drive (one frame every 0.1 m)
 train_overrides: [experiment=quick]
 evaluate_overrides: [profile.repeats=5]
-map_overrides: []
+map_overrides: [fusion.max_depth=5.0]   # the paper's working range (crops and ground 0.8-5 m away)
 plan_overrides: []
 task: conf/tasks/paper_system_test.yaml
 skip_existing: false

@@ -133,12 +133,12 @@ def _planner_rows(comparison: dict) -> list[list[str]]:
 
 
 def _plan_lines(folder: Path, stage: str, layout: Layout, failed: dict[str, str]) -> list[str]:
-    if stage in failed:
-        return [f"**The planning stage failed**: {failed[stage]}", ""]
+    lines = [f"**The planning stage failed**: {failed[stage]}", ""] if stage in failed else []
+    if not (folder / "plan.json").is_file():  # failed before planning: nothing more to show
+        return lines
     header = ["planner", "status", "legs ok", "search time (ms)", "length (m)", "turns", "violations",
               "turn violations"]
     metrics = read_json(folder / "plan.json")["metrics"]
-    lines = []
     if metrics.get("reason"):
         lines += [f"SC-A* status: **{metrics['status']}**: {metrics['reason']}", ""]
     lines += [f"![planned path on {stage}]({_rel(folder / 'plan.png', layout.out)})", ""]

@@ -5,7 +5,8 @@
         task=conf/tasks/grid_map_small.yaml robot.length_m=0.3 robot.track_width_m=0.03
     python -m planning twin.hall_width=40 twin.seed=2 twin.growth_stage=7
 
-Writes plan.csv, plan.json, plan.png and the planner comparison into outputs/plan/.
+Writes plan.csv, plan.json, plan.png and the planner comparison into outputs/plan/. Exits 1
+when the first planner (SC-A*) leaves a leg of the task undone, after writing them.
 """
 
 from __future__ import annotations
@@ -32,10 +33,14 @@ def main(cfg: DictConfig) -> None:
         print(f"filled {result.filled_unknown_cells} cells of enclosed unknown seams (fill_unknown_seams_m)")
     print(comparison_table(result.outcomes), end="")
     first = result.outcomes[0]  # the other planners' reasons are in their plan.json
-    for leg in first.legs:
-        if leg.result.status != "ok":
-            print(f"{first.planner}, {leg.leg.name}: {leg.result.reason}")
+    undone = [leg for leg in first.legs if leg.result.status != "ok"]
+    for leg in undone:
+        print(f"{first.planner}, {leg.leg.name}: {leg.result.reason}")
     print(f"python -m planning: wrote {result.out_dir}")
+    if undone:  # the outputs are written, but the task is not done: say so in the exit status
+        leg = undone[0]
+        sys.exit(f"python -m planning: {first.planner} completed {len(first.legs) - len(undone)} of "
+                 f"{len(first.legs)} legs; the first left undone: {leg.leg.name}: {leg.result.reason}")
 
 
 if __name__ == "__main__":

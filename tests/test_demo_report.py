@@ -88,6 +88,18 @@ def test_failed_planning_stage_is_shown_with_its_reason(tiny_run):
     assert "| sc_astar | ok | 5/5 | 33.3 | 71.25 | 9 | 0 |" in text  # the true-map plan still shown
 
 
+def test_plan_left_undone_is_shown_with_its_partial_path(tiny_run):
+    partial = {**_planner(0.0058, 14.04, 2, 0), "status": "goal_invalid", "legs_ok": 2, "legs": 4,
+               "reason": "bed 15: goal invalid: the robot can drive only to y = 2.53 m"}
+    write_json(tiny_run.plan / "plan.json", {"metrics": partial})
+    write_json(tiny_run.plan / "comparison.json", {"sc_astar": partial})
+    reason = "stage 'plan' failed (exit 1): python -m planning: sc_astar completed 2 of 4 legs"
+    text = build_report(tiny_run, {"plan": reason}).read_text()
+    assert f"**The planning stage failed**: {reason}" in text
+    assert "SC-A* status: **goal_invalid**: bed 15: goal invalid" in text
+    assert "| sc_astar | goal_invalid | 2/4 | 5.8 | 14.04 | 2 | 0 |" in text
+
+
 def test_missing_stage_output_names_the_file(tiny_run):
     (tiny_run.map / "metrics.json").unlink()
     with pytest.raises(FileNotFoundError, match="metrics.json"):

@@ -116,6 +116,16 @@ def test_cli_bad_files_end_with_one_line(tmp_path) -> None:
         assert len(lines) == 1 and lines[0].startswith("python -m planning: ") and expected in lines[0]
 
 
+def test_cli_exits_non_zero_when_sc_astar_leaves_a_leg_undone(tmp_path) -> None:
+    greenhouse_map(beds=3).save(tmp_path / "map.yaml")
+    (tmp_path / "task.yaml").write_text("goals:\n  - {bed: 2}\n  - {bed: 9}\nend: exit\n")
+    done = _cli(f"map={tmp_path / 'map.yaml'}", f"task={tmp_path / 'task.yaml'}",
+                f"output_dir={tmp_path / 'out'}", "planners=[sc_astar]", "robot.length_m=0.5")
+    assert done.returncode == 1 and (tmp_path / "out" / "plan.json").is_file()  # written all the same
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith("python -m planning: sc_astar completed 3 of 4 legs; the first left undone: bed 9")
+
+
 def test_csv_rows_with_missing_fields_name_the_line(tmp_path) -> None:
     path = tmp_path / "short.csv"
     path.write_text("x,y,R,G,B\n0.015,0.015,0,127,0\n0.045,0.015,0\n")
