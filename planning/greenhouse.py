@@ -183,24 +183,24 @@ def _strips(
     return out
 
 
-def clear_columns(
-    grid: SemanticGridMap, layout: Layout, furrow: Strip, bed: Strip, min_share: float = 1.0
-) -> tuple[int, int] | None:
-    """Columns ``[c0, c1]`` of ``furrow`` next to ``bed`` that are furrow or path over the bed's whole length.
-
-    A track must stay inside such columns because the robot cannot steer on the bed; poles and
-    ragged edges cut the furrow down to them. ``min_share`` < 1 accepts columns that are furrow or
-    path over that share of the bed's length (stray cells of a reconstructed map).
-    """
-    iy0, iy1 = grid.world_to_cell(0.0, np.array([bed.y_min + 1e-9, bed.y_max - 1e-9]))[0]
-    rows = grid.classes[max(0, int(iy0)) : int(iy1) + 1, furrow.ix0 : furrow.ix1 + 1]
+def clear_reach(grid: SemanticGridMap, layout: Layout) -> np.ndarray:
+    """``(nx,)``: per column, how many rows from the paved path's edge into the beds are furrow
+    or path without a break: how far a track on that column can drive in."""
+    step = layout.beds_towards_y
+    rows = grid.classes[layout.path_iy1 + 1 :] if step > 0 else grid.classes[: layout.path_iy0][::-1]
     ok = (rows == grid.class_table.id("furrow")) | (rows == grid.class_table.id("paved_path"))
-    runs = _runs(ok.mean(0) >= min_share - 1e-9)
-    if not runs:
-        return None
-    # the run closest to the bed
-    a, b = min(runs, key=lambda r: min(abs(furrow.ix0 + r[0] - bed.ix1), abs(furrow.ix0 + r[1] - bed.ix0)))
-    return furrow.ix0 + int(a), furrow.ix0 + int(b)
+    if ok.shape[0] == 0:
+        return np.zeros(grid.shape[1], np.int64)
+    return np.where(ok.all(0), ok.shape[0], (~ok).argmax(0))
+
+
+def _rows_to_work(grid: SemanticGridMap, layout: Layout, bed: Strip, end_tolerance_m: float) -> int:
+    """Rows from the path's edge a track must drive to come within the tolerance of the bed's end."""
+    if layout.beds_towards_y > 0:
+        depth = bed.y_max - layout.path_y_max
+    else:
+        depth = layout.path_y_min - bed.y_min
+    return max(1, int(np.ceil((depth - end_tolerance_m) / grid.resolution - 1e-9)))
 
 
 def _known_beds(layout: Layout, beds: list[int]) -> list[Strip]:
@@ -211,26 +211,25 @@ def _known_beds(layout: Layout, beds: list[int]) -> list[Strip]:
     return [found[b] for b in beds if b in found]
 
 
-FALLBACK_CLEAR_SHARE = 0.95  # fit_robot_width on maps where no furrow column is clear end to end
-
-
-def _admitted_widths(
-    grid: SemanticGridMap, layout: Layout, beds: list[Strip], t: int, halves: np.ndarray, min_share: float
+def _reach_by_width(
+    grid: SemanticGridMap, layout: Layout, bed: Strip, t: int, halves: np.ndarray
 ) -> np.ndarray:
-    """For each half width, how many of ``beds`` let both tracks (``t`` cells) run in clear columns."""
-    spans = []
-    for bed in beds:
-        left, right = layout.furrows_beside(bed)
-        lc = clear_columns(grid, layout, left, bed, min_share) if left is not None else None
-        rc = clear_columns(grid, layout, right, bed, min_share) if right is not None else None
-        if lc is not None and rc is not None:
-            spans.append((lc, rc))
-    return np.array(
-        [
-            sum(max(a0 + h, b0 - h + t - 1) <= min(a1 + h - t + 1, b1 - h) for (a0, a1), (b0, b1) in spans)
-            for h in halves
-        ]
-    )
+    """For each half width, the farthest any robot centre column lets both tracks (``t`` cells)
+    drive into the furrows beside ``bed`` (rows from the path's edge; 0 without both furrows)."""
+    left, right = layout.furrows_beside(bed)
+    if left is None or right is None:
+        return np.zeros(len(halves), np.int64)
+    reach = np.zeros(grid.shape[1] + 2 * (int(halves.max()) + t), np.int64)  # padded: 0 off the map
+    pad = int(halves.max()) + t
+    full = clear_reach(grid, layout)
+    for f in (left, right):  # tracks only in these two furrows
+        reach[pad + f.ix0 : pad + f.ix1 + 1] = full[f.ix0 : f.ix1 + 1]
+    centres = np.arange(left.ix0, right.ix1 + 1) + pad
+    out = np.zeros(len(halves), np.int64)
+    for k, h in enumerate(halves):
+        tracks = [reach[centres - h + j] for j in range(t)] + [reach[centres + h - j] for j in range(t)]
+        out[k] = np.min(tracks, axis=0).max()
+    return out
 
 
 def fit_robot_width(
@@ -238,32 +237,35 @@ def fit_robot_width(
     layout: Layout,
     beds: list[int] | None,
     track_width_m: float,
+    end_tolerance_m: float = 0.5,
     max_width_m: float = 5.0,
 ) -> float:
-    """Robot width (an odd number of cells) whose tracks fit the clear furrow columns of the beds named.
+    """Robot width (an odd number of cells) whose tracks can work the beds named.
 
     With a width of ``2 half + 1`` cells and tracks of ``t`` cells, a robot centred on column
     ``c`` has its tracks on columns ``[c - half, c - half + t - 1]`` and ``[c + half - t + 1,
-    c + half]``; a bed admits the width when some ``c`` puts both inside the clear columns of its
-    two furrows (see ``clear_columns``). The width admitted by the most of the beds (all beds
-    when ``beds`` is None) wins; among those, the middle one, which leaves the most room. Beds
-    it does not fit are then reported by the planner with their reason. On a reconstructed map,
-    where stray cells leave no column clear over a whole bed, columns clear over
-    ``FALLBACK_CLEAR_SHARE`` of the bed's length are used instead.
+    c + half]``. A bed admits the width when some ``c`` keeps both tracks in its two furrows
+    (furrow or path cells, see ``clear_reach``) from the paved path's edge to within
+    ``end_tolerance_m`` of the bed's far end, which is what working the bed asks of the search.
+    The width admitted by the most beds (all beds when ``beds`` is None) wins; among those, the
+    middle one, which leaves the most room. Where no width admits any bed (stray cells of a
+    reconstructed map), the width that drives farthest into the beds in total wins, and the
+    planner then reports how far each bed could be worked.
     """
     res = grid.resolution
     t = max(1, int(np.floor(track_width_m / res + 0.5 + 1e-9)))
     chosen = layout.beds if beds is None else _known_beds(layout, beds)
     halves = np.arange(t, int(max_width_m / res / 2) + 1)
-    for share in (1.0, FALLBACK_CLEAR_SHARE):
-        admitted = _admitted_widths(grid, layout, chosen, t, halves, share)
-        if admitted.size and admitted.max() > 0:
-            break
-    else:
+    reach = np.array([_reach_by_width(grid, layout, bed, t, halves) for bed in chosen])  # beds x widths
+    need = np.array([_rows_to_work(grid, layout, bed, end_tolerance_m) for bed in chosen])[:, None]
+    score = (reach >= need).sum(0)
+    if score.max() == 0:
+        score = np.minimum(reach, need).sum(0)
+    if score.max() == 0:
         names = "any bed" if beds is None else f"any of beds {beds}"
         raise ValueError(
-            f"no robot width lets {track_width_m} m tracks run in the clear furrow columns "
-            f"of {names}; give robot.width_m explicitly"
+            f"no robot width lets {track_width_m} m tracks run in the furrows of {names} from the "
+            "paved path; give robot.width_m explicitly"
         )
-    best = halves[admitted == admitted.max()]
+    best = halves[score == score.max()]
     return float((2 * int(best[len(best) // 2]) + 1) * res)

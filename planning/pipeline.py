@@ -65,7 +65,7 @@ def make_robot(cfg: PlanConfig, grid: SemanticGridMap, layout: Layout | None, ta
     if width is None:
         if layout is None:
             raise ValueError("robot.width_m is null (fit to the beds) but the map shows no greenhouse layout")
-        width = fit_robot_width(grid, layout, _task_beds(task), r.track_width_m)
+        width = fit_robot_width(grid, layout, _task_beds(task), r.track_width_m, cfg.bed_end_tolerance_m)
     return Robot(r.length_m, width, r.track_width_m)
 
 

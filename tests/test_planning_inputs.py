@@ -9,7 +9,7 @@ import pytest
 
 from core.classes import UNKNOWN
 from core.gridmap import SemanticGridMap
-from planning.greenhouse import BedNotFoundError, clear_columns, detect_layout, fit_robot_width
+from planning.greenhouse import BedNotFoundError, clear_reach, detect_layout, fit_robot_width
 from planning.robot import Robot
 from planning.runner import run_legs
 from planning.sc_astar import SCAStar
@@ -157,17 +157,29 @@ def test_filled_cells_are_recorded_in_plan_json(tmp_path) -> None:
         assert plan["metrics"]["status"] == status
 
 
-def test_width_fit_tolerates_stray_cells_only_where_no_column_is_clear() -> None:
-    grid = greenhouse_map(beds=3, bed_rows=40)
-    classes = grid.classes.copy()
-    classes[20, [7, 8, 14, 15]] = BED  # one stray bed cell in every furrow column beside bed 2
-    strayed = SemanticGridMap(classes, grid.resolution)
-    layout = detect_layout(strayed)
-    assert clear_columns(strayed, layout, layout.furrows[1], layout.bed(2)) is None
-    assert fit_robot_width(strayed, layout, [2], 0.2) == pytest.approx(0.9)  # 39 of 40 rows clear
-    classes[20:23, [7, 8, 14, 15]] = BED  # 3 of 40 rows: more than the 5 % tolerated
-    with pytest.raises(ValueError, match="no robot width"):
-        fit_robot_width(SemanticGridMap(classes, grid.resolution), layout, [2], 0.2)
+def test_width_fit_asks_what_working_the_bed_asks() -> None:
+    # bed 2 on columns 11-15 between furrows 8-10 and 16-18 (0.1 m cells), 2-cell tracks: a
+    # 9-cell robot runs its tracks on columns 9-10 and 16-17, an 11-cell one on 8-9 and 17-18
+    grid = greenhouse_map(beds=3, furrow_cells=3, bed_rows=40)  # bed rows 13..52
+    layout = detect_layout(grid)
+    assert clear_reach(grid, layout)[[0, 3, 8]].tolist() == [40, 0, 40]  # furrow, bed, furrow
+    assert fit_robot_width(grid, layout, [2], 0.2, end_tolerance_m=0.0) == pytest.approx(1.1)
+
+    def fit(stray: list[tuple[int, list[int]]], tolerance: float = 0.0) -> float:
+        classes = grid.classes.copy()
+        for row, cols in stray:
+            classes[row, cols] = BED
+        return fit_robot_width(SemanticGridMap(classes, grid.resolution), layout, [2], 0.2, tolerance)
+
+    # one stray cell where a furrow column meets the path rules out the width that uses it
+    assert fit([(13, [10])]) == pytest.approx(1.1)
+    assert fit([(13, [8])]) == pytest.approx(0.9)
+    # stray cells far up both furrows: no width works the whole bed; the one that drives
+    # farthest wins (the 9-cell robot, 32 rows), and within an end tolerance both may pass
+    far = [(40, [8]), (45, [16])]  # the 11-cell robot reaches 27 rows, the 9-cell one 32
+    assert fit(far) == pytest.approx(0.9)
+    assert fit(far, tolerance=1.0) == pytest.approx(0.9)  # 30 rows asked: only the 9-cell reaches
+    assert fit(far, tolerance=1.5) == pytest.approx(1.1)  # 25 rows asked: both, the middle wins
 
 
 def test_map_header_without_its_class_array_names_what_is_missing(tmp_path) -> None:
