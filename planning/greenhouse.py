@@ -212,18 +212,18 @@ def _known_beds(layout: Layout, beds: list[int]) -> list[Strip]:
 
 
 def _reach_by_width(
-    grid: SemanticGridMap, layout: Layout, bed: Strip, t: int, halves: np.ndarray
+    column_reach: np.ndarray, layout: Layout, bed: Strip, t: int, halves: np.ndarray
 ) -> np.ndarray:
     """For each half width, the farthest any robot centre column lets both tracks (``t`` cells)
-    drive into the furrows beside ``bed`` (rows from the path's edge; 0 without both furrows)."""
+    drive into the furrows beside ``bed`` (rows from the path's edge; 0 without both furrows),
+    from the ``clear_reach`` of every column."""
     left, right = layout.furrows_beside(bed)
     if left is None or right is None:
         return np.zeros(len(halves), np.int64)
-    reach = np.zeros(grid.shape[1] + 2 * (int(halves.max()) + t), np.int64)  # padded: 0 off the map
     pad = int(halves.max()) + t
-    full = clear_reach(grid, layout)
+    reach = np.zeros(len(column_reach) + 2 * pad, np.int64)  # padded: 0 off the map
     for f in (left, right):  # tracks only in these two furrows
-        reach[pad + f.ix0 : pad + f.ix1 + 1] = full[f.ix0 : f.ix1 + 1]
+        reach[pad + f.ix0 : pad + f.ix1 + 1] = column_reach[f.ix0 : f.ix1 + 1]
     centres = np.arange(left.ix0, right.ix1 + 1) + pad
     out = np.zeros(len(halves), np.int64)
     for k, h in enumerate(halves):
@@ -256,7 +256,8 @@ def fit_robot_width(
     t = max(1, int(np.floor(track_width_m / res + 0.5 + 1e-9)))
     chosen = layout.beds if beds is None else _known_beds(layout, beds)
     halves = np.arange(t, int(max_width_m / res / 2) + 1)
-    reach = np.array([_reach_by_width(grid, layout, bed, t, halves) for bed in chosen])  # beds x widths
+    column_reach = clear_reach(grid, layout)
+    reach = np.array([_reach_by_width(column_reach, layout, bed, t, halves) for bed in chosen])  # bed x width
     need = np.array([_rows_to_work(grid, layout, bed, end_tolerance_m) for bed in chosen])[:, None]
     score = (reach >= need).sum(0)
     if score.max() == 0:
