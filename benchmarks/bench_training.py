@@ -90,7 +90,7 @@ def _run_rows(label: str, folder: Path) -> list[dict]:
             "measure": f"{label}: training wall time",
             "ours": s["wall_time_s"] / 60,
             "unit": "min",
-            "goal": "<= 20" if label.startswith("default") else "a few",
+            "goal": "<= 20" if label.startswith("default") else "the whole demo in about 20",
             "note": "data generation not included",
         },
     ]
