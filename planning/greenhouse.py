@@ -216,18 +216,22 @@ def _reach_by_width(
 ) -> np.ndarray:
     """For each half width, the farthest any robot centre column lets both tracks (``t`` cells)
     drive into the furrows beside ``bed`` (rows from the path's edge; 0 without both furrows),
-    from the ``clear_reach`` of every column."""
+    from the ``clear_reach`` of every column. The low-x track must run in the low-x furrow and
+    the other in the high-x one: a robot with both tracks in one furrow does not work the bed."""
     left, right = layout.furrows_beside(bed)
     if left is None or right is None:
         return np.zeros(len(halves), np.int64)
     pad = int(halves.max()) + t
-    reach = np.zeros(len(column_reach) + 2 * pad, np.int64)  # padded: 0 off the map
-    for f in (left, right):  # tracks only in these two furrows
-        reach[pad + f.ix0 : pad + f.ix1 + 1] = column_reach[f.ix0 : f.ix1 + 1]
+    reach = {}
+    for side, f in (("low", left), ("high", right)):
+        r = np.zeros(len(column_reach) + 2 * pad, np.int64)  # padded: 0 off the map
+        r[pad + f.ix0 : pad + f.ix1 + 1] = column_reach[f.ix0 : f.ix1 + 1]
+        reach[side] = r
     centres = np.arange(left.ix0, right.ix1 + 1) + pad
     out = np.zeros(len(halves), np.int64)
     for k, h in enumerate(halves):
-        tracks = [reach[centres - h + j] for j in range(t)] + [reach[centres + h - j] for j in range(t)]
+        tracks = [reach["low"][centres - h + j] for j in range(t)]
+        tracks += [reach["high"][centres + h - j] for j in range(t)]
         out[k] = np.min(tracks, axis=0).max()
     return out
 

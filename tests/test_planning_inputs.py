@@ -182,6 +182,17 @@ def test_width_fit_asks_what_working_the_bed_asks() -> None:
     assert fit(far, tolerance=1.5) == pytest.approx(1.1)  # 25 rows asked: both, the middle wins
 
 
+def test_width_fit_never_puts_both_tracks_in_one_furrow() -> None:
+    # furrows 6 cells wide: a 5-cell robot fits inside one, tracks on its columns 0-1 and 3-4
+    grid = greenhouse_map(beds=3, furrow_cells=6, bed_rows=40)  # bed 2 on columns 17-21
+    layout = detect_layout(grid)
+    assert fit_robot_width(grid, layout, [2], 0.2) > 0.5  # straddles bed 2
+    classes = grid.classes.copy()
+    classes[13, 22:28] = BED  # the high-x furrow of bed 2 is closed at the path
+    with pytest.raises(ValueError, match="no robot width"):
+        fit_robot_width(SemanticGridMap(classes, grid.resolution), layout, [2], 0.2)
+
+
 def test_map_header_without_its_class_array_names_what_is_missing(tmp_path) -> None:
     (tmp_path / "m.yaml").write_text("resolution: 0.05\n")
     with pytest.raises(FileNotFoundError, match=r"m\.yaml: neither the class array m\.npy nor an 'image'"):
