@@ -56,6 +56,11 @@ def build_augmentation(cfg: AugmentConfig) -> A.Compose:
     )
 
 
+def build_crop(crop_size: tuple[int, int]) -> A.Compose:
+    """A random ``crop_size`` [H, W] window of image and label (no larger than the image)."""
+    return A.Compose([A.RandomCrop(*crop_size, p=1.0)])
+
+
 def augment(
     pipeline: A.Compose, image: np.ndarray, label: np.ndarray, seed: int
 ) -> tuple[np.ndarray, np.ndarray]:

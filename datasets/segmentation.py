@@ -1,5 +1,9 @@
 """The torch dataset for segmentation training and validation.
 
+With ``crop_size`` set, training items are random windows of that size cut from the resized,
+augmented image (the usual MMSegmentation schedule: train on crops, validate and infer on the
+whole image at ``input_size``), so the network sees finer detail for the cost of a smaller input.
+
 Items are addressed as ``(index, seed)``: ``seed`` drives the sample's augmentation, so a run
 gives the same batches whichever worker loads them and after a resume (engine.sampler hands
 out the pairs). With ``expansion = k`` and ``offline = true`` the set holds each image plus
@@ -16,7 +20,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from datasets.augment import AugmentConfig, augment, build_augmentation
+from datasets.augment import AugmentConfig, augment, build_augmentation, build_crop
 from datasets.folder import Sample
 from datasets.images import read_label, read_rgb
 from engine.preprocess import resize_image, resize_label
@@ -37,6 +41,7 @@ class SegmentationDataset(Dataset):
         augmentation: AugmentConfig | None = None,
         expansion: int = 1,
         offline: bool = False,
+        crop_size: Sequence[int] | None = None,
     ) -> None:
         if expansion < 1:
             raise ValueError(f"dataset.expansion: {expansion} must be >= 1")
@@ -46,6 +51,7 @@ class SegmentationDataset(Dataset):
         self.pipeline = build_augmentation(augmentation) if augmentation and augmentation.enabled else None
         self.expansion = expansion
         self.offline = offline
+        self.crop = build_crop(tuple(int(v) for v in crop_size)) if crop_size else None
 
     def __len__(self) -> int:
         return len(self.samples) * self.expansion
@@ -63,15 +69,20 @@ class SegmentationDataset(Dataset):
         return resize_image(image, self.input_size), resize_label(label, self.input_size)
 
     def __getitem__(self, item: int | tuple[int, int]) -> dict:
-        index, seed = item if isinstance(item, tuple) else (item, None)
+        index, sampler_seed = item if isinstance(item, tuple) else (item, None)
         image, label = self.load(index)
         copy = index // len(self.samples)
+        seed = sampler_seed
         if self.pipeline is not None:
             if self.offline:
                 # Copy 0 is the original image; copies 1..k-1 are fixed by (image, copy).
                 seed = zlib.crc32(f"{index}".encode()) if copy > 0 else None
             if seed is not None:
                 image, label = augment(self.pipeline, image, label, seed)
+        if self.crop is not None:
+            # The window moves every epoch, offline copies included (as MMSegmentation's RandomCrop),
+            # drawn from its own seed so that it does not follow the flip and rotation draws.
+            image, label = augment(self.crop, image, label, zlib.crc32(f"crop {sampler_seed}".encode()))
         return {
             "image": torch.from_numpy(np.ascontiguousarray(image)),
             "label": torch.from_numpy(label.astype(np.int64)),

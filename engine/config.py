@@ -59,6 +59,9 @@ class DatasetConfig:
     synthetic: dict[str, Any] = field(default_factory=dict)
     classes: ClassesConfig = field(default_factory=ClassesConfig)
     input_size: list[int] = field(default_factory=lambda: [480, 640])  # [H, W]
+    # train on random crops of this [H, W] of the input_size image (null = the whole image);
+    # validation, evaluation and the exported bundle see the whole image at input_size
+    crop_size: list[int] | None = None
     train_split: str = "train"
     val_split: str = "val"
     augment: AugmentConfig = field(default_factory=AugmentConfig)
@@ -76,6 +79,13 @@ class DatasetConfig:
             len(self.input_size) == 2 and all(v > 0 and v % 32 == 0 for v in self.input_size),
             "dataset.input_size",
             f"must be [H, W] with positive multiples of 32, got {self.input_size}",
+        )
+        require(
+            self.crop_size is None
+            or (len(self.crop_size) == 2 and all(0 < c <= v and c % 32 == 0
+                                                   for c, v in zip(self.crop_size, self.input_size))),
+            "dataset.crop_size",
+            f"must be null or [H, W] multiples of 32 no larger than input_size, got {self.crop_size}",
         )
         require(self.expansion >= 1, "dataset.expansion", f"must be >= 1, got {self.expansion}")
         require(self.num_workers >= 0, "dataset.num_workers", f"must be >= 0, got {self.num_workers}")

@@ -40,7 +40,8 @@ def train_loader(
 ) -> DataLoader:
     """Endless augmented batches of this rank's share, starting at ``start_step`` (see StepSampler)."""
     dataset = SegmentationDataset(
-        samples, len(cfg.classes.names), cfg.input_size, cfg.augment, cfg.expansion, cfg.offline
+        samples, len(cfg.classes.names), cfg.input_size, cfg.augment, cfg.expansion, cfg.offline,
+        cfg.crop_size,
     )
     sampler = StepSampler(len(dataset), global_batch, world.rank, world.size, seed, start_step)
     return DataLoader(

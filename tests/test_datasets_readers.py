@@ -103,6 +103,34 @@ def test_offline_expansion_is_fixed_and_keeps_the_original(folder):
     assert not (expanded[(copy, 1)]["image"] == plain[1]["image"]).all()
 
 
+def _window(full: np.ndarray, crop: np.ndarray) -> tuple[int, int] | None:
+    """Where ``crop`` lies in ``full`` (top-left corner), or None."""
+    h, w = crop.shape[:2]
+    for y in range(full.shape[0] - h + 1):
+        for x in range(full.shape[1] - w + 1):
+            if np.array_equal(full[y : y + h, x : x + w], crop):
+                return y, x
+    return None
+
+
+def test_training_crops_are_windows_that_move_with_the_seed(folder):
+    samples = read_samples(folder, "train")
+    plain = SegmentationDataset(samples, K, [32, 48])
+    cropped = SegmentationDataset(samples, K, [32, 48], crop_size=[16, 32])
+    full, a = plain[2], cropped[(2, 7)]
+    assert a["image"].shape == (16, 32, 3) and a["label"].shape == (16, 32)
+    corner = _window(full["image"].numpy(), a["image"].numpy())
+    assert corner is not None  # a window of the resized image, label cut at the same place
+    y, x = corner
+    assert (a["label"] == full["label"][y : y + 16, x : x + 32]).all()
+    assert (cropped[(2, 7)]["image"] == a["image"]).all()  # reproducible per seed
+    corners = {_window(full["image"].numpy(), cropped[(2, s)]["image"].numpy()) for s in range(8)}
+    assert len(corners) > 1
+    # with offline copies, copy 0 stays un-augmented but its window still moves per epoch
+    expanded = SegmentationDataset(samples, K, [32, 48], AugmentConfig(), 5, True, crop_size=[16, 32])
+    assert _window(full["image"].numpy(), expanded[(2, 3)]["image"].numpy()) is not None
+
+
 def test_class_pixel_counts_and_cache(folder, tmp_path):
     samples = read_samples(folder, "train")
     truth = np.zeros(K, np.int64)

@@ -212,6 +212,7 @@ def _compose(*overrides: str):
         ("loss.alpha=1.5", "loss.alpha"),
         ("loss.alpha=-0.1", "loss.alpha"),
         ("dataset.input_size=[100,128]", "dataset.input_size"),
+        ("dataset.crop_size=[512,256]", "dataset.crop_size"),  # taller than the 480-row input
         ("schedule.warmup_iters=20000", "schedule.warmup_iters"),
         ("loss.class_weights=median", "loss.class_weights"),
     ],

@@ -7,6 +7,7 @@ classes:
   names: [background, planting_bed, furrow, paved_path]
   palette: [[0, 0, 0], [0, 127, 0], [127, 0, 0], [127, 127, 0]]
 input_size: [480, 640]    # [H, W]; the paper's 640 x 480
+crop_size: null          # [H, W]: train on random crops of the input_size image (whole image for validation)
 train_split: train
 val_split: val
 augment:                  # section 2.1.3
