@@ -187,7 +187,9 @@ class Trainer:
         )
         self._say(
             f"{cfg.model.name}: {len(self.train_samples)} train / {len(self.val_samples)} val images at "
-            f"{cfg.dataset.input_size}, {self.world.size} process(es) on {self.device}, "
+            f"{cfg.dataset.input_size}"
+            + (f" (training crops {cfg.dataset.crop_size})" if cfg.dataset.crop_size else "")
+            + f", {self.world.size} process(es) on {self.device}, "
             f"iterations {self.step}..{cfg.schedule.max_iters}, run folder {self.run_dir}"
         )
         bar = tqdm(

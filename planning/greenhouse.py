@@ -222,16 +222,13 @@ def _reach_by_width(
     if left is None or right is None:
         return np.zeros(len(halves), np.int64)
     pad = int(halves.max()) + t
-    reach = {}
-    for side, f in (("low", left), ("high", right)):
-        r = np.zeros(len(column_reach) + 2 * pad, np.int64)  # padded: 0 off the map
-        r[pad + f.ix0 : pad + f.ix1 + 1] = column_reach[f.ix0 : f.ix1 + 1]
-        reach[side] = r
+    low, high = (np.zeros(len(column_reach) + 2 * pad, np.int64) for _ in range(2))  # 0 off the map
+    for reach, f in ((low, left), (high, right)):
+        reach[pad + f.ix0 : pad + f.ix1 + 1] = column_reach[f.ix0 : f.ix1 + 1]
     centres = np.arange(left.ix0, right.ix1 + 1) + pad
     out = np.zeros(len(halves), np.int64)
     for k, h in enumerate(halves):
-        tracks = [reach["low"][centres - h + j] for j in range(t)]
-        tracks += [reach["high"][centres + h - j] for j in range(t)]
+        tracks = [low[centres - h + j] for j in range(t)] + [high[centres + h - j] for j in range(t)]
         out[k] = np.min(tracks, axis=0).max()
     return out
 
