@@ -402,6 +402,19 @@ def test_default_layout_follows_the_paper() -> None:
                 assert gap >= 0.15 + 0.05 - 0.01, gap
 
 
+def test_every_full_zone_holds_beds_of_one_width() -> None:
+    # one machine gauge per hall: 7.5 m between pole-line furrows holds 6 beds of 1.0 m with
+    # 0.3 m furrows; the entrance-wall zone (0.2 m shorter) holds 6 too, not 5 wider ones
+    s = build_greenhouse(GreenhouseConfig(hall_width=56.0, seed=3), TINY_CAMERA).scene_dict()
+    edges = [0.0, *s["zone_boundaries"]]
+    means = []
+    for lo, hi in zip(edges, edges[1:]):
+        zone = [b["width"] for b in s["beds"] if lo < (b["x_min"] + b["x_max"]) / 2 < hi]
+        assert len(zone) == 6, (lo, len(zone))
+        means.append(np.mean(zone))
+    assert np.ptp(means) < 0.06 and abs(np.mean(means) - 1.0) < 0.05, means
+
+
 # ---------------------------------------------------------------------- CLI and packaging
 def test_cli_writes_truth(tmp_path: Path) -> None:
     out = tmp_path / "truth"

@@ -300,7 +300,10 @@ def _nominal_edges(cfg: GreenhouseConfig, rng: np.random.Generator, x0: float, x
     """Mean bed edges: each zone between pole lines (or walls) is filled with whole beds.
 
     A pole line runs down the middle of a ``pole_furrow_width`` furrow; the furrows inside a
-    zone and those at the walls are ``furrow_width +/- furrow_width_tolerance``.
+    zone and those at the walls are ``furrow_width +/- furrow_width_tolerance``. A greenhouse is
+    laid out for one machine gauge: the bed width is the one that fills a whole zone between two
+    pole lines with beds near ``bed_width``, and every zone (the shorter ones at the walls too)
+    holds as many beds of about that width as fit, so bed widths agree from zone to zone.
     """
     tol = cfg.furrow_width_tolerance
 
@@ -311,10 +314,11 @@ def _nominal_edges(cfg: GreenhouseConfig, rng: np.random.Generator, x0: float, x
     half = cfg.pole_furrow_width / 2
     zone_lo = [x0 + furrow()] + [b + half for b in boundaries]
     zone_hi = [b - half for b in boundaries] + [x1 - furrow()]
+    pitch = _zone_bed_width(cfg.pole_spacing - cfg.pole_furrow_width, cfg) + cfg.furrow_width
     edges = []
     for lo, hi in zip(zone_lo, zone_hi):
         span = hi - lo
-        n = max(1, int(round((span + cfg.furrow_width) / (cfg.bed_width + cfg.furrow_width))))
+        n = max(1, int(round((span + cfg.furrow_width) / pitch)))
         inner = np.array([furrow() for _ in range(n - 1)])
         widths = np.full(n, (span - inner.sum()) / n) + rng.normal(0, cfg.bed_width_jitter, n)
         widths *= (span - inner.sum()) / widths.sum()
@@ -323,6 +327,12 @@ def _nominal_edges(cfg: GreenhouseConfig, rng: np.random.Generator, x0: float, x
             edges += [x, x + widths[k]]
             x += widths[k] + (inner[k] if k < n - 1 else 0.0)
     return np.asarray(edges)
+
+
+def _zone_bed_width(span: float, cfg: GreenhouseConfig) -> float:
+    """Width of the beds nearest ``bed_width`` that fill ``span`` with nominal furrows between them."""
+    n = max(1, int(round((span + cfg.furrow_width) / (cfg.bed_width + cfg.furrow_width))))
+    return (span - (n - 1) * cfg.furrow_width) / n
 
 
 def _wavy(rng: np.random.Generator, t: np.ndarray, amplitude: float) -> np.ndarray:
