@@ -37,6 +37,7 @@ baselines:
 
 bed_end_tolerance_m: 0.5    # working a bed must reach this close to its far end
 fill_unknown_seams_m: 0.5   # fill enclosed unknown seams up to this thick along the beds (null = off; docs/planning.md)
+close_furrow_breaks_m: 0.2  # planting_bed runs up to this long that break a furrow become furrow (null = off)
 footprint_every_m: null     # robot drawn every this many metres in plan.png (null = map size / 12)
 output_dir: outputs/plan
 

@@ -31,6 +31,8 @@ def main(cfg: DictConfig) -> None:
         sys.exit(f"python -m planning: {err}")
     if result.filled_unknown_cells:
         print(f"filled {result.filled_unknown_cells} cells of enclosed unknown seams (fill_unknown_seams_m)")
+    if result.closed_furrow_cells:
+        print(f"closed {result.closed_furrow_cells} cells of furrow breaks (close_furrow_breaks_m)")
     print(comparison_table(result.outcomes), end="")
     first = result.outcomes[0]  # the other planners' reasons are in their plan.json
     undone = [leg for leg in first.legs if leg.result.status != "ok"]

@@ -105,6 +105,9 @@ class PlanConfig:
     bed_end_tolerance_m: float = 0.5
     # enclosed unknown seams at most this thick (m) are filled before planning (planning/seams.py); null = off
     fill_unknown_seams_m: float | None = 0.5
+    # planting_bed runs at most this long (m) that break a furrow along the beds become furrow
+    # before planning (planning/seams.py); null = off
+    close_furrow_breaks_m: float | None = 0.2
     footprint_every_m: float | None = None  # null = a twelfth of the map's longer side
     output_dir: str = "outputs/plan"
 
@@ -118,6 +121,11 @@ class PlanConfig:
         require(
             self.fill_unknown_seams_m is None or self.fill_unknown_seams_m > 0,
             "fill_unknown_seams_m",
+            "must be null (off) or positive",
+        )
+        require(
+            self.close_furrow_breaks_m is None or self.close_furrow_breaks_m > 0,
+            "close_furrow_breaks_m",
             "must be null (off) or positive",
         )
         require(

@@ -23,7 +23,7 @@ from planning.primitives import Costs
 from planning.robot import Robot
 from planning.runner import TaskOutcome, run_legs
 from planning.sc_astar import SCAStar
-from planning.seams import fill_unknown_seams
+from planning.seams import close_furrow_breaks, fill_unknown_seams
 from planning.task import Task, load_task, task_legs
 
 
@@ -33,6 +33,7 @@ class PlanRun:
     outcomes: list[TaskOutcome]
     robot: Robot
     filled_unknown_cells: int = 0
+    closed_furrow_cells: int = 0
 
 
 def load_map(cfg: PlanConfig) -> tuple[SemanticGridMap, dict]:
@@ -127,9 +128,11 @@ def comparison_table(outcomes: list[TaskOutcome]) -> str:
 def run(cfg: PlanConfig) -> PlanRun:
     """Plan the task of ``cfg`` with every planner listed and write the outputs."""
     grid, scene = load_map(cfg)
-    filled = 0
+    filled = closed = 0
     if cfg.fill_unknown_seams_m is not None:
         grid, filled = fill_unknown_seams(grid, cfg.fill_unknown_seams_m)
+    if cfg.close_furrow_breaks_m is not None:
+        grid, closed = close_furrow_breaks(grid, cfg.close_furrow_breaks_m)
     task = load_task(cfg.task)
     if scene:
         task.entrance = task.entrance or tuple(scene["entrance"])
@@ -153,6 +156,7 @@ def run(cfg: PlanConfig) -> PlanRun:
         "resolution": grid.resolution,
         "shape": list(grid.shape),
         "filled_unknown_cells": filled,
+        "closed_furrow_cells": closed,
         "robot": {"length_m": robot.length_m, "width_m": robot.width_m, "track_width_m": robot.track_width_m},
         "layout": layout.to_dict() if layout else None,
         "config": to_plain(cfg),
@@ -167,4 +171,4 @@ def run(cfg: PlanConfig) -> PlanRun:
     draw_plans(grid, robot, outcomes[:1], out / "plan.png", cfg.footprint_every_m, title)
     if len(outcomes) > 1:
         draw_plans(grid, robot, outcomes, out / "comparison.png", cfg.footprint_every_m, title)
-    return PlanRun(out, outcomes, robot, filled)
+    return PlanRun(out, outcomes, robot, filled, closed)

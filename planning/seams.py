@@ -1,4 +1,4 @@
-"""Fill thin seams of unknown cells that observed cells enclose, before planning.
+"""Repairs of a reconstructed map before planning: thin unknown seams and short furrow breaks.
 
 A map built by ``infer_rgbd.py`` from a drive along the paved path holds, at the mouth of every
 furrow, a pocket of unknown cells a few cells thick between the path and the beds. Theta treats
@@ -9,6 +9,16 @@ least (along the beds on a greenhouse map). Each of its cells takes the class of
 the two known cells that bound it along that axis, so a furrow is continued down to the path
 instead of being cut by the beds beside it (which a nearest-cell fill in 2-D would do).
 Unknown areas that reach the border or are thicker stay unknown, hence forbidden.
+
+A furrow is continuous along the beds, from the paved path to the bed's far end, but on a map
+built from images it comes with breaks: single planting_bed cells where the furrow is a few
+pixels wide far from the camera, and a band of planting_bed a few cells long at its mouth, right
+behind the path's edge, where the camera sees the furrow floor only past the occluding edge and
+the network's 1/4-resolution output bleeds the bed ends into it. ``close_furrow_breaks`` relabels
+as furrow every run of planting_bed cells along the fill axis no longer than ``max_break_m``
+that has furrow on one end and furrow or paved path on the other. A bed (metres long) never
+qualifies, a bed's end at the path has bed beyond it, and background (poles, walls) is never
+touched, so no obstacle is removed.
 """
 
 from __future__ import annotations
@@ -65,4 +75,42 @@ def fill_unknown_seams(grid: SemanticGridMap, max_thickness_m: float) -> tuple[S
     return (
         SemanticGridMap(out, grid.resolution, grid.origin, grid.class_table, dict(grid.metadata or {})),
         int(seams.sum()),
+    )
+
+
+def furrow_break_mask(classes: np.ndarray, furrow: int, bed: int, path: int, max_cells: int) -> np.ndarray:
+    """Bed cells in runs of at most ``max_cells`` along axis 0 between furrow and furrow-or-path."""
+    n = classes.shape[0]
+    is_bed = classes == bed
+    prefix = np.concatenate([np.zeros((1, classes.shape[1]), np.int64), np.cumsum(is_bed, axis=0)])
+    marks = np.zeros((n + 1, classes.shape[1]), np.int64)  # +1 where a break starts, -1 past its end
+    for k in range(1, min(max_cells, n - 2) + 1):
+        s = np.arange(1, n - k)  # run rows s .. s+k-1, bounded by rows s-1 and s+k
+        run = (prefix[s + k] - prefix[s]) == k
+        lo, hi = classes[s - 1], classes[s + k]
+        ends = ((lo == furrow) & ((hi == furrow) | (hi == path))) | ((hi == furrow) & (lo == path))
+        rows, cols = np.nonzero(run & ends)  # ends are never bed, so the run is maximal
+        np.add.at(marks, (s[rows], cols), 1)
+        np.add.at(marks, (s[rows] + k, cols), -1)
+    return np.cumsum(marks, axis=0)[:n] > 0
+
+
+def close_furrow_breaks(grid: SemanticGridMap, max_break_m: float) -> tuple[SemanticGridMap, int]:
+    """The map with short planting_bed breaks in its furrows relabelled furrow (module docstring),
+    and the number of cells relabelled."""
+    table = grid.class_table
+    axis = fill_axis(grid.classes)
+    classes = np.moveaxis(grid.classes, axis, 0)
+    max_cells = int(np.floor(max_break_m / grid.resolution + 1e-9))
+    breaks = furrow_break_mask(
+        classes, table.id("furrow"), table.id("planting_bed"), table.id("paved_path"), max_cells
+    )
+    if not breaks.any():
+        return grid, 0
+    closed = classes.copy()
+    closed[breaks] = table.id("furrow")
+    out = np.ascontiguousarray(np.moveaxis(closed, 0, axis))
+    return (
+        SemanticGridMap(out, grid.resolution, grid.origin, table, dict(grid.metadata or {})),
+        int(breaks.sum()),
     )

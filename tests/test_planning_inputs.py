@@ -13,10 +13,10 @@ from planning.greenhouse import BedNotFoundError, clear_reach, detect_layout, fi
 from planning.robot import Robot
 from planning.runner import run_legs
 from planning.sc_astar import SCAStar
-from planning.seams import fill_axis, fill_unknown_seams
+from planning.seams import close_furrow_breaks, fill_axis, fill_unknown_seams
 from planning.task import TaskError, parse_task, task_legs
 from planning.types import GOAL_INVALID, OK
-from tests.test_planning import BED, FURROW, PATH, greenhouse_map
+from tests.test_planning import BED, BG, FURROW, PATH, greenhouse_map
 
 
 def seamed_map() -> SemanticGridMap:
@@ -63,6 +63,50 @@ def test_a_seam_blocks_the_bed_until_filled() -> None:
             assert outcome.totals()["violations"] == 0
             # the far end is worked as far as mapped: up to the unknown far end, not into it
             assert outcome.legs[0].result.waypoints[-1].y + robot.length_m / 2 <= 3.0 + 1e-9
+    assert statuses == [[GOAL_INVALID], [OK, OK]]
+
+
+def broken_furrows_map() -> SemanticGridMap:
+    """The hand-made greenhouse (0.1 m cells; furrows on columns 0-1, 7-8, 14-15, 21-22, beds
+    from row 13) with the breaks a reconstructed map shows, and what must stay."""
+    grid = greenhouse_map(beds=3, bed_rows=20)
+    c = grid.classes.copy()
+    c[13:15, 7:9] = BED  # a 0.2 m bed band at the mouth of a furrow of bed 2, right behind the path
+    c[13:15, 14:16] = BED  # and of its other furrow
+    c[25, 14] = BED  # a single bed cell far up a furrow
+    c[20:23, 21] = BED  # 0.3 m: longer than the breaks closed
+    c[18, 1] = BG  # a pole, with a bed cell right beyond it: an obstacle end, so kept
+    c[19, 1] = BED
+    return SemanticGridMap(c, grid.resolution)
+
+
+def test_short_furrow_breaks_are_closed_and_obstacles_and_beds_stay() -> None:
+    grid = broken_furrows_map()
+    closed, n = close_furrow_breaks(grid, 0.2)
+    assert n == 2 * 4 + 1
+    c = closed.classes
+    assert (c[13:15, 7:9] == FURROW).all() and (c[13:15, 14:16] == FURROW).all() and c[25, 14] == FURROW
+    assert (c[20:23, 21] == BED).all() and c[18, 1] == BG and c[19, 1] == BED
+    changed = c != grid.classes
+    assert (grid.classes[changed] == BED).all() and changed.sum() == n  # only bed cells become furrow
+    assert close_furrow_breaks(greenhouse_map(), 0.2)[1] == 0  # whole furrows, whole beds: unchanged
+    # the same on a map whose beds run along x
+    turned, m = close_furrow_breaks(SemanticGridMap(grid.classes.T.copy(), grid.resolution), 0.2)
+    assert m == n and (turned.classes == c.T).all()
+
+
+def test_a_furrow_mouth_band_blocks_the_bed_until_closed() -> None:
+    grid = broken_furrows_map()
+    robot = Robot(0.5, 0.9, 0.2)  # tracks on columns 7-8 and 14-15 when centred on bed 2
+    task = parse_task({"goals": [{"bed": 2}], "end": None})
+    statuses = []
+    for g in (grid, close_furrow_breaks(grid, 0.2)[0]):
+        planner = SCAStar(g, robot, turn_zone=["paved_path"])
+        legs = task_legs(task, planner.tables, g, detect_layout(g), end_tolerance_m=1.0)
+        outcome = run_legs(planner, legs, g, robot, must_satisfy_theta=True)
+        statuses.append([leg.result.status for leg in outcome.legs])
+        if statuses[-1][0] != OK:
+            assert "track on planting_bed" in outcome.legs[0].result.reason
     assert statuses == [[GOAL_INVALID], [OK, OK]]
 
 
