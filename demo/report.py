@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import matplotlib.pyplot as plt
+import numpy as np
 from matplotlib.patches import Patch
 
 from benchmarks.common import machine_line
@@ -132,15 +133,34 @@ def _planner_rows(comparison: dict) -> list[list[str]]:
             for name, m in comparison.items()]
 
 
+def _plan_setting(plan: dict) -> list[str]:
+    """The robot the planner used and how far the map's beds reach (a built map ends where the
+    survey saw, so its legs are shorter than on the true map)."""
+    robot, beds = plan.get("robot"), ((plan.get("layout") or {}).get("beds") or [])
+    if not robot:
+        return []
+    line = (f"Robot {_num(robot['length_m'], 2)} x {_num(robot['width_m'], 2)} m with "
+            f"{_num(robot['track_width_m'], 2)} m tracks")
+    if beds:
+        line += (f"; the map's beds reach y = {_num(float(np.median([b['y_max'] for b in beds])), 2)} m "
+                 "(median), where the legs working a bed end")
+    extra = [f"{plan[k]} cells of {what}" for k, what in (("filled_unknown_cells", "unknown seams filled"),
+                                                           ("closed_furrow_cells", "furrow breaks closed"))
+             if plan.get(k)]
+    return [line + (f"; before planning, {' and '.join(extra)}" if extra else "") + ".", ""]
+
+
 def _plan_lines(folder: Path, stage: str, layout: Layout, failed: dict[str, str]) -> list[str]:
     lines = [f"**The planning stage failed**: {failed[stage]}", ""] if stage in failed else []
     if not (folder / "plan.json").is_file():  # failed before planning: nothing more to show
         return lines
     header = ["planner", "status", "legs ok", "search time (ms)", "length (m)", "turns", "violations",
               "turn violations"]
-    metrics = read_json(folder / "plan.json")["metrics"]
+    plan = read_json(folder / "plan.json")
+    metrics = plan["metrics"]
     if metrics.get("reason"):
         lines += [f"SC-A* status: **{metrics['status']}**: {metrics['reason']}", ""]
+    lines += _plan_setting(plan)
     lines += [f"![planned path on {stage}]({_rel(folder / 'plan.png', layout.out)})", ""]
     return lines + _table(header, _planner_rows(read_json(folder / "comparison.json")))
 

@@ -49,8 +49,14 @@ def tiny_run(tmp_path) -> Layout:
     write_json(layout.map / "timings.json", {"semantics_ms_per_keyframe": 61.5,
                                              "fusion_ms_per_keyframe": 12.3,
                                              "outliers": 1.0, "align": 2.0, "raster": 0.25})
-    for folder, sc_time in ((layout.plan, 0.0421), (layout.plan_truth, 0.0333)):
-        write_json(folder / "plan.json", {"metrics": _planner(sc_time, 71.25, 9, 0)})
+    for folder, sc_time, bed_end in ((layout.plan, 0.0421, 7.05), (layout.plan_truth, 0.0333, 32.6)):
+        write_json(folder / "plan.json", {
+            "metrics": _planner(sc_time, 71.25, 9, 0),
+            "robot": {"length_m": 0.8, "width_m": 1.35, "track_width_m": 0.1},
+            "layout": {"beds": [{"y_max": bed_end}, {"y_max": bed_end + 0.1}, {"y_max": bed_end - 0.1}]},
+            "filled_unknown_cells": 0 if bed_end > 10 else 556,
+            "closed_furrow_cells": 0 if bed_end > 10 else 587,
+        })
         write_json(folder / "comparison.json", {"sc_astar": _planner(sc_time, 71.25, 9, 0),
                                                 "astar": _planner(0.0101, 60.5, 30, 17)})
     write_json(layout.stages, {"seconds": {"data": 10.0, "train": 300.0, "map": 90.0}, "failed": {}})
@@ -72,6 +78,11 @@ def test_report_has_every_section_and_the_run_numbers(tiny_run):
     assert "| sc_astar | ok | 5/5 | 42.1 | 71.25 | 9 | 0 |" in text
     assert "| sc_astar | ok | 5/5 | 33.3 | 71.25 | 9 | 0 |" in text
     assert "| astar | ok | 5/5 | 10.1 | 60.50 | 30 | 17 |" in text
+    # the robot and the map's bed ends, from plan.json
+    assert ("Robot 0.80 x 1.35 m with 0.10 m tracks; the map's beds reach y = 7.05 m (median), where the "
+            "legs working a bed end; before planning, 556 cells of unknown seams filled and 587 cells of "
+            "furrow breaks closed.") in text
+    assert "the map's beds reach y = 32.60 m (median), where the legs working a bed end." in text
     # timings, from timings.json, plan.json and stages.json
     assert "| segmentation per keyframe (ONNX Runtime) | 61.5 ms |" in text
     assert "| map conversion (noise filter, ground alignment, rasterization) | 3.25 s |" in text
