@@ -15,6 +15,8 @@ poses:
   odometry_max_depth: 4.0
   odometry_depth_diff: 0.07
   odometry_term: hybrid     # hybrid (photometric + geometric) | color (photometric only; rgbd=synthetic)
+  odometry_max_jump: 0.1    # m per frame from the constant-velocity guess; a registration beyond it is replaced by the guess
+  odometry_max_jump_rotation: 5.0   # degrees per frame, likewise
 
 semantics:
   source: auto              # auto | labels | checkpoint | bundle | none

@@ -44,6 +44,8 @@ class PosesConfig:
     odometry_max_depth: float = 4.0  # m; farther depth is too noisy for tracking
     odometry_depth_diff: float = 0.07  # m, largest depth difference of a correspondence
     odometry_term: str = "hybrid"  # Open3D Jacobian: hybrid (photometric + geometric) or color
+    odometry_max_jump: float = 0.1  # m per frame from the constant-velocity guess, else rejected
+    odometry_max_jump_rotation: float = 5.0  # degrees per frame, likewise
 
     def __post_init__(self) -> None:
         require(
@@ -54,6 +56,8 @@ class PosesConfig:
         require(self.odometry_scale in (1, 2, 4), "poses.odometry_scale", "must be 1, 2 or 4")
         require(self.odometry_term in ("color", "hybrid"), "poses.odometry_term", "must be color or hybrid")
         require(self.odometry_max_depth > 0, "poses.odometry_max_depth", "must be positive")
+        require(self.odometry_max_jump > 0, "poses.odometry_max_jump", "must be positive")
+        require(self.odometry_max_jump_rotation > 0, "poses.odometry_max_jump_rotation", "must be positive")
 
 
 @dataclass

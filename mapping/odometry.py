@@ -7,7 +7,11 @@ from the keyframe exceeds ``keyframe_translation`` metres or ``keyframe_rotation
 becomes the next keyframe. Registering to a keyframe rather than to the previous frame keeps
 the drift per keyframe, not per frame. A registration that fails, or that departs from the
 guess by more than ``max_jump`` metres / ``max_jump_rotation`` degrees in one frame, is replaced
-by the guess (the motion prior) with a logged warning.
+by the guess (the motion prior) with a logged warning. The default bounds (0.1 m, 5 degrees per
+frame) are far beyond what a greenhouse robot or a hand-held camera changes in one frame at
+10-30 Hz (typical deviations are a few mm and a tenth of a degree), yet catch the registrations
+that lock onto the neighbouring bed of the periodic rows: on the twin's survey one such frame
+turned 12 instead of 3 degrees and, let through by a 20 degree bound, bent the whole map.
 """
 
 from __future__ import annotations
@@ -91,8 +95,8 @@ class RGBDOdometry:
         iterations: tuple[int, ...] = (20, 10, 5),
         scale: int = 2,
         term: str = "hybrid",
-        max_jump: float = 0.3,
-        max_jump_rotation: float = 20.0,
+        max_jump: float = 0.1,
+        max_jump_rotation: float = 5.0,
     ) -> None:
         import open3d as o3d
 

@@ -119,6 +119,8 @@ def fuse_sequence(
             depth_diff_max=p.odometry_depth_diff,
             scale=p.odometry_scale,
             term=p.odometry_term,
+            max_jump=p.odometry_max_jump,
+            max_jump_rotation=p.odometry_max_jump_rotation,
         )
         if use_odometry
         else None

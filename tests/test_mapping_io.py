@@ -277,3 +277,23 @@ def test_odometry_constant_velocity_prior_and_fallback(caplog) -> None:
     assert odo.failures == 2 and "implausible jump" in caplog.text
     with pytest.raises(ValueError, match="term"):
         RGBDOdometry(Intrinsics(50.0, 50.0, 15.5, 11.5, 32, 24), term="icp")
+
+
+def _turn(x: float, degrees: float) -> np.ndarray:
+    T = _shift(x)
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    T[:2, :2] = [[c, -s], [s, c]]
+    return T
+
+
+def test_odometry_rejects_a_turn_far_from_the_prior() -> None:
+    """A registration 8 degrees off the constant-velocity guess (a lock onto the neighbouring
+    bed row) is replaced by the guess; one 3 degrees off (a turn starting at 30 deg/s, 10 Hz)
+    is kept. Both lie inside the old 20 degree bound."""
+    frame = Frame(0, 0.0, np.full((24, 32, 3), 128, np.uint8), np.ones((24, 32), np.float32), "f", None, None)
+    # frame 4 registers to frame 3, which became the keyframe when it was replaced
+    odo = _ScriptedOdometry([_shift(0.05), _shift(0.10), _turn(0.15, 8.0), _turn(0.05, 3.0)])
+    poses = [odo.step(frame)[0] for _ in range(5)]
+    np.testing.assert_allclose(poses[3], _shift(0.15), atol=1e-12)  # the guess replaced the 8 degree turn
+    np.testing.assert_allclose(poses[4], _shift(0.15) @ _turn(0.05, 3.0), atol=1e-12)
+    assert odo.failures == 1
