@@ -150,6 +150,8 @@ def test_bad_config_names_the_key() -> None:
         to_typed({"raster": {"method": "mode"}}, InferRGBDConfig)
     with pytest.raises(ConfigError, match="fusion.stride"):
         to_typed({"fusion": {"stride": 0}}, InferRGBDConfig)
+    with pytest.raises(ConfigError, match="poses.odometry_max_jump_rotation"):
+        to_typed({"poses": {"odometry_max_jump_rotation": 0}}, InferRGBDConfig)
 
 
 def test_missing_poses_in_given_mode_is_an_error(tmp_path) -> None:
