@@ -12,7 +12,7 @@ dataset:
 optimizer:
   lr: 1.0e-3
 schedule:
-  max_iters: 640
+  max_iters: 1280
   warmup_iters: 20
 batch_size: 4
 val_every: 40
