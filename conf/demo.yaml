@@ -1,6 +1,7 @@
 # python -m demo (make demo): the whole pipeline on the digital twin, with a report.
 # Stages: data -> train (experiment=quick) -> evaluate -> export (robot bundle) -> map an unseen
-# greenhouse with the bundle (ONNX Runtime) -> plan the paper's task with SC-A* -> report.md.
+# greenhouse with the bundle (ONNX Runtime) -> clean the built map (python -m mapping.cleanup,
+# every edit kept as a layer) -> plan the paper's task with SC-A* and the paper's robot -> report.md.
 defaults:
   - demo_schema
   - _self_
@@ -15,6 +16,7 @@ survey_fps: 5.0           # frames per second of the 0.5 m/s drive (one frame ev
 train_overrides: [experiment=quick]
 evaluate_overrides: [profile.repeats=5]
 map_overrides: [fusion.max_depth=5.0]   # the paper's working range (crops and ground 0.8-5 m away)
+cleanup_overrides: []
 plan_overrides: []
 task: conf/tasks/paper_system_test.yaml
 skip_existing: false

@@ -1,7 +1,10 @@
 # python -m planning [key=value ...]   (docs/planning.md)
 # No arguments: the paper's system test (entrance, bed 5, bed 15, exit) on the twin's 56 m
-# greenhouse, planned by SC-A*, A* and RRT, with the robot's width fitted to the beds.
+# greenhouse, planned by SC-A*, A* and RRT, with the paper's robot (conf/robot/paper.yaml).
+# The planner plans on the map as given; repairs of a built map are their own step
+# (python -m mapping.cleanup), whose layer plan.png draws.
 defaults:
+  - robot: paper
   - _self_
   - override hydra/job_logging: stdout
 
@@ -10,11 +13,6 @@ map_resolution: 1.0         # cell size of a MovingAI .map
 twin: {seed: 0, hall_width: 56.0, growth_stage: 21, resolution: 0.05}
 task: conf/tasks/paper_system_test.yaml
 planners: [sc_astar, astar, rrt]   # the first one writes plan.*; all go into comparison.*
-
-robot:                      # figure 7, metres
-  length_m: 0.8             # the paper's 80 cm chassis
-  width_m: null             # null = fitted so both tracks run in the furrows of the task's beds
-  track_width_m: 0.10       # the paper's tracks are 10 or 15 cm
 
 costs: {step: 1.0, reverse: 1.0, turn: 0.2}   # per metre forward, reverse factor, per 45 deg turn
 
@@ -36,8 +34,6 @@ baselines:
   rrt_max_iterations: 20000
 
 bed_end_tolerance_m: 0.5    # working a bed must reach this close to its far end
-fill_unknown_seams_m: 0.5   # fill enclosed unknown seams up to this thick along the beds (null = off; docs/planning.md)
-close_furrow_breaks_m: 0.2  # planting_bed runs up to this long that break a furrow become furrow (null = off)
 footprint_every_m: null     # robot drawn every this many metres in plan.png (null = map size / 12)
 output_dir: outputs/plan
 

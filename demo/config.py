@@ -22,6 +22,7 @@ class DemoConfig:
     train_overrides: list[str] = field(default_factory=lambda: ["experiment=quick"])
     evaluate_overrides: list[str] = field(default_factory=lambda: ["profile.repeats=5"])
     map_overrides: list[str] = field(default_factory=lambda: ["fusion.max_depth=5.0"])
+    cleanup_overrides: list[str] = field(default_factory=list)
     plan_overrides: list[str] = field(default_factory=list)
     task: str = "conf/tasks/paper_system_test.yaml"
     skip_existing: bool = False  # reuse a stage's outputs when they are already there

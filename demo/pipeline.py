@@ -55,6 +55,10 @@ class Layout:
         return self.out / "map" / f"{SURVEY_NAME}_given"
 
     @property
+    def cleaned(self) -> Path:
+        return self.out / "cleanup"
+
+    @property
     def plan(self) -> Path:
         return self.out / "plan"
 
@@ -68,7 +72,7 @@ class Layout:
 
 
 # Stages whose failure leaves nothing for the later ones to work on.
-CRITICAL = ("data", "train", "export", "map")
+CRITICAL = ("data", "train", "export", "map", "cleanup")
 
 
 class StageFailed(RuntimeError):
@@ -113,7 +117,9 @@ def stage_commands(cfg: DemoConfig, layout: Layout) -> dict[str, list[str]]:
         "map": [py, "infer_rgbd.py", f"input.sequence={layout.sequence}", "poses.source=given",
                 "semantics.source=bundle", f"semantics.bundle={layout.bundle}",
                 f"output.dir={layout.map.parent}", *cfg.map_overrides],
-        "plan": [py, "-m", "planning", f"map={layout.map / 'grid_map.yaml'}", *plan_common,
+        "cleanup": [py, "-m", "mapping.cleanup", f"map={layout.map / 'grid_map.yaml'}",
+                    f"output_dir={layout.cleaned}", *cfg.cleanup_overrides],
+        "plan": [py, "-m", "planning", f"map={layout.cleaned / 'grid_map.yaml'}", *plan_common,
                  f"output_dir={layout.plan}", f"hydra.run.dir={layout.plan}", *cfg.plan_overrides],
         "plan_on_truth": [py, "-m", "planning", f"map={layout.sequence / 'gt_map.yaml'}", *plan_common,
                           f"output_dir={layout.plan_truth}", f"hydra.run.dir={layout.plan_truth}",
@@ -129,6 +135,7 @@ def _done(name: str, layout: Layout) -> bool:
         "evaluate": layout.evaluate / "comparison.json",
         "export": layout.bundle / "metadata.json",
         "map": layout.map / "metrics.json",
+        "cleanup": layout.cleaned / "cleanup.json",
         "plan": layout.plan / "plan.json",
         "plan_on_truth": layout.plan_truth / "plan.json",
     }[name]

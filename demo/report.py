@@ -140,14 +140,16 @@ def _plan_setting(plan: dict) -> list[str]:
     if not robot:
         return []
     line = (f"Robot {_num(robot['length_m'], 2)} x {_num(robot['width_m'], 2)} m with "
-            f"{_num(robot['track_width_m'], 2)} m tracks")
+            f"{_num(robot['track_width_m'], 2)} m tracks ({robot.get('note', 'width given')})")
     if beds:
         line += (f"; the map's beds reach y = {_num(float(np.median([b['y_max'] for b in beds])), 2)} m "
                  "(median), where the legs working a bed end")
-    extra = [f"{plan[k]} cells of {what}" for k, what in (("filled_unknown_cells", "unknown seams filled"),
-                                                           ("closed_furrow_cells", "furrow breaks closed"))
-             if plan.get(k)]
-    return [line + (f"; before planning, {' and '.join(extra)}" if extra else "") + ".", ""]
+    cleanup = plan.get("cleanup") or {}
+    edits = (("seam_cells_filled", "unknown seams filled"),
+             ("furrow_break_cells_closed", "furrow breaks closed"))
+    extra = [f"{cleanup[k]} cells of {what}" for k, what in edits if cleanup.get(k)]
+    return [line + (f"; the cleanup stage edited the map: {' and '.join(extra)} (drawn on the plan)"
+                    if extra else "") + ".", ""]
 
 
 def _plan_lines(folder: Path, stage: str, layout: Layout, failed: dict[str, str]) -> list[str]:

@@ -2,7 +2,7 @@
 
     python -m planning                                       # paper's task on the twin greenhouse
     python -m planning map=../shared/data/paper_grid_maps/grid_map_small.csv \
-        task=conf/tasks/grid_map_small.yaml robot.length_m=0.3 robot.track_width_m=0.03
+        task=conf/tasks/grid_map_small.yaml robot=grid_map_small
     python -m planning twin.hall_width=40 twin.seed=2 twin.growth_stage=7
 
 Writes plan.csv, plan.json, plan.png and the planner comparison into outputs/plan/. Exits 1
@@ -29,10 +29,8 @@ def main(cfg: DictConfig) -> None:
         result = run(to_typed(cfg, PlanConfig))
     except (ConfigError, TaskError, FileNotFoundError, ValueError, BedNotFoundError) as err:
         sys.exit(f"python -m planning: {err}")
-    if result.filled_unknown_cells:
-        print(f"filled {result.filled_unknown_cells} cells of enclosed unknown seams (fill_unknown_seams_m)")
-    if result.closed_furrow_cells:
-        print(f"closed {result.closed_furrow_cells} cells of furrow breaks (close_furrow_breaks_m)")
+    r = result.robot
+    print(f"robot {r.length_m:.2f} x {r.width_m:.2f} m, tracks {r.track_width_m:.2f} m ({result.robot_note})")
     print(comparison_table(result.outcomes), end="")
     first = result.outcomes[0]  # the other planners' reasons are in their plan.json
     undone = [leg for leg in first.legs if leg.result.status != "ok"]

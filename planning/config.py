@@ -11,20 +11,27 @@ PLANNERS = ("sc_astar", "astar", "rrt")
 
 @dataclass
 class RobotConfig:
-    """Figure 7: chassis length, width (null = fitted to the task's beds) and track width, metres."""
+    """Figure 7: chassis length, outer width and track width, metres (profiles in conf/robot/).
+
+    ``width_m: auto`` fits the width to the beds of another map, ``fit_on`` (``twin`` or a map
+    file), never to the map planned on: a robot is built once and then drives any greenhouse.
+    """
 
     length_m: float = 0.8
-    width_m: float | None = None
+    width_m: float | str = 1.4
     track_width_m: float = 0.10
+    fit_on: str | None = None
 
     def __post_init__(self) -> None:
         require(self.length_m >= 0, "robot.length_m", "must be non-negative")
         require(self.track_width_m >= 0, "robot.track_width_m", "must be non-negative")
-        require(
-            self.width_m is None or self.width_m >= 2 * self.track_width_m,
-            "robot.width_m",
-            "must be null (fit to the beds) or hold both tracks",
-        )
+        if isinstance(self.width_m, str):
+            require(self.width_m == "auto", "robot.width_m", f"must be metres or auto, got {self.width_m!r}")
+            require(self.fit_on is not None, "robot.fit_on",
+                    "width_m: auto needs the map to fit the width to (twin or a map file)")
+        else:
+            require(self.width_m >= 2 * self.track_width_m, "robot.width_m", "must hold both tracks")
+            require(self.fit_on is None, "robot.fit_on", "is used only with width_m: auto")
 
 
 @dataclass
@@ -103,11 +110,6 @@ class PlanConfig:
     search: SearchConfig = field(default_factory=SearchConfig)
     baselines: BaselineConfig = field(default_factory=BaselineConfig)
     bed_end_tolerance_m: float = 0.5
-    # enclosed unknown seams at most this thick (m) are filled before planning (planning/seams.py); null = off
-    fill_unknown_seams_m: float | None = 0.5
-    # planting_bed runs at most this long (m) that break a furrow along the beds become furrow
-    # before planning (planning/seams.py); null = off
-    close_furrow_breaks_m: float | None = 0.2
     footprint_every_m: float | None = None  # null = a twelfth of the map's longer side
     output_dir: str = "outputs/plan"
 
@@ -118,16 +120,6 @@ class PlanConfig:
             f"must be a non-empty list drawn from {PLANNERS}",
         )
         require(self.bed_end_tolerance_m >= 0, "bed_end_tolerance_m", "must be >= 0")
-        require(
-            self.fill_unknown_seams_m is None or self.fill_unknown_seams_m > 0,
-            "fill_unknown_seams_m",
-            "must be null (off) or positive",
-        )
-        require(
-            self.close_furrow_breaks_m is None or self.close_furrow_breaks_m > 0,
-            "close_furrow_breaks_m",
-            "must be null (off) or positive",
-        )
         require(
             self.footprint_every_m is None or self.footprint_every_m > 0,
             "footprint_every_m",

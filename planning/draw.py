@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -14,6 +15,7 @@ from matplotlib.patches import Polygon  # noqa: E402
 
 from core.gridmap import SemanticGridMap  # noqa: E402
 from core.io import atomic_path  # noqa: E402
+from mapping.cleanup import layer_overlay  # noqa: E402
 from planning.robot import Robot  # noqa: E402
 from planning.runner import TaskOutcome  # noqa: E402
 
@@ -39,8 +41,10 @@ def draw_plans(
     path: str | os.PathLike,
     footprint_every_m: float | None = None,
     title: str = "",
+    cleanup_layer: np.ndarray | None = None,
 ) -> Path:
-    """One panel per planner: map, path coloured by leg, footprint every ``footprint_every_m`` metres."""
+    """One panel per planner: map, path coloured by leg, footprint every ``footprint_every_m`` metres,
+    and the cells a cleanup step edited (``mapping.cleanup``) in their edit's colour."""
     x0, x1, y0, y1 = grid.extent
     if footprint_every_m is None:
         footprint_every_m = max(x1 - x0, y1 - y0) / 12
@@ -52,6 +56,8 @@ def draw_plans(
     cmap = plt.get_cmap("tab10")
     for ax, outcome in zip(axes[:, 0], outcomes):
         ax.imshow(grid.to_rgb(), extent=(x0, x1, y0, y1), interpolation="nearest")
+        if cleanup_layer is not None:
+            ax.imshow(layer_overlay(cleanup_layer), extent=(x0, x1, y0, y1), interpolation="nearest")
         travelled, next_mark = 0.0, 0.0
         for k, leg in enumerate(outcome.legs):
             wps = leg.result.waypoints

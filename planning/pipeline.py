@@ -14,6 +14,7 @@ from pathlib import Path
 from core.config import to_plain
 from core.gridmap import SemanticGridMap
 from core.io import write_json, write_text
+from mapping.cleanup import load_layer
 from planning.baselines import RRT, GridAStar
 from planning.config import PlanConfig
 from planning.draw import draw_plans
@@ -23,7 +24,6 @@ from planning.primitives import Costs
 from planning.robot import Robot
 from planning.runner import TaskOutcome, run_legs
 from planning.sc_astar import SCAStar
-from planning.seams import close_furrow_breaks, fill_unknown_seams
 from planning.task import Task, load_task, task_legs
 
 
@@ -32,13 +32,12 @@ class PlanRun:
     out_dir: Path
     outcomes: list[TaskOutcome]
     robot: Robot
-    filled_unknown_cells: int = 0
-    closed_furrow_cells: int = 0
+    robot_note: str = ""  # where the robot's width came from
 
 
-def load_map(cfg: PlanConfig) -> tuple[SemanticGridMap, dict]:
-    """The map to plan on and, for the twin, its scene description (entrance, exit)."""
-    if cfg.map == "twin":
+def load_map(name: str, cfg: PlanConfig) -> tuple[SemanticGridMap, dict]:
+    """The map called ``name`` (``twin`` or a file) and, for the twin, its scene (entrance, exit)."""
+    if name == "twin":
         from datasets.synthetic import build_greenhouse
         from datasets.synthetic.config import GreenhouseConfig
 
@@ -48,7 +47,7 @@ def load_map(cfg: PlanConfig) -> tuple[SemanticGridMap, dict]:
             )
         )
         return gh.true_raster(cfg.twin.resolution), gh.scene_dict()
-    path = Path(cfg.map)
+    path = Path(name)
     if path.suffix.lower() == ".map":
         return read_movingai_map(path, cfg.map_resolution), {}
     return SemanticGridMap.load(path), {}
@@ -59,47 +58,62 @@ def _task_beds(task: Task) -> list[int] | None:
     return beds or None
 
 
-def make_robot(cfg: PlanConfig, grid: SemanticGridMap, layout: Layout | None, task: Task) -> Robot:
-    """The robot of the config; a null width is fitted to the beds of the task (greenhouse maps only)."""
+def make_robot(cfg: PlanConfig, task: Task) -> tuple[Robot, str]:
+    """The robot of the config and a note on its width; ``width_m: auto`` is fitted to the beds
+    of ``robot.fit_on``, which may not be the map planned on."""
     r = cfg.robot
-    width = r.width_m
-    if width is None:
-        if layout is None:
-            raise ValueError("robot.width_m is null (fit to the beds) but the map shows no greenhouse layout")
-        width = fit_robot_width(grid, layout, _task_beds(task), r.track_width_m, cfg.bed_end_tolerance_m)
-    return Robot(r.length_m, width, r.track_width_m)
+    if r.width_m != "auto":
+        return Robot(r.length_m, float(r.width_m), r.track_width_m), "width given (robot.width_m)"
+    files = "twin" not in (r.fit_on, cfg.map)
+    if r.fit_on == cfg.map or files and Path(r.fit_on).resolve() == Path(cfg.map).resolve():
+        raise ValueError(
+            f"robot.fit_on: {r.fit_on} is the map planned on; fit the width on another map "
+            "(a robot is built once), or give robot.width_m"
+        )
+    grid, _ = load_map(r.fit_on, cfg)
+    layout = _detect(grid)
+    if layout is None:
+        raise ValueError(f"robot.fit_on: {r.fit_on} shows no greenhouse layout to fit the width to")
+    width = fit_robot_width(grid, layout, _task_beds(task), r.track_width_m, cfg.bed_end_tolerance_m)
+    return Robot(r.length_m, width, r.track_width_m), f"width {width:.2f} m fitted to the beds of {r.fit_on}"
 
 
 def make_planner(
     name: str, cfg: PlanConfig, grid: SemanticGridMap, robot: Robot
 ) -> SCAStar | GridAStar | RRT:
+    """The planner called ``name`` with the settings of ``cfg``."""
     b = cfg.baselines
     if name == "sc_astar":
         s = cfg.search
         return SCAStar(
             grid,
             robot,
-            Costs(cfg.costs.step, cfg.costs.reverse, cfg.costs.turn),
-            s.check_turn_sweep,
-            s.turn_zone,
-            s.max_expansions,
-            s.time_budget_s,
-            s.prune_dead_ends,
+            costs=Costs(cfg.costs.step, cfg.costs.reverse, cfg.costs.turn),
+            check_turn_sweep=s.check_turn_sweep,
+            turn_zone=s.turn_zone,
+            max_expansions=s.max_expansions,
+            time_budget_s=s.time_budget_s,
+            prune_dead_ends=s.prune_dead_ends,
         )
     if name == "astar":
         return GridAStar(
-            grid, robot, b.inflation_m, b.centre_classes, b.corner_cutting, cfg.search.max_expansions
+            grid,
+            robot,
+            inflation_m=b.inflation_m,
+            centre_classes=b.centre_classes,
+            corner_cutting=b.corner_cutting,
+            max_expansions=cfg.search.max_expansions,
         )
     return RRT(
         grid,
         robot,
-        b.inflation_m,
-        b.centre_classes,
-        b.rrt_seed,
-        b.rrt_step_m,
-        b.rrt_goal_bias,
-        b.rrt_goal_tolerance_m,
-        b.rrt_max_iterations,
+        inflation_m=b.inflation_m,
+        centre_classes=b.centre_classes,
+        seed=b.rrt_seed,
+        step_m=b.rrt_step_m,
+        goal_bias=b.rrt_goal_bias,
+        goal_tolerance_m=b.rrt_goal_tolerance_m,
+        max_iterations=b.rrt_max_iterations,
     )
 
 
@@ -127,18 +141,14 @@ def comparison_table(outcomes: list[TaskOutcome]) -> str:
 
 def run(cfg: PlanConfig) -> PlanRun:
     """Plan the task of ``cfg`` with every planner listed and write the outputs."""
-    grid, scene = load_map(cfg)
-    filled = closed = 0
-    if cfg.fill_unknown_seams_m is not None:
-        grid, filled = fill_unknown_seams(grid, cfg.fill_unknown_seams_m)
-    if cfg.close_furrow_breaks_m is not None:
-        grid, closed = close_furrow_breaks(grid, cfg.close_furrow_breaks_m)
+    grid, scene = load_map(cfg.map, cfg)
+    cleanup = None if cfg.map == "twin" else load_layer(grid, cfg.map)
     task = load_task(cfg.task)
     if scene:
         task.entrance = task.entrance or tuple(scene["entrance"])
         task.exit = task.exit or tuple(scene["exit"])
     layout = _detect(grid)
-    robot = make_robot(cfg, grid, layout, task)
+    robot, robot_note = make_robot(cfg, task)
     sc = make_planner("sc_astar", cfg, grid, robot)
     # Goal states are placed with SC-A*'s tables, so every planner gets the same legs.
     legs = task_legs(task, sc.tables, grid, layout, cfg.bed_end_tolerance_m)
@@ -155,9 +165,13 @@ def run(cfg: PlanConfig) -> PlanRun:
         "map": cfg.map,
         "resolution": grid.resolution,
         "shape": list(grid.shape),
-        "filled_unknown_cells": filled,
-        "closed_furrow_cells": closed,
-        "robot": {"length_m": robot.length_m, "width_m": robot.width_m, "track_width_m": robot.track_width_m},
+        "cleanup": (grid.metadata or {}).get("cleanup"),
+        "robot": {
+            "length_m": robot.length_m,
+            "width_m": robot.width_m,
+            "track_width_m": robot.track_width_m,
+            "note": robot_note,
+        },
         "layout": layout.to_dict() if layout else None,
         "config": to_plain(cfg),
     }
@@ -168,7 +182,7 @@ def run(cfg: PlanConfig) -> PlanRun:
     title = (
         f"{cfg.map}: robot {robot.length_m:.2f} x {robot.width_m:.2f} m, tracks {robot.track_width_m:.2f} m"
     )
-    draw_plans(grid, robot, outcomes[:1], out / "plan.png", cfg.footprint_every_m, title)
+    draw_plans(grid, robot, outcomes[:1], out / "plan.png", cfg.footprint_every_m, title, cleanup)
     if len(outcomes) > 1:
-        draw_plans(grid, robot, outcomes, out / "comparison.png", cfg.footprint_every_m, title)
-    return PlanRun(out, outcomes, robot, filled, closed)
+        draw_plans(grid, robot, outcomes, out / "comparison.png", cfg.footprint_every_m, title, cleanup)
+    return PlanRun(out, outcomes, robot, robot_note)

@@ -52,10 +52,10 @@ def tiny_run(tmp_path) -> Layout:
     for folder, sc_time, bed_end in ((layout.plan, 0.0421, 7.05), (layout.plan_truth, 0.0333, 32.6)):
         write_json(folder / "plan.json", {
             "metrics": _planner(sc_time, 71.25, 9, 0),
-            "robot": {"length_m": 0.8, "width_m": 1.35, "track_width_m": 0.1},
+            "robot": {"length_m": 0.8, "width_m": 1.4, "track_width_m": 0.1,
+                      "note": "width given (robot.width_m)"},
             "layout": {"beds": [{"y_max": bed_end}, {"y_max": bed_end + 0.1}, {"y_max": bed_end - 0.1}]},
-            "filled_unknown_cells": 0 if bed_end > 10 else 556,
-            "closed_furrow_cells": 0 if bed_end > 10 else 587,
+            "cleanup": None if bed_end > 10 else {"seam_cells_filled": 556, "furrow_break_cells_closed": 587},
         })
         write_json(folder / "comparison.json", {"sc_astar": _planner(sc_time, 71.25, 9, 0),
                                                 "astar": _planner(0.0101, 60.5, 30, 17)})
@@ -79,9 +79,10 @@ def test_report_has_every_section_and_the_run_numbers(tiny_run):
     assert "| sc_astar | ok | 5/5 | 33.3 | 71.25 | 9 | 0 |" in text
     assert "| astar | ok | 5/5 | 10.1 | 60.50 | 30 | 17 |" in text
     # the robot and the map's bed ends, from plan.json
-    assert ("Robot 0.80 x 1.35 m with 0.10 m tracks; the map's beds reach y = 7.05 m (median), where the "
-            "legs working a bed end; before planning, 556 cells of unknown seams filled and 587 cells of "
-            "furrow breaks closed.") in text
+    assert ("Robot 0.80 x 1.40 m with 0.10 m tracks (width given (robot.width_m)); the map's beds reach "
+            "y = 7.05 m (median), where the "
+            "legs working a bed end; the cleanup stage edited the map: 556 cells of unknown seams filled "
+            "and 587 cells of furrow breaks closed (drawn on the plan).") in text
     assert "the map's beds reach y = 32.60 m (median), where the legs working a bed end." in text
     # timings, from timings.json, plan.json and stages.json
     assert "| segmentation per keyframe (ONNX Runtime) | 61.5 ms |" in text
@@ -120,9 +121,10 @@ def test_missing_stage_output_names_the_file(tiny_run):
 def test_stage_commands_point_every_stage_into_the_demo_folder(tmp_path):
     layout = Layout(tmp_path / "out", tmp_path / "data")
     commands = stage_commands(DemoConfig(), layout)
-    assert list(commands) == ["train", "evaluate", "export", "map", "plan", "plan_on_truth"]
+    assert list(commands) == ["train", "evaluate", "export", "map", "cleanup", "plan", "plan_on_truth"]
     assert f"semantics.bundle={layout.bundle}" in commands["map"]
-    assert f"map={layout.map / 'grid_map.yaml'}" in commands["plan"]
+    assert f"map={layout.map / 'grid_map.yaml'}" in commands["cleanup"]
+    assert f"map={layout.cleaned / 'grid_map.yaml'}" in commands["plan"]  # the planner gets the cleaned map
     for name, command in commands.items():
         assert any(str(layout.out) in part for part in command), name
 

@@ -387,20 +387,22 @@ def test_pipeline_writes_plan_files(tmp_path) -> None:
     from planning.pipeline import run
 
     greenhouse_map().save(tmp_path / "map.yaml")
+    greenhouse_map(beds=5).save(tmp_path / "reference.yaml")  # the greenhouse the robot was built for
     (tmp_path / "task.yaml").write_text("start: entrance\ngoals:\n  - {bed: 2, operate: true}\nend: exit\n")
-    cfg = to_typed(
-        {
-            "map": str(tmp_path / "map.yaml"),
-            "task": str(tmp_path / "task.yaml"),
-            "robot": {"length_m": 0.5, "track_width_m": 0.2},
-            "output_dir": str(tmp_path / "out"),
-            "planners": ["sc_astar", "astar"],
-        },
-        PlanConfig,
-    )
-    result = run(cfg)
+    base_map = str(tmp_path / "map.yaml")
+    base = {
+        "map": base_map,
+        "task": str(tmp_path / "task.yaml"),
+        "robot": {"length_m": 0.5, "width_m": "auto", "track_width_m": 0.2, "fit_on": base_map},
+        "output_dir": str(tmp_path / "out"),
+        "planners": ["sc_astar", "astar"],
+    }
+    with pytest.raises(ValueError, match="robot.fit_on: .*map.yaml is the map planned on"):
+        run(to_typed(base, PlanConfig))
+    base["robot"]["fit_on"] = str(tmp_path / "reference.yaml")
+    result = run(to_typed(base, PlanConfig))
     out = tmp_path / "out"
-    assert result.robot.width_m == pytest.approx(0.9)
+    assert result.robot.width_m == pytest.approx(0.9) and "reference.yaml" in result.robot_note
     lines = (out / "plan.csv").read_text().splitlines()
     assert lines[0] == "x,y,heading,action,leg" and len(lines) > 20
     plan = json.loads((out / "plan.json").read_text())
@@ -417,6 +419,10 @@ def test_config_errors_name_the_key() -> None:
     from core.config import ConfigError, to_typed
     from planning.config import PlanConfig
 
+    with pytest.raises(ConfigError, match="robot.fit_on: width_m: auto needs"):
+        to_typed({"robot": {"width_m": "auto"}}, PlanConfig)
+    with pytest.raises(ConfigError, match="robot.width_m: must be metres or auto"):
+        to_typed({"robot": {"width_m": "wide"}}, PlanConfig)
     with pytest.raises(ConfigError, match="costs.reverse"):
         to_typed({"costs": {"reverse": 0.5}}, PlanConfig)
     with pytest.raises(ConfigError, match="planners"):

@@ -9,11 +9,11 @@ import pytest
 
 from core.classes import UNKNOWN
 from core.gridmap import SemanticGridMap
+from mapping.cleanup import close_furrow_breaks, fill_axis, fill_unknown_seams
 from planning.greenhouse import BedNotFoundError, clear_reach, detect_layout, fit_robot_width
 from planning.robot import Robot
 from planning.runner import run_legs
 from planning.sc_astar import SCAStar
-from planning.seams import close_furrow_breaks, fill_axis, fill_unknown_seams
 from planning.task import TaskError, parse_task, task_legs
 from planning.types import GOAL_INVALID, OK
 from tests.test_planning import BED, BG, FURROW, PATH, greenhouse_map
@@ -164,7 +164,8 @@ def test_cli_exits_non_zero_when_sc_astar_leaves_a_leg_undone(tmp_path) -> None:
     greenhouse_map(beds=3).save(tmp_path / "map.yaml")
     (tmp_path / "task.yaml").write_text("goals:\n  - {bed: 2}\n  - {bed: 9}\nend: exit\n")
     done = _cli(f"map={tmp_path / 'map.yaml'}", f"task={tmp_path / 'task.yaml'}",
-                f"output_dir={tmp_path / 'out'}", "planners=[sc_astar]", "robot.length_m=0.5")
+                f"output_dir={tmp_path / 'out'}", "planners=[sc_astar]", "robot.length_m=0.5",
+                "robot.width_m=0.9", "robot.track_width_m=0.2")
     assert done.returncode == 1 and (tmp_path / "out" / "plan.json").is_file()  # written all the same
     last = done.stderr.strip().splitlines()[-1]
     assert last.startswith("python -m planning: sc_astar completed 3 of 4 legs; the first left undone: bed 9")
@@ -177,28 +178,46 @@ def test_csv_rows_with_missing_fields_name_the_line(tmp_path) -> None:
         SemanticGridMap.load(path)
 
 
-def test_filled_cells_are_recorded_in_plan_json(tmp_path) -> None:
+def test_cleanup_stage_writes_its_edits_as_a_layer_and_the_planner_edits_nothing(tmp_path) -> None:
     import json
 
+    import numpy as np
+
     from core.config import to_typed
+    from mapping.cleanup import LAYER_FILE, SEAM_FILLED, UNCHANGED, CleanupCLIConfig
+    from mapping.cleanup import run as clean
     from planning.config import PlanConfig
     from planning.pipeline import run
 
-    seamed_map().save(tmp_path / "map.yaml")
+    raw = seamed_map()
+    raw.save(tmp_path / "map.yaml")
+    out, result = clean(CleanupCLIConfig(map=str(tmp_path / "map.yaml"), close_furrow_breaks_m=None))
+    assert out == tmp_path / "cleaned"
+    assert result.counts == {"seam_cells_filled": 34, "furrow_break_cells_closed": 0}
+    layer = np.load(out / LAYER_FILE)
+    cleaned = SemanticGridMap.load(out / "grid_map.yaml")
+    changed = cleaned.classes != raw.classes
+    assert (layer[changed] == SEAM_FILLED).all() and (layer[~changed] == UNCHANGED).all()
+    assert changed.sum() == 34
+    assert cleaned.metadata["cleanup"]["source"] == str(tmp_path / "map.yaml")
+    assert (out / "cleanup.png").stat().st_size > 0
+    assert json.loads((out / "cleanup.json").read_text())["layer"] == LAYER_FILE
     (tmp_path / "task.yaml").write_text("goals:\n  - {bed: 2}\nend: null\n")
     base = {
-        "map": str(tmp_path / "map.yaml"),
         "task": str(tmp_path / "task.yaml"),
         "robot": {"length_m": 0.5, "width_m": 0.9, "track_width_m": 0.2},
         "planners": ["sc_astar"],
         "bed_end_tolerance_m": 1.0,
     }
-    for fill, filled, status in ((0.5, 34, OK), (None, 0, GOAL_INVALID)):
-        out = tmp_path / f"out_{filled}"
-        result = run(to_typed({**base, "fill_unknown_seams_m": fill, "output_dir": str(out)}, PlanConfig))
-        plan = json.loads((out / "plan.json").read_text())
-        assert result.filled_unknown_cells == plan["filled_unknown_cells"] == filled
+    cases = ((out / "grid_map.yaml", OK, 34), (tmp_path / "map.yaml", GOAL_INVALID, None))
+    for source, status, cleanup in cases:
+        plan_dir = tmp_path / f"plan_{status}"
+        run(to_typed({**base, "map": str(source), "output_dir": str(plan_dir)}, PlanConfig))
+        plan = json.loads((plan_dir / "plan.json").read_text())
         assert plan["metrics"]["status"] == status
+        assert (plan["cleanup"] or {}).get("seam_cells_filled") == cleanup
+    # planning edited nothing
+    assert (SemanticGridMap.load(tmp_path / "map.yaml").classes == raw.classes).all()
 
 
 def test_width_fit_asks_what_working_the_bed_asks() -> None:

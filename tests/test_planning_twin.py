@@ -32,7 +32,6 @@ def test_layout_matches_the_twin_scene(small_greenhouse) -> None:
 def test_paper_system_task_on_a_40m_twin_greenhouse() -> None:
     """Section 3.4: entrance, work bed 5, work bed 15, exit, with zero violations of Theta."""
     from datasets.synthetic.config import GreenhouseConfig
-    from planning.greenhouse import fit_robot_width
     from planning.robot import Robot
     from planning.runner import run_legs
     from planning.sc_astar import SCAStar
@@ -41,8 +40,9 @@ def test_paper_system_task_on_a_40m_twin_greenhouse() -> None:
     gh = synthetic.build_greenhouse(GreenhouseConfig(seed=2, hall_width=40.0, growth_stage=10))
     grid, scene = gh.true_raster(0.05), gh.scene_dict()
     layout = detect_layout(grid)
-    # the paper's 10 cm tracks: the twin's pole-line furrows leave room for a track beside the poles
-    robot = Robot(0.8, fit_robot_width(grid, layout, [5, 15], 0.10), 0.10)
+    # the paper's robot (conf/robot/paper.yaml), not fitted to this map: 10 cm tracks at the
+    # twin's 1.3 m bed pitch; the pole-line furrows leave room for a track beside the poles
+    robot = Robot(0.8, 1.4, 0.10)
     planner = SCAStar(grid, robot, turn_zone=["paved_path"])
     task = parse_task(
         {

@@ -1,0 +1,305 @@
+"""Map cleanup: the explicit, logged step between mapping and planning.
+
+The planner plans on the map it is given and never edits it. A map built from images carries
+errors that block a tracked robot for reasons that are not there in the greenhouse; this stage
+repairs two kinds of them, each optional, and writes what it changed as a layer beside the
+cleaned map (``cleanup_layer.npy``: 0 = unchanged, ``SEAM_FILLED``, ``BREAK_CLOSED``), so that
+the plan's picture and any count of crushed crop can tell an edit from a measurement.
+
+Thin unknown seams. A map built by ``infer_rgbd.py`` from a drive along the paved path holds, at
+the mouth of every furrow, a pocket of unknown cells a few cells thick between the path and the
+beds. Theta treats unknown as forbidden, so these seams alone block every bed. A seam is a
+connected group of unknown cells (8-connected) that does not touch the map's border and is at
+most ``fill_unknown_seams_m`` thick along the *fill axis*, the axis along which the map's
+classes change least (along the beds on a greenhouse map). Each of its cells takes the class of
+the nearer of the two known cells that bound it along that axis, so a furrow is continued down
+to the path instead of being cut by the beds beside it (which a nearest-cell fill in 2-D would
+do). Unknown areas that reach the border or are thicker stay unknown, hence forbidden.
+
+Short furrow breaks. A furrow is continuous along the beds, from the paved path to the bed's
+far end, but on a map built from images it comes with breaks: single planting_bed cells where
+the furrow is a few pixels wide far from the camera, and a band of planting_bed a few cells long
+at its mouth, right behind the path's edge, where the camera sees the furrow floor only past the
+occluding edge and the network's 1/4-resolution output bleeds the bed ends into it.
+``close_furrow_breaks`` relabels as furrow every run of planting_bed cells along the fill axis no
+longer than ``close_furrow_breaks_m`` that has furrow on one end and furrow or paved path on the
+other. A bed (metres long) never qualifies, a bed's end at the path has bed beyond it, and
+background (poles, walls) is never touched, so no obstacle is removed.
+
+    python -m mapping.cleanup map=outputs/infer_rgbd/survey_56m_given/grid_map.yaml
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+from core.classes import UNKNOWN
+from core.config import require
+from core.gridmap import SemanticGridMap
+from core.io import atomic_path, write_json
+
+log = logging.getLogger(__name__)
+
+UNCHANGED, SEAM_FILLED, BREAK_CLOSED = 0, 1, 2
+LAYER_FILE = "cleanup_layer.npy"
+
+
+def fill_axis(classes: np.ndarray) -> int:
+    """0 (along y, the map's rows) or 1 (along x): the axis with fewer class changes between known cells."""
+    known = classes != UNKNOWN
+    changes = []
+    for axis in (0, 1):
+        a, b = (np.moveaxis(x, axis, 0) for x in (classes, known))
+        changes.append(int(((a[1:] != a[:-1]) & b[1:] & b[:-1]).sum()))
+    return 0 if changes[0] <= changes[1] else 1
+
+
+def seam_mask(classes: np.ndarray, resolution: float, max_thickness_m: float, axis: int) -> np.ndarray:
+    """Unknown cells in enclosed groups no thicker than ``max_thickness_m`` along ``axis``."""
+    labels, n = ndimage.label(classes == UNKNOWN, structure=np.ones((3, 3), bool))
+    if n == 0:
+        return np.zeros(classes.shape, bool)
+    thick = np.array([(s[axis].stop - s[axis].start) * resolution for s in ndimage.find_objects(labels)])
+    keep = np.concatenate([[False], thick <= max_thickness_m + 1e-9])
+    border = np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])
+    keep[border] = False
+    return keep[labels]
+
+
+def fill_unknown_seams(grid: SemanticGridMap, max_thickness_m: float) -> tuple[SemanticGridMap, int]:
+    """The map with its enclosed unknown seams filled (see the module docstring) and the cells filled."""
+    axis = fill_axis(grid.classes)
+    seams = seam_mask(grid.classes, grid.resolution, max_thickness_m, axis)
+    if not seams.any():
+        return grid, 0
+    classes = np.moveaxis(grid.classes, axis, 0)
+    known = classes != UNKNOWN
+    n = classes.shape[0]
+    idx = np.broadcast_to(np.arange(n)[:, None], classes.shape)
+    # index of the nearest known cell before / after each cell along the axis
+    before = np.maximum.accumulate(np.where(known, idx, -1), axis=0)
+    after = np.minimum.accumulate(np.where(known, idx, n)[::-1], axis=0)[::-1]
+    source = np.where(idx - before <= after - idx, before, after)  # ties: the cell before
+    seams_t = np.moveaxis(seams, axis, 0)
+    filled = classes.copy()
+    cols = np.broadcast_to(np.arange(classes.shape[1])[None, :], classes.shape)
+    # an enclosed seam has known cells on both sides along the axis, so source is in range
+    filled[seams_t] = classes[source[seams_t], cols[seams_t]]
+    out = np.ascontiguousarray(np.moveaxis(filled, 0, axis))
+    return (
+        SemanticGridMap(out, grid.resolution, grid.origin, grid.class_table, dict(grid.metadata or {})),
+        int(seams.sum()),
+    )
+
+
+def furrow_break_mask(classes: np.ndarray, furrow: int, bed: int, path: int, max_cells: int) -> np.ndarray:
+    """Bed cells in runs of at most ``max_cells`` along axis 0 between furrow and furrow-or-path."""
+    n = classes.shape[0]
+    is_bed = classes == bed
+    prefix = np.concatenate([np.zeros((1, classes.shape[1]), np.int64), np.cumsum(is_bed, axis=0)])
+    marks = np.zeros((n + 1, classes.shape[1]), np.int64)  # +1 where a break starts, -1 past its end
+    for k in range(1, min(max_cells, n - 2) + 1):
+        s = np.arange(1, n - k)  # run rows s .. s+k-1, bounded by rows s-1 and s+k
+        run = (prefix[s + k] - prefix[s]) == k
+        lo, hi = classes[s - 1], classes[s + k]
+        ends = ((lo == furrow) & ((hi == furrow) | (hi == path))) | ((hi == furrow) & (lo == path))
+        rows, cols = np.nonzero(run & ends)  # ends are never bed, so the run is maximal
+        np.add.at(marks, (s[rows], cols), 1)
+        np.add.at(marks, (s[rows] + k, cols), -1)
+    return np.cumsum(marks, axis=0)[:n] > 0
+
+
+def close_furrow_breaks(grid: SemanticGridMap, max_break_m: float) -> tuple[SemanticGridMap, int]:
+    """The map with short planting_bed breaks in its furrows relabelled furrow (module docstring),
+    and the number of cells relabelled."""
+    table = grid.class_table
+    axis = fill_axis(grid.classes)
+    classes = np.moveaxis(grid.classes, axis, 0)
+    max_cells = int(np.floor(max_break_m / grid.resolution + 1e-9))
+    breaks = furrow_break_mask(
+        classes, table.id("furrow"), table.id("planting_bed"), table.id("paved_path"), max_cells
+    )
+    if not breaks.any():
+        return grid, 0
+    closed = classes.copy()
+    closed[breaks] = table.id("furrow")
+    out = np.ascontiguousarray(np.moveaxis(closed, 0, axis))
+    return (
+        SemanticGridMap(out, grid.resolution, grid.origin, table, dict(grid.metadata or {})),
+        int(breaks.sum()),
+    )
+
+
+@dataclass
+class CleanupConfig:
+    """Which repairs run (``null`` turns one off) and how large an error each may repair, metres."""
+
+    fill_unknown_seams_m: float | None = 0.5
+    close_furrow_breaks_m: float | None = 0.2
+
+    def __post_init__(self) -> None:
+        for key in ("fill_unknown_seams_m", "close_furrow_breaks_m"):
+            value = getattr(self, key)
+            require(value is None or value > 0, key, "must be null (off) or positive")
+
+
+@dataclass
+class CleanupCLIConfig(CleanupConfig):
+    """``python -m mapping.cleanup`` (conf/cleanup.yaml): the map to clean and where to write."""
+
+    map: str = "outputs/infer_rgbd/survey_56m_given/grid_map.yaml"
+    output_dir: str | None = None  # null = a folder "cleaned" beside the map
+
+
+@dataclass
+class CleanupResult:
+    """The cleaned map and the layer of edits (``UNCHANGED``, ``SEAM_FILLED``, ``BREAK_CLOSED`` per cell)."""
+
+    grid: SemanticGridMap
+    layer: np.ndarray
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return {
+            "seam_cells_filled": int((self.layer == SEAM_FILLED).sum()),
+            "furrow_break_cells_closed": int((self.layer == BREAK_CLOSED).sum()),
+        }
+
+
+def clean_map(grid: SemanticGridMap, cfg: CleanupConfig) -> CleanupResult:
+    """Run the enabled repairs in order (seams first: a filled seam can reveal a furrow break)."""
+    layer = np.full(grid.shape, UNCHANGED, np.int8)
+    cleaned = grid
+    steps = (
+        (cfg.fill_unknown_seams_m, fill_unknown_seams, SEAM_FILLED),
+        (cfg.close_furrow_breaks_m, close_furrow_breaks, BREAK_CLOSED),
+    )
+    for size, repair, code in steps:
+        if size is None:
+            continue
+        repaired, _ = repair(cleaned, size)
+        layer[repaired.classes != cleaned.classes] = code
+        cleaned = repaired
+    return CleanupResult(cleaned, layer)
+
+
+def load_layer(grid: SemanticGridMap, map_path: str | os.PathLike) -> np.ndarray | None:
+    """The cleanup layer a cleaned map names in its metadata (None for a map that was not cleaned)."""
+    info = (grid.metadata or {}).get("cleanup")
+    if not info:
+        return None
+    path = Path(map_path).parent / info["layer"]
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: cleanup layer named by {map_path} not found")
+    layer = np.load(path)
+    if layer.shape != grid.shape:
+        raise ValueError(f"{path}: cleanup layer of shape {layer.shape} for a map of shape {grid.shape}")
+    return layer
+
+
+def write_cleaned(result: CleanupResult, source: str, cfg: CleanupConfig, out_dir: str | os.PathLike) -> Path:
+    """``grid_map.{yaml,npy,png}`` (the cleaned map, naming its source and layer), the layer,
+    ``cleanup.json`` (settings and counts) and ``cleanup.png`` (the edits drawn on the map)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    info = {
+        "source": str(source),
+        "layer": LAYER_FILE,
+        **result.counts,
+        "fill_unknown_seams_m": cfg.fill_unknown_seams_m,
+        "close_furrow_breaks_m": cfg.close_furrow_breaks_m,
+    }
+    with atomic_path(out / LAYER_FILE) as tmp:
+        with open(tmp, "wb") as f:
+            np.save(f, result.layer)
+    grid = result.grid
+    meta = {**(grid.metadata or {}), "cleanup": info}
+    cleaned = SemanticGridMap(grid.classes, grid.resolution, grid.origin, grid.class_table, meta)
+    cleaned.save(out / "grid_map.yaml")
+    write_json(out / "cleanup.json", info)
+    draw_cleanup(grid, result.layer, out / "cleanup.png", f"{source}: cleaned")
+    return out
+
+
+LAYER_COLOURS = {SEAM_FILLED: (1.0, 0.0, 1.0), BREAK_CLOSED: (0.0, 0.9, 1.0)}
+LAYER_NAMES = {SEAM_FILLED: "unknown seam filled", BREAK_CLOSED: "furrow break closed"}
+
+
+def layer_overlay(layer: np.ndarray) -> np.ndarray:
+    """RGBA image of the edits (transparent where unchanged), top row = largest y like ``to_rgb``."""
+    rgba = np.zeros((*layer.shape, 4))
+    for code, colour in LAYER_COLOURS.items():
+        rgba[layer == code] = (*colour, 0.8)
+    return rgba[::-1]
+
+
+def draw_cleanup(grid: SemanticGridMap, layer: np.ndarray, path: str | os.PathLike, title: str) -> Path:
+    """The cleaned map with every edited cell drawn in its edit's colour."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    x0, x1, y0, y1 = grid.extent
+    width = 12.0
+    fig, ax = plt.subplots(figsize=(width, max(2.5, width * (y1 - y0) / max(x1 - x0, 1e-9)) + 0.6))
+    ax.imshow(grid.to_rgb(), extent=(x0, x1, y0, y1), interpolation="nearest")
+    ax.imshow(layer_overlay(layer), extent=(x0, x1, y0, y1), interpolation="nearest")
+    counts = {code: int((layer == code).sum()) for code in LAYER_COLOURS}
+    ax.legend(handles=[Patch(color=LAYER_COLOURS[c], label=f"{LAYER_NAMES[c]} ({n} cells)")
+                       for c, n in counts.items()], fontsize=7, loc="upper right")
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=150, format="png")
+    plt.close(fig)
+    return path
+
+
+def run(cfg: CleanupCLIConfig) -> tuple[Path, CleanupResult]:
+    """Clean the map of ``cfg`` and write the outputs; returns the output folder and the result."""
+    source = Path(cfg.map)
+    grid = SemanticGridMap.load(source)
+    result = clean_map(grid, cfg)
+    out = Path(cfg.output_dir) if cfg.output_dir else source.parent / "cleaned"
+    write_cleaned(result, str(source), cfg, out)
+    for key, n in result.counts.items():
+        log.info("cleanup: %s: %d", key, n)
+    return out, result
+
+
+def _cli() -> None:
+    import sys
+
+    import hydra
+    from hydra.core.config_store import ConfigStore
+    from omegaconf import DictConfig
+
+    from core.config import ConfigError, to_typed
+
+    ConfigStore.instance().store(name="cleanup_schema", node=CleanupCLIConfig)
+
+    @hydra.main(version_base="1.3", config_path="../conf", config_name="cleanup")
+    def main(cfg: DictConfig) -> None:
+        try:
+            out, result = run(to_typed(cfg, CleanupCLIConfig))
+        except (ConfigError, FileNotFoundError, ValueError) as err:
+            sys.exit(f"python -m mapping.cleanup: {err}")
+        counts = ", ".join(f"{k} {v}" for k, v in result.counts.items())
+        print(f"python -m mapping.cleanup: {counts}; wrote {out}")
+
+    main()
+
+
+if __name__ == "__main__":
+    _cli()
