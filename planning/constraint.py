@@ -22,6 +22,7 @@ import numpy as np
 
 from core.classes import UNKNOWN
 from core.gridmap import SemanticGridMap
+from planning.primitives import AXIS_HEADINGS, SHIFTS, shift_body_angle, shift_offsets
 from planning.robot import (
     N_HEADINGS,
     Robot,
@@ -31,6 +32,7 @@ from planning.robot import (
     runs,
     swept_between,
     swept_footprint,
+    wrap_angle,
 )
 
 # numba tries TBB first for parallel loops and warns when the installed TBB is too old; it then
@@ -121,11 +123,13 @@ def theta_map(
 
 @dataclass
 class ConstraintTables:
-    """Theta per heading and cell, and where turning in place is allowed.
+    """Theta per heading and cell, where turning in place is allowed, and where a shift may start.
 
     ``state_ok[h, iy, ix]``: Theta holds for the state. ``turn_ok[h, iy, ix]``: the robot may
     turn between headings ``h`` and ``h + 1`` at that cell (both states valid, the swept area
     valid when ``check_turn_sweep``, and the centre cell in the turn zone when one is set).
+    ``shift_ok[h, k, iy, ix]``: lateral shift ``SHIFTS[k]`` from the state is valid (every rule
+    of planning/primitives.py); all False when ``shift_cells`` is 0.
     """
 
     state_ok: np.ndarray
@@ -135,10 +139,53 @@ class ConstraintTables:
     robot: Robot
     check_turn_sweep: bool
     turn_zone: tuple[str, ...] | None
+    shift_ok: np.ndarray | None = None
+    shift_cells: int = 0
 
     @property
     def shape(self) -> tuple[int, int]:
         return self.state_ok.shape[1:]
+
+
+def _shifted(mask: np.ndarray, dy: int, dx: int) -> np.ndarray:
+    """``out[iy, ix] = mask[iy + dy, ix + dx]``, False where that cell is off the map."""
+    ny, nx = mask.shape
+    out = np.zeros_like(mask)
+    if abs(dy) < ny and abs(dx) < nx:
+        out[max(0, -dy) : ny - max(0, dy), max(0, -dx) : nx - max(0, dx)] = mask[
+            max(0, dy) : ny + min(0, dy), max(0, dx) : nx + min(0, dx)
+        ]
+    return out
+
+
+def _shift_table(
+    prefixes: tuple[np.ndarray, np.ndarray],
+    robot: Robot,
+    res: float,
+    pad: int,
+    state_ok: np.ndarray,
+    h: int,
+    action: int,
+    shift_cells: int,
+    check_turn_sweep: bool,
+) -> np.ndarray:
+    """Cells from which shift ``action`` on axis heading ``h`` is valid (planning/primitives.py)."""
+    theta, phi = heading_angle(h), shift_body_angle(h, action, shift_cells)
+    everywhere = np.ones(state_ok.shape[1:], bool)
+    at_phi = theta_map(prefixes, *footprint(robot, res, phi), pad, everywhere)
+    offsets = shift_offsets(h, action, shift_cells)
+    ok = state_ok[h].copy()
+    for dy, dx in offsets:
+        ok &= _shifted(at_phi, int(dy), int(dx))
+    end_dy, end_dx = (int(v) for v in offsets[-1])
+    ok &= _shifted(state_ok[h], end_dy, end_dx)
+    if check_turn_sweep:
+        # the same angles the evaluator turns through (planning/evaluate.py)
+        ok = theta_map(prefixes, *swept_between(robot, res, theta, theta + wrap_angle(phi - theta)), pad, ok)
+        ends = _shifted(ok, -end_dy, -end_dx)
+        back = theta_map(prefixes, *swept_between(robot, res, phi, phi + wrap_angle(theta - phi)), pad, ends)
+        ok &= _shifted(back, end_dy, end_dx)
+    return ok
 
 
 def compute_tables(
@@ -146,8 +193,9 @@ def compute_tables(
     robot: Robot,
     check_turn_sweep: bool = True,
     turn_zone: tuple[str, ...] | list[str] | None = None,
+    shift_cells: int = 0,
 ) -> ConstraintTables:
-    """Precompute Theta for every state of ``grid`` (and the turn table) for ``robot``."""
+    """Precompute Theta for every state of ``grid`` (and the turn and shift tables) for ``robot``."""
     res = grid.resolution
     pad = _pad_for(robot, res)
     track_bad, body_bad = forbidden_masks(grid)
@@ -166,8 +214,23 @@ def compute_tables(
         # the sweep only matters where both end states are valid (and in the turn zone)
         for h in range(N_HEADINGS):
             turn_ok[h] = theta_map(prefixes, *swept_footprint(robot, res, h), pad, turn_ok[h])
+    shift_ok = np.zeros((N_HEADINGS, len(SHIFTS), *grid.shape), bool)
+    if shift_cells:
+        for h in AXIS_HEADINGS:
+            for k, action in enumerate(SHIFTS):
+                shift_ok[h, k] = _shift_table(
+                    prefixes, robot, res, pad, state_ok, h, action, shift_cells, check_turn_sweep
+                )
     return ConstraintTables(
-        state_ok, turn_ok, res, grid.origin, robot, check_turn_sweep, tuple(turn_zone) if turn_zone else None
+        state_ok,
+        turn_ok,
+        res,
+        grid.origin,
+        robot,
+        check_turn_sweep,
+        tuple(turn_zone) if turn_zone else None,
+        shift_ok,
+        int(shift_cells),
     )
 
 

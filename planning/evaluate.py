@@ -20,14 +20,10 @@ import numpy as np
 from core.gridmap import SemanticGridMap
 from planning.constraint import describe, pose_violations
 from planning.constraint import turn_violations as turn_violations_at
-from planning.robot import Robot
+from planning.robot import Robot, wrap_angle
 from planning.types import Waypoint
 
 _SAME_PLACE = 1e-9
-
-
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2 * math.pi) - math.pi
 
 
 def _states(waypoints: Sequence[Waypoint], resolution: float) -> list[tuple[float, float, float]]:
@@ -67,7 +63,7 @@ def evaluate_path(
                 details.append({"x": x, "y": y, "theta": theta, "cells": describe(bad)})
     turns, turn_angle, turn_violations, turning = 0, 0.0, 0, False
     for a, b in zip(waypoints, waypoints[1:]):
-        rotation = _wrap(b.theta - a.theta)
+        rotation = wrap_angle(b.theta - a.theta)
         in_place = math.hypot(b.x - a.x, b.y - a.y) < _SAME_PLACE and abs(rotation) > 1e-9
         if in_place:
             turns += 0 if turning else 1

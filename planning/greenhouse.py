@@ -1,10 +1,13 @@
 """Greenhouse layout read off a semantic map: the paved path, the beds and the furrows.
 
-The layout is the digital twin's (INTERFACES.md): the paved path runs along x, the beds and
-furrows run along y away from it. The path band is the longest run of rows that are mostly
-paved path; the beds lie on the side of it with more bed cells (usually larger y). Columns of
-the bed area are labelled bed or furrow by majority; runs of bed columns are the beds,
-numbered 1, 2, ... from the x = 0 end of the path (the entrance side), as the twin numbers them.
+The layout is the digital twin's: the paved path runs along x, the beds and furrows run away
+from it along y. The path band is the longest run of rows that are mostly paved path; the beds
+lie on the side of it with more bed cells (usually larger y). The rows of a real greenhouse
+are not parallel to the map's grid, so the bed area is first sheared by the slope that makes
+its columns purest (``row_slope``, a few degrees at most); in that frame its columns are
+labelled bed or furrow by majority, runs of bed columns are the beds, numbered 1, 2, ... from
+the x = 0 end of the path (the entrance side), as the twin numbers them. A strip's columns are
+those of the sheared frame: on map row ``iy`` they are shifted by ``Layout.row_shift(iy)``.
 
 On a reconstructed map two things would shift that numbering: slivers of bed cells (a strip
 under half the median bed width, e.g. against a wall) are not beds, and two beds merged where
@@ -48,7 +51,8 @@ class Strip:
 
 @dataclass(frozen=True)
 class Layout:
-    """The paved path band (rows ``[iy0, iy1]``), the beds and furrows in order of x."""
+    """The paved path band (rows ``[iy0, iy1]``), the beds and furrows in order of x, and the
+    rows' slope (cells of x per cell of depth into the beds; 0 = along the grid's columns)."""
 
     path_iy0: int
     path_iy1: int
@@ -57,6 +61,24 @@ class Layout:
     beds_towards_y: int
     beds: tuple[Strip, ...]
     furrows: tuple[Strip, ...]
+    slope: float = 0.0
+
+    @property
+    def edge_row(self) -> int:
+        """The first row of the bed area, next to the paved path."""
+        return self.path_iy1 + 1 if self.beds_towards_y > 0 else self.path_iy0 - 1
+
+    def depth(self, iy: np.ndarray | int) -> np.ndarray | int:
+        """Rows from the path's edge into the beds (0 on the first bed row, negative on the path)."""
+        return (iy - self.edge_row) * self.beds_towards_y
+
+    def row_shift(self, iy: np.ndarray | int) -> np.ndarray | int:
+        """Columns by which the strips' columns are shifted on map row ``iy`` (0 on the path)."""
+        return np.rint(self.slope * np.maximum(self.depth(iy), 0)).astype(np.int64)
+
+    @property
+    def slope_deg(self) -> float:
+        return float(np.degrees(np.arctan(self.slope)))
 
     def bed(self, index: int) -> Strip:
         for b in self.beds:
@@ -70,8 +92,9 @@ class Layout:
         more = f", ... ({len(self.beds) - 6} more)" if len(self.beds) > 6 else ""
         return (
             f"detected: paved path y {self.path_y_min:.2f}..{self.path_y_max:.2f} m, {len(self.beds)} beds "
-            f"(x {beds}{more} m) and {len(self.furrows)} furrows; beds are separated by columns that are "
-            "mostly furrow, so where furrows are mapped as bed or unknown, neighbouring beds merge"
+            f"(x {beds}{more} m at the path's edge, rows at {self.slope_deg:+.1f} deg) and "
+            f"{len(self.furrows)} furrows; beds are separated by columns that are mostly furrow, so "
+            "where furrows are mapped as bed or unknown, neighbouring beds merge"
         )
 
     def furrows_beside(self, bed: Strip) -> tuple[Strip | None, Strip | None]:
@@ -84,6 +107,7 @@ class Layout:
         return {
             "path": {"y_min": self.path_y_min, "y_max": self.path_y_max},
             "beds_towards_y": self.beds_towards_y,
+            "row_slope_deg": self.slope_deg,
             "beds": [asdict(b) for b in self.beds],
             "furrows": [asdict(f) for f in self.furrows],
         }
@@ -111,6 +135,54 @@ def _majority_filter(labels: np.ndarray, radius: int) -> np.ndarray:
     return counts.argmax(1)
 
 
+MAX_ROW_SLOPE = 0.1  # rows at most 5.7 degrees off the grid's columns
+
+
+def shear(classes: np.ndarray, slope: float, depths: np.ndarray | None = None) -> np.ndarray:
+    """Row ``r`` of ``classes`` (at ``depths[r]`` rows from the path's edge, default ``r``) moved
+    left by ``round(slope * depth)`` columns, so that rows at that slope become columns; cells
+    moved in from outside the map are unknown."""
+    ny, nx = classes.shape
+    depths = np.arange(ny) if depths is None else depths
+    cols = np.arange(nx)[None, :] + np.rint(slope * depths).astype(np.int64)[:, None]
+    inside = (cols >= 0) & (cols < nx)
+    picked = np.take_along_axis(classes, np.clip(cols, 0, nx - 1), axis=1)
+    return np.where(inside, picked, UNKNOWN).astype(classes.dtype)
+
+
+def _purity(rows: np.ndarray, depths: np.ndarray, slope: float, furrow: int, bed: int) -> float:
+    """Spread across the sheared columns of the furrow share among bed and furrow cells."""
+    sheared = shear(rows, slope, depths)
+    f = (sheared == furrow).sum(0)
+    n = f + (sheared == bed).sum(0)
+    if not (n > 0).any():
+        return 0.0
+    return float((f[n > 0] / n[n > 0]).var() * (n > 0).mean())
+
+
+def row_slope(area: np.ndarray, furrow: int, bed: int, max_rows: int = 160) -> float:
+    """The slope (columns per row of depth) at which the sheared bed area's columns are purest,
+    to half a cell over the area's depth: a coarse search on at most ``max_rows`` rows, then a
+    fine one around its best (ties: the smallest slope)."""
+    depth = area.shape[0]
+    if depth < 4:
+        return 0.0
+    depths = np.arange(0, depth, max(1, depth // max_rows))
+    rows = area[depths]
+
+    def best(candidates: np.ndarray) -> float:
+        ordered = sorted(candidates.tolist(), key=abs)
+        scores = [_purity(rows, depths, c, furrow, bed) for c in ordered]
+        return ordered[int(np.argmax(scores))]
+
+    # both grids hold 0 and are symmetric about it, so a straight map comes out at exactly 0
+    fine = 0.5 / depth
+    k = int(np.ceil(0.004 / fine))
+    n = int(MAX_ROW_SLOPE / (k * fine))
+    around = best(np.arange(-n, n + 1) * k * fine)
+    return best(around + np.arange(-k, k + 1) * fine)
+
+
 def detect_layout(grid: SemanticGridMap, min_strip_m: float = 0.05) -> Layout:
     """Find the paved path, beds and furrows of a greenhouse map (see the module docstring)."""
     path_rows = _fraction(grid, "paved_path", axis=1) >= 0.5
@@ -121,7 +193,15 @@ def detect_layout(grid: SemanticGridMap, min_strip_m: float = 0.05) -> Layout:
     below, above = grid.classes[:iy0], grid.classes[iy1 + 1 :]
     bed_id = grid.class_table.id("planting_bed")
     towards = 1 if (above == bed_id).sum() >= (below == bed_id).sum() else -1
-    area = SemanticGridMap(above if towards > 0 else below, grid.resolution, grid.origin, grid.class_table)
+    rows = above if towards > 0 else below[::-1]  # counted from the path's edge
+    slope = row_slope(rows, grid.class_table.id("furrow"), bed_id)
+    framed = _sheared(grid, iy0, iy1, towards, slope)
+    area = SemanticGridMap(
+        framed.classes[iy1 + 1 :] if towards > 0 else framed.classes[:iy0],
+        grid.resolution,
+        grid.origin,
+        grid.class_table,
+    )
     bed_frac = _fraction(area, "planting_bed", axis=0)
     furrow_frac = _fraction(area, "furrow", axis=0)
     # 0 = neither, 1 = bed, 2 = furrow
@@ -129,11 +209,30 @@ def detect_layout(grid: SemanticGridMap, min_strip_m: float = 0.05) -> Layout:
     labels = _majority_filter(labels, 1)
     min_cells = max(1, int(round(min_strip_m / grid.resolution)))
     y0 = iy1 + 1 if towards > 0 else 0
-    beds = _numbered_beds(_strips(grid, labels == 1, "planting_bed", min_cells, y0, area.shape[0]))
-    furrows = _strips(grid, labels == 2, "furrow", min_cells, y0, area.shape[0])
+    beds = _numbered_beds(_strips(framed, labels == 1, "planting_bed", min_cells, y0, area.shape[0]))
+    furrows = _strips(framed, labels == 2, "furrow", min_cells, y0, area.shape[0])
     _, _, gy0, _ = grid.extent
     res = grid.resolution
-    return Layout(iy0, iy1, gy0 + iy0 * res, gy0 + (iy1 + 1) * res, towards, tuple(beds), tuple(furrows))
+    return Layout(
+        iy0, iy1, gy0 + iy0 * res, gy0 + (iy1 + 1) * res, towards, tuple(beds), tuple(furrows), slope
+    )
+
+
+def _sheared(grid: SemanticGridMap, iy0: int, iy1: int, towards: int, slope: float) -> SemanticGridMap:
+    """The map with the bed area beyond the path band ``[iy0, iy1]`` sheared by ``slope``."""
+    if slope == 0.0:
+        return grid
+    c = grid.classes
+    if towards > 0:
+        classes = np.concatenate([c[: iy1 + 1], shear(c[iy1 + 1 :], slope)])
+    else:
+        classes = np.concatenate([shear(c[:iy0][::-1], slope)[::-1], c[iy0:]])
+    return SemanticGridMap(classes, grid.resolution, grid.origin, grid.class_table)
+
+
+def sheared_grid(grid: SemanticGridMap, layout: Layout) -> SemanticGridMap:
+    """The map in the layout's frame: bed area sheared so that every strip has fixed columns."""
+    return _sheared(grid, layout.path_iy0, layout.path_iy1, layout.beds_towards_y, layout.slope)
 
 
 SLIVER_SHARE = 0.5  # a bed strip narrower than this share of the median bed width is not a bed
@@ -257,7 +356,7 @@ def fit_robot_width(
     t = max(1, int(np.floor(track_width_m / res + 0.5 + 1e-9)))
     chosen = layout.beds if beds is None else _known_beds(layout, beds)
     halves = np.arange(t, int(max_width_m / res / 2) + 1)
-    column_reach = clear_reach(grid, layout)
+    column_reach = clear_reach(sheared_grid(grid, layout), layout)
     reach = np.array([_reach_by_width(column_reach, layout, bed, t, halves) for bed in chosen])  # bed x width
     need = np.array([_rows_to_work(grid, layout, bed, end_tolerance_m) for bed in chosen])[:, None]
     score = (reach >= need).sum(0)

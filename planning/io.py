@@ -17,6 +17,7 @@ from core.classes import GREENHOUSE
 from core.gridmap import SemanticGridMap
 from core.io import write_json, write_text
 from planning.runner import TaskOutcome
+from planning.types import GoalRegion, Pose
 
 _FREE, _BLOCKED = "paved_path", "background"
 
@@ -72,6 +73,17 @@ def plan_rows(outcome: TaskOutcome) -> list[str]:
     return lines
 
 
+def _goal_json(goal: Pose | GoalRegion | None) -> list | dict | None:
+    """A goal pose as ``[x, y, theta]``; a goal region as its name, box and representative pose."""
+    if goal is None:
+        return None
+    if isinstance(goal, GoalRegion):
+        p = goal.pose
+        return {"region": goal.name, "rows": [goal.iy0, goal.iy1], "columns": [goal.ix0, goal.ix1],
+                "cells": int(goal.cells.sum()), "pose": [p.x, p.y, p.theta]}
+    return [goal.x, goal.y, goal.theta]
+
+
 def write_plan(out_dir: str | os.PathLike, outcome: TaskOutcome, info: dict) -> Path:
     """Write ``plan.csv`` and ``plan.json`` into ``out_dir``; returns the JSON path."""
     out_dir = Path(out_dir)
@@ -87,9 +99,7 @@ def write_plan(out_dir: str | os.PathLike, outcome: TaskOutcome, info: dict) -> 
                 "time_s": r.time_s,
                 "expansions": r.expansions,
                 "cost": None if not r.found else r.cost,
-                "goal": None
-                if leg.leg.goal is None
-                else [leg.leg.goal.x, leg.leg.goal.y, leg.leg.goal.theta],
+                "goal": _goal_json(leg.leg.goal),
                 **{k: v for k, v in leg.metrics.items()},
             }
         )

@@ -50,6 +50,11 @@ def heading_angle(h: int) -> float:
     return (h % N_HEADINGS) * HEADING_STEP
 
 
+def wrap_angle(angle: float) -> float:
+    """An angle in radians wrapped into ``[-pi, pi)``."""
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
 def heading_index(theta: float) -> int:
     """Nearest discrete heading of an angle in radians."""
     return int(round(theta / HEADING_STEP)) % N_HEADINGS

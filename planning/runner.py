@@ -9,12 +9,14 @@ from core.gridmap import SemanticGridMap
 from planning.evaluate import evaluate_path
 from planning.robot import Robot
 from planning.task import Leg
-from planning.types import GOAL_INVALID, OK, PlanResult, Pose, Waypoint
+from planning.types import GOAL_INVALID, OK, GoalRegion, PlanResult, Pose, Waypoint
 
 VERIFICATION_FAILED = "verification_failed"
 
 
 class Planner(Protocol):
+    """A planner from a start pose to a goal pose (or, where ``accepts_regions``, a goal region)."""
+
     name: str
 
     def plan(self, start: Pose, goal: Pose) -> PlanResult: ...
@@ -68,21 +70,25 @@ def run_legs(
     """Plan the legs one after another from where the robot last arrived.
 
     A leg whose goal could not be placed (``leg.error``) or whose search fails is recorded with
-    its reason and the robot stays put. ``must_satisfy_theta`` (SC-A*) turns any violation the
+    its reason and the robot stays put. A planner that takes goal points only is given a goal
+    region's representative pose. ``must_satisfy_theta`` (SC-A*) turns any violation the
     evaluator finds into the status ``verification_failed``.
     """
     outcomes = []
     here = legs[0].start if legs else None
+    regions = getattr(planner, "accepts_regions", False)
     for leg in legs:
         if leg.error or leg.goal is None:
             outcomes.append(LegOutcome(leg, PlanResult(planner.name, GOAL_INVALID, reason=leg.error)))
             continue
-        result = planner.plan(here, leg.goal)
+        goal = leg.goal.pose if isinstance(leg.goal, GoalRegion) and not regions else leg.goal
+        result = planner.plan(here, goal)
         metrics = evaluate_path(grid, robot, result.waypoints, check_turn_sweep) if result.found else {}
         if result.found and must_satisfy_theta and (metrics["violations"] or metrics["turn_violations"]):
             result.status = VERIFICATION_FAILED
             result.reason = f"the evaluator found violations: {metrics['violation_details'][:3]}"
         if result.found:
-            here = leg.goal
+            end = result.waypoints[-1] if result.waypoints else None
+            here = goal if end is None else Pose(end.x, end.y, end.theta)
         outcomes.append(LegOutcome(leg, result, metrics))
     return TaskOutcome(planner.name, outcomes, float(getattr(planner, "precompute_s", 0.0)))

@@ -8,7 +8,7 @@ import numpy as np
 
 from core.gridmap import SemanticGridMap
 from planning.constraint import ConstraintTables, compute_tables, describe, violations_of
-from planning.primitives import ACTION_NAMES, Costs
+from planning.primitives import ACTION_NAMES, SHIFT_LEFT, Costs, shift_body_angle, shift_offsets
 from planning.robot import N_HEADINGS, Robot, footprint, heading_angle, heading_index
 from planning.search import FOUND, OUT_OF_EXPANSIONS, OUT_OF_TIME, compile_search, dead_ends, sc_astar_kernel
 from planning.types import (
@@ -17,6 +17,7 @@ from planning.types import (
     OK,
     START_INVALID,
     UNREACHABLE,
+    GoalRegion,
     PlanResult,
     Pose,
     Waypoint,
@@ -33,9 +34,15 @@ def pose_cell(grid: SemanticGridMap, pose: Pose) -> tuple[int, int] | None:
 
 
 class SCAStar:
-    """Plans on one map for one robot; Theta is computed once here and reused for every leg."""
+    """Plans on one map for one robot; Theta is computed once here and reused for every leg.
+
+    ``lateral_shift_cells`` (0 = off) adds the lateral shifts of planning/primitives.py. With
+    them a path may leave a cul-de-sac on another column than it entered, so dead-end pruning
+    (exact only for straight runs) is not used.
+    """
 
     name = "sc_astar"
+    accepts_regions = True
 
     def __init__(
         self,
@@ -47,18 +54,25 @@ class SCAStar:
         max_expansions: int = 50_000_000,
         time_budget_s: float = 30.0,
         prune_dead_ends: bool = True,
+        lateral_shift_cells: int = 0,
     ) -> None:
         self.grid = grid
         self.robot = robot
         self.costs = costs or Costs()
         self.max_expansions = int(max_expansions)
         self.time_budget_s = float(time_budget_s)
+        self.shift_cells = int(lateral_shift_cells)
+        if self.shift_cells == 1 or self.shift_cells < 0:
+            raise ValueError(f"lateral_shift_cells must be 0 (off) or at least 2, got {lateral_shift_cells}")
         start = time.perf_counter()
-        self.tables: ConstraintTables = compute_tables(grid, robot, check_turn_sweep, turn_zone)
+        self.tables: ConstraintTables = compute_tables(
+            grid, robot, check_turn_sweep, turn_zone, self.shift_cells
+        )
         # The search reads the tables laid out (iy, ix, h): one cell's 8 states side by side.
         self._state_ok = np.ascontiguousarray(self.tables.state_ok.transpose(1, 2, 0))
         self._turn_ok = np.ascontiguousarray(self.tables.turn_ok.transpose(1, 2, 0))
-        if prune_dead_ends:
+        self._shift_ok = np.ascontiguousarray(self.tables.shift_ok.transpose(2, 3, 0, 1))
+        if prune_dead_ends and not self.shift_cells:
             self._dead_fwd, self._dead_bwd = dead_ends(self._state_ok, self._turn_ok)
         else:
             self._dead_fwd = self._dead_bwd = np.zeros_like(self._state_ok)
@@ -74,8 +88,10 @@ class SCAStar:
         arrays = (
             self.tables.state_ok,
             self.tables.turn_ok,
+            self.tables.shift_ok,
             self._state_ok,
             self._turn_ok,
+            self._shift_ok,
             self._dead_fwd,
             self._dead_bwd,
             self._g,
@@ -111,31 +127,52 @@ class SCAStar:
         valid = np.nonzero(self.tables.state_ok[:, iy, ix])[0]
         return np.array([int(valid[0]), iy, ix], np.int64)
 
+    def _goal_set(self, goal: Pose | GoalRegion) -> tuple[np.ndarray, np.ndarray, str]:
+        """The kernel's goal box and marked cells, or an empty box and the reason none is valid."""
+        if isinstance(goal, GoalRegion):
+            heading = -1 if goal.heading is None else goal.heading
+            box = np.array([heading, goal.iy0, goal.iy1, goal.ix0, goal.ix1], np.int64)
+            ok = self.tables.state_ok[:, goal.iy0 : goal.iy1 + 1, goal.ix0 : goal.ix1 + 1]
+            ok = ok.any(0) if goal.heading is None else ok[goal.heading]
+            cells = np.ascontiguousarray(goal.cells & ok)
+            return box, cells, "" if cells.any() else f"no state of {goal.name} satisfies Theta"
+        why = self.state_reason(goal)
+        if why:
+            return np.zeros(5, np.int64), np.zeros((1, 1), bool), why
+        iy, ix = pose_cell(self.grid, goal)  # type: ignore[misc]
+        heading = -1 if goal.theta is None else heading_index(goal.theta)
+        return np.array([heading, iy, iy, ix, ix], np.int64), np.ones((1, 1), bool), ""
+
     # ------------------------------------------------------------------ planning
-    def plan(self, start: Pose, goal: Pose) -> PlanResult:
-        """Plan from ``start`` to ``goal``; a start without heading takes its first valid heading."""
+    def plan(self, start: Pose, goal: Pose | GoalRegion) -> PlanResult:
+        """Plan from ``start`` to ``goal`` (a pose or the cheapest state of a region); a start
+        without heading takes its first valid heading."""
         t0 = time.perf_counter()
-        for which, pose, status in (("start", start, START_INVALID), ("goal", goal, GOAL_INVALID)):
-            why = self.state_reason(pose)
-            if why:
+        why = self.state_reason(start)
+        box, cells, goal_why = self._goal_set(goal)
+        for which, reason, status in (("start", why, START_INVALID), ("goal", goal_why, GOAL_INVALID)):
+            if reason:
                 return PlanResult(
-                    self.name, status, reason=f"{which} invalid: {why}", time_s=time.perf_counter() - t0
+                    self.name, status, reason=f"{which} invalid: {reason}", time_s=time.perf_counter() - t0
                 )
         s0 = self._start_state(start)
-        iy, ix = pose_cell(self.grid, goal)  # type: ignore[misc]
-        sg = np.array([-1 if goal.theta is None else heading_index(goal.theta), iy, ix], np.int64)
         c = self.costs
+        res = self.grid.resolution
         status, expansions, cost, states, actions = sc_astar_kernel(
             self._state_ok,
             self._turn_ok,
+            self._shift_ok,
             self._dead_fwd,
             self._dead_bwd,
             s0,
-            sg,
+            box,
+            cells,
             c.step,
             c.reverse,
             c.turn,
-            self.grid.resolution,
+            self.shift_cells,
+            c.shift_cost(self.shift_cells, res, backward=False) if self.shift_cells else 0.0,
+            res,
             self.max_expansions,
             self.time_budget_s,
             self._g,
@@ -169,12 +206,23 @@ class SCAStar:
         )
 
     def waypoints(self, states: np.ndarray, actions: np.ndarray) -> list[Waypoint]:
-        """Path states as metric waypoints with the action that reached each."""
+        """Path states as metric waypoints with the action that reached each; a lateral shift
+        becomes its small turn, the states along it at its body angle and the turn back."""
         _, nx = self.tables.shape
-        cell, h = np.divmod(states, 8)
-        iy, ix = np.divmod(cell, nx)
+        cell, hs = np.divmod(states, 8)
+        iys, ixs = np.divmod(cell, nx)
+        out: list[Waypoint] = []
+        for iy, ix, h, a in zip(iys.tolist(), ixs.tolist(), hs.tolist(), actions.tolist()):
+            name = ACTION_NAMES[a]
+            if a >= SHIFT_LEFT:
+                offsets = shift_offsets(h, a, self.shift_cells)
+                y0, x0 = iy - offsets[-1, 0], ix - offsets[-1, 1]  # where the shift started
+                phi = shift_body_angle(h, a, self.shift_cells)
+                for dy, dx in offsets.tolist():
+                    out.append(self._waypoint(y0 + dy, x0 + dx, phi, name))
+            out.append(self._waypoint(iy, ix, heading_angle(h), name))
+        return out
+
+    def _waypoint(self, iy: int, ix: int, theta: float, action: str) -> Waypoint:
         x, y = self.grid.cell_to_world(iy, ix)
-        return [
-            Waypoint(float(a), float(b), heading_angle(int(k)), ACTION_NAMES[int(u)])
-            for a, b, k, u in zip(x, y, h, actions)
-        ]
+        return Waypoint(float(x), float(y), theta, action)

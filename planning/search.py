@@ -14,8 +14,8 @@ import numba as nb
 import numpy as np
 
 from planning.heap import heap_new, heap_pop, heap_push
-from planning.heuristics import euclidean
-from planning.primitives import BACKWARD, FORWARD, MOVE_DX, MOVE_DY, START, TURN_LEFT
+from planning.heuristics import euclidean_to_box
+from planning.primitives import BACKWARD, FORWARD, MOVE_DX, MOVE_DY, SHIFT_LEFT, START, TURN_LEFT, TURN_RIGHT
 
 FOUND, EXHAUSTED, OUT_OF_EXPANSIONS, OUT_OF_TIME = 0, 1, 2, 3
 _TIME_CHECK_EVERY = 4096
@@ -28,8 +28,20 @@ def _now() -> float:
     return t
 
 
+@nb.njit(cache=True, inline="always")
+def _shift_move(h: int, a: int, shift_cells: int) -> tuple[int, int]:
+    """``(dy, dx)`` of shift action ``a`` from axis heading ``h`` (planning/primitives.py)."""
+    k = a - SHIFT_LEFT
+    sign = 1 if k < 2 else -1
+    side = 1 if k % 2 == 0 else -1
+    return (
+        sign * shift_cells * MOVE_DY[h] + side * MOVE_DX[h],
+        sign * shift_cells * MOVE_DX[h] - side * MOVE_DY[h],
+    )
+
+
 @nb.njit(cache=True)
-def _predecessor(s: int, a: int, n: int) -> int:
+def _predecessor(s: int, a: int, n: int, shift_cells: int) -> int:
     """State from which action ``a`` led to state ``s = (iy * n + ix) * 8 + h``."""
     h = s & 7
     cell = s >> 3
@@ -39,17 +51,31 @@ def _predecessor(s: int, a: int, n: int) -> int:
         return (cell + MOVE_DY[h] * n + MOVE_DX[h]) * 8 + h
     if a == TURN_LEFT:
         return cell * 8 + (h + 7) % 8
-    return cell * 8 + (h + 1) % 8
+    if a == TURN_RIGHT:
+        return cell * 8 + (h + 1) % 8
+    dy, dx = _shift_move(h, a, shift_cells)
+    return (cell - dy * n - dx) * 8 + h
+
+
+@nb.njit(cache=True, inline="always")
+def _is_goal(iy: int, ix: int, h: int, goal: np.ndarray, goal_cells: np.ndarray) -> bool:
+    """The state lies in the goal set: heading ``goal[0]`` (-1 = any) and a marked cell of the box
+    ``goal[1]..goal[2]`` (rows) x ``goal[3]..goal[4]`` (columns)."""
+    if goal[0] >= 0 and h != goal[0]:
+        return False
+    if iy < goal[1] or iy > goal[2] or ix < goal[3] or ix > goal[4]:
+        return False
+    return goal_cells[iy - goal[1], ix - goal[3]]
 
 
 @nb.njit(cache=True)
-def _goal_ahead(state_ok: np.ndarray, iy: int, ix: int, h: int, sign: int, gh: int, gy: int, gx: int) -> bool:
-    """The goal lies on the straight run of valid states from ``(iy, ix, h)`` moving by ``sign``."""
-    if gh >= 0 and gh != h:
-        return False
+def _goal_ahead(
+    state_ok: np.ndarray, iy: int, ix: int, h: int, sign: int, goal: np.ndarray, goal_cells: np.ndarray
+) -> bool:
+    """A goal state lies on the straight run of valid states from ``(iy, ix, h)`` moving by ``sign``."""
     ny, nx, _ = state_ok.shape
     while 0 <= iy < ny and 0 <= ix < nx and state_ok[iy, ix, h]:
-        if iy == gy and ix == gx:
+        if _is_goal(iy, ix, h, goal, goal_cells):
             return True
         iy += sign * MOVE_DY[h]
         ix += sign * MOVE_DX[h]
@@ -91,13 +117,17 @@ def dead_ends(state_ok: np.ndarray, turn_ok: np.ndarray) -> tuple[np.ndarray, np
 def sc_astar_kernel(
     state_ok: np.ndarray,
     turn_ok: np.ndarray,
+    shift_ok: np.ndarray,
     dead_fwd: np.ndarray,
     dead_bwd: np.ndarray,
     start: np.ndarray,
     goal: np.ndarray,
+    goal_cells: np.ndarray,
     step: float,
     reverse: float,
     turn: float,
+    shift_cells: int,
+    shift_cost: float,
     resolution: float,
     max_expansions: int,
     time_budget_s: float,
@@ -105,18 +135,24 @@ def sc_astar_kernel(
     closed: np.ndarray,
     act: np.ndarray,
 ) -> tuple[int, int, float, np.ndarray, np.ndarray]:
-    """A* from ``start`` to ``goal`` (``(h, iy, ix)``; goal heading -1 = any heading).
+    """A* from ``start`` (``(h, iy, ix)``) to the nearest state of the goal set (``_is_goal``).
 
-    ``dead_fwd`` / ``dead_bwd`` (from ``dead_ends``, or all False for the plain Algorithm 2)
-    let it skip moves into cul-de-sacs. All tables are laid out ``(iy, ix, h)`` so that the
-    states of one cell share a cache line; state ``s = (iy * nx + ix) * 8 + h``. Returns
-    ``(status, expansions, cost, path_states, path_actions)``; ``g``, ``closed`` and ``act``
-    must come in reset (inf, 0, -1) and are reset again before returning.
+    ``shift_ok[iy, ix, h, k]`` says where lateral shift ``SHIFT_LEFT + k`` may start (ignored
+    when ``shift_cells`` is 0); ``shift_cost`` is the cost of a forward shift (a backward one
+    costs its move part times ``reverse``). ``dead_fwd`` / ``dead_bwd`` (from ``dead_ends``, or
+    all False for the plain Algorithm 2) let it skip moves into cul-de-sacs. All tables are laid
+    out ``(iy, ix, h)`` so that the states of one cell share a cache line; state
+    ``s = (iy * nx + ix) * 8 + h``. The heuristic, the Euclidean distance to the goal's box,
+    is admissible for every cell in it. Returns ``(status, expansions, cost, path_states,
+    path_actions)``; ``g``, ``closed`` and ``act`` must come in reset (inf, 0, -1) and are reset
+    again before returning.
     """
     t0 = _now()
     ny, nx, _ = state_ok.shape
-    gh, gy, gx = goal[0], goal[1], goal[2]
     s0 = (start[1] * nx + start[2]) * 8 + start[0]
+    n_actions = 8 if shift_cells > 0 else 4
+    shift_length = resolution * np.sqrt(shift_cells * shift_cells + 1.0)
+    shift_turns = shift_cost - shift_length * step
     touched = np.empty(1024, np.int64)
     n_touched = 0
     hf, hh, hs = heap_new(1024)
@@ -125,7 +161,7 @@ def sc_astar_kernel(
     act[s0] = START
     touched[0] = s0
     n_touched = 1
-    h0 = step * euclidean(start[1], start[2], gy, gx, resolution)
+    h0 = step * euclidean_to_box(start[1], start[2], goal, resolution)
     hf, hh, hs, size = heap_push(hf, hh, hs, size, h0, h0, s0)
     status = EXHAUSTED
     expansions = 0
@@ -138,7 +174,7 @@ def sc_astar_kernel(
         cell = s >> 3
         iy = cell // nx
         ix = cell - iy * nx
-        if iy == gy and ix == gx and (gh < 0 or h == gh):
+        if _is_goal(iy, ix, h, goal, goal_cells):
             status = FOUND
             goal_state = s
             break
@@ -151,8 +187,17 @@ def sc_astar_kernel(
         closed[s] = 1
         expansions += 1
         gs = g[s]
-        for a in range(4):
-            if a == FORWARD or a == BACKWARD:
+        for a in range(n_actions):
+            if a >= 4:
+                a = a + 1  # skip START: the shifts are SHIFT_LEFT .. SHIFT_RIGHT_BACK
+                if not shift_ok[iy, ix, h, a - SHIFT_LEFT]:
+                    continue
+                dy, dx = _shift_move(h, a, shift_cells)
+                yy = iy + dy
+                xx = ix + dx
+                hn = h
+                c = shift_length * step * (1.0 if a < SHIFT_LEFT + 2 else reverse) + shift_turns
+            elif a == FORWARD or a == BACKWARD:
                 sign = 1 if a == FORWARD else -1
                 yy = iy + sign * MOVE_DY[h]
                 xx = ix + sign * MOVE_DX[h]
@@ -162,7 +207,7 @@ def sc_astar_kernel(
                 if closed[(yy * nx + xx) * 8 + h]:
                     continue
                 dead = dead_fwd[yy, xx, h] if a == FORWARD else dead_bwd[yy, xx, h]
-                if dead and not _goal_ahead(state_ok, yy, xx, h, sign, gh, gy, gx):
+                if dead and not _goal_ahead(state_ok, yy, xx, h, sign, goal, goal_cells):
                     continue
                 hn = h
                 length = resolution * (1.4142135623730951 if h % 2 else 1.0)
@@ -189,7 +234,7 @@ def sc_astar_kernel(
                     n_touched += 1
                 g[sn] = tentative
                 act[sn] = a
-                hv = step * euclidean(yy, xx, gy, gx, resolution)
+                hv = step * euclidean_to_box(yy, xx, goal, resolution)
                 hf, hh, hs, size = heap_push(hf, hh, hs, size, tentative + hv, hv, sn)
     cost = np.inf
     n_path = 0
@@ -198,7 +243,7 @@ def sc_astar_kernel(
         s = goal_state
         n_path = 1
         while act[s] != START:
-            s = _predecessor(s, act[s], nx)
+            s = _predecessor(s, act[s], nx, shift_cells)
             n_path += 1
     path = np.empty(n_path, np.int64)
     actions = np.empty(n_path, np.int8)
@@ -208,7 +253,7 @@ def sc_astar_kernel(
             path[k] = s
             actions[k] = act[s]
             if k > 0:
-                s = _predecessor(s, act[s], nx)
+                s = _predecessor(s, act[s], nx, shift_cells)
     for k in range(n_touched):
         t = touched[k]
         g[t] = np.inf
@@ -225,13 +270,17 @@ def compile_search() -> None:
     sc_astar_kernel(
         ok,
         ok,
+        np.zeros((3, 3, 8, 4), np.bool_),
         no,
         no,
         np.array([0, 1, 1]),
-        np.array([0, 1, 2]),
+        np.array([0, 1, 1, 2, 2]),
+        np.ones((1, 1), np.bool_),
         1.0,
         1.0,
         0.1,
+        2,
+        1.0,
         1.0,
         100,
         0.0,

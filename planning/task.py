@@ -32,7 +32,7 @@ from core.gridmap import SemanticGridMap
 from planning.constraint import ConstraintTables, describe, violations_of
 from planning.greenhouse import Layout, Strip
 from planning.robot import N_HEADINGS, footprint, heading_angle
-from planning.types import Pose
+from planning.types import GoalRegion, Pose
 
 
 class TaskError(ValueError):
@@ -60,11 +60,13 @@ class Task:
 
 @dataclass(frozen=True)
 class Leg:
-    """One search: ``start`` to ``goal``; ``error`` says why no goal state exists (then not planned)."""
+    """One search: ``start`` to ``goal`` (a pose or a region of goal states); ``error`` says why
+    no goal state exists (then not planned). ``start`` is where the task expects the robot; the
+    runner starts each leg where the last one really ended."""
 
     name: str
     start: Pose
-    goal: Pose | None
+    goal: Pose | GoalRegion | None
     error: str = ""
 
 
@@ -172,21 +174,38 @@ def _end_of_path(
     return pose
 
 
-def _run_end(ok: np.ndarray, r: int, step: int) -> int:
-    """Last index of the run of True values in ``ok`` that starts at ``r`` and moves by ``step``."""
-    while 0 <= r + step < len(ok) and ok[r + step]:
-        r += step
-    return r
+def _region(
+    name: str, heading: int, cells: np.ndarray, grid: SemanticGridMap, prefer: tuple[float, float]
+) -> GoalRegion:
+    """The goal region of the marked ``cells`` (a full-map mask) whose representative pose is the
+    marked cell nearest to ``prefer`` (x, y)."""
+    yy, xx = np.nonzero(cells)
+    x, y = grid.cell_to_world(yy, xx)
+    k = int(np.lexsort((xx, yy, (x - prefer[0]) ** 2 + (y - prefer[1]) ** 2))[0])
+    iy0, iy1, ix0, ix1 = int(yy.min()), int(yy.max()), int(xx.min()), int(xx.max())
+    pose = Pose(float(x[k]), float(y[k]), heading_angle(heading))
+    return GoalRegion(heading, iy0, iy1, ix0, ix1, cells[iy0 : iy1 + 1, ix0 : ix1 + 1].copy(), pose, name)
 
 
-def bed_states(
+def _corridor(grid: SemanticGridMap, layout: Layout, ix0: int, ix1: int) -> np.ndarray:
+    """Full-map mask of the cells whose column lies in the strip columns ``[ix0, ix1]`` of the
+    layout's frame (shifted along the rows' slope on every row)."""
+    iy = np.arange(grid.shape[0])[:, None]
+    ix = np.arange(grid.shape[1])[None, :] - layout.row_shift(iy)
+    return (ix >= ix0) & (ix <= ix1)
+
+
+def bed_goals(
     tables: ConstraintTables, grid: SemanticGridMap, layout: Layout, bed: Strip, end_tolerance_m: float
-) -> tuple[Pose, Pose]:
-    """``(entry on the path facing the bed, far end of the bed)`` for working ``bed``.
+) -> tuple[GoalRegion, GoalRegion]:
+    """``(far end of the bed, back on the path in front of it)`` as goal regions for working ``bed``.
 
-    Among the columns near the bed, the robot drives straight from a path row where it can turn
-    into the bed heading; the column reaching farthest wins (ties: closest to the middle between
-    the two furrows). The far end must come within ``end_tolerance_m`` of the bed's end.
+    Far end: states facing into the beds with the robot's centre over the bed (so, with Theta,
+    a track in each of its two furrows) on the deepest row that valid states reach without
+    a break from the path's edge, which must bring its front within ``end_tolerance_m`` of the
+    bed's end. Back: states facing the bed on the paved path, in front of the bed and its
+    furrows, where the robot can turn. Both follow the rows' slope. A bed without them raises a
+    ``TaskError`` that names how far into the bed valid states reach and what stops them.
     """
     left, right = layout.furrows_beside(bed)
     if left is None or right is None:
@@ -196,49 +215,75 @@ def bed_states(
         )
     step = layout.beds_towards_y
     hb = 2 if step > 0 else 6
-    centre = (left.x_centre + right.x_centre) / 2
-    rows = range(layout.path_iy0, layout.path_iy1 + 1)
-    best: tuple | None = None
-    for ix in range(left.ix0, right.ix1 + 1):
-        ok = tables.state_ok[hb, :, ix]
-        can_turn = tables.turn_ok[hb, :, ix] | tables.turn_ok[(hb - 1) % N_HEADINGS, :, ix]
-        for r in rows:
-            if ok[r] and can_turn[r]:
-                far = _run_end(ok, r, step)
-                x, _ = grid.cell_to_world(0, ix)
-                key = (
-                    abs(far - r),
-                    -abs(float(x) - centre),
-                    -abs(r - (layout.path_iy0 + layout.path_iy1) / 2),
-                )
-                if best is None or key > best[0]:
-                    best = (key, ix, r, far)
-    if best is None:
-        iy = (layout.path_iy1 + 1) if step > 0 else layout.path_iy0 - 1
-        mid_x = int(round((centre - grid.origin[0]) / grid.resolution - 0.5))
-        probe = int(np.clip(iy + step * int(round(1.0 / grid.resolution)), 0, grid.shape[0] - 1))
-        why = describe(
-            violations_of(grid, *footprint(tables.robot, grid.resolution, heading_angle(hb)), probe, mid_x)
-        )
-        raise TaskError(
-            f"bed {bed.index}: no column lets the robot turn on the path and drive into the bed "
-            f"(1 m into the bed at its centre line: {why or 'no violation, but no turning spot'})"
-        )
-    _, ix, r, far = best
-    entry_x, entry_y = grid.cell_to_world(r, ix)
-    _, far_y = grid.cell_to_world(far, ix)
-    front = float(far_y) + step * tables.robot.length_m / 2
+    half = tables.robot.length_m / 2
     bed_end = bed.y_max if step > 0 else bed.y_min
-    if step * (bed_end - front) > end_tolerance_m:
-        why = describe(
-            violations_of(grid, *footprint(tables.robot, grid.resolution, heading_angle(hb)), far + step, ix)
-        )
+    depth = layout.depth(np.arange(grid.shape[0]))
+    over_bed = _corridor(grid, layout, bed.ix0, bed.ix1) & (depth >= 0)[:, None]
+    valid = over_bed & tables.state_ok[hb]
+    deepest = _deepest_row(valid, depth)
+    _, y = grid.cell_to_world(deepest, 0)
+    if deepest < 0 or step * (bed_end - (float(y) + step * half)) > end_tolerance_m + 1e-9:
+        why = _why_not_deep(tables, grid, layout, bed, over_bed, hb, deepest, bed_end, end_tolerance_m)
+        raise TaskError(why)
+    far = valid & (depth == depth[deepest])[:, None]
+    centre = (bed.x_centre, float(y))
+    path = np.zeros(grid.shape, bool)
+    path[layout.path_iy0 : layout.path_iy1 + 1] = True
+    turnable = tables.turn_ok[hb] | tables.turn_ok[(hb - 1) % N_HEADINGS]
+    back = path & _corridor(grid, layout, left.ix0, right.ix1) & tables.state_ok[hb] & turnable
+    if not back.any():
         raise TaskError(
-            f"bed {bed.index}: the robot can drive only to y = {front:.2f} m of the bed ending at "
-            f"{bed_end:.2f} m (next state: {why})"
+            f"bed {bed.index}: nowhere on the paved path in front of it "
+            f"(x {left.x_min:.2f}..{right.x_max:.2f} m) can the robot turn to face it"
         )
-    theta = heading_angle(hb)
-    return Pose(float(entry_x), float(entry_y), theta), Pose(float(entry_x), float(far_y), theta)
+    mid = (bed.x_centre, (layout.path_y_min + layout.path_y_max) / 2)
+    return (
+        _region(f"the far end of bed {bed.index}", hb, far, grid, centre),
+        _region(f"the path in front of bed {bed.index}", hb, back, grid, mid),
+    )
+
+
+def _deepest_row(valid: np.ndarray, depth: np.ndarray) -> int:
+    """The map row deepest into the beds that rows holding a valid state reach from the path's
+    edge (depth 0) without a break; -1 when the first bed row holds none."""
+    rows = np.nonzero(valid.any(1))[0]
+    ordered = rows[np.argsort(depth[rows])]
+    if ordered.size == 0 or depth[ordered[0]] != 0:
+        return -1
+    gaps = np.nonzero(np.diff(depth[ordered]) > 1)[0]
+    return int(ordered[gaps[0]] if gaps.size else ordered[-1])
+
+
+def _why_not_deep(
+    tables: ConstraintTables,
+    grid: SemanticGridMap,
+    layout: Layout,
+    bed: Strip,
+    over_bed: np.ndarray,
+    hb: int,
+    deepest: int,
+    bed_end: float,
+    end_tolerance_m: float,
+) -> str:
+    """Where valid states over the bed stop, and what the next row's footprint breaks there."""
+    step = layout.beds_towards_y
+    front = None
+    if deepest < 0:
+        deepest = layout.edge_row - step
+    else:
+        _, y = grid.cell_to_world(deepest, 0)
+        front = float(y) + step * tables.robot.length_m / 2
+    probe = int(np.clip(deepest + step, 0, grid.shape[0] - 1))
+    cols = np.nonzero(over_bed[probe])[0]
+    ix = int(cols[len(cols) // 2]) if cols.size else int(bed.ix0)
+    x, y = grid.cell_to_world(probe, ix)
+    parts = footprint(tables.robot, grid.resolution, heading_angle(hb))
+    why = describe(violations_of(grid, *parts, probe, ix))
+    reach = "no valid state over the bed" if front is None else f"valid states reach only y = {front:.2f} m"
+    return (
+        f"bed {bed.index}: {reach} of the bed ending at {bed_end:.2f} m (asked: within {end_tolerance_m} m); "
+        f"next, centred at ({float(x):.2f}, {float(y):.2f}): {why or 'no valid heading'}"
+    )
 
 
 def _check_poses_inside(task: Task, grid: SemanticGridMap) -> None:
@@ -287,17 +332,17 @@ def task_legs(
             continue
         try:
             bed = layout.bed(goal.bed)  # type: ignore[union-attr]
-            entry, far = bed_states(tables, grid, layout, bed, end_tolerance_m)
+            far, entry = bed_goals(tables, grid, layout, bed, end_tolerance_m)
         except (KeyError, TaskError) as err:
             # The robot stays where it is and the task goes on with the next goal.
             legs.append(Leg(f"bed {goal.bed}", here, None, error=f"goal invalid: {err.args[0]}"))
             continue
         if goal.operate:
             legs.append(Leg(f"bed {bed.index}: up to the far end", here, far))
-            legs.append(Leg(f"bed {bed.index}: back to the path", far, entry))
+            legs.append(Leg(f"bed {bed.index}: back to the path", far.pose, entry))
         else:
             legs.append(Leg(f"bed {bed.index}: to its entry", here, entry))
-        here = entry
+        here = entry.pose
     if task.end is not None:
         legs.append(
             Leg(f"to the {task.end if isinstance(task.end, str) else 'end pose'}", here, place(task.end))

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 OK = "ok"
 START_INVALID = "start_invalid"
 GOAL_INVALID = "goal_invalid"
@@ -18,6 +20,29 @@ class Pose:
     x: float
     y: float
     theta: float | None = None
+
+
+@dataclass(frozen=True)
+class GoalRegion:
+    """A set of goal states: heading index ``heading`` (None = any) at the marked cells of the box
+    rows ``iy0..iy1`` x columns ``ix0..ix1`` (``cells[iy - iy0, ix - ix0]``).
+
+    SC-A* plans to the cheapest of them; planners that take one goal point are given ``pose``,
+    a representative state of the set. ``name`` says in words what the set is (for reasons).
+    """
+
+    heading: int | None
+    iy0: int
+    iy1: int
+    ix0: int
+    ix1: int
+    cells: np.ndarray
+    pose: Pose
+    name: str = "goal region"
+
+    def __post_init__(self) -> None:
+        if self.cells.shape != (self.iy1 - self.iy0 + 1, self.ix1 - self.ix0 + 1) or not self.cells.any():
+            raise ValueError(f"{self.name}: the goal box holds no marked cell")
 
 
 @dataclass(frozen=True)

@@ -459,8 +459,9 @@ def test_beds_towards_negative_y_are_worked_too() -> None:
     robot = Robot(0.5, fit_robot_width(flipped, layout, [2], 0.2), 0.2)
     planner = SCAStar(flipped, robot, turn_zone=["paved_path"])
     legs = task_legs(parse_task({"goals": [{"bed": 2}]}), planner.tables, flipped, layout)
-    totals = run_legs(planner, legs, flipped, robot, must_satisfy_theta=True).totals()
+    outcome = run_legs(planner, legs, flipped, robot, must_satisfy_theta=True)
+    totals = outcome.totals()
     assert totals["status"] == OK and totals["violations"] == 0
-    far = legs[0].goal
+    far = outcome.legs[0].result.waypoints[-1]  # where working the bed ended
     # the bed ends at y = 0.1 m; the far state stands half a robot length (and a cell) inside that end
     assert far.theta == pytest.approx(3 * math.pi / 2) and far.y < layout.path_y_min - 0.9
