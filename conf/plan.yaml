@@ -21,7 +21,8 @@ search:
   turn_zone: [paved_path]   # turn only with the centre on these classes (null = wherever Theta allows)
   max_expansions: 50000000
   time_budget_s: 30.0
-  prune_dead_ends: true     # exact: skip moves into runs where the robot can never turn (beds)
+  prune_dead_ends: true     # exact: skip moves into runs where the robot can never turn (beds); unused with shifts
+  lateral_shift_cells: 0    # shift one cell sideways over this many cells to follow a drifting furrow (0 = off)
 
 baselines:
   inflation_m: null         # square inflation of background/unknown; null = the inscribed radius min(L, W) / 2

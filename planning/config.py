@@ -57,8 +57,14 @@ class SearchConfig:
     max_expansions: int = 50_000_000
     time_budget_s: float = 30.0
     prune_dead_ends: bool = True  # exact: skip moves into runs where the robot can never turn
+    lateral_shift_cells: int = 0  # shift one cell sideways over this many (planning/primitives.py); 0 = off
 
     def __post_init__(self) -> None:
+        require(
+            self.lateral_shift_cells == 0 or self.lateral_shift_cells >= 2,
+            "search.lateral_shift_cells",
+            "must be 0 (off) or at least 2",
+        )
         require(self.max_expansions > 0, "search.max_expansions", "must be positive")
         require(self.time_budget_s >= 0, "search.time_budget_s", "must be >= 0 (0 = no limit)")
 

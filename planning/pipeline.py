@@ -94,6 +94,7 @@ def make_planner(
             max_expansions=s.max_expansions,
             time_budget_s=s.time_budget_s,
             prune_dead_ends=s.prune_dead_ends,
+            lateral_shift_cells=s.lateral_shift_cells,
         )
     if name == "astar":
         return GridAStar(
