@@ -42,7 +42,7 @@ from scipy import ndimage
 from core.classes import UNKNOWN
 from core.config import require
 from core.gridmap import SemanticGridMap
-from core.io import atomic_path, write_json
+from core.io import atomic_path, save_png, write_json
 
 log = logging.getLogger(__name__)
 
@@ -259,11 +259,7 @@ def draw_cleanup(grid: SemanticGridMap, layer: np.ndarray, path: str | os.PathLi
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=150, format="png")
-    plt.close(fig)
-    return path
+    return save_png(fig, path)
 
 
 def run(cfg: CleanupCLIConfig) -> tuple[Path, CleanupResult]:

@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
 from core.gridmap import SemanticGridMap  # noqa: E402
-from core.io import atomic_path  # noqa: E402
+from core.io import save_png  # noqa: E402
 from mapping.cleanup import layer_overlay  # noqa: E402
 from planning.robot import Robot  # noqa: E402
 from planning.runner import TaskOutcome  # noqa: E402
@@ -87,8 +87,4 @@ def draw_plans(
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=150, format="png")
-    plt.close(fig)
-    return path
+    return save_png(fig, path)
