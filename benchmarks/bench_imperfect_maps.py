@@ -5,7 +5,7 @@ and that truth degraded as a reconstruction is), the paper's robot (conf/robot/p
 fitted to any of these maps) works the task's beds:
 
 1. on the true map, with SC-A*: which bed legs the robot can do at all (the reference);
-2. on the observed map, after the cleanup stage (``mapping.cleanup`` with its defaults), with
+2. on the observed map, after the cleanup stage (``planning.cleanup`` with its defaults), with
    SC-A* and the grid A* / RRT baselines; every path is then checked cell by cell against the
    *true* map (``planning.evaluate.evaluate_path``): its violations there are crop crushed.
 
@@ -24,76 +24,114 @@ from __future__ import annotations
 import argparse
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+import yaml
 from tqdm import tqdm
 
 from benchmarks.common import RESULTS_DIR, machine_line, write_result
 from benchmarks.imperfect_maps import DEFAULT_SEEDS, DEFAULT_SEVERITIES, ImperfectMap, imperfect_maps
 from core.gridmap import SemanticGridMap
-from mapping.cleanup import CleanupConfig, clean_map
 from planning.baselines import RRT, GridAStar
+from planning.cleanup import CleanupConfig, clean_map
 from planning.draw import draw_plans
 from planning.evaluate import evaluate_path
 from planning.greenhouse import detect_layout
+from planning.primitives import Costs
 from planning.robot import Robot
 from planning.runner import LegOutcome, TaskOutcome, run_legs
 from planning.sc_astar import SCAStar
 from planning.task import TaskError, parse_task, task_legs
 
-ROBOT = Robot(0.8, 1.4, 0.10)  # conf/robot/paper.yaml
+
+def paper_robot(width_m: float | None = None) -> Robot:
+    """The robot of conf/robot/paper.yaml (its width replaced by ``width_m`` when given)."""
+    profile = yaml.safe_load((Path(__file__).resolve().parents[1] / "conf/robot/paper.yaml").read_text())
+    return Robot(profile["length_m"], width_m or profile["width_m"], profile["track_width_m"])
+
+
+ROBOT = paper_robot()
 BEDS = (3, 8, 13)
 TURN_ZONE = ["paved_path"]
 
 
+CLEANUPS = {
+    "none": None,
+    "default": CleanupConfig(),  # conf/cleanup.yaml: seams and short breaks
+    "specks": CleanupConfig(remove_path_specks_m2=0.005),  # plus path-edge specks
+    "rows": CleanupConfig(remove_path_specks_m2=0.005, fit_furrow_rows_margin_m=0.0),  # plus the row fit
+    "rows margin": CleanupConfig(remove_path_specks_m2=0.005, fit_furrow_rows_margin_m=0.05),
+}
+
+
 @dataclass(frozen=True)
 class Variant:
-    """One way of planning on the observed map."""
+    """One way of planning on the observed map: a planner, its lateral shifts, the cleanup used."""
 
     name: str
     planner: str = "sc_astar"
     shift_cells: int = 0
-    cleanup: bool = True
+    cleanup: str = "default"
+    edge: float = 0.0
 
 
 VARIANTS = (
-    Variant("SC-A*, 8 headings", shift_cells=0),
-    Variant("SC-A*, shifts K=4", shift_cells=4),
-    Variant("SC-A*, shifts K=8", shift_cells=8),
-    Variant("SC-A*, shifts K=12", shift_cells=12),
-    Variant("SC-A*, shifts K=8, no cleanup", shift_cells=8, cleanup=False),
-    Variant("grid A*", planner="astar"),
-    Variant("RRT", planner="rrt"),
+    *(Variant(f"SC-A*, K={k}, cleanup {c}", shift_cells=k, cleanup=c) for c in ("default", "specks", "rows")
+      for k in (0, 8)),
+    *(Variant(f"SC-A*, K={k}, cleanup {c}, edge cost 1", shift_cells=k, cleanup=c, edge=1.0)
+      for c in ("specks", "rows") for k in (0, 8)),
+    Variant("SC-A*, K=8, cleanup rows margin", shift_cells=8, cleanup="rows margin"),
+    Variant("SC-A*, K=8, no cleanup", shift_cells=8, cleanup="none"),
+    Variant("grid A*, cleanup rows", planner="astar", cleanup="rows"),
+    Variant("RRT, cleanup rows", planner="rrt", cleanup="rows"),
 )
 
 
-def _planner(variant: Variant, grid: SemanticGridMap) -> SCAStar | GridAStar | RRT:
-    if variant.planner == "astar":
-        return GridAStar(grid, ROBOT)
-    if variant.planner == "rrt":
-        return RRT(grid, ROBOT, seed=0)
-    return SCAStar(grid, ROBOT, turn_zone=TURN_ZONE, lateral_shift_cells=variant.shift_cells)
+class MapRun:
+    """One map's cleaned versions, SC-A* tables and legs, built once and shared by the variants."""
+
+    def __init__(self, m: ImperfectMap) -> None:
+        self.m = m
+        self._grids: dict[str, SemanticGridMap] = {}
+        self._legs: dict[tuple[str, int, float], tuple[SCAStar, list] | None] = {}
+
+    def grid(self, cleanup: str) -> SemanticGridMap:
+        if cleanup not in self._grids:
+            cfg = CLEANUPS[cleanup]
+            self._grids[cleanup] = self.m.observed if cfg is None else clean_map(self.m.observed, cfg).grid
+        return self._grids[cleanup]
+
+    def legs(self, grid: SemanticGridMap, key: tuple[str, int, float]) -> tuple[SCAStar, list] | None:
+        """SC-A* for the map and the task's legs (goal states from its tables, so that every
+        planner gets the same legs, as in python -m planning); None when none can be placed."""
+        if key not in self._legs:
+            self._legs[key] = None
+            try:
+                layout = detect_layout(grid)
+                sc = SCAStar(grid, ROBOT, Costs(edge=key[2]), turn_zone=TURN_ZONE, lateral_shift_cells=key[1])
+                task = parse_task({"goals": [{"bed": b} for b in BEDS], "end": "exit",
+                                   "entrance": self.m.scene["entrance"], "exit": self.m.scene["exit"]})
+                self._legs[key] = sc, task_legs(task, sc.tables, grid, layout)
+            except (ValueError, TaskError):
+                pass
+        return self._legs[key]
+
+    def plan(self, variant: Variant, on_truth: bool = False) -> TaskOutcome | None:
+        grid = self.m.truth if on_truth else self.grid(variant.cleanup)
+        sc_only = variant.planner == "sc_astar"
+        key = ("truth" if on_truth else variant.cleanup, variant.shift_cells if sc_only else 0,
+               variant.edge if sc_only else 0.0)
+        built = self.legs(grid, key)
+        if built is None:
+            return None
+        sc, legs = built
+        planner = sc if variant.planner == "sc_astar" else _baseline(variant.planner, grid)
+        return run_legs(planner, legs, grid, ROBOT, must_satisfy_theta=False)
 
 
-def _task(m: ImperfectMap):
-    return parse_task({"goals": [{"bed": b} for b in BEDS], "end": "exit",
-                       "entrance": m.scene["entrance"], "exit": m.scene["exit"]})
-
-
-def plan_task(grid: SemanticGridMap, m: ImperfectMap, variant: Variant) -> TaskOutcome | None:
-    """The task planned on ``grid`` by the variant's planner (None when no legs can be placed)."""
-    try:
-        layout = detect_layout(grid)
-    except ValueError:
-        return None
-    # goal states come from SC-A*'s tables, as in python -m planning, so every planner gets the same legs
-    sc = SCAStar(grid, ROBOT, turn_zone=TURN_ZONE, lateral_shift_cells=variant.shift_cells)
-    try:
-        legs = task_legs(_task(m), sc.tables, grid, layout)
-    except TaskError:
-        return None
-    planner = sc if variant.planner == "sc_astar" else _planner(variant, grid)
-    return run_legs(planner, legs, grid, ROBOT, must_satisfy_theta=False)
+def _baseline(name: str, grid: SemanticGridMap) -> GridAStar | RRT:
+    return GridAStar(grid, ROBOT) if name == "astar" else RRT(grid, ROBOT, seed=0)
 
 
 def _bed_legs(outcome: TaskOutcome | None) -> dict[str, tuple[bool, list]]:
@@ -104,34 +142,31 @@ def _bed_legs(outcome: TaskOutcome | None) -> dict[str, tuple[bool, list]]:
             for leg in outcome.legs if leg.leg.name.startswith("bed ")}
 
 
-def judge(m: ImperfectMap, variant: Variant, possible: dict[str, bool]) -> dict:
+def reference(run: MapRun) -> dict[str, bool]:
+    """The bed legs the robot can do on the true map (SC-A* with K=8 shifts, which follows the rows)."""
+    outcome = run.plan(Variant("truth", shift_cells=8), on_truth=True)
+    return {name: ok for name, (ok, _) in _bed_legs(outcome).items()}
+
+
+def judge(run: MapRun, variant: Variant, possible: dict[str, bool]) -> dict:
     """Plan on the observed map; judge every completed bed leg on the true map."""
-    observed = clean_map(m.observed, CleanupConfig()).grid if variant.cleanup else m.observed
     start = time.perf_counter()
-    outcome = plan_task(observed, m, variant)
+    outcome = run.plan(variant)
     elapsed = time.perf_counter() - start
     legs = _bed_legs(outcome)
-    possible_names = [name for name, ok in possible.items() if ok]
-    done, clean, violations, times = 0, 0, [], []
-    for name in possible_names:
+    done, clean, violations = 0, 0, []
+    for name in (name for name, ok in possible.items() if ok):
         found, waypoints = legs.get(name, (False, []))
         if not found:
             continue
         done += 1
-        v = evaluate_path(m.truth, ROBOT, waypoints, check_turn_sweep=True)
+        v = evaluate_path(run.m.truth, ROBOT, waypoints, check_turn_sweep=True)
         violations.append(v["violations"] + v["turn_violations"])
         clean += violations[-1] == 0
-    if outcome is not None:
-        times = [leg.result.time_s for leg in outcome.legs if leg.result.time_s]
-    return {"map": m.name, "variant": variant.name, "possible": len(possible_names), "done": done,
+    times = [] if outcome is None else [leg.result.time_s for leg in outcome.legs if leg.result.time_s]
+    return {"map": run.m.name, "variant": variant.name, "possible": sum(possible.values()), "done": done,
             "clean": clean, "violations": violations, "search_ms": [1000 * t for t in times],
             "wall_s": elapsed}
-
-
-def reference(m: ImperfectMap) -> dict[str, bool]:
-    """The bed legs the robot can do on the true map (SC-A* with shifts, which can follow the rows)."""
-    outcome = plan_task(m.truth, m, Variant("truth", shift_cells=8, cleanup=False))
-    return {name: ok for name, (ok, _) in _bed_legs(outcome).items()}
 
 
 def summarize(rows: list[dict], variant: str) -> dict:
@@ -150,11 +185,11 @@ def summarize(rows: list[dict], variant: str) -> dict:
 
 def _picture(m: ImperfectMap, variant: Variant) -> None:
     """The SC-A* plan on one observed map, and the same path drawn on the true map."""
-    observed = clean_map(m.observed, CleanupConfig()).grid
-    outcome = plan_task(observed, m, variant)
+    run = MapRun(m)
+    outcome = run.plan(variant)
     if outcome is None:
         return
-    for grid, name in ((observed, "observed"), (m.truth, "truth")):
+    for grid, name in ((run.grid(variant.cleanup), "observed"), (m.truth, "truth")):
         legs = [LegOutcome(leg.leg, leg.result, evaluate_path(grid, ROBOT, leg.result.waypoints))
                 if leg.result.found else leg for leg in outcome.legs]
         judged = TaskOutcome(outcome.planner, legs)
@@ -164,45 +199,56 @@ def _picture(m: ImperfectMap, variant: Variant) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="10 maps at 5 cm, SC-A* variants only")
+    parser.add_argument("--quick", action="store_true", help="5 cm maps only, SC-A* variants only")
+    parser.add_argument("--seeds", type=int, nargs="*", default=list(DEFAULT_SEEDS),
+                        help="twin seeds (tune on some, confirm on the others)")
+    parser.add_argument("--out", default="imperfect_maps", help="result name under outputs/bench/")
+    parser.add_argument("--robot-width", type=float, help="replace the profile's width (a measurement)")
     args = parser.parse_args()
+    global ROBOT
+    ROBOT = paper_robot(args.robot_width)
     print(f"machine: {machine_line()}")
-    seeds, resolutions = (DEFAULT_SEEDS[:2], (0.05,)) if args.quick else (DEFAULT_SEEDS, (0.05, 0.025))
+    resolutions = (0.05,) if args.quick else (0.05, 0.025)
     variants = [v for v in VARIANTS if v.planner == "sc_astar"] if args.quick else list(VARIANTS)
-    maps = list(imperfect_maps(seeds, DEFAULT_SEVERITIES, resolutions))
+    maps = list(imperfect_maps(args.seeds, DEFAULT_SEVERITIES, resolutions))
     rows = []
     for m in tqdm(maps, desc="imperfect maps"):
-        possible = reference(m)
-        rows += [judge(m, v, possible) for v in variants]
+        run = MapRun(m)
+        possible = reference(run)
+        rows += [judge(run, v, possible) for v in variants]
     summary = [summarize(rows, v.name) for v in variants]
-    by_severity = {f"{s:g}": summarize([r for r in rows if f"_sev{s:.2f}_" in r["map"]], "SC-A*, shifts K=8")
-                   for s in DEFAULT_SEVERITIES}
-    _picture(next(m for m in maps if m.severity == 1.0), VARIANTS[2])
-    table = [{"measure": f"{s['variant']}: bed legs done / possible on the truth", "ours": s["done_share"],
-              "unit": "share", "reference": s["bed_legs_possible"], "reference_name": "legs possible",
-              "goal": ">= 0.95 (SC-A*)", "note": f"{s['maps']} maps"} for s in summary]
-    table += [{"measure": f"{s['variant']}: done legs with 0 violations on the truth",
-               "ours": s["clean_share"], "unit": "share",
-               "reference": s["mean_violations_per_done_leg"], "reference_name": "mean violations per leg",
-               "goal": ">= 0.95 (SC-A*)", "note": f"{s['mean_search_ms_per_leg']:.1f} ms per leg"}
-              for s in summary]
-    notes = [f"{len(maps)} maps ({len(seeds)} seeds x {len(DEFAULT_SEVERITIES)} severities x "
+    best = max(summary, key=lambda r: (r["done_share"] * r["clean_share"], -r["mean_search_ms_per_leg"]))
+    by_severity = {f"{sev:g}": summarize([r for r in rows if f"_sev{sev:.2f}_" in r["map"]], best["variant"])
+                   for sev in DEFAULT_SEVERITIES}
+    best_variant = next(v for v in variants if v.name == best["variant"])
+    _picture(next(m for m in maps if m.severity == 1.0), best_variant)
+    table = [{"measure": f"{r['variant']}: bed legs done / possible on the truth", "ours": r["done_share"],
+              "unit": "share", "reference": r["bed_legs_possible"], "reference_name": "legs possible",
+              "goal": ">= 0.95 (SC-A*)", "note": f"{r['maps']} maps"} for r in summary]
+    table += [{"measure": f"{r['variant']}: done legs with 0 violations on the truth",
+               "ours": r["clean_share"], "unit": "share",
+               "reference": r["mean_violations_per_done_leg"], "reference_name": "mean violations per leg",
+               "goal": ">= 0.95 (SC-A*)", "note": f"{r['mean_search_ms_per_leg']:.1f} ms per leg"}
+              for r in summary]
+    notes = [f"{len(maps)} maps (seeds {args.seeds} x {len(DEFAULT_SEVERITIES)} severities x "
              f"{len(resolutions)} resolutions, 24 m x 7 m of beds); robot {ROBOT.length_m} x "
              f"{ROBOT.width_m} m, {ROBOT.track_width_m} m tracks (the paper's profile); beds {list(BEDS)}, "
              "entrance to exit.",
-             "Planned on the observed (degraded) map after the cleanup stage; every path judged on the TRUE "
-             "map (the twin's layout with slanted rows): its violations there are crop crushed.",
-             "Pictures: outputs/bench/imperfect_maps_observed.png and imperfect_maps_truth.png."]
-    notes += [f"SC-A* K=8 at severity {k}: {v['done_share']:.3f} done, {v['clean_share']:.3f} clean"
-              for k, v in by_severity.items()]
-    path = write_result("imperfect_maps", {"title": "Planning on imperfect maps (judged on the true map)",
-                                           "table": table, "notes": notes, "summary": summary,
-                                           "by_severity": by_severity, "rows": rows})
-    for s in summary:
-        print(f"{s['variant']:32s} done {s['done_share']:.3f} "
-              f"({s['bed_legs_done']}/{s['bed_legs_possible']}), clean {s['clean_share']:.3f}, "
-              f"violations/leg {s['mean_violations_per_done_leg']:.2f}, "
-              f"{s['mean_search_ms_per_leg']:.1f} ms/leg")
+             "Planned on the observed (degraded) map after the named cleanup; every path judged on the TRUE "
+             "map (the twin's layout with slanted rows): its violations there are crop crushed. Legs "
+             "possible = the bed legs the same robot completes on the true map (SC-A*, K=8).",
+             f"Pictures ({best['variant']}, a severity-1 map): outputs/bench/imperfect_maps_observed.png "
+             "and imperfect_maps_truth.png."]
+    notes += [f"{best['variant']} at severity {k}: {v['done_share']:.3f} done, "
+              f"{v['clean_share']:.3f} clean" for k, v in by_severity.items()]
+    title = f"Planning on imperfect maps, judged on the true map ({args.out})"
+    path = write_result(args.out, {"title": title, "table": table, "notes": notes, "summary": summary,
+                                   "by_severity": by_severity, "rows": rows})
+    for r in summary:
+        print(f"{r['variant']:32s} done {r['done_share']:.3f} "
+              f"({r['bed_legs_done']}/{r['bed_legs_possible']}), clean {r['clean_share']:.3f}, "
+              f"violations/leg {r['mean_violations_per_done_leg']:.2f}, "
+              f"{r['mean_search_ms_per_leg']:.1f} ms/leg")
     print(f"wrote {path}")
 
 

@@ -1,6 +1,6 @@
 # python -m demo (make demo): the whole pipeline on the digital twin, with a report.
 # Stages: data -> train (experiment=quick) -> evaluate -> export (robot bundle) -> map an unseen
-# greenhouse with the bundle (ONNX Runtime) -> clean the built map (python -m mapping.cleanup,
+# greenhouse with the bundle (ONNX Runtime) -> clean the built map (python -m planning.cleanup,
 # every edit kept as a layer) -> plan the paper's task with SC-A* and the paper's robot -> report.md.
 defaults:
   - demo_schema

@@ -2,7 +2,7 @@
 # No arguments: the paper's system test (entrance, bed 5, bed 15, exit) on the twin's 56 m
 # greenhouse, planned by SC-A*, A* and RRT, with the paper's robot (conf/robot/paper.yaml).
 # The planner plans on the map as given; repairs of a built map are their own step
-# (python -m mapping.cleanup), whose layer plan.png draws.
+# (python -m planning.cleanup), whose layer plan.png draws.
 defaults:
   - robot: paper
   - _self_
@@ -14,7 +14,8 @@ twin: {seed: 0, hall_width: 56.0, growth_stage: 21, resolution: 0.05}
 task: conf/tasks/paper_system_test.yaml
 planners: [sc_astar, astar, rrt]   # the first one writes plan.*; all go into comparison.*
 
-costs: {step: 1.0, reverse: 1.0, turn: 0.2}   # per metre forward, reverse factor, per 45 deg turn
+# per metre forward, reverse factor, per 45 deg turn, per track cell on a furrow's edge per state (0 = off)
+costs: {step: 1.0, reverse: 1.0, turn: 0.2, edge: 0.0}
 
 search:
   check_turn_sweep: true    # the swept area of a turn in place must satisfy Theta too

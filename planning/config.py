@@ -36,16 +36,19 @@ class RobotConfig:
 
 @dataclass
 class CostConfig:
-    """Cost per metre forward, factor for reversing (>= 1), cost of a 45 degree turn (metre-equivalents)."""
+    """Cost per metre forward, factor for reversing (>= 1), cost of a 45 degree turn, cost per track
+    cell on a furrow's edge per state entered (metre-equivalents; planning/primitives.py)."""
 
     step: float = 1.0
     reverse: float = 1.0
     turn: float = 0.2
+    edge: float = 0.0
 
     def __post_init__(self) -> None:
         require(self.step > 0, "costs.step", "must be positive")
         require(self.reverse >= 1, "costs.reverse", "must be >= 1 (the heuristic assumes it)")
         require(self.turn >= 0, "costs.turn", "must be non-negative")
+        require(self.edge >= 0, "costs.edge", "must be non-negative")
 
 
 @dataclass

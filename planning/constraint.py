@@ -104,6 +104,41 @@ def _theta_kernel(
     return out
 
 
+@nb.njit(cache=True, parallel=True)
+def _count_kernel(prefix: np.ndarray, runs: np.ndarray, pad: int, candidates: np.ndarray) -> np.ndarray:
+    """At candidate cells, how many marked cells (``prefix`` = row-wise prefix counts) the runs cover."""
+    h, w = candidates.shape
+    out = np.zeros((h, w), np.int32)
+    for iy in nb.prange(h):
+        for ix in range(w):
+            if candidates[iy, ix]:
+                n = 0
+                for k in range(runs.shape[0]):
+                    y = iy + pad + runs[k, 0]
+                    n += prefix[y, ix + pad + runs[k, 2] + 1] - prefix[y, ix + pad + runs[k, 1]]
+                out[iy, ix] = n
+    return out
+
+
+def edge_cells(grid: SemanticGridMap) -> np.ndarray:
+    """Cells a track may use (furrow, paved path) next to one it may not (8-neighbours)."""
+    from scipy import ndimage
+
+    track_bad, _ = forbidden_masks(grid)
+    return ndimage.binary_dilation(track_bad, structure=np.ones((3, 3), bool)) & ~track_bad
+
+
+def edge_counts(grid: SemanticGridMap, robot: Robot, state_ok: np.ndarray) -> np.ndarray:
+    """``(8, ny, nx)``: per valid state, the cells under its tracks that are ``edge_cells``."""
+    pad = _pad_for(robot, grid.resolution)
+    prefix = _row_prefix(edge_cells(grid), pad)
+    out = np.zeros(state_ok.shape, np.int32)
+    for h in range(N_HEADINGS):
+        track, _ = footprint(robot, grid.resolution, heading_angle(h))
+        out[h] = _count_kernel(prefix, runs(track), pad, state_ok[h])
+    return out
+
+
 def _pad_for(robot: Robot, resolution: float) -> int:
     return int(np.ceil(robot.half_diagonal_m / resolution)) + 2
 

@@ -15,7 +15,7 @@ from matplotlib.patches import Polygon  # noqa: E402
 
 from core.gridmap import SemanticGridMap  # noqa: E402
 from core.io import save_png  # noqa: E402
-from mapping.cleanup import layer_overlay  # noqa: E402
+from planning.cleanup import layer_overlay  # noqa: E402
 from planning.robot import Robot  # noqa: E402
 from planning.runner import TaskOutcome  # noqa: E402
 
@@ -44,7 +44,7 @@ def draw_plans(
     cleanup_layer: np.ndarray | None = None,
 ) -> Path:
     """One panel per planner: map, path coloured by leg, footprint every ``footprint_every_m`` metres,
-    and the cells a cleanup step edited (``mapping.cleanup``) in their edit's colour."""
+    and the cells a cleanup step edited (``planning.cleanup``) in their edit's colour."""
     x0, x1, y0, y1 = grid.extent
     if footprint_every_m is None:
         footprint_every_m = max(x1 - x0, y1 - y0) / 12

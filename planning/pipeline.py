@@ -14,8 +14,8 @@ from pathlib import Path
 from core.config import to_plain
 from core.gridmap import SemanticGridMap
 from core.io import write_json, write_text
-from mapping.cleanup import load_layer
 from planning.baselines import RRT, GridAStar
+from planning.cleanup import load_layer
 from planning.config import PlanConfig
 from planning.draw import draw_plans
 from planning.greenhouse import Layout, detect_layout, fit_robot_width
@@ -24,7 +24,8 @@ from planning.primitives import Costs
 from planning.robot import Robot
 from planning.runner import TaskOutcome, run_legs
 from planning.sc_astar import SCAStar
-from planning.task import Task, load_task, task_legs
+from planning.task import Leg, Task, TaskError, load_task, task_legs
+from planning.types import Pose
 
 
 @dataclass
@@ -71,9 +72,9 @@ def make_robot(cfg: PlanConfig, task: Task) -> tuple[Robot, str]:
             "(a robot is built once), or give robot.width_m"
         )
     grid, _ = load_map(r.fit_on, cfg)
-    layout = _detect(grid)
+    layout, why = _detect(grid)
     if layout is None:
-        raise ValueError(f"robot.fit_on: {r.fit_on} shows no greenhouse layout to fit the width to")
+        raise ValueError(f"robot.fit_on: {r.fit_on} shows no greenhouse layout to fit the width to ({why})")
     width = fit_robot_width(grid, layout, _task_beds(task), r.track_width_m, cfg.bed_end_tolerance_m)
     return Robot(r.length_m, width, r.track_width_m), f"width {width:.2f} m fitted to the beds of {r.fit_on}"
 
@@ -88,7 +89,7 @@ def make_planner(
         return SCAStar(
             grid,
             robot,
-            costs=Costs(cfg.costs.step, cfg.costs.reverse, cfg.costs.turn),
+            costs=Costs(cfg.costs.step, cfg.costs.reverse, cfg.costs.turn, cfg.costs.edge),
             check_turn_sweep=s.check_turn_sweep,
             turn_zone=s.turn_zone,
             max_expansions=s.max_expansions,
@@ -118,11 +119,12 @@ def make_planner(
     )
 
 
-def _detect(grid: SemanticGridMap) -> Layout | None:
+def _detect(grid: SemanticGridMap) -> tuple[Layout | None, str]:
+    """The map's greenhouse layout, or None and why none was found."""
     try:
-        return detect_layout(grid)
-    except ValueError:
-        return None
+        return detect_layout(grid), ""
+    except ValueError as err:
+        return None, str(err)
 
 
 def comparison_table(outcomes: list[TaskOutcome]) -> str:
@@ -148,11 +150,18 @@ def run(cfg: PlanConfig) -> PlanRun:
     if scene:
         task.entrance = task.entrance or tuple(scene["entrance"])
         task.exit = task.exit or tuple(scene["exit"])
-    layout = _detect(grid)
+    layout, no_layout = _detect(grid)
     robot, robot_note = make_robot(cfg, task)
     sc = make_planner("sc_astar", cfg, grid, robot)
     # Goal states are placed with SC-A*'s tables, so every planner gets the same legs.
-    legs = task_legs(task, sc.tables, grid, layout, cfg.bed_end_tolerance_m)
+    try:
+        legs = task_legs(task, sc.tables, grid, layout, cfg.bed_end_tolerance_m)
+    except TaskError as err:
+        # the map cannot hold the task at all (no paved path, nowhere to stand): one undone leg
+        # carries the reason, so that the outputs are written and the CLI exits 1 with it
+        x0, _, y0, _ = grid.extent
+        why = f"{err} ({no_layout})" if no_layout else str(err)
+        legs = [Leg("the task", Pose(x0, y0), None, error=f"goal invalid: {why}")]
     outcomes = []
     for name in cfg.planners:
         planner = sc if name == "sc_astar" else make_planner(name, cfg, grid, robot)

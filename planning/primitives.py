@@ -17,6 +17,13 @@ back to ``theta_h`` at ``c_K``. Theta must hold for every one of these ``K + 1``
 small turns. A shift costs its length ``sqrt(K^2 + 1)`` cells like a move, plus two turns
 charged pro rata (``turn * alpha / 45 degrees`` each); turn zones do not apply to it, since it
 is a steering correction along a furrow, not a turn in place on the beds.
+
+Edge cost (``edge``, 0 = off, the paper's cost model): a track cell on an *edge cell* (furrow or
+path next to a cell a track may not use, ``planning.constraint.edge_cells``) costs ``edge`` times
+the cell size for every state entered by a move or a shift (for a shift, each of ``c_1 .. c_K``
+counted with the heading's footprint). It keeps the tracks off a furrow's edges where the
+furrow leaves room, which is where a map that is a cell wrong at its edges would put them on a
+bed; Theta still decides what is allowed.
 """
 
 from __future__ import annotations
@@ -48,15 +55,17 @@ AXIS_HEADINGS = (0, 2, 4, 6)
 
 @dataclass(frozen=True)
 class Costs:
-    """Cost per metre driven forward (``step``), factor for reversing, cost of one 45 degree turn."""
+    """Cost per metre driven forward (``step``), factor for reversing, cost of one 45 degree turn,
+    cost per track cell on a furrow's edge per state entered (``edge``, module docstring)."""
 
     step: float = 1.0
     reverse: float = 1.0
     turn: float = 0.2
+    edge: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (self.step > 0 and self.reverse >= 1 and self.turn >= 0):
-            raise ValueError(f"costs need step > 0, reverse >= 1 and turn >= 0, got {self}")
+        if not (self.step > 0 and self.reverse >= 1 and self.turn >= 0 and self.edge >= 0):
+            raise ValueError(f"costs need step > 0, reverse >= 1, turn >= 0 and edge >= 0, got {self}")
 
     def move_cost(self, h: int, resolution: float, backward: bool) -> float:
         """Cost of one move along heading ``h``."""

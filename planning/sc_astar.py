@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from core.gridmap import SemanticGridMap
-from planning.constraint import ConstraintTables, compute_tables, describe, violations_of
+from planning.constraint import ConstraintTables, compute_tables, describe, edge_counts, violations_of
 from planning.primitives import ACTION_NAMES, SHIFT_LEFT, Costs, shift_body_angle, shift_offsets
 from planning.robot import N_HEADINGS, Robot, footprint, heading_angle, heading_index
 from planning.search import FOUND, OUT_OF_EXPANSIONS, OUT_OF_TIME, compile_search, dead_ends, sc_astar_kernel
@@ -72,6 +72,11 @@ class SCAStar:
         self._state_ok = np.ascontiguousarray(self.tables.state_ok.transpose(1, 2, 0))
         self._turn_ok = np.ascontiguousarray(self.tables.turn_ok.transpose(1, 2, 0))
         self._shift_ok = np.ascontiguousarray(self.tables.shift_ok.transpose(2, 3, 0, 1))
+        # read only when the edge cost is on
+        self._edge_count = np.zeros((1, 1, 1), np.int32)
+        if self.costs.edge > 0:
+            counts = edge_counts(grid, robot, self.tables.state_ok)
+            self._edge_count = np.ascontiguousarray(counts.transpose(1, 2, 0))
         if prune_dead_ends and not self.shift_cells:
             self._dead_fwd, self._dead_bwd = dead_ends(self._state_ok, self._turn_ok)
         else:
@@ -162,6 +167,7 @@ class SCAStar:
             self._state_ok,
             self._turn_ok,
             self._shift_ok,
+            self._edge_count,
             self._dead_fwd,
             self._dead_bwd,
             s0,
@@ -172,6 +178,7 @@ class SCAStar:
             c.turn,
             self.shift_cells,
             c.shift_cost(self.shift_cells, res, backward=False) if self.shift_cells else 0.0,
+            c.edge * res,
             res,
             self.max_expansions,
             self.time_budget_s,
@@ -200,10 +207,14 @@ class SCAStar:
             return f"budget exhausted: {expansions} expansions (max_expansions = {self.max_expansions})"
         if status == OUT_OF_TIME:
             return f"budget exhausted: time limit of {self.time_budget_s} s after {expansions} expansions"
-        return (
+        why = (
             f"unreachable: the search visited all {expansions} states that can be reached from the start "
             "without breaking Theta, and the goal is not among them"
         )
+        if not self.tables.turn_ok.any():
+            zone = f" with its centre on {', '.join(self.tables.turn_zone)}" if self.tables.turn_zone else ""
+            why += f"; the robot cannot turn in place anywhere on this map{zone}"
+        return why
 
     def waypoints(self, states: np.ndarray, actions: np.ndarray) -> list[Waypoint]:
         """Path states as metric waypoints with the action that reached each; a lateral shift

@@ -118,6 +118,7 @@ def sc_astar_kernel(
     state_ok: np.ndarray,
     turn_ok: np.ndarray,
     shift_ok: np.ndarray,
+    edge_count: np.ndarray,
     dead_fwd: np.ndarray,
     dead_bwd: np.ndarray,
     start: np.ndarray,
@@ -128,6 +129,7 @@ def sc_astar_kernel(
     turn: float,
     shift_cells: int,
     shift_cost: float,
+    edge_w: float,
     resolution: float,
     max_expansions: int,
     time_budget_s: float,
@@ -139,8 +141,10 @@ def sc_astar_kernel(
 
     ``shift_ok[iy, ix, h, k]`` says where lateral shift ``SHIFT_LEFT + k`` may start (ignored
     when ``shift_cells`` is 0); ``shift_cost`` is the cost of a forward shift (a backward one
-    costs its move part times ``reverse``). ``dead_fwd`` / ``dead_bwd`` (from ``dead_ends``, or
-    all False for the plain Algorithm 2) let it skip moves into cul-de-sacs. All tables are laid
+    costs its move part times ``reverse``). ``edge_w * edge_count[iy, ix, h]`` is added for every
+    state a move or shift enters (planning/primitives.py, "Edge cost"; 0 = off). ``dead_fwd`` /
+    ``dead_bwd`` (from ``dead_ends``, or all False for the plain Algorithm 2) let it skip moves
+    into cul-de-sacs. All tables are laid
     out ``(iy, ix, h)`` so that the states of one cell share a cache line; state
     ``s = (iy * nx + ix) * 8 + h``. The heuristic, the Euclidean distance to the goal's box,
     is admissible for every cell in it. Returns ``(status, expansions, cost, path_states,
@@ -197,6 +201,14 @@ def sc_astar_kernel(
                 xx = ix + dx
                 hn = h
                 c = shift_length * step * (1.0 if a < SHIFT_LEFT + 2 else reverse) + shift_turns
+                if edge_w > 0:
+                    sign = 1 if a < SHIFT_LEFT + 2 else -1
+                    side = 1 if (a - SHIFT_LEFT) % 2 == 0 else -1
+                    for j in range(1, shift_cells + 1):
+                        lat = side if 2 * j >= shift_cells else 0
+                        cy = iy + sign * j * MOVE_DY[h] + lat * MOVE_DX[h]
+                        cx = ix + sign * j * MOVE_DX[h] - lat * MOVE_DY[h]
+                        c += edge_w * edge_count[cy, cx, h]
             elif a == FORWARD or a == BACKWARD:
                 sign = 1 if a == FORWARD else -1
                 yy = iy + sign * MOVE_DY[h]
@@ -212,6 +224,8 @@ def sc_astar_kernel(
                 hn = h
                 length = resolution * (1.4142135623730951 if h % 2 else 1.0)
                 c = length * step * (1.0 if a == FORWARD else reverse)
+                if edge_w > 0:
+                    c += edge_w * edge_count[yy, xx, h]
             else:
                 yy = iy
                 xx = ix
@@ -271,6 +285,7 @@ def compile_search() -> None:
         ok,
         ok,
         np.zeros((3, 3, 8, 4), np.bool_),
+        np.zeros((3, 3, 8), np.int32),
         no,
         no,
         np.array([0, 1, 1]),
@@ -281,6 +296,7 @@ def compile_search() -> None:
         0.1,
         2,
         1.0,
+        0.0,
         1.0,
         100,
         0.0,

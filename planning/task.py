@@ -280,6 +280,11 @@ def _why_not_deep(
     parts = footprint(tables.robot, grid.resolution, heading_angle(hb))
     why = describe(violations_of(grid, *parts, probe, ix))
     reach = "no valid state over the bed" if front is None else f"valid states reach only y = {front:.2f} m"
+    if front is None:
+        left, right = layout.furrows_beside(bed)
+        gauge = tables.robot.width_m - tables.robot.track_width_m
+        pitch = right.x_centre - left.x_centre  # type: ignore[union-attr]
+        reach += f" (the robot's track gauge is {gauge:.2f} m, its furrows' centres {pitch:.2f} m apart)"
     return (
         f"bed {bed.index}: {reach} of the bed ending at {bed_end:.2f} m (asked: within {end_tolerance_m} m); "
         f"next, centred at ({float(x):.2f}, {float(y):.2f}): {why or 'no valid heading'}"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
@@ -9,7 +10,7 @@ import pytest
 
 from core.classes import UNKNOWN
 from core.gridmap import SemanticGridMap
-from mapping.cleanup import close_furrow_breaks, fill_axis, fill_unknown_seams
+from planning.cleanup import close_furrow_breaks, fill_axis, fill_unknown_seams
 from planning.greenhouse import BedNotFoundError, clear_reach, detect_layout, fit_robot_width
 from planning.robot import Robot
 from planning.runner import run_legs
@@ -184,8 +185,8 @@ def test_cleanup_stage_writes_its_edits_as_a_layer_and_the_planner_edits_nothing
     import numpy as np
 
     from core.config import to_typed
-    from mapping.cleanup import LAYER_FILE, SEAM_FILLED, UNCHANGED, CleanupCLIConfig
-    from mapping.cleanup import run as clean
+    from planning.cleanup import LAYER_FILE, SEAM_FILLED, UNCHANGED, CleanupCLIConfig
+    from planning.cleanup import run as clean
     from planning.config import PlanConfig
     from planning.pipeline import run
 
@@ -260,3 +261,46 @@ def test_map_header_without_its_class_array_names_what_is_missing(tmp_path) -> N
     (tmp_path / "m.yaml").write_text("resolution: 0.05\n")
     with pytest.raises(FileNotFoundError, match=r"m\.yaml: neither the class array m\.npy nor an 'image'"):
         SemanticGridMap.load(tmp_path / "m.yaml")
+
+
+@pytest.mark.parametrize(
+    ("case", "expected"),
+    [
+        ("no_paved_path", r"^the task: goal invalid: .*no greenhouse layout .*\(no paved path found: no row"),
+        ("bed_beyond_the_map", r"^bed 9: goal invalid: bed 9 not found; detected: .* 3 beds"),
+        ("wider_than_every_bed", r"^bed 2: goal invalid: bed 2: no valid state over the bed \(the robot's "
+                                 r"track gauge is 0\.90 m, its furrows' centres 0\.70 m apart\)"),
+        ("cannot_turn_anywhere", r"^bed 2: goal invalid: bed 2: nowhere on the paved path in front of it"),
+    ],
+)
+def test_maps_and_robots_that_cannot_do_the_task_say_why_and_still_write(tmp_path, case, expected) -> None:
+    import json
+
+    import numpy as np
+
+    from core.config import to_typed
+    from planning.config import PlanConfig
+    from planning.pipeline import run
+
+    grid = greenhouse_map(beds=3)
+    robot = {"length_m": 0.5, "width_m": 0.9, "track_width_m": 0.2}
+    goals = "  - {bed: 2}\n"
+    if case == "no_paved_path":
+        grid = SemanticGridMap(np.full((20, 30), BED, np.int8), 0.1)
+    elif case == "bed_beyond_the_map":
+        goals = "  - {bed: 9}\n"
+    elif case == "wider_than_every_bed":
+        robot["width_m"] = 1.1  # still fits the 1.2 m path facing +x
+    else:  # a 1.1 m robot stands on the 1.2 m path facing +x but sweeps beyond it when turning
+        robot["length_m"] = 1.1
+    grid.save(tmp_path / "map.yaml")
+    (tmp_path / "task.yaml").write_text(f"goals:\n{goals}end: exit\n")
+    cfg = {"map": str(tmp_path / "map.yaml"), "task": str(tmp_path / "task.yaml"), "robot": robot,
+           "planners": ["sc_astar"], "output_dir": str(tmp_path / "out")}
+    result = run(to_typed(cfg, PlanConfig))
+    undone = [leg for leg in result.outcomes[0].legs if leg.result.status != OK]
+    reason = f"{undone[0].leg.name}: {undone[0].result.reason}"
+    assert re.search(expected, reason), reason
+    assert "\n" not in reason
+    plan = json.loads((tmp_path / "out" / "plan.json").read_text())
+    assert plan["metrics"]["status"] != OK and (tmp_path / "out" / "plan.png").stat().st_size > 0

@@ -20,9 +20,9 @@ from tests.test_planning import BED, BG, FURROW, greenhouse_map
 ROBOT = Robot(0.5, 0.9, 0.1)  # 5 x 9 cells of 0.1 m: tracks in the 3-cell furrows beside a 5-cell bed
 
 
-def slanted_map(degrees: float, bed_rows: int = 60) -> SemanticGridMap:
+def slanted_map(degrees: float, bed_rows: int = 60, furrow_cells: int = 3) -> SemanticGridMap:
     """The hand-made greenhouse with its bed area sheared so that the rows run at ``degrees``."""
-    grid = greenhouse_map(beds=3, bed_cells=5, furrow_cells=3, bed_rows=bed_rows)
+    grid = greenhouse_map(beds=3, bed_cells=5, furrow_cells=furrow_cells, bed_rows=bed_rows)
     classes = grid.classes.copy()
     area = shear(classes[13 : 13 + bed_rows], -math.tan(math.radians(degrees)))
     classes[13 : 13 + bed_rows] = np.where(area < 0, BG, area)  # moved in from outside: wall
@@ -91,3 +91,32 @@ def test_goal_regions_give_baselines_a_representative_pose() -> None:
         assert planner.tables.state_ok[region.heading, iy, ix]
     assert far.heading == back.heading == 2
     assert back.iy1 <= layout.path_iy1 < far.iy0  # back on the path, far up in the beds
+
+
+def test_edge_cost_keeps_the_tracks_off_the_furrows_edges() -> None:
+    from planning.constraint import edge_cells
+    from planning.primitives import Costs
+    from planning.robot import footprint
+
+    # 5-cell furrows, 1-cell tracks: a 7-cell robot over a 3-cell bed has 3 columns of room, and
+    # only the middle one keeps both tracks off the furrows' edge cells
+    grid = greenhouse_map(beds=3, bed_cells=3, furrow_cells=5, bed_rows=40)
+    robot = Robot(0.5, 1.1, 0.1)
+    edges = edge_cells(grid)
+    counts = []
+    for edge in (0.0, 1.0):
+        planner = SCAStar(grid, robot, Costs(edge=edge), turn_zone=["paved_path"])
+        layout = detect_layout(grid)
+        legs = task_legs(parse_task({"goals": [{"bed": 2}], "end": None}), planner.tables, grid, layout)
+        outcome = run_legs(planner, legs, grid, robot, must_satisfy_theta=True)
+        assert outcome.totals()["status"] == OK
+
+        n = 0
+        for w in outcome.legs[0].result.waypoints:
+            iy, ix = (int(v) for v in grid.world_to_cell(w.x, w.y))
+            track, _ = footprint(robot, grid.resolution, w.theta)
+            n += int(edges[iy + track[:, 0], ix + track[:, 1]].sum()) if iy > layout.path_iy1 else 0
+        counts.append(n)
+    # off: the robot runs along the first column that fits; on: in the middle, but where the
+    # furrow ends (the far wall) every column touches an edge
+    assert counts[0] > 50 and counts[1] <= 0.05 * counts[0]

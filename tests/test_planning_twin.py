@@ -41,8 +41,8 @@ def test_paper_system_task_on_a_40m_twin_greenhouse() -> None:
     grid, scene = gh.true_raster(0.05), gh.scene_dict()
     layout = detect_layout(grid)
     # the paper's robot (conf/robot/paper.yaml), not fitted to this map: 10 cm tracks at the
-    # twin's 1.3 m bed pitch; the pole-line furrows leave room for a track beside the poles
-    robot = Robot(0.8, 1.4, 0.10)
+    # twin's furrows; the pole-line furrows leave room for a track beside the poles
+    robot = Robot(0.8, 1.35, 0.10)
     planner = SCAStar(grid, robot, turn_zone=["paved_path"])
     task = parse_task(
         {

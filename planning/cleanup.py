@@ -26,7 +26,7 @@ longer than ``close_furrow_breaks_m`` that has furrow on one end and furrow or p
 other. A bed (metres long) never qualifies, a bed's end at the path has bed beyond it, and
 background (poles, walls) is never touched, so no obstacle is removed.
 
-    python -m mapping.cleanup map=outputs/infer_rgbd/survey_56m_given/grid_map.yaml
+    python -m planning.cleanup map=outputs/infer_rgbd/survey_56m_given/grid_map.yaml
 """
 
 from __future__ import annotations
@@ -43,10 +43,11 @@ from core.classes import UNKNOWN
 from core.config import require
 from core.gridmap import SemanticGridMap
 from core.io import atomic_path, save_png, write_json
+from planning.greenhouse import detect_layout, sheared_grid
 
 log = logging.getLogger(__name__)
 
-UNCHANGED, SEAM_FILLED, BREAK_CLOSED = 0, 1, 2
+UNCHANGED, SEAM_FILLED, BREAK_CLOSED, ROW_FITTED, SPECK_REMOVED = 0, 1, 2, 3, 4
 LAYER_FILE = "cleanup_layer.npy"
 
 
@@ -136,22 +137,142 @@ def close_furrow_breaks(grid: SemanticGridMap, max_break_m: float) -> tuple[Sema
     )
 
 
+def robust_line(
+    t: np.ndarray, v: np.ndarray, rounds: int = 3, keep_cells: float = 1.5
+) -> tuple[float, float]:
+    """``(a, b)`` of ``v ~ a + b t`` by least squares, refitted ``rounds`` times on the points within
+    ``keep_cells`` (or twice the median residual, if larger) of the last fit."""
+    keep = np.ones(len(t), bool)
+    a, b = float(np.median(v)), 0.0
+    for _ in range(rounds + 1):
+        if keep.sum() < 2 or np.ptp(t[keep]) == 0:
+            break
+        b, a = (float(c) for c in np.polyfit(t[keep], v[keep], 1))
+        residual = np.abs(v - (a + b * t))
+        keep = residual <= max(keep_cells, 2 * float(np.median(residual)))
+    return a, b
+
+
+def _furrow_edges(band: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows of ``band`` (furrow mask, rows = depth) holding furrow cells, and their first and last
+    furrow column."""
+    rows = np.nonzero(band.any(1))[0]
+    left = band[rows].argmax(1)
+    right = band.shape[1] - 1 - band[rows][:, ::-1].argmax(1)
+    return rows, left, right
+
+
+def fit_furrow_rows(
+    grid: SemanticGridMap, margin_m: float, window_m: float = 0.15
+) -> tuple[SemanticGridMap, int]:
+    """The map with each furrow's edges fitted as straight lines along the beds, the planting_bed
+    cells between the fitted edges (less ``margin_m`` on each side) relabelled furrow, and the
+    number of cells relabelled.
+
+    A furrow of a built map has edges that wander by a cell or two from row to row, breaks and a
+    ragged mouth, while the furrow itself is a straight channel, at its own slight angle. In the
+    layout's frame (bed area sheared by the rows' slope, ``planning.greenhouse``), each furrow's
+    first and last furrow cell per row, within ``window_m`` of the strip the layout found, are
+    fitted by ``robust_line`` against the depth into the beds, from the path's edge to the
+    furrow's last observed row. The margin keeps the relabelled band inside the fitted edges, so
+    that a fit off by a cell does not put a track on the bed. Background (poles), paved path and
+    unknown cells are never changed, and nothing becomes planting_bed.
+    """
+    try:
+        layout = detect_layout(grid)
+    except ValueError:
+        return grid, 0
+    table = grid.class_table
+    furrow, bed = table.id("furrow"), table.id("planting_bed")
+    res = grid.resolution
+    margin, window = int(round(margin_m / res)), int(round(window_m / res))
+    ny, nx = grid.shape
+    step = layout.beds_towards_y
+    rows = np.arange(layout.edge_row, ny) if step > 0 else np.arange(layout.edge_row, -1, -1)  # by depth
+    frame = sheared_grid(grid, layout).classes[rows]  # rows = depth, strips on fixed columns
+    relabel = np.zeros(frame.shape, bool)
+    cols = np.arange(nx)
+    for strip in layout.furrows:
+        lo, hi = max(0, strip.ix0 - window), min(nx - 1, strip.ix1 + window)
+        depth, left, right = _furrow_edges(frame[:, lo : hi + 1] == furrow)
+        if len(depth) < 3:
+            continue
+        reach = np.arange(int(depth.max()) + 1)
+        (al, bl), (ar, br) = robust_line(depth, lo + left), robust_line(depth, lo + right)
+        first = np.rint(al + bl * reach).astype(int) + margin
+        last = np.rint(ar + br * reach).astype(int) - margin
+        inside = (cols[None, :] >= first[:, None]) & (cols[None, :] <= last[:, None])
+        relabel[reach] |= inside & (frame[reach] == bed)
+    if not relabel.any():
+        return grid, 0
+    # back from the layout's frame: frame column c of map row iy is map column c + row_shift(iy)
+    d, c = np.nonzero(relabel)
+    iy = rows[d]
+    ix = c + layout.row_shift(iy)
+    ok = (ix >= 0) & (ix < nx)
+    classes = grid.classes.copy()
+    classes[iy[ok], ix[ok]] = furrow
+    return (
+        SemanticGridMap(classes, grid.resolution, grid.origin, table, dict(grid.metadata or {})),
+        int(ok.sum()),
+    )
+
+
+def remove_path_specks(grid: SemanticGridMap, max_area_m2: float) -> tuple[SemanticGridMap, int]:
+    """The map with background specks on the paved path's edges relabelled, and the cells changed.
+
+    A built map carries single background cells where the path's edge (a kerb, a shadow, a
+    depth drop-out) was labelled background; the robot's body may not be over background, so a
+    speck alone closes the entry of a bed. A speck is a group of background cells (8-connected)
+    no larger than ``max_area_m2`` that touches paved path; each of its cells takes the class of
+    the nearest cell that is not background. Keep ``max_area_m2`` below the cross-section of the
+    thinnest real obstacle (a 10 cm support pole is 0.008 m^2): a larger group is never touched.
+    """
+    table = grid.class_table
+    background = grid.classes == table.id("background")
+    labels, n = ndimage.label(background, structure=np.ones((3, 3), bool))
+    if n == 0:
+        return grid, 0
+    area = ndimage.sum_labels(np.ones(grid.shape), labels, np.arange(1, n + 1)) * grid.resolution**2
+    near_path = ndimage.binary_dilation(grid.classes == table.id("paved_path"), np.ones((3, 3), bool))
+    touches = np.zeros(n + 1, bool)
+    touches[np.unique(labels[near_path & background])] = True
+    small = np.concatenate([[False], area <= max_area_m2 + 1e-12]) & touches
+    specks = small[labels]
+    if not specks.any():
+        return grid, 0
+    _, (iy, ix) = ndimage.distance_transform_edt(background, return_indices=True)
+    classes = grid.classes.copy()
+    classes[specks] = grid.classes[iy[specks], ix[specks]]
+    return (
+        SemanticGridMap(classes, grid.resolution, grid.origin, table, dict(grid.metadata or {})),
+        int(specks.sum()),
+    )
+
+
 @dataclass
 class CleanupConfig:
     """Which repairs run (``null`` turns one off) and how large an error each may repair, metres."""
 
     fill_unknown_seams_m: float | None = 0.5
+    remove_path_specks_m2: float | None = None
+    fit_furrow_rows_margin_m: float | None = None
     close_furrow_breaks_m: float | None = 0.2
 
     def __post_init__(self) -> None:
-        for key in ("fill_unknown_seams_m", "close_furrow_breaks_m"):
+        require(
+            self.fit_furrow_rows_margin_m is None or self.fit_furrow_rows_margin_m >= 0,
+            "fit_furrow_rows_margin_m",
+            "must be null (off) or >= 0",
+        )
+        for key in ("fill_unknown_seams_m", "remove_path_specks_m2", "close_furrow_breaks_m"):
             value = getattr(self, key)
             require(value is None or value > 0, key, "must be null (off) or positive")
 
 
 @dataclass
 class CleanupCLIConfig(CleanupConfig):
-    """``python -m mapping.cleanup`` (conf/cleanup.yaml): the map to clean and where to write."""
+    """``python -m planning.cleanup`` (conf/cleanup.yaml): the map to clean and where to write."""
 
     map: str = "outputs/infer_rgbd/survey_56m_given/grid_map.yaml"
     output_dir: str | None = None  # null = a folder "cleaned" beside the map
@@ -159,7 +280,8 @@ class CleanupCLIConfig(CleanupConfig):
 
 @dataclass
 class CleanupResult:
-    """The cleaned map and the layer of edits (``UNCHANGED``, ``SEAM_FILLED``, ``BREAK_CLOSED`` per cell)."""
+    """The cleaned map and the layer of edits (``UNCHANGED``, ``SEAM_FILLED``, ``ROW_FITTED``,
+    ``BREAK_CLOSED`` per cell)."""
 
     grid: SemanticGridMap
     layer: np.ndarray
@@ -168,16 +290,21 @@ class CleanupResult:
     def counts(self) -> dict[str, int]:
         return {
             "seam_cells_filled": int((self.layer == SEAM_FILLED).sum()),
+            "path_speck_cells_removed": int((self.layer == SPECK_REMOVED).sum()),
+            "furrow_row_cells_fitted": int((self.layer == ROW_FITTED).sum()),
             "furrow_break_cells_closed": int((self.layer == BREAK_CLOSED).sum()),
         }
 
 
 def clean_map(grid: SemanticGridMap, cfg: CleanupConfig) -> CleanupResult:
-    """Run the enabled repairs in order (seams first: a filled seam can reveal a furrow break)."""
+    """Run the enabled repairs in order: seams first (a filled seam can reveal a furrow break), then
+    the furrow-row fit, then the breaks it left."""
     layer = np.full(grid.shape, UNCHANGED, np.int8)
     cleaned = grid
     steps = (
         (cfg.fill_unknown_seams_m, fill_unknown_seams, SEAM_FILLED),
+        (cfg.remove_path_specks_m2, remove_path_specks, SPECK_REMOVED),
+        (cfg.fit_furrow_rows_margin_m, fit_furrow_rows, ROW_FITTED),
         (cfg.close_furrow_breaks_m, close_furrow_breaks, BREAK_CLOSED),
     )
     for size, repair, code in steps:
@@ -213,6 +340,8 @@ def write_cleaned(result: CleanupResult, source: str, cfg: CleanupConfig, out_di
         "layer": LAYER_FILE,
         **result.counts,
         "fill_unknown_seams_m": cfg.fill_unknown_seams_m,
+        "remove_path_specks_m2": cfg.remove_path_specks_m2,
+        "fit_furrow_rows_margin_m": cfg.fit_furrow_rows_margin_m,
         "close_furrow_breaks_m": cfg.close_furrow_breaks_m,
     }
     with atomic_path(out / LAYER_FILE) as tmp:
@@ -227,8 +356,10 @@ def write_cleaned(result: CleanupResult, source: str, cfg: CleanupConfig, out_di
     return out
 
 
-LAYER_COLOURS = {SEAM_FILLED: (1.0, 0.0, 1.0), BREAK_CLOSED: (0.0, 0.9, 1.0)}
-LAYER_NAMES = {SEAM_FILLED: "unknown seam filled", BREAK_CLOSED: "furrow break closed"}
+LAYER_COLOURS = {SEAM_FILLED: (1.0, 0.0, 1.0), SPECK_REMOVED: (1.0, 1.0, 0.0), ROW_FITTED: (1.0, 0.6, 0.0),
+                 BREAK_CLOSED: (0.0, 0.9, 1.0)}
+LAYER_NAMES = {SEAM_FILLED: "unknown seam filled", SPECK_REMOVED: "path-edge speck removed",
+               ROW_FITTED: "furrow row fitted", BREAK_CLOSED: "furrow break closed"}
 
 
 def layer_overlay(layer: np.ndarray) -> np.ndarray:
@@ -290,9 +421,9 @@ def _cli() -> None:
         try:
             out, result = run(to_typed(cfg, CleanupCLIConfig))
         except (ConfigError, FileNotFoundError, ValueError) as err:
-            sys.exit(f"python -m mapping.cleanup: {err}")
+            sys.exit(f"python -m planning.cleanup: {err}")
         counts = ", ".join(f"{k} {v}" for k, v in result.counts.items())
-        print(f"python -m mapping.cleanup: {counts}; wrote {out}")
+        print(f"python -m planning.cleanup: {counts}; wrote {out}")
 
     main()
 

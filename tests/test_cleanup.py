@@ -1,0 +1,109 @@
+"""The furrow-row fit of the cleanup stage: straight fitted furrows repair jitter and breaks,
+and never relabel a cell that is bed in the truth (beyond the margin), nor any obstacle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.classes import UNKNOWN
+from core.gridmap import SemanticGridMap
+from planning.cleanup import ROW_FITTED, CleanupConfig, clean_map, fit_furrow_rows, robust_line
+from tests.test_planning import BED, BG, FURROW, PATH
+from tests.test_planning_rows import slanted_map
+
+
+def test_robust_line_ignores_outliers() -> None:
+    t = np.arange(40.0)
+    v = 3.0 + 0.25 * t
+    v[[5, 17, 30]] += [4.0, -5.0, 3.0]  # a break's ends, a speck
+    a, b = robust_line(t, v)
+    assert a == pytest.approx(3.0, abs=1e-9) and b == pytest.approx(0.25, abs=1e-9)
+
+
+def _second_furrow(grid: SemanticGridMap, row: int) -> np.ndarray:
+    """Columns of the second run of furrow cells on ``row``."""
+    f = np.concatenate([[0], (grid.classes[row] == FURROW).astype(int), [0]])
+    starts, ends = np.nonzero(np.diff(f) == 1)[0], np.nonzero(np.diff(f) == -1)[0]
+    return np.arange(starts[1], ends[1])
+
+
+def _damaged(truth: SemanticGridMap, seed: int) -> SemanticGridMap:
+    """Truth with every furrow edge jittered by a cell here and there and two furrow breaks."""
+    rng = np.random.default_rng(seed)
+    c = truth.classes.copy()
+    rows = np.arange(14, c.shape[0] - 1)
+    for iy in rng.choice(rows, size=len(rows) // 2, replace=False):
+        edges = np.nonzero((c[iy, 1:] != c[iy, :-1]) & np.isin(c[iy, 1:], [BED, FURROW]))[0]
+        for e in edges:  # narrow the furrow by one cell on that side
+            if c[iy, e] == FURROW and c[iy, e + 1] == BED:
+                c[iy, e] = BED
+            elif c[iy, e] == BED and c[iy, e + 1] == FURROW:
+                c[iy, e + 1] = BED
+    c[40:43, _second_furrow(truth, 40)] = BED  # a 0.3 m break across a furrow
+    return SemanticGridMap(c, truth.resolution)
+
+
+@pytest.mark.parametrize("degrees", [0.0, 3.0])
+def test_fitted_rows_repair_furrows_without_touching_true_beds(degrees: float) -> None:
+    truth = slanted_map(degrees, furrow_cells=5)
+    damaged = _damaged(truth, 0)
+    fitted, n = fit_furrow_rows(damaged, margin_m=0.0)
+    changed = fitted.classes != damaged.classes
+    assert n == changed.sum() > 0
+    assert (fitted.classes[changed] == FURROW).all() and (damaged.classes[changed] == BED).all()
+    # the break is closed; an edge narrowed by a cell on half the rows fits half a cell inside
+    # and rounds to either side, so about half of that jitter is repaired; what is relabelled
+    # was furrow in the truth, up to one cell at a fitted edge where the truth's sheared rows step
+    assert (fitted.classes[40:43, _second_furrow(truth, 40)[1:-1]] == FURROW).all()
+    repaired = changed & (truth.classes == FURROW)
+    wrong = changed & (truth.classes != FURROW)
+    damage = (damaged.classes != truth.classes).sum()
+    assert repaired.sum() >= 0.45 * damage
+    assert wrong.sum() <= 0.05 * changed.sum()
+    assert ((fitted.classes == BG) == (damaged.classes == BG)).all()
+    assert ((fitted.classes == PATH) == (damaged.classes == PATH)).all()
+
+
+def test_a_margin_keeps_the_relabelled_band_inside_the_fitted_edges() -> None:
+    truth = slanted_map(3.0, furrow_cells=5)
+    damaged = _damaged(truth, 1)
+    for margin in (0.0, 0.1):
+        fitted, _ = fit_furrow_rows(damaged, margin_m=margin)
+        wrong = (fitted.classes != damaged.classes) & (truth.classes != FURROW)
+        if margin:
+            assert wrong.sum() == 0  # a cell of margin at 0.1 m cells: nothing lands on a true bed
+
+
+def test_row_fit_is_off_by_default_and_logged_as_its_own_layer() -> None:
+    truth = slanted_map(3.0)
+    damaged = _damaged(truth, 2)
+    assert CleanupConfig().fit_furrow_rows_margin_m is None
+    result = clean_map(damaged, CleanupConfig(fit_furrow_rows_margin_m=0.0, close_furrow_breaks_m=None))
+    assert result.counts["furrow_row_cells_fitted"] == (result.layer == ROW_FITTED).sum() > 0
+    assert (result.grid.classes[result.layer == ROW_FITTED] == FURROW).all()
+
+
+def test_no_paved_path_or_unknown_map_is_left_alone() -> None:
+    blank = SemanticGridMap(np.full((20, 20), UNKNOWN, np.int8), 0.1)
+    assert fit_furrow_rows(blank, 0.05)[1] == 0
+    beds_only = SemanticGridMap(np.full((20, 20), BED, np.int8), 0.1)
+    assert fit_furrow_rows(beds_only, 0.05)[1] == 0
+
+
+def test_path_edge_specks_go_and_poles_stay() -> None:
+    from planning.cleanup import remove_path_specks
+
+    grid = slanted_map(0.0)  # 0.1 m cells: path rows 1..12, beds from row 13
+    c = grid.classes.copy()
+    c[12, 4] = BG  # a one-cell speck on the path's edge
+    c[13, 9] = BG  # another, in a furrow's mouth, touching the path
+    c[30:32, 9:11] = BG  # a 0.2 m x 0.2 m pole in a furrow, far from the path
+    c[5:7, 20:22] = BG  # a 0.04 m^2 obstacle standing on the path
+    dirty = SemanticGridMap(c, grid.resolution)
+    cleaned, n = remove_path_specks(dirty, max_area_m2=0.02)
+    assert n == 2
+    assert cleaned.classes[12, 4] == PATH and cleaned.classes[13, 9] in (FURROW, PATH)
+    assert (cleaned.classes[30:32, 9:11] == BG).all() and (cleaned.classes[5:7, 20:22] == BG).all()
+    assert (cleaned.classes[0] == BG).all()  # the wall row behind the path stays
+    assert remove_path_specks(dirty, max_area_m2=0.0)[1] == 0
