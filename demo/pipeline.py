@@ -117,7 +117,7 @@ def stage_commands(cfg: DemoConfig, layout: Layout) -> dict[str, list[str]]:
         "map": [py, "infer_rgbd.py", f"input.sequence={layout.sequence}", "poses.source=given",
                 "semantics.source=bundle", f"semantics.bundle={layout.bundle}",
                 f"output.dir={layout.map.parent}", *cfg.map_overrides],
-        "cleanup": [py, "-m", "mapping.cleanup", f"map={layout.map / 'grid_map.yaml'}",
+        "cleanup": [py, "-m", "planning.cleanup", f"map={layout.map / 'grid_map.yaml'}",
                     f"output_dir={layout.cleaned}", *cfg.cleanup_overrides],
         "plan": [py, "-m", "planning", f"map={layout.cleaned / 'grid_map.yaml'}", *plan_common,
                  f"output_dir={layout.plan}", f"hydra.run.dir={layout.plan}", *cfg.plan_overrides],
