@@ -43,7 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown benchmarks {unknown}; known: {discover()}")
     failed = [] if args.render_only else [n for n in names if not run(n)]
-    write_text(HERE / "RESULTS.md", render_results())
+    page = HERE / "RESULTS.md"
+    write_text(page, render_results(previous=page.read_text() if page.is_file() else ""))
     print(f"wrote {HERE / 'RESULTS.md'}")
     if failed:
         print(f"failed benchmarks: {failed}", file=sys.stderr)

@@ -77,14 +77,15 @@ class Variant:
 
 
 VARIANTS = (
-    *(Variant(f"SC-A*, K={k}, cleanup {c}", shift_cells=k, cleanup=c) for c in ("default", "specks", "rows")
-      for k in (0, 8)),
-    *(Variant(f"SC-A*, K={k}, cleanup {c}, edge cost 1", shift_cells=k, cleanup=c, edge=1.0)
-      for c in ("specks", "rows") for k in (0, 8)),
+    Variant("SC-A*, K=0, cleanup default", cleanup="default"),
+    Variant("SC-A*, K=0, cleanup specks", cleanup="specks"),
+    Variant("SC-A*, K=8, cleanup specks", shift_cells=8, cleanup="specks"),
+    Variant("SC-A*, K=0, cleanup rows", cleanup="rows"),
+    Variant("SC-A*, K=0, cleanup rows, edge cost 1", cleanup="rows", edge=1.0),
     Variant("SC-A*, K=8, cleanup rows margin", shift_cells=8, cleanup="rows margin"),
     Variant("SC-A*, K=8, no cleanup", shift_cells=8, cleanup="none"),
-    Variant("grid A*, cleanup rows", planner="astar", cleanup="rows"),
-    Variant("RRT, cleanup rows", planner="rrt", cleanup="rows"),
+    Variant("grid A*, cleanup specks", planner="astar", cleanup="specks"),
+    Variant("RRT, cleanup specks", planner="rrt", cleanup="specks"),
 )
 
 

@@ -63,13 +63,28 @@ def _section(result: dict) -> list[str]:
     return lines
 
 
-def _scaling(results: list[dict]) -> list[str]:
+SCALING = "## How cost grows with the work"
+
+
+def _scaling(results: list[dict], kept_rows: list[str]) -> list[str]:
     rows = [[r.get("title", r["part"]), s.get("work"), s.get("measure"), s.get("value"), s.get("unit")]
             for r in results for s in r.get("scaling", [])]
-    if not rows:
+    if not rows and not kept_rows:
         return []
     header = ["stage", "work", "measure", "value", "unit"]
-    return ["## How cost grows with the work", "", *_table(header, rows), ""]
+    table = _table(header, rows)
+    return [SCALING, "", *table[:2], *kept_rows, *table[2:], ""]
+
+
+def _sections(text: str) -> list[tuple[str, list[str]]]:
+    """The ``## `` sections of a RESULTS.md page: (header line, the lines up to the next header)."""
+    out: list[tuple[str, list[str]]] = []
+    for line in text.splitlines():
+        if line.startswith("## "):
+            out.append((line, []))
+        elif out:
+            out[-1][1].append(line)
+    return out
 
 
 def load_results(folder: Path = RESULTS_DIR) -> list[dict]:
@@ -79,9 +94,17 @@ def load_results(folder: Path = RESULTS_DIR) -> list[dict]:
     return sorted(results, key=lambda r: (rank.get(r["part"], len(ORDER)), r["part"]))
 
 
-def render_results(folder: Path = RESULTS_DIR) -> str:
-    """The whole RESULTS.md page."""
+def render_results(folder: Path = RESULTS_DIR, previous: str = "") -> str:
+    """The whole RESULTS.md page. Sections of the ``previous`` page whose result file is not in
+    ``folder`` (a benchmark run on another machine, or not run this time) are kept as they were,
+    in place, so that running one benchmark rewrites only its own section."""
     results = load_results(folder)
+    fresh = {f"## {r.get('title', r['part'])}": _section(r) for r in results}
+    old = _sections(previous)
+    titles = {r.get("title", r["part"]) for r in results}
+    kept_scaling = [line for header, body in old if header == SCALING for line in body
+                    if line.startswith("| ") and not line.startswith("| stage ")
+                    and line.split("|")[1].strip() not in titles]
     lines = [
         "# Benchmark results",
         "",
@@ -91,9 +114,19 @@ def render_results(folder: Path = RESULTS_DIR) -> str:
         "are noisy: the ratios are the robust figures.",
         "",
     ]
-    if not results:
+    if not results and not old:
         lines.append("No results yet: run `make bench`.")
-    for result in results:
-        lines += _section(result)
-    lines += _scaling(results)
+    placed = set()
+    for header, body in old:
+        if header == SCALING:
+            continue
+        if header in fresh:
+            lines += fresh[header]
+            placed.add(header)
+        else:
+            lines += [header, *body]
+    for header, section in fresh.items():
+        if header not in placed:
+            lines += section
+    lines += _scaling(results, kept_scaling)
     return "\n".join(lines).rstrip() + "\n"

@@ -23,3 +23,28 @@ def test_results_page_renders_every_part_and_scaling(tmp_path):
 
 def test_results_page_without_results(tmp_path):
     assert "No results yet" in render_results(tmp_path)
+
+
+def test_one_benchmark_rewrites_only_its_own_section(tmp_path):
+    machine = machine_info()
+
+    def write(part, title, value):
+        (tmp_path / f"{part}.json").write_text(json.dumps({
+            "part": part, "title": title, "machine": machine,
+            "table": [{"measure": "time per leg", "ours": value, "unit": "s"}],
+            "scaling": [{"work": f"{title} work", "measure": "time", "value": value, "unit": "s"}],
+        }))
+
+    write("mapping", "Mapping", 0.5)
+    write("planning", "Planning", 0.25)
+    before = render_results(tmp_path)
+    (tmp_path / "mapping.json").unlink()  # measured elsewhere: its section must survive as it was
+    write("planning", "Planning", 0.125)
+    after = render_results(tmp_path, previous=before)
+    mapping = before[before.index("## Mapping"):before.index("## Planning")]
+    assert mapping in after and after.index("## Mapping") < after.index("## Planning")
+    assert "| time per leg | 0.125 | s |" in after and "| time per leg | 0.25 | s |" not in after
+    assert after.count("## Planning") == 1 and after.count("## How cost grows") == 1
+    assert "| Mapping | Mapping work | time | 0.5 | s |" in after
+    assert "| Planning | Planning work | time | 0.125 | s |" in after
+    assert "| Planning | Planning work | time | 0.25 | s |" not in after
