@@ -24,10 +24,8 @@ from __future__ import annotations
 import argparse
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import yaml
 from tqdm import tqdm
 
 from benchmarks.common import RESULTS_DIR, machine_line, write_result
@@ -35,6 +33,7 @@ from benchmarks.imperfect_maps import DEFAULT_SEEDS, DEFAULT_SEVERITIES, Imperfe
 from core.gridmap import SemanticGridMap
 from planning.baselines import RRT, GridAStar
 from planning.cleanup import CleanupConfig, clean_map
+from planning.config import robot_profile
 from planning.draw import draw_plans
 from planning.evaluate import evaluate_path
 from planning.greenhouse import detect_layout
@@ -47,8 +46,8 @@ from planning.task import TaskError, parse_task, task_legs
 
 def paper_robot(width_m: float | None = None) -> Robot:
     """The robot of conf/robot/paper.yaml (its width replaced by ``width_m`` when given)."""
-    profile = yaml.safe_load((Path(__file__).resolve().parents[1] / "conf/robot/paper.yaml").read_text())
-    return Robot(profile["length_m"], width_m or profile["width_m"], profile["track_width_m"])
+    profile = robot_profile("paper")
+    return Robot(profile.length_m, width_m or float(profile.width_m), profile.track_width_m)
 
 
 ROBOT = paper_robot()
@@ -58,10 +57,10 @@ TURN_ZONE = ["paved_path"]
 
 CLEANUPS = {
     "none": None,
-    "default": CleanupConfig(),  # conf/cleanup.yaml: seams and short breaks
-    "specks": CleanupConfig(remove_path_specks_m2=0.005),  # plus path-edge specks
-    "rows": CleanupConfig(remove_path_specks_m2=0.005, fit_furrow_rows_margin_m=0.0),  # plus the row fit
-    "rows margin": CleanupConfig(remove_path_specks_m2=0.005, fit_furrow_rows_margin_m=0.05),
+    "seams+breaks": CleanupConfig(remove_path_specks_m2=None),  # without the path-edge specks
+    "default": CleanupConfig(),  # conf/cleanup.yaml: seams, path-edge specks, short breaks
+    "rows": CleanupConfig(fit_furrow_rows_margin_m=0.0),  # plus the furrow-row fit
+    "rows margin": CleanupConfig(fit_furrow_rows_margin_m=0.05),  # the fit, a cell inside at 5 cm
 }
 
 
@@ -77,15 +76,16 @@ class Variant:
 
 
 VARIANTS = (
-    Variant("SC-A*, K=0, cleanup default", cleanup="default"),
-    Variant("SC-A*, K=0, cleanup specks", cleanup="specks"),
-    Variant("SC-A*, K=8, cleanup specks", shift_cells=8, cleanup="specks"),
-    Variant("SC-A*, K=0, cleanup rows", cleanup="rows"),
-    Variant("SC-A*, K=0, cleanup rows, edge cost 1", cleanup="rows", edge=1.0),
+    Variant("SC-A* (the defaults: K=0, cleanup default)"),
+    Variant("SC-A*, cleanup seams+breaks", cleanup="seams+breaks"),
+    Variant("SC-A*, no cleanup", cleanup="none"),
+    Variant("SC-A*, K=8", shift_cells=8),
+    Variant("SC-A*, edge cost 1", edge=1.0),
+    Variant("SC-A*, cleanup rows", cleanup="rows"),
+    Variant("SC-A*, cleanup rows, edge cost 1", cleanup="rows", edge=1.0),
     Variant("SC-A*, K=8, cleanup rows margin", shift_cells=8, cleanup="rows margin"),
-    Variant("SC-A*, K=8, no cleanup", shift_cells=8, cleanup="none"),
-    Variant("grid A*, cleanup specks", planner="astar", cleanup="specks"),
-    Variant("RRT, cleanup specks", planner="rrt", cleanup="specks"),
+    Variant("grid A*", planner="astar"),
+    Variant("RRT", planner="rrt"),
 )
 
 
@@ -170,6 +170,10 @@ def judge(run: MapRun, variant: Variant, possible: dict[str, bool]) -> dict:
             "wall_s": elapsed}
 
 
+def _seed(name: str) -> int:
+    return int(name.split("_")[0].removeprefix("seed"))
+
+
 def summarize(rows: list[dict], variant: str) -> dict:
     mine = [r for r in rows if r["variant"] == variant]
     possible = sum(r["possible"] for r in mine)
@@ -201,6 +205,8 @@ def _picture(m: ImperfectMap, variant: Variant) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="5 cm maps only, SC-A* variants only")
+    parser.add_argument("--split", type=int, default=3,
+                        help="seeds below this are the tuning set, the others the check set (reported apart)")
     parser.add_argument("--seeds", type=int, nargs="*", default=list(DEFAULT_SEEDS),
                         help="twin seeds (tune on some, confirm on the others)")
     parser.add_argument("--out", default="imperfect_maps", help="result name under outputs/bench/")
@@ -218,19 +224,27 @@ def main() -> None:
         possible = reference(run)
         rows += [judge(run, v, possible) for v in variants]
     summary = [summarize(rows, v.name) for v in variants]
-    best = max(summary, key=lambda r: (r["done_share"] * r["clean_share"], -r["mean_search_ms_per_leg"]))
+    tune = [r for r in rows if _seed(r["map"]) < args.split]
+    check = [r for r in rows if _seed(r["map"]) >= args.split]
+    split = {"tune": [summarize(tune, v.name) for v in variants],
+             "check": [summarize(check, v.name) for v in variants]}
+    best = summary[0]  # the defaults
     by_severity = {f"{sev:g}": summarize([r for r in rows if f"_sev{sev:.2f}_" in r["map"]], best["variant"])
                    for sev in DEFAULT_SEVERITIES}
     best_variant = next(v for v in variants if v.name == best["variant"])
     _picture(next(m for m in maps if m.severity == 1.0), best_variant)
+    def by_set(key: str, k: int) -> str:
+        return f"seeds < {args.split}: {split['tune'][k][key]:.3f}, others: {split['check'][k][key]:.3f}"
+
     table = [{"measure": f"{r['variant']}: bed legs done / possible on the truth", "ours": r["done_share"],
               "unit": "share", "reference": r["bed_legs_possible"], "reference_name": "legs possible",
-              "goal": ">= 0.95 (SC-A*)", "note": f"{r['maps']} maps"} for r in summary]
+              "goal": ">= 0.95 (SC-A*)", "note": by_set("done_share", k)} for k, r in enumerate(summary)]
     table += [{"measure": f"{r['variant']}: done legs with 0 violations on the truth",
                "ours": r["clean_share"], "unit": "share",
                "reference": r["mean_violations_per_done_leg"], "reference_name": "mean violations per leg",
-               "goal": ">= 0.95 (SC-A*)", "note": f"{r['mean_search_ms_per_leg']:.1f} ms per leg"}
-              for r in summary]
+               "goal": ">= 0.95 (SC-A*)",
+               "note": f"{by_set('clean_share', k)}; {r['mean_search_ms_per_leg']:.1f} ms per leg"}
+              for k, r in enumerate(summary)]
     notes = [f"{len(maps)} maps (seeds {args.seeds} x {len(DEFAULT_SEVERITIES)} severities x "
              f"{len(resolutions)} resolutions, 24 m x 7 m of beds); robot {ROBOT.length_m} x "
              f"{ROBOT.width_m} m, {ROBOT.track_width_m} m tracks (the paper's profile); beds {list(BEDS)}, "
@@ -242,9 +256,11 @@ def main() -> None:
              "and imperfect_maps_truth.png."]
     notes += [f"{best['variant']} at severity {k}: {v['done_share']:.3f} done, "
               f"{v['clean_share']:.3f} clean" for k, v in by_severity.items()]
-    title = f"Planning on imperfect maps, judged on the true map ({args.out})"
+    title = "Planning on imperfect maps, judged on the true map"
+    if args.out != "imperfect_maps":
+        title += f" ({args.out})"
     path = write_result(args.out, {"title": title, "table": table, "notes": notes, "summary": summary,
-                                   "by_severity": by_severity, "rows": rows})
+                                   "by_severity": by_severity, "by_seed_set": split, "rows": rows})
     for r in summary:
         print(f"{r['variant']:32s} done {r['done_share']:.3f} "
               f"({r['bed_legs_done']}/{r['bed_legs_possible']}), clean {r['clean_share']:.3f}, "

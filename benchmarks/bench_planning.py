@@ -3,7 +3,7 @@
     .venv/bin/python -m benchmarks.bench_planning [--quick]
 
 1. The twin's 56 m x 33 m greenhouse at 0.05 m, the paper's robot (80 cm long, 10 cm tracks,
-   width fitted to the beds): every leg of the paper's task (entrance, work beds 5 and 15, exit)
+   1.35 m wide: conf/robot/paper.yaml): every leg of the paper's task (entrance, beds 5 and 15, exit)
    planned by our SC-A* (median of 5) and by benchmarks/literal_sc_astar.py (once); the costs
    must agree.
 2. A 200 m x 200 m campus of ten such greenhouses joined by paved roads: precompute time,
@@ -26,14 +26,14 @@ from benchmarks.common import machine_line, write_result
 from benchmarks.literal_sc_astar import LiteralSCAStar
 from core.classes import GREENHOUSE
 from core.gridmap import SemanticGridMap
-from planning.greenhouse import detect_layout, fit_robot_width
+from planning.config import robot_profile
+from planning.greenhouse import detect_layout
 from planning.primitives import Costs
 from planning.robot import Robot, heading_index
 from planning.sc_astar import SCAStar
 from planning.task import Leg, parse_task, task_legs
 
 BEDS = [5, 15]  # the paper's system test (section 3.4)
-TRACK_M, LENGTH_M = 0.10, 0.8
 TURN_ZONE = ["paved_path"]
 
 
@@ -127,7 +127,8 @@ def main() -> None:
     print(f"machine: {machine_line()}")
     grid, scene = twin_map()
     layout = detect_layout(grid)
-    robot = Robot(LENGTH_M, fit_robot_width(grid, layout, BEDS, TRACK_M), TRACK_M)
+    profile = robot_profile("paper")  # the paper's robot, not fitted to the map it plans on
+    robot = Robot(profile.length_m, float(profile.width_m), profile.track_width_m)
     costs = Costs()
     start = time.perf_counter()
     planner = SCAStar(grid, robot, costs, True, TURN_ZONE)
@@ -291,7 +292,7 @@ def report(summary: dict, grid: SemanticGridMap) -> dict:
     notes = [
         f"Twin greenhouse (seed 0, 56 m), robot {summary['robot']['length_m']} m x "
         f"{summary['robot']['width_m']:.2f} m with {summary['robot']['track_width_m']} m tracks "
-        f"(width fitted to beds {summary['beds']}), turn sweep checked, turns only on the paved path.",
+        f"(conf/robot/paper.yaml; beds {summary['beds']}), turn sweep checked, turns only on the paved path.",
         f"SC-A* times are medians of 5 runs, the literal version runs once; load average at the end "
         f"{_load()} (2 shared cores).",
         "The literal reference shares only the footprint rasterization. Without dead-end pruning our search "

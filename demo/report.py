@@ -146,6 +146,8 @@ def _plan_setting(plan: dict) -> list[str]:
                  "(median), where the legs working a bed end")
     cleanup = plan.get("cleanup") or {}
     edits = (("seam_cells_filled", "unknown seams filled"),
+             ("path_speck_cells_removed", "path-edge specks removed"),
+             ("furrow_row_cells_fitted", "furrow rows fitted"),
              ("furrow_break_cells_closed", "furrow breaks closed"))
     extra = [f"{cleanup[k]} cells of {what}" for k, what in edits if cleanup.get(k)]
     return [line + (f"; the cleanup stage edited the map: {' and '.join(extra)} (drawn on the plan)"

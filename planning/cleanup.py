@@ -255,7 +255,7 @@ class CleanupConfig:
     """Which repairs run (``null`` turns one off) and how large an error each may repair, metres."""
 
     fill_unknown_seams_m: float | None = 0.5
-    remove_path_specks_m2: float | None = None
+    remove_path_specks_m2: float | None = 0.005
     fit_furrow_rows_margin_m: float | None = None
     close_furrow_breaks_m: float | None = 0.2
 

@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
-from core.config import require
+import yaml
+
+from core.config import require, to_typed
+
+ROBOT_PROFILES = Path(__file__).resolve().parents[1] / "conf" / "robot"
 
 PLANNERS = ("sc_astar", "astar", "rrt")
 
@@ -32,6 +37,15 @@ class RobotConfig:
         else:
             require(self.width_m >= 2 * self.track_width_m, "robot.width_m", "must hold both tracks")
             require(self.fit_on is None, "robot.fit_on", "is used only with width_m: auto")
+
+
+def robot_profile(name: str = "paper") -> RobotConfig:
+    """The robot profile ``conf/robot/<name>.yaml`` (what ``robot=<name>`` selects), validated."""
+    path = ROBOT_PROFILES / f"{name}.yaml"
+    if not path.is_file():
+        known = sorted(p.stem for p in ROBOT_PROFILES.glob("*.yaml"))
+        raise FileNotFoundError(f"{path}: no robot profile {name!r} (known: {known})")
+    return to_typed(yaml.safe_load(path.read_text()), RobotConfig)
 
 
 @dataclass

@@ -194,7 +194,8 @@ def test_cleanup_stage_writes_its_edits_as_a_layer_and_the_planner_edits_nothing
     raw.save(tmp_path / "map.yaml")
     out, result = clean(CleanupCLIConfig(map=str(tmp_path / "map.yaml"), close_furrow_breaks_m=None))
     assert out == tmp_path / "cleaned"
-    assert result.counts == {"seam_cells_filled": 34, "furrow_break_cells_closed": 0}
+    assert result.counts == {"seam_cells_filled": 34, "path_speck_cells_removed": 0,
+                             "furrow_row_cells_fitted": 0, "furrow_break_cells_closed": 0}
     layer = np.load(out / LAYER_FILE)
     cleaned = SemanticGridMap.load(out / "grid_map.yaml")
     changed = cleaned.classes != raw.classes
