@@ -13,11 +13,11 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from core.config import ConfigError, to_typed
+from core.config import CONF_DIR, ConfigError, to_typed
 from evaluation.pipeline import EvaluateConfig, run_evaluation
 
 
-@hydra.main(config_path="conf", config_name="evaluate", version_base="1.3")
+@hydra.main(config_path=CONF_DIR, config_name="evaluate", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     try:
         run_evaluation(to_typed(cfg, EvaluateConfig))

@@ -11,12 +11,12 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from core.config import ConfigError, to_typed
+from core.config import CONF_DIR, ConfigError, to_typed
 from deploy.formats import ExportVerificationError
 from deploy.pipeline import ExportConfig, run_export
 
 
-@hydra.main(config_path="conf", config_name="export", version_base="1.3")
+@hydra.main(config_path=CONF_DIR, config_name="export", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     try:
         run_export(to_typed(cfg, ExportConfig))

@@ -16,13 +16,13 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from core.config import ConfigError, to_typed
+from core.config import CONF_DIR, ConfigError, to_typed
 from mapping.config import InferRGBDConfig
 from mapping.geometry import PoseError
 from mapping.pipeline import run
 
 
-@hydra.main(version_base="1.3", config_path="conf", config_name="infer_rgbd")
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="infer_rgbd")
 def main(cfg: DictConfig) -> None:
     try:
         result = run(to_typed(cfg, InferRGBDConfig))

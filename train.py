@@ -17,12 +17,12 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from core.config import ConfigError, to_typed
+from core.config import CONF_DIR, ConfigError, to_typed
 from engine.config import TrainConfig
 from engine.trainer import TrainingDiverged, run_training
 
 
-@hydra.main(version_base="1.3", config_path="conf", config_name="train")
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="train")
 def main(cfg: DictConfig) -> None:
     try:
         run_training(to_typed(cfg, TrainConfig))

@@ -7,12 +7,17 @@ naming the key, so a bad value stops a run at start-up, before any work is done.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, TypeVar
 
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 T = TypeVar("T")
+
+#: The Hydra config folder, absolute, so that entry points find it however they are started
+#: (``python train.py``, ``python -m planning``, or an installed ``greenhouse-*`` script).
+CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
 
 class ConfigError(ValueError):

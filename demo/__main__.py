@@ -16,7 +16,7 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from core.config import ConfigError, to_typed
+from core.config import CONF_DIR, ConfigError, to_typed
 from demo.config import DemoConfig
 from demo.pipeline import CRITICAL, run_demo
 from demo.report import build_report
@@ -25,7 +25,7 @@ ConfigStore.instance().store(name="demo_schema", node=DemoConfig)
 log = logging.getLogger("demo")
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="demo")
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="demo")
 def main(cfg: DictConfig) -> None:
     try:
         layout, failed = run_demo(to_typed(cfg, DemoConfig))

@@ -16,14 +16,14 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from core.config import ConfigError, to_typed
+from core.config import CONF_DIR, ConfigError, to_typed
 from planning.config import PlanConfig
 from planning.greenhouse import BedNotFoundError
 from planning.pipeline import comparison_table, run
 from planning.task import TaskError
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="plan")
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="plan")
 def main(cfg: DictConfig) -> None:
     try:
         result = run(to_typed(cfg, PlanConfig))

@@ -40,7 +40,7 @@ import numpy as np
 from scipy import ndimage
 
 from core.classes import UNKNOWN
-from core.config import require
+from core.config import CONF_DIR, require
 from core.gridmap import SemanticGridMap
 from core.io import atomic_path, save_png, write_json
 from planning.greenhouse import detect_layout, sheared_grid
@@ -405,7 +405,8 @@ def run(cfg: CleanupCLIConfig) -> tuple[Path, CleanupResult]:
     return out, result
 
 
-def _cli() -> None:
+def cli() -> None:
+    """``python -m planning.cleanup``: clean a map given on the command line (Hydra overrides)."""
     import sys
 
     import hydra
@@ -416,7 +417,7 @@ def _cli() -> None:
 
     ConfigStore.instance().store(name="cleanup_schema", node=CleanupCLIConfig)
 
-    @hydra.main(version_base="1.3", config_path="../conf", config_name="cleanup")
+    @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="cleanup")
     def main(cfg: DictConfig) -> None:
         try:
             out, result = run(to_typed(cfg, CleanupCLIConfig))
@@ -429,4 +430,4 @@ def _cli() -> None:
 
 
 if __name__ == "__main__":
-    _cli()
+    cli()

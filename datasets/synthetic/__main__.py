@@ -14,7 +14,7 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from core.config import to_typed
+from core.config import CONF_DIR, to_typed
 from datasets.synthetic.cli import SyntheticCLIConfig
 from datasets.synthetic.generate import (
     generate_preview,
@@ -26,7 +26,7 @@ from datasets.synthetic.generate import (
 ConfigStore.instance().store(name="synthetic_schema", node=SyntheticCLIConfig)
 
 
-@hydra.main(config_path="../../conf", config_name="synthetic", version_base="1.3")
+@hydra.main(config_path=CONF_DIR, config_name="synthetic", version_base="1.3")
 def main(raw: DictConfig) -> None:
     cfg = to_typed(raw, SyntheticCLIConfig)
     if cfg.mode == "segmentation":
