@@ -24,7 +24,8 @@ def test_every_entry_point_resolves_to_a_callable() -> None:
 
 def test_an_entry_point_finds_its_config_from_another_folder(tmp_path) -> None:
     # what an installed greenhouse-plan script does: import the module and call its main
-    code = "import sys; sys.argv = ['greenhouse-plan', '--cfg', 'job']; from planning.__main__ import main; main()"
+    code = ("import sys; sys.argv = ['greenhouse-plan', '--cfg', 'job']; "
+            "from planning.__main__ import main; main()")
     done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
                           timeout=120, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
     assert done.returncode == 0, done.stderr
