@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
@@ -31,6 +32,8 @@ from tqdm import tqdm
 from benchmarks.common import RESULTS_DIR, machine_line, write_result
 from benchmarks.imperfect_maps import DEFAULT_SEEDS, DEFAULT_SEVERITIES, ImperfectMap, imperfect_maps
 from core.gridmap import SemanticGridMap
+from core.io import read_json
+from mapping.measure import map_from_world_points, truth_in_map_frame
 from planning.baselines import RRT, GridAStar
 from planning.cleanup import CleanupConfig, clean_map
 from planning.config import robot_profile
@@ -92,7 +95,7 @@ VARIANTS = (
 class MapRun:
     """One map's cleaned versions, SC-A* tables and legs, built once and shared by the variants."""
 
-    def __init__(self, m: ImperfectMap) -> None:
+    def __init__(self, m: ImperfectMap | BuiltMap) -> None:
         self.m = m
         self._grids: dict[str, SemanticGridMap] = {}
         self._legs: dict[tuple[str, int, float], tuple[SCAStar, list] | None] = {}
@@ -129,6 +132,36 @@ class MapRun:
         sc, legs = built
         planner = sc if variant.planner == "sc_astar" else _baseline(variant.planner, grid)
         return run_legs(planner, legs, grid, ROBOT, must_satisfy_theta=False)
+
+
+@dataclass(frozen=True)
+class BuiltMap:
+    """A map ``infer_rgbd.py`` built (estimated poses, network labels), with the twin's truth
+    resampled onto its grid: the true poses serve only to place the truth, as in its metrics."""
+
+    name: str
+    truth: SemanticGridMap
+    observed: SemanticGridMap
+    scene: dict
+    severity: float = float("nan")
+
+
+def built_map(out_dir: str | Path) -> BuiltMap:
+    """The map in an ``infer_rgbd.py`` output folder and its sequence's true raster in its frame."""
+    out = Path(out_dir)
+    grid = SemanticGridMap.load(out / "grid_map.yaml")
+    config, metrics = read_json(out / "config.json"), read_json(out / "metrics.json")
+    sequence = Path(config["input"]["sequence"])
+    world_from_input = np.asarray(metrics.get("trajectory", {}).get("frame_alignment", np.eye(4)))
+    map_from_input = np.asarray(read_json(out / "alignment.json")["map_from_input"])
+    world_from_map = world_from_input @ np.linalg.inv(map_from_input)
+    truth = truth_in_map_frame(grid, SemanticGridMap.load(sequence / "gt_map.yaml"), world_from_map)
+    twin = read_json(sequence / "scene.json")
+    ends = map_from_world_points(world_from_map, np.array([twin["entrance"], twin["exit"]], float))
+    x0, x1, _, _ = grid.extent  # the survey maps part of the hall: its exit is where the map ends
+    ends[:, 0] = np.clip(ends[:, 0], x0, x1)
+    scene = {"entrance": ends[0].tolist(), "exit": ends[1].tolist()}
+    return BuiltMap(f"built_{out.name}", truth, grid, scene)
 
 
 def _baseline(name: str, grid: SemanticGridMap) -> GridAStar | RRT:
@@ -188,7 +221,7 @@ def summarize(rows: list[dict], variant: str) -> dict:
             "mean_search_ms_per_leg": float(np.mean(search)) if search else float("nan")}
 
 
-def _picture(m: ImperfectMap, variant: Variant) -> None:
+def _picture(m: ImperfectMap | BuiltMap, variant: Variant, stem: str = "imperfect_maps") -> None:
     """The SC-A* plan on one observed map, and the same path drawn on the true map."""
     run = MapRun(m)
     outcome = run.plan(variant)
@@ -198,7 +231,7 @@ def _picture(m: ImperfectMap, variant: Variant) -> None:
         legs = [LegOutcome(leg.leg, leg.result, evaluate_path(grid, ROBOT, leg.result.waypoints))
                 if leg.result.found else leg for leg in outcome.legs]
         judged = TaskOutcome(outcome.planner, legs)
-        draw_plans(grid, ROBOT, [judged], RESULTS_DIR / f"imperfect_maps_{name}.png",
+        draw_plans(grid, ROBOT, [judged], RESULTS_DIR / f"{stem}_{name}.png",
                    title=f"{m.name}: {variant.name}, planned on the observed map, drawn on the {name} map")
 
 
@@ -211,6 +244,8 @@ def main() -> None:
                         help="twin seeds (tune on some, confirm on the others)")
     parser.add_argument("--out", default="imperfect_maps", help="result name under outputs/bench/")
     parser.add_argument("--robot-width", type=float, help="replace the profile's width (a measurement)")
+    parser.add_argument("--built", nargs="*", default=[],
+                        help="infer_rgbd.py output folders: their maps are planned on too, judged on truth")
     args = parser.parse_args()
     global ROBOT
     ROBOT = paper_robot(args.robot_width)
@@ -223,6 +258,13 @@ def main() -> None:
         run = MapRun(m)
         possible = reference(run)
         rows += [judge(run, v, possible) for v in variants]
+    built_rows = []
+    for folder in args.built:
+        m = built_map(folder)
+        run = MapRun(m)
+        possible = reference(run)
+        built_rows += [judge(run, v, possible) for v in variants]
+        _picture(m, variants[0], stem=m.name)
     summary = [summarize(rows, v.name) for v in variants]
     tune = [r for r in rows if _seed(r["map"]) < args.split]
     check = [r for r in rows if _seed(r["map"]) >= args.split]
@@ -259,8 +301,19 @@ def main() -> None:
     title = "Planning on imperfect maps, judged on the true map"
     if args.out != "imperfect_maps":
         title += f" ({args.out})"
+    for folder in args.built:
+        name = f"built_{Path(folder).name}"
+        mine = [r for r in built_rows if r["map"] == name]
+        table += [{"measure": f"{name}, {r['variant']}: bed legs done / possible; clean",
+                   "ours": r["done"] / r["possible"] if r["possible"] else float("nan"), "unit": "share",
+                   "reference": r["clean"] / r["done"] if r["done"] else float("nan"),
+                   "reference_name": "clean share", "note": f"{r['done']}/{r['possible']} legs"}
+                  for r in mine if r["variant"] in (variants[0].name, "grid A*")]
+        notes.append(f"{name}: {folder} (infer_rgbd.py output), judged on the twin's truth resampled "
+                     f"onto it; pictures outputs/bench/{name}_{{observed,truth}}.png.")
     path = write_result(args.out, {"title": title, "table": table, "notes": notes, "summary": summary,
-                                   "by_severity": by_severity, "by_seed_set": split, "rows": rows})
+                                   "by_severity": by_severity, "by_seed_set": split, "rows": rows,
+                                   "built": built_rows})
     for r in summary:
         print(f"{r['variant']:32s} done {r['done_share']:.3f} "
               f"({r['bed_legs_done']}/{r['bed_legs_possible']}), clean {r['clean_share']:.3f}, "

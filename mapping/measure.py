@@ -271,3 +271,27 @@ def map_accuracy(m: SemanticGridMap, truth: SemanticGridMap, T_world_map: np.nda
     metrics["observed_area_m2"] = float(len(iy) * m.resolution**2)
     metrics["compared_cells"] = int((target != IGNORE_LABEL).sum())
     return metrics
+
+
+def truth_in_map_frame(
+    m: SemanticGridMap, truth: SemanticGridMap, T_world_map: np.ndarray
+) -> SemanticGridMap:
+    """The true raster resampled onto the map's own grid: each cell takes the truth class at its
+    centre carried into the world frame (nearest cell; outside the truth = unknown). A path
+    planned on ``m`` can then be judged cell by cell on the truth, to within a cell where the
+    two grids are not parallel."""
+    iy, ix = np.indices(m.shape)
+    x, y = m.cell_to_world(iy.ravel(), ix.ravel())
+    wx, wy = _to_world(T_world_map, x.astype(float), y.astype(float))
+    ty, tx = truth.world_to_cell(wx, wy)
+    inside = (ty >= 0) & (ty < truth.shape[0]) & (tx >= 0) & (tx < truth.shape[1])
+    classes = np.full(len(wx), UNKNOWN, np.int8)
+    classes[inside] = truth.classes[ty[inside], tx[inside]]
+    return SemanticGridMap(classes.reshape(m.shape), m.resolution, m.origin, m.class_table)
+
+
+def map_from_world_points(T_world_map: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``(N, 2)`` world points carried into the map frame."""
+    inv = np.linalg.inv(T_world_map)
+    x, y = _to_world(inv, points[:, 0].astype(float), points[:, 1].astype(float))
+    return np.stack([x, y], 1)

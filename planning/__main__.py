@@ -12,21 +12,40 @@ when the first planner (SC-A*) leaves a leg of the task undone, after writing th
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 
 import hydra
 from omegaconf import DictConfig
 
 from core.config import CONF_DIR, ConfigError, to_typed
+from core.gridmap import SemanticGridMap
 from planning.config import PlanConfig
 from planning.greenhouse import BedNotFoundError
 from planning.pipeline import comparison_table, run
 from planning.task import TaskError
 
 
+def twin_source(cfg: PlanConfig) -> Callable[[], tuple[SemanticGridMap, dict]]:
+    """``map=twin``: the digital twin's true raster and scene, the data source this entry point
+    passes to planning (which reads map files only)."""
+
+    def load() -> tuple[SemanticGridMap, dict]:
+        from datasets.synthetic import build_greenhouse
+        from datasets.synthetic.config import GreenhouseConfig
+
+        t = cfg.twin
+        greenhouse = GreenhouseConfig(seed=t.seed, hall_width=t.hall_width, growth_stage=t.growth_stage)
+        gh = build_greenhouse(greenhouse)
+        return gh.true_raster(t.resolution), gh.scene_dict()
+
+    return load
+
+
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="plan")
 def main(cfg: DictConfig) -> None:
     try:
-        result = run(to_typed(cfg, PlanConfig))
+        typed = to_typed(cfg, PlanConfig)
+        result = run(typed, {"twin": twin_source(typed)})
     except (ConfigError, TaskError, FileNotFoundError, ValueError, BedNotFoundError) as err:
         sys.exit(f"python -m planning: {err}")
     r = result.robot

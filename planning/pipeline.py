@@ -8,6 +8,7 @@ Outputs (in ``output_dir``): ``plan.csv``, ``plan.json`` and ``plan.png`` of the
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,19 +37,20 @@ class PlanRun:
     robot_note: str = ""  # where the robot's width came from
 
 
-def load_map(name: str, cfg: PlanConfig) -> tuple[SemanticGridMap, dict]:
-    """The map called ``name`` (``twin`` or a file) and, for the twin, its scene (entrance, exit)."""
-    if name == "twin":
-        from datasets.synthetic import build_greenhouse
-        from datasets.synthetic.config import GreenhouseConfig
+#: Named map sources (``map=twin``): a name -> a function giving the map and its scene
+#: (entrance, exit). The entry point passes them in; planning reads map files only.
+MapSources = dict[str, Callable[[], tuple[SemanticGridMap, dict]]]
 
-        gh = build_greenhouse(
-            GreenhouseConfig(
-                seed=cfg.twin.seed, hall_width=cfg.twin.hall_width, growth_stage=cfg.twin.growth_stage
-            )
-        )
-        return gh.true_raster(cfg.twin.resolution), gh.scene_dict()
+
+def load_map(name: str, cfg: PlanConfig, sources: MapSources | None = None) -> tuple[SemanticGridMap, dict]:
+    """The map called ``name``: a named source, or a file (STEM.yaml, the authors' .csv, a
+    MovingAI .map); the scene (entrance, exit) comes only with a source."""
+    sources = sources or {}
+    if name in sources:
+        return sources[name]()
     path = Path(name)
+    if name == "twin":
+        raise ValueError("map: twin is a data source that python -m planning passes in; give a map file here")
     if path.suffix.lower() == ".map":
         return read_movingai_map(path, cfg.map_resolution), {}
     return SemanticGridMap.load(path), {}
@@ -59,7 +61,7 @@ def _task_beds(task: Task) -> list[int] | None:
     return beds or None
 
 
-def make_robot(cfg: PlanConfig, task: Task) -> tuple[Robot, str]:
+def make_robot(cfg: PlanConfig, task: Task, sources: MapSources | None = None) -> tuple[Robot, str]:
     """The robot of the config and a note on its width; ``width_m: auto`` is fitted to the beds
     of ``robot.fit_on``, which may not be the map planned on."""
     r = cfg.robot
@@ -71,7 +73,7 @@ def make_robot(cfg: PlanConfig, task: Task) -> tuple[Robot, str]:
             f"robot.fit_on: {r.fit_on} is the map planned on; fit the width on another map "
             "(a robot is built once), or give robot.width_m"
         )
-    grid, _ = load_map(r.fit_on, cfg)
+    grid, _ = load_map(r.fit_on, cfg, sources)
     layout, why = _detect(grid)
     if layout is None:
         raise ValueError(f"robot.fit_on: {r.fit_on} shows no greenhouse layout to fit the width to ({why})")
@@ -142,16 +144,17 @@ def comparison_table(outcomes: list[TaskOutcome]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run(cfg: PlanConfig) -> PlanRun:
-    """Plan the task of ``cfg`` with every planner listed and write the outputs."""
-    grid, scene = load_map(cfg.map, cfg)
-    cleanup = None if cfg.map == "twin" else load_layer(grid, cfg.map)
+def run(cfg: PlanConfig, sources: MapSources | None = None) -> PlanRun:
+    """Plan the task of ``cfg`` with every planner listed and write the outputs; ``sources``
+    are the named maps (``twin``) the entry point offers."""
+    grid, scene = load_map(cfg.map, cfg, sources)
+    cleanup = None if cfg.map in (sources or {}) else load_layer(grid, cfg.map)
     task = load_task(cfg.task)
     if scene:
         task.entrance = task.entrance or tuple(scene["entrance"])
         task.exit = task.exit or tuple(scene["exit"])
     layout, no_layout = _detect(grid)
-    robot, robot_note = make_robot(cfg, task)
+    robot, robot_note = make_robot(cfg, task, sources)
     sc = make_planner("sc_astar", cfg, grid, robot)
     # Goal states are placed with SC-A*'s tables, so every planner gets the same legs.
     try:
