@@ -273,8 +273,9 @@ def main() -> None:
     best = summary[0]  # the defaults
     by_severity = {f"{sev:g}": summarize([r for r in rows if f"_sev{sev:.2f}_" in r["map"]], best["variant"])
                    for sev in DEFAULT_SEVERITIES}
-    best_variant = next(v for v in variants if v.name == best["variant"])
-    _picture(next(m for m in maps if m.severity == 1.0), best_variant)
+    severe = [m for m in maps if m.severity == 1.0]
+    if severe:
+        _picture(severe[0], variants[0])
     def by_set(key: str, k: int) -> str:
         return f"seeds < {args.split}: {split['tune'][k][key]:.3f}, others: {split['check'][k][key]:.3f}"
 
