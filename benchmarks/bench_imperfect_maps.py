@@ -33,7 +33,7 @@ from benchmarks.common import RESULTS_DIR, machine_line, write_result
 from benchmarks.imperfect_maps import DEFAULT_SEEDS, DEFAULT_SEVERITIES, ImperfectMap, imperfect_maps
 from core.gridmap import SemanticGridMap
 from core.io import read_json
-from mapping.measure import map_from_world_points, truth_in_map_frame
+from mapping.measure import map_from_world_points, truth_on_built_map, world_from_built_map
 from planning.baselines import RRT, GridAStar
 from planning.cleanup import CleanupConfig, clean_map
 from planning.config import robot_profile
@@ -75,17 +75,17 @@ class Variant:
     planner: str = "sc_astar"
     shift_cells: int = 0
     cleanup: str = "default"
-    edge: float = 0.0
+    edge: float = 1.0  # conf/plan.yaml
 
 
 VARIANTS = (
-    Variant("SC-A* (the defaults: K=0, cleanup default)"),
-    Variant("SC-A*, cleanup seams+breaks", cleanup="seams+breaks"),
+    Variant("SC-A* (the defaults: K=0, edge cost 1, cleanup default)"),
+    Variant("SC-A*, edge cost 0 (the paper's costs)", edge=0.0),
+    Variant("SC-A*, edge cost 0, cleanup seams+breaks", edge=0.0, cleanup="seams+breaks"),
     Variant("SC-A*, no cleanup", cleanup="none"),
     Variant("SC-A*, K=8", shift_cells=8),
-    Variant("SC-A*, edge cost 1", edge=1.0),
     Variant("SC-A*, cleanup rows", cleanup="rows"),
-    Variant("SC-A*, cleanup rows, edge cost 1", cleanup="rows", edge=1.0),
+    Variant("SC-A*, cleanup rows, edge cost 0", cleanup="rows", edge=0.0),
     Variant("SC-A*, K=8, cleanup rows margin", shift_cells=8, cleanup="rows margin"),
     Variant("grid A*", planner="astar"),
     Variant("RRT", planner="rrt"),
@@ -150,14 +150,11 @@ def built_map(out_dir: str | Path) -> BuiltMap:
     """The map in an ``infer_rgbd.py`` output folder and its sequence's true raster in its frame."""
     out = Path(out_dir)
     grid = SemanticGridMap.load(out / "grid_map.yaml")
-    config, metrics = read_json(out / "config.json"), read_json(out / "metrics.json")
-    sequence = Path(config["input"]["sequence"])
-    world_from_input = np.asarray(metrics.get("trajectory", {}).get("frame_alignment", np.eye(4)))
-    map_from_input = np.asarray(read_json(out / "alignment.json")["map_from_input"])
-    world_from_map = world_from_input @ np.linalg.inv(map_from_input)
-    truth = truth_in_map_frame(grid, SemanticGridMap.load(sequence / "gt_map.yaml"), world_from_map)
-    twin = read_json(sequence / "scene.json")
-    ends = map_from_world_points(world_from_map, np.array([twin["entrance"], twin["exit"]], float))
+    truth = truth_on_built_map(out)
+    if truth is None:
+        raise FileNotFoundError(f"{out}: its sequence has no gt_map.yaml to judge plans on")
+    twin = read_json(Path(read_json(out / "config.json")["input"]["sequence"]) / "scene.json")
+    ends = map_from_world_points(world_from_built_map(out), np.array([twin["entrance"], twin["exit"]], float))
     x0, x1, _, _ = grid.extent  # the survey maps part of the hall: its exit is where the map ends
     ends[:, 0] = np.clip(ends[:, 0], x0, x1)
     scene = {"entrance": ends[0].tolist(), "exit": ends[1].tolist()}

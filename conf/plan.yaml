@@ -14,8 +14,9 @@ twin: {seed: 0, hall_width: 56.0, growth_stage: 21, resolution: 0.05}
 task: conf/tasks/paper_system_test.yaml
 planners: [sc_astar, astar, rrt]   # the first one writes plan.*; all go into comparison.*
 
-# per metre forward, reverse factor, per 45 deg turn, per track cell on a furrow's edge per state (0 = off)
-costs: {step: 1.0, reverse: 1.0, turn: 0.2, edge: 0.0}
+# per metre forward, reverse factor, per 45 deg turn, per track cell on a furrow's edge per state
+# entered (0 = the paper's cost model; 1 measured: tracks keep off furrow edges a map puts a cell wrong)
+costs: {step: 1.0, reverse: 1.0, turn: 0.2, edge: 1.0}
 
 search:
   check_turn_sweep: true    # the swept area of a turn in place must satisfy Theta too

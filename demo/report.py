@@ -21,6 +21,10 @@ from core.classes import UNKNOWN_COLOUR
 from core.gridmap import SemanticGridMap
 from core.io import read_json, write_text
 from demo.pipeline import Layout
+from mapping.measure import truth_on_built_map
+from planning.evaluate import evaluate_path
+from planning.robot import Robot
+from planning.types import Waypoint
 
 # Reference figures of the paper (Table 5, mean relative error of the reconstruction), shown
 # beside ours for orientation only.
@@ -169,10 +173,33 @@ def _plan_lines(folder: Path, stage: str, layout: Layout, failed: dict[str, str]
     return lines + _table(header, _planner_rows(read_json(folder / "comparison.json")))
 
 
+def _judged_on_truth(layout: Layout) -> list[str]:
+    """Every planner's path on the built map checked cell by cell on the true map: the crop it
+    would crush. The twin's truth is resampled onto the built map's grid (mapping.measure)."""
+    truth = truth_on_built_map(layout.map)
+    comparison = layout.plan / "comparison.json"
+    if truth is None or not comparison.is_file():
+        return []
+    rows = []
+    for k, name in enumerate(read_json(comparison)):
+        plan = read_json(layout.plan / "plan.json" if k == 0 else layout.plan / name / "plan.json")
+        r = plan["robot"]
+        robot = Robot(r["length_m"], r["width_m"], r["track_width_m"])
+        waypoints = [Waypoint(w["x"], w["y"], w["heading"], w["action"]) for w in plan["waypoints"]]
+        m = evaluate_path(truth, robot, waypoints)
+        rows.append([name, str(m["violations"]), str(m["turn_violations"])])
+    return ["The same paths checked on the twin's true map (resampled onto the built map's grid; the "
+            "true poses place the truth only): the crop each would crush.", "",
+            *_table(["planner", "violations on the true map", "turn violations on the true map"], rows)]
+
+
 def planning_section(layout: Layout, failed: dict[str, str]) -> list[str]:
-    """SC-A* on the built map with the baselines (Table 6), and the same task on the true map."""
+    """SC-A* on the built map with the baselines (Table 6), those paths judged on the true map,
+    and the same task planned on the true map."""
     lines = ["## 3. The paper's task (entrance, bed 5, bed 15, exit) planned on the built map", ""]
     lines += _plan_lines(layout.plan, "plan", layout, failed)
+    if "plan" not in failed:
+        lines += _judged_on_truth(layout)
     lines += ["The same task on the twin's true map:", ""]
     return lines + _plan_lines(layout.plan_truth, "plan_on_truth", layout, failed)
 

@@ -18,11 +18,15 @@ paper's Table 5. ``map_accuracy`` compares the map cell by cell with the true ra
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 from scipy import ndimage
 
 from core.classes import IGNORE_LABEL, UNKNOWN
 from core.gridmap import SemanticGridMap
+from core.io import read_json
 from core.metrics import confusion_matrix, segmentation_metrics
 
 DISTANCES = (1.0, 3.0, 5.0)
@@ -295,3 +299,28 @@ def map_from_world_points(T_world_map: np.ndarray, points: np.ndarray) -> np.nda
     inv = np.linalg.inv(T_world_map)
     x, y = _to_world(inv, points[:, 0].astype(float), points[:, 1].astype(float))
     return np.stack([x, y], 1)
+
+
+def world_from_built_map(out_dir: str | os.PathLike) -> np.ndarray:
+    """``T_world_map`` of a map ``infer_rgbd.py`` wrote: its map frame carried into the world (the
+    sequence's true frame) through the frame fit of its trajectory to the true one (identity for
+    given poses). The true poses only place the truth, as in its own metrics."""
+    out = Path(out_dir)
+    metrics = read_json(out / "metrics.json")
+    world_from_input = np.asarray(metrics.get("trajectory", {}).get("frame_alignment", np.eye(4)), float)
+    map_from_input = np.asarray(read_json(out / "alignment.json")["map_from_input"], float)
+    return world_from_input @ np.linalg.inv(map_from_input)
+
+
+def truth_on_built_map(out_dir: str | os.PathLike) -> SemanticGridMap | None:
+    """The sequence's true raster resampled onto the grid of the map in ``out_dir`` (None when the
+    folder does not say its sequence, or the sequence has no true raster)."""
+    out = Path(out_dir)
+    if not (out / "config.json").is_file():
+        return None
+    sequence = Path(read_json(out / "config.json")["input"]["sequence"])
+    if not (sequence / "gt_map.yaml").is_file():
+        return None
+    grid = SemanticGridMap.load(out / "grid_map.yaml")
+    truth = SemanticGridMap.load(sequence / "gt_map.yaml")
+    return truth_in_map_frame(grid, truth, world_from_built_map(out))

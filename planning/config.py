@@ -51,12 +51,17 @@ def robot_profile(name: str = "paper") -> RobotConfig:
 @dataclass
 class CostConfig:
     """Cost per metre forward, factor for reversing (>= 1), cost of a 45 degree turn, cost per track
-    cell on a furrow's edge per state entered (metre-equivalents; planning/primitives.py)."""
+    cell on a furrow's edge per state entered (metre-equivalents; planning/primitives.py).
+
+    The edge cost is not the paper's (its cost model is ``edge = 0``, the library's ``Costs()``):
+    measured on the imperfect-map benchmark and confirmed on the demo's built map, it keeps the
+    tracks off furrow edges that a map places a cell wrong (docs/planning.md).
+    """
 
     step: float = 1.0
     reverse: float = 1.0
     turn: float = 0.2
-    edge: float = 0.0
+    edge: float = 1.0
 
     def __post_init__(self) -> None:
         require(self.step > 0, "costs.step", "must be positive")

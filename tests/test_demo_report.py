@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from core.gridmap import SemanticGridMap
-from core.io import write_json
+from core.io import read_json, write_json
 from demo.config import DemoConfig
 from demo.pipeline import Layout, stage_commands
 from demo.report import build_report
@@ -134,3 +134,29 @@ def test_demo_config_rejects_a_hall_too_small_for_bed_15():
 
     with pytest.raises(ConfigError, match="survey_hall_width"):
         DemoConfig(survey_hall_width=12.0)
+
+
+def test_paths_on_the_built_map_are_judged_on_the_true_map(tiny_run):
+    from core.gridmap import SemanticGridMap
+    from demo.report import planning_section
+
+    layout = tiny_run
+    built = SemanticGridMap.load(layout.map / "grid_map.yaml")
+    # the truth holds a bed where the built map says furrow, at column 20 (x = 1.025 m)
+    truth = built.classes.copy()
+    truth[10:, 20] = 1
+    SemanticGridMap(truth, built.resolution).save(layout.sequence / "gt_map.yaml")
+    write_json(layout.map / "config.json", {"input": {"sequence": str(layout.sequence)}})
+    write_json(layout.map / "alignment.json", {"map_from_input": np.eye(4).tolist()})  # given poses
+    heading = np.pi / 2
+    along_20 = [{"x": 1.025, "y": 0.5 + 0.05 * k, "heading": heading, "action": "forward", "leg": 0}
+                for k in range(10)]
+    along_24 = [dict(w, x=1.225) for w in along_20]  # another furrow column, bed-free in the truth
+    point_robot = {"length_m": 0.0, "width_m": 0.0, "track_width_m": 0.0}
+    for folder, waypoints in ((layout.plan, along_20), (layout.plan / "astar", along_24)):
+        plan = read_json(layout.plan / "plan.json")
+        write_json(folder / "plan.json", {**plan, "waypoints": waypoints, "robot": point_robot})
+    text = "\n".join(planning_section(layout, {}))
+    # a point robot on column 20: every state lies on the true bed; on column 24 none does
+    assert "| sc_astar | 10 | 0 |" in text and "| astar | 0 | 0 |" in text
+    assert "violations on the true map" in text
