@@ -32,6 +32,7 @@ from planning.primitives import Costs
 from planning.robot import Robot, heading_index
 from planning.sc_astar import SCAStar
 from planning.task import Leg, parse_task, task_legs
+from planning.types import GoalRegion, Pose
 
 BEDS = [5, 15]  # the paper's system test (section 3.4)
 TURN_ZONE = ["paved_path"]
@@ -80,14 +81,22 @@ def literal_state(grid: SemanticGridMap, pose) -> tuple[int, int, int]:
 def time_legs(
     planner: SCAStar, plain: SCAStar, legs: list[Leg], literal: LiteralSCAStar | None, repeats: int
 ) -> list[dict]:
-    """Per leg: our SC-A* (dead-end pruning), the same without pruning, the literal reference."""
+    """Per leg: our SC-A* (dead-end pruning), the same without pruning, the literal reference.
+
+    A goal region (working a bed) is replaced by the state SC-A* reaches in it, so that every
+    planner, the literal Algorithm 2 with its one goal state included, solves the same search.
+    """
     rows = []
     here = legs[0].start
     for leg in legs:
-        unpruned = [plain.plan(here, leg.goal) for _ in range(repeats)]
+        goal = leg.goal
+        if isinstance(goal, GoalRegion):
+            end = planner.plan(here, goal).waypoints[-1]
+            goal = Pose(end.x, end.y, end.theta)
+        unpruned = [plain.plan(here, goal) for _ in range(repeats)]
         times = []
         for _ in range(repeats):
-            result = planner.plan(here, leg.goal)
+            result = planner.plan(here, goal)
             times.append(result.time_s)
         row = {
             "leg": leg.name,
@@ -99,11 +108,12 @@ def time_legs(
             "unpruned_ms": 1000 * float(np.median([r.time_s for r in unpruned])),
             "unpruned_expansions": unpruned[0].expansions,
             "unpruned_same_cost": bool(abs(unpruned[0].cost - result.cost) < 1e-6),
+            "goal": [goal.x, goal.y, goal.theta],
         }
         if literal is not None:
             start = time.perf_counter()
             path, cost, expansions = literal.search(
-                literal_state(planner.grid, here), literal_state(planner.grid, leg.goal)
+                literal_state(planner.grid, here), literal_state(planner.grid, goal)
             )
             row.update(
                 literal_ms=1000 * (time.perf_counter() - start),
@@ -113,7 +123,7 @@ def time_legs(
             )
             row["speedup"] = row["literal_ms"] / row["sc_astar_ms"]
         rows.append(row)
-        here = leg.goal
+        here = goal
         print(
             "  " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items())
         )
@@ -173,7 +183,11 @@ def main() -> None:
             f"{summary['speedup_with_precompute']:.1f}x, same cost: {summary['all_same_cost']}"
         )
     if not args.quick:
-        summary["campus"] = bench_campus(grid, scene, robot, costs, legs)
+        # the legs as the searches above ran them: one goal pose each
+        poses = [Pose(*r["goal"]) for r in rows]
+        starts = [legs[0].start, *poses]
+        pose_legs = [Leg(leg.name, start, goal) for leg, start, goal in zip(legs, starts, poses)]
+        summary["campus"] = bench_campus(grid, scene, robot, costs, pose_legs)
     summary.update(report(summary, grid))
     path = write_result("planning", summary)
     print(f"wrote {path}")

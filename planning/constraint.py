@@ -164,7 +164,7 @@ class ConstraintTables:
     turn between headings ``h`` and ``h + 1`` at that cell (both states valid, the swept area
     valid when ``check_turn_sweep``, and the centre cell in the turn zone when one is set).
     ``shift_ok[h, k, iy, ix]``: lateral shift ``SHIFTS[k]`` from the state is valid (every rule
-    of planning/primitives.py); all False when ``shift_cells`` is 0.
+    of planning/primitives.py); ``(8, 4, 1, 1)`` and all False when ``shift_cells`` is 0.
     """
 
     state_ok: np.ndarray
@@ -249,7 +249,8 @@ def compute_tables(
         # the sweep only matters where both end states are valid (and in the turn zone)
         for h in range(N_HEADINGS):
             turn_ok[h] = theta_map(prefixes, *swept_footprint(robot, res, h), pad, turn_ok[h])
-    shift_ok = np.zeros((N_HEADINGS, len(SHIFTS), *grid.shape), bool)
+    # without shifts the table is never read: keep it one cell large (it would cost 32 bytes a cell)
+    shift_ok = np.zeros((N_HEADINGS, len(SHIFTS), *(grid.shape if shift_cells else (1, 1))), bool)
     if shift_cells:
         for h in AXIS_HEADINGS:
             for k, action in enumerate(SHIFTS):
