@@ -33,7 +33,12 @@ from benchmarks.common import RESULTS_DIR, machine_line, write_result
 from benchmarks.imperfect_maps import DEFAULT_SEEDS, DEFAULT_SEVERITIES, ImperfectMap, imperfect_maps
 from core.gridmap import SemanticGridMap
 from core.io import read_json
-from mapping.measure import map_from_world_points, truth_on_built_map, world_from_built_map
+from mapping.measure import (
+    built_map_sequence,
+    map_from_world_points,
+    truth_on_built_map,
+    world_from_built_map,
+)
 from planning.baselines import RRT, GridAStar
 from planning.cleanup import CleanupConfig, clean_map
 from planning.config import robot_profile
@@ -153,7 +158,7 @@ def built_map(out_dir: str | Path) -> BuiltMap:
     truth = truth_on_built_map(out)
     if truth is None:
         raise FileNotFoundError(f"{out}: its sequence has no gt_map.yaml to judge plans on")
-    twin = read_json(Path(read_json(out / "config.json")["input"]["sequence"]) / "scene.json")
+    twin = read_json(built_map_sequence(out) / "scene.json")
     ends = map_from_world_points(world_from_built_map(out), np.array([twin["entrance"], twin["exit"]], float))
     x0, x1, _, _ = grid.extent  # the survey maps part of the hall: its exit is where the map ends
     ends[:, 0] = np.clip(ends[:, 0], x0, x1)
@@ -296,6 +301,9 @@ def main() -> None:
              "and imperfect_maps_truth.png."]
     notes += [f"{best['variant']} at severity {k}: {v['done_share']:.3f} done, "
               f"{v['clean_share']:.3f} clean" for k, v in by_severity.items()]
+    if not maps:  # built maps only
+        table, notes = [], [f"Robot {ROBOT.length_m} x {ROBOT.width_m} m, {ROBOT.track_width_m} m tracks "
+                                  f"(the paper's profile); beds {list(BEDS)}, entrance to exit."]
     title = "Planning on imperfect maps, judged on the true map"
     if args.out != "imperfect_maps":
         title += f" ({args.out})"
@@ -306,9 +314,12 @@ def main() -> None:
                    "ours": r["done"] / r["possible"] if r["possible"] else float("nan"), "unit": "share",
                    "reference": r["clean"] / r["done"] if r["done"] else float("nan"),
                    "reference_name": "clean share", "note": f"{r['done']}/{r['possible']} legs"}
-                  for r in mine if r["variant"] in (variants[0].name, "grid A*")]
-        notes.append(f"{name}: {folder} (infer_rgbd.py output), judged on the twin's truth resampled "
-                     f"onto it; pictures outputs/bench/{name}_{{observed,truth}}.png.")
+                  for r in mine if r["variant"] in (variants[0].name, "grid A*", "RRT")]
+        meta = SemanticGridMap.load(Path(folder) / "grid_map.yaml").metadata or {}
+        labels = f"{meta.get('source', '?')} {meta.get('bundle', '')}".strip()
+        made = f"poses {meta.get('poses', '?')}, labels from {labels}"
+        notes.append(f"{name}: {folder} (infer_rgbd.py: {made}), judged on the twin's truth "
+                     f"resampled onto it; pictures outputs/bench/{name}_{{observed,truth}}.png.")
     path = write_result(args.out, {"title": title, "table": table, "notes": notes, "summary": summary,
                                    "by_severity": by_severity, "by_seed_set": split, "rows": rows,
                                    "built": built_rows})

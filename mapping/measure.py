@@ -312,14 +312,21 @@ def world_from_built_map(out_dir: str | os.PathLike) -> np.ndarray:
     return world_from_input @ np.linalg.inv(map_from_input)
 
 
+def built_map_sequence(out_dir: str | os.PathLike) -> Path | None:
+    """The sequence folder a map ``infer_rgbd.py`` wrote was built from (its metadata names it)."""
+    out = Path(out_dir)
+    if not (out / "grid_map.yaml").is_file():
+        return None
+    sequence = (SemanticGridMap.load(out / "grid_map.yaml").metadata or {}).get("sequence")
+    return Path(sequence) if sequence else None
+
+
 def truth_on_built_map(out_dir: str | os.PathLike) -> SemanticGridMap | None:
     """The sequence's true raster resampled onto the grid of the map in ``out_dir`` (None when the
-    folder does not say its sequence, or the sequence has no true raster)."""
+    map does not name its sequence, or the sequence has no true raster)."""
     out = Path(out_dir)
-    if not (out / "config.json").is_file():
-        return None
-    sequence = Path(read_json(out / "config.json")["input"]["sequence"])
-    if not (sequence / "gt_map.yaml").is_file():
+    sequence = built_map_sequence(out)
+    if sequence is None or not (sequence / "gt_map.yaml").is_file():
         return None
     grid = SemanticGridMap.load(out / "grid_map.yaml")
     truth = SemanticGridMap.load(sequence / "gt_map.yaml")

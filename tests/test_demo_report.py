@@ -146,7 +146,8 @@ def test_paths_on_the_built_map_are_judged_on_the_true_map(tiny_run):
     truth = built.classes.copy()
     truth[10:, 20] = 1
     SemanticGridMap(truth, built.resolution).save(layout.sequence / "gt_map.yaml")
-    write_json(layout.map / "config.json", {"input": {"sequence": str(layout.sequence)}})
+    named = SemanticGridMap(built.classes, built.resolution, metadata={"sequence": str(layout.sequence)})
+    named.save(layout.map / "grid_map.yaml")  # infer_rgbd.py names the sequence a map was built from
     write_json(layout.map / "alignment.json", {"map_from_input": np.eye(4).tolist()})  # given poses
     heading = np.pi / 2
     along_20 = [{"x": 1.025, "y": 0.5 + 0.05 * k, "heading": heading, "action": "forward", "leg": 0}
