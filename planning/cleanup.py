@@ -2,9 +2,12 @@
 
 The planner plans on the map it is given and never edits it. A map built from images carries
 errors that block a tracked robot for reasons that are not there in the greenhouse; this stage
-repairs two kinds of them, each optional, and writes what it changed as a layer beside the
-cleaned map (``cleanup_layer.npy``: 0 = unchanged, ``SEAM_FILLED``, ``BREAK_CLOSED``), so that
-the plan's picture and any count of crushed crop can tell an edit from a measurement.
+repairs four kinds of them, each optional, and writes what it changed as a layer beside the
+cleaned map (``cleanup_layer.npy``: 0 = unchanged, ``SEAM_FILLED``, ``SPECK_REMOVED``,
+``ROW_FITTED``, ``BREAK_CLOSED``), so that the plan's picture and any count of crushed crop can
+tell an edit from a measurement. The two described here, and ``remove_path_specks`` (on by
+default) and ``fit_furrow_rows`` (off), whose docstrings say what they do; docs/planning.md
+("Map cleanup") gives what each is worth on maps the planner was not tuned on.
 
 Thin unknown seams. A map built by ``infer_rgbd.py`` from a drive along the paved path holds, at
 the mouth of every furrow, a pocket of unknown cells a few cells thick between the path and the
