@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from core.config import CONF_DIR
 from core.gridmap import SemanticGridMap
 from planning.constraint import ConstraintTables, describe, violations_of
 from planning.greenhouse import Layout, Strip
@@ -121,8 +122,12 @@ def parse_task(data: dict, source: str = "task") -> Task:
 
 
 def load_task(path: str | os.PathLike) -> Task:
-    """Read a task YAML file."""
+    """Read a task YAML file; a relative ``conf/...`` path missing from the working folder is
+    the project's own (so that the defaults work wherever an installed command runs)."""
     path = Path(path)
+    shipped = Path(CONF_DIR).parent / path
+    if not path.is_file() and not path.is_absolute() and path.parts[:1] == ("conf",) and shipped.is_file():
+        path = shipped
     if not path.is_file():
         raise FileNotFoundError(f"{path}: task file not found")
     try:

@@ -30,3 +30,15 @@ def test_an_entry_point_finds_its_config_from_another_folder(tmp_path) -> None:
                           timeout=120, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
     assert done.returncode == 0, done.stderr
     assert "width_m: 1.35" in done.stdout and "task: conf/tasks/paper_system_test.yaml" in done.stdout
+
+
+def test_the_default_task_is_found_from_another_folder(tmp_path, monkeypatch) -> None:
+    from planning.task import load_task
+
+    monkeypatch.chdir(tmp_path)
+    task = load_task("conf/tasks/paper_system_test.yaml")
+    assert [g.bed for g in task.goals] == [5, 15] and task.source.startswith(str(ROOT))
+    (tmp_path / "conf" / "tasks").mkdir(parents=True)
+    (tmp_path / "conf" / "tasks" / "paper_system_test.yaml").write_text("goals:\n  - {bed: 2}\n")
+    # a task of the user's own at that path comes first
+    assert [g.bed for g in load_task("conf/tasks/paper_system_test.yaml").goals] == [2]
