@@ -275,9 +275,10 @@ def main() -> None:
     best = summary[0]  # the defaults
     by_severity = {f"{sev:g}": summarize([r for r in rows if f"_sev{sev:.2f}_" in r["map"]], best["variant"])
                    for sev in DEFAULT_SEVERITIES}
-    severe = [m for m in maps if m.severity == 1.0]
-    if severe:
-        _picture(severe[0], variants[0])
+    # a middling map, where some beds are worked and some are not
+    shown = next((m for m in maps if m.severity == 0.5), None)
+    if shown is not None:
+        _picture(shown, variants[0])
     def by_set(key: str, k: int) -> str:
         return f"seeds < {args.split}: {split['tune'][k][key]:.3f}, others: {split['check'][k][key]:.3f}"
 
@@ -297,7 +298,8 @@ def main() -> None:
              "Planned on the observed (degraded) map after the named cleanup; every path judged on the TRUE "
              "map (the twin's layout with slanted rows): its violations there are crop crushed. Legs "
              "possible = the bed legs the same robot completes on the true map (SC-A*, K=8).",
-             f"Pictures ({best['variant']}, a severity-1 map): outputs/bench/imperfect_maps_observed.png "
+             f"Pictures ({best['variant']}, {shown.name if shown else 'none'}): "
+             "outputs/bench/imperfect_maps_observed.png "
              "and imperfect_maps_truth.png."]
     notes += [f"{best['variant']} at severity {k}: {v['done_share']:.3f} done, "
               f"{v['clean_share']:.3f} clean" for k, v in by_severity.items()]
