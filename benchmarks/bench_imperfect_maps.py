@@ -58,7 +58,6 @@ def paper_robot(width_m: float | None = None) -> Robot:
     return Robot(profile.length_m, width_m or float(profile.width_m), profile.track_width_m)
 
 
-ROBOT = paper_robot()
 BEDS = (3, 8, 13)
 TURN_ZONE = ["paved_path"]
 
@@ -100,8 +99,9 @@ VARIANTS = (
 class MapRun:
     """One map's cleaned versions, SC-A* tables and legs, built once and shared by the variants."""
 
-    def __init__(self, m: ImperfectMap | BuiltMap) -> None:
+    def __init__(self, m: ImperfectMap | BuiltMap, robot: Robot) -> None:
         self.m = m
+        self.robot = robot
         self._grids: dict[str, SemanticGridMap] = {}
         self._legs: dict[tuple[str, int, float], tuple[SCAStar, list] | None] = {}
 
@@ -118,7 +118,8 @@ class MapRun:
             self._legs[key] = None
             try:
                 layout = detect_layout(grid)
-                sc = SCAStar(grid, ROBOT, Costs(edge=key[2]), turn_zone=TURN_ZONE, lateral_shift_cells=key[1])
+                sc = SCAStar(grid, self.robot, Costs(edge=key[2]), turn_zone=TURN_ZONE,
+                             lateral_shift_cells=key[1])
                 task = parse_task({"goals": [{"bed": b} for b in BEDS], "end": "exit",
                                    "entrance": self.m.scene["entrance"], "exit": self.m.scene["exit"]})
                 self._legs[key] = sc, task_legs(task, sc.tables, grid, layout)
@@ -135,8 +136,8 @@ class MapRun:
         if built is None:
             return None
         sc, legs = built
-        planner = sc if variant.planner == "sc_astar" else _baseline(variant.planner, grid)
-        return run_legs(planner, legs, grid, ROBOT, must_satisfy_theta=False)
+        planner = sc if variant.planner == "sc_astar" else _baseline(variant.planner, grid, self.robot)
+        return run_legs(planner, legs, grid, self.robot, must_satisfy_theta=False)
 
 
 @dataclass(frozen=True)
@@ -166,8 +167,8 @@ def built_map(out_dir: str | Path) -> BuiltMap:
     return BuiltMap(f"built_{out.name}", truth, grid, scene)
 
 
-def _baseline(name: str, grid: SemanticGridMap) -> GridAStar | RRT:
-    return GridAStar(grid, ROBOT) if name == "astar" else RRT(grid, ROBOT, seed=0)
+def _baseline(name: str, grid: SemanticGridMap, robot: Robot) -> GridAStar | RRT:
+    return GridAStar(grid, robot) if name == "astar" else RRT(grid, robot, seed=0)
 
 
 def _bed_legs(outcome: TaskOutcome | None) -> dict[str, tuple[bool, list]]:
@@ -196,7 +197,7 @@ def judge(run: MapRun, variant: Variant, possible: dict[str, bool]) -> dict:
         if not found:
             continue
         done += 1
-        v = evaluate_path(run.m.truth, ROBOT, waypoints, check_turn_sweep=True)
+        v = evaluate_path(run.m.truth, run.robot, waypoints, check_turn_sweep=True)
         violations.append(v["violations"] + v["turn_violations"])
         clean += violations[-1] == 0
     times = [] if outcome is None else [leg.result.time_s for leg in outcome.legs if leg.result.time_s]
@@ -223,17 +224,17 @@ def summarize(rows: list[dict], variant: str) -> dict:
             "mean_search_ms_per_leg": float(np.mean(search)) if search else float("nan")}
 
 
-def _picture(m: ImperfectMap | BuiltMap, variant: Variant, stem: str = "imperfect_maps") -> None:
+def _picture(run: MapRun, variant: Variant, stem: str = "imperfect_maps") -> None:
     """The SC-A* plan on one observed map, and the same path drawn on the true map."""
-    run = MapRun(m)
+    m, robot = run.m, run.robot
     outcome = run.plan(variant)
     if outcome is None:
         return
     for grid, name in ((run.grid(variant.cleanup), "observed"), (m.truth, "truth")):
-        legs = [LegOutcome(leg.leg, leg.result, evaluate_path(grid, ROBOT, leg.result.waypoints))
+        legs = [LegOutcome(leg.leg, leg.result, evaluate_path(grid, robot, leg.result.waypoints))
                 if leg.result.found else leg for leg in outcome.legs]
         judged = TaskOutcome(outcome.planner, legs)
-        draw_plans(grid, ROBOT, [judged], RESULTS_DIR / f"{stem}_{name}.png",
+        draw_plans(grid, robot, [judged], RESULTS_DIR / f"{stem}_{name}.png",
                    title=f"{m.name}: {variant.name}, planned on the observed map, drawn on the {name} map")
 
 
@@ -249,24 +250,23 @@ def main() -> None:
     parser.add_argument("--built", nargs="*", default=[],
                         help="infer_rgbd.py output folders: their maps are planned on too, judged on truth")
     args = parser.parse_args()
-    global ROBOT
-    ROBOT = paper_robot(args.robot_width)
+    robot = paper_robot(args.robot_width)
     print(f"machine: {machine_line()}")
     resolutions = (0.05,) if args.quick else (0.05, 0.025)
     variants = [v for v in VARIANTS if v.planner == "sc_astar"] if args.quick else list(VARIANTS)
     maps = list(imperfect_maps(args.seeds, DEFAULT_SEVERITIES, resolutions))
     rows = []
     for m in tqdm(maps, desc="imperfect maps"):
-        run = MapRun(m)
+        run = MapRun(m, robot)
         possible = reference(run)
         rows += [judge(run, v, possible) for v in variants]
     built_rows = []
     for folder in args.built:
         m = built_map(folder)
-        run = MapRun(m)
+        run = MapRun(m, robot)
         possible = reference(run)
         built_rows += [judge(run, v, possible) for v in variants]
-        _picture(m, variants[0], stem=m.name)
+        _picture(run, variants[0], stem=m.name)
     summary = [summarize(rows, v.name) for v in variants]
     tune = [r for r in rows if _seed(r["map"]) < args.split]
     check = [r for r in rows if _seed(r["map"]) >= args.split]
@@ -278,7 +278,7 @@ def main() -> None:
     # a middling map, where some beds are worked and some are not
     shown = next((m for m in maps if m.severity == 0.5), None)
     if shown is not None:
-        _picture(shown, variants[0])
+        _picture(MapRun(shown, robot), variants[0])
     def by_set(key: str, k: int) -> str:
         return f"seeds < {args.split}: {split['tune'][k][key]:.3f}, others: {split['check'][k][key]:.3f}"
 
@@ -292,8 +292,8 @@ def main() -> None:
                "note": f"{by_set('clean_share', k)}; {r['mean_search_ms_per_leg']:.1f} ms per leg"}
               for k, r in enumerate(summary)]
     notes = [f"{len(maps)} maps (seeds {args.seeds} x {len(DEFAULT_SEVERITIES)} severities x "
-             f"{len(resolutions)} resolutions, 24 m x 7 m of beds); robot {ROBOT.length_m} x "
-             f"{ROBOT.width_m} m, {ROBOT.track_width_m} m tracks (the paper's profile); beds {list(BEDS)}, "
+             f"{len(resolutions)} resolutions, 24 m x 7 m of beds); robot {robot.length_m} x "
+             f"{robot.width_m} m, {robot.track_width_m} m tracks (the paper's profile); beds {list(BEDS)}, "
              "entrance to exit.",
              "Planned on the observed (degraded) map after the named cleanup; every path judged on the TRUE "
              "map (the twin's layout with slanted rows): its violations there are crop crushed. Legs "
@@ -304,7 +304,7 @@ def main() -> None:
     notes += [f"{best['variant']} at severity {k}: {v['done_share']:.3f} done, "
               f"{v['clean_share']:.3f} clean" for k, v in by_severity.items()]
     if not maps:  # built maps only
-        table, notes = [], [f"Robot {ROBOT.length_m} x {ROBOT.width_m} m, {ROBOT.track_width_m} m tracks "
+        table, notes = [], [f"Robot {robot.length_m} x {robot.width_m} m, {robot.track_width_m} m tracks "
                                   f"(the paper's profile); beds {list(BEDS)}, entrance to exit."]
     title = "Planning on imperfect maps, judged on the true map"
     if args.out != "imperfect_maps":
