@@ -41,7 +41,13 @@ class GreenhouseConfig:
     bed_width_jitter: float = 0.03  # std of a bed's width around the zone's fitted width
     furrow_width: float = 0.30
     furrow_width_tolerance: float = 0.05  # furrow widths are uniform in width +/- this
-    furrow_depth: float = 0.15
+    furrow_depth: float = 0.15  # below the lower neighbouring bed; 0 = flat-planted beds
+    # share of a furrow's depth that silt, water or slumped soil fill in patches a few metres
+    # long (0 = clean furrows); furrow bottoms rise by up to furrow_fill x depth there
+    furrow_fill: float = 0.0
+    # tilt of the whole floor about the x axis, rising along +y (along the beds); walls and
+    # poles stay vertical, everything on the floor (and the robot) moves with it
+    floor_slope_deg: float = 0.0
     bed_height_range: float = 0.10  # bed surface height relative to the path, +/- this
     edge_irregularity: float = 0.02  # amplitude (m) of the wavy, hand-made bed edges
     subsidence_per_bed: float = 1.0  # mean number of watering-subsidence dents per bed edge
@@ -51,6 +57,7 @@ class GreenhouseConfig:
     plant_spacing: float = 0.40  # along a planting row
     plant_rows: int = 2  # rows of cabbage per bed
     missing_plant_rate: float = 0.05
+    plant_spread: float = 1.0  # scales the growth stage's rosette radius (1.5: leaves far over the furrows)
     condition: str = "overcast"  # one of CONDITIONS
 
     def __post_init__(self) -> None:
@@ -77,6 +84,10 @@ class GreenhouseConfig:
         require(self.condition in CONDITIONS, "greenhouse.condition", f"must be one of {CONDITIONS}")
         require(self.plant_rows >= 1, "greenhouse.plant_rows", "must be at least 1")
         require(0 <= self.missing_plant_rate < 1, "greenhouse.missing_plant_rate", "must be in [0, 1)")
+        require(0 <= self.furrow_depth <= 0.5, "greenhouse.furrow_depth", "must be in 0..0.5 m")
+        require(0 <= self.furrow_fill < 1, "greenhouse.furrow_fill", "must be in [0, 1)")
+        require(-5 <= self.floor_slope_deg <= 5, "greenhouse.floor_slope_deg", "must be in -5..5 degrees")
+        require(0.5 <= self.plant_spread <= 2.0, "greenhouse.plant_spread", "must be in 0.5..2")
 
 
 @dataclass

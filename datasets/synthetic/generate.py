@@ -32,7 +32,7 @@ from datasets.synthetic.config import (
     SegmentationDatasetConfig,
     SequenceConfig,
 )
-from datasets.synthetic.greenhouse import Greenhouse, build_greenhouse, camera_pose
+from datasets.synthetic.greenhouse import Greenhouse, build_greenhouse
 
 SPLITS = ("train", "val", "test")
 
@@ -87,9 +87,9 @@ def _views(greenhouse: Greenhouse, n: int, furrow_fraction: float, along_path_fr
            rng: np.random.Generator) -> list[np.ndarray]:
     """Camera poses: from the paved path (at the beds or along the path), or from a furrow pair
     along a bed."""
-    layout, camera = greenhouse.layout, greenhouse.renderer.camera
+    layout = greenhouse.layout
     W = layout.cfg.hall_width
-    path_mid = (layout.path_y0 + layout.path_y1) / 2
+    path_mid = layout.path_centre_y
     poses = []
     for _ in range(n):
         roll, pitch = rng.normal(0, 1.0, 2)
@@ -100,12 +100,12 @@ def _views(greenhouse: Greenhouse, n: int, furrow_fraction: float, along_path_fr
             left, right = layout.edges_at(np.array([y]))[0, 2 * bed: 2 * bed + 2]
             j, _ = layout.row_at(np.array([y]))
             ground = float(layout.furrow_z[j[0], bed])
-            poses.append(camera_pose((left + right) / 2 + rng.normal(0, 0.05), y, 90 + rng.normal(0, 8),
-                                     camera, ground, roll, pitch))
+            poses.append(greenhouse.robot_pose((left + right) / 2 + rng.normal(0, 0.05), y,
+                                               90 + rng.normal(0, 8), ground, roll, pitch))
         else:
             x = rng.uniform(1.5, W - 1.5)
             y = path_mid + rng.uniform(-0.5, 0.5) * layout.cfg.path_width / 2
-            poses.append(camera_pose(x, y, _path_yaw(along_path_fraction, rng), camera, 0.0, roll, pitch))
+            poses.append(greenhouse.robot_pose(x, y, _path_yaw(along_path_fraction, rng), 0.0, roll, pitch))
     return poses
 
 
@@ -169,7 +169,7 @@ def sequence_poses(cfg: SequenceConfig, greenhouse: Greenhouse) -> np.ndarray:
     rng = np.random.default_rng([cfg.greenhouse.seed, 21])
     n = cfg.frames
     x = cfg.start_x + cfg.speed * np.arange(n) / cfg.fps
-    y = (layout.path_y0 + layout.path_y1) / 2 + cfg.lateral_offset
+    y = layout.path_centre_y + cfg.lateral_offset
     kernel = np.exp(-0.5 * (np.arange(-15, 16) / 5.0) ** 2)
 
     def wobble(std: float) -> np.ndarray:  # low-pass noise, rescaled to the requested std
@@ -177,7 +177,7 @@ def sequence_poses(cfg: SequenceConfig, greenhouse: Greenhouse) -> np.ndarray:
         return std * w / max(w.std(), 1e-9) if n > 1 else np.zeros(n)
 
     roll, pitch, bob = wobble(cfg.jitter_deg), wobble(cfg.jitter_deg), wobble(0.005)
-    return np.stack([camera_pose(x[k], y, cfg.yaw_deg, cfg.camera, bob[k], roll[k], pitch[k])
+    return np.stack([greenhouse.robot_pose(x[k], y, cfg.yaw_deg, bob[k], roll[k], pitch[k])
                      for k in range(n)])
 
 
@@ -240,6 +240,14 @@ def generate_truth(cfg: GreenhouseConfig, out_dir: str | Path, resolutions: list
     return out_dir
 
 
+def colour_depth(depth_m: np.ndarray, max_m: float = 6.0) -> np.ndarray:
+    """Depth (metres, 0 = no reading) as viridis RGB up to ``max_m``, holes black."""
+    grey = (np.clip(depth_m / max_m, 0, 1) * 255).astype(np.uint8)
+    rgb = cv2.applyColorMap(grey, cv2.COLORMAP_VIRIDIS)[..., ::-1].copy()
+    rgb[depth_m == 0] = 0
+    return rgb
+
+
 def generate_preview(cfg: GreenhouseConfig, out_path: str | Path,
                      camera: CameraConfig | None = None) -> Path:
     """A contact sheet PNG: one row per growth stage x condition, columns colour | labels | depth."""
@@ -248,13 +256,9 @@ def generate_preview(cfg: GreenhouseConfig, out_path: str | Path,
     for stage, condition in zip((7, 14, 21, 28), ("overcast", "sunny", "wet", "overcast")):
         variant = dataclasses.replace(cfg, growth_stage=stage, condition=condition)
         greenhouse = build_greenhouse(variant, camera)
-        layout = greenhouse.layout
-        pose = camera_pose(min(10.0, cfg.hall_width / 2), (layout.path_y0 + layout.path_y1) / 2, 75.0, camera)
+        pose = greenhouse.robot_pose(min(10.0, cfg.hall_width / 2), greenhouse.layout.path_centre_y, 75.0)
         rgb, depth, labels = greenhouse.render(pose)
-        grey = (np.clip(depth / 6.0, 0, 1) * 255).astype(np.uint8)
-        depth_rgb = cv2.applyColorMap(grey, cv2.COLORMAP_VIRIDIS)[..., ::-1].copy()
-        depth_rgb[depth == 0] = 0
-        rows.append(np.concatenate([rgb, GREENHOUSE.colorize(labels), depth_rgb], axis=1))
+        rows.append(np.concatenate([rgb, GREENHOUSE.colorize(labels), colour_depth(depth)], axis=1))
     out_path = Path(out_path)
     with atomic_path(out_path) as tmp:
         write_png(tmp, np.concatenate(rows, axis=0))

@@ -11,7 +11,7 @@ from core.gridmap import SemanticGridMap
 from core.tum import Intrinsics
 from datasets.synthetic.config import CameraConfig, DepthConfig, GreenhouseConfig
 from datasets.synthetic.layout import Layout, build_layout
-from datasets.synthetic.mesh import SOIL_TOP, Mesh, greenhouse_palette, ground_mesh, structure_mesh
+from datasets.synthetic.mesh import SOIL_TOP, Mesh, greenhouse_palette, ground_mesh, on_floor, structure_mesh
 from datasets.synthetic.plants import plant_mesh
 from datasets.synthetic.render import Renderer, intrinsics
 
@@ -41,6 +41,13 @@ class Greenhouse:
     def scene_dict(self) -> dict:
         """The scene.json content (INTERFACES.md)."""
         return self.layout.scene_dict()
+
+    def robot_pose(self, x: float, y: float, yaw_deg: float, ground_z: float = 0.0, roll_deg: float = 0.0,
+                   pitch_deg: float = 0.0) -> np.ndarray:
+        """``camera_pose`` of the robot standing at (x, y), ``ground_z`` above the floor plane there,
+        its chassis tilted with the floor (``floor_slope_deg``); on a level floor exactly ``camera_pose``."""
+        return camera_pose(x, y, yaw_deg, self.renderer.camera, ground_z + self.layout.floor_z(y), roll_deg,
+                           pitch_deg, self.cfg.floor_slope_deg)
 
     def set_condition(self, condition: str) -> None:
         """Switch the lighting/soil condition; the geometry stays as it is."""
@@ -77,20 +84,21 @@ def build_greenhouse(cfg: GreenhouseConfig | None = None, camera: CameraConfig |
     layout = build_layout(cfg)
     palette = greenhouse_palette(np.random.default_rng([cfg.seed, 4]))
     soil = ground_mesh(layout, np.random.default_rng([cfg.seed, 2]), palette[SOIL_TOP])
-    ground = Mesh.concat([soil, structure_mesh(layout, palette)])
-    plants = plant_mesh(layout, np.random.default_rng([cfg.seed, 3, cfg.growth_stage]))
+    ground = on_floor(Mesh.concat([soil, structure_mesh(layout, palette)]), layout)
+    plants = on_floor(plant_mesh(layout, np.random.default_rng([cfg.seed, 3, cfg.growth_stage])), layout)
     mesh = Mesh.concat([ground, plants]) if len(plants.faces) else ground
     renderer = Renderer(mesh, layout, camera, depth, cfg.condition, cfg.seed)
     return Greenhouse(cfg, layout, mesh, ground, renderer)
 
 
 def camera_pose(x: float, y: float, yaw_deg: float, camera: CameraConfig, ground_z: float = 0.0,
-                roll_deg: float = 0.0, pitch_deg: float = 0.0) -> np.ndarray:
+                roll_deg: float = 0.0, pitch_deg: float = 0.0, floor_slope_deg: float = 0.0) -> np.ndarray:
     """Camera-to-world (OpenCV axes) of the mounted camera at (x, y) looking along ``yaw_deg``.
 
     ``yaw_deg`` 0 looks along +x (down the paved path), 90 along +y (at the beds); the camera
     sits ``camera.height_above_ground`` above ``ground_z``, tilted ``camera.tilt_deg`` down, with
-    optional chassis roll and pitch wobble.
+    optional chassis roll and pitch wobble. ``floor_slope_deg`` tilts the chassis about the
+    x axis through the ground point (x, y, ground_z), as on a floor rising along +y.
     """
     yaw = np.radians(yaw_deg)
     tilt = np.radians(camera.tilt_deg + pitch_deg)
@@ -104,4 +112,15 @@ def camera_pose(x: float, y: float, yaw_deg: float, camera: CameraConfig, ground
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = (x, y, ground_z + camera.height_above_ground)
+    if floor_slope_deg:
+        T = _floor_tilt(floor_slope_deg, (x, y, ground_z)) @ T
     return T
+
+
+def _floor_tilt(slope_deg: float, pivot: tuple[float, float, float]) -> np.ndarray:
+    """4x4 rotation about the x axis through ``pivot`` by ``slope_deg`` (+y rises for positive slopes)."""
+    a = np.radians(slope_deg)
+    A = np.eye(4)
+    A[1:3, 1:3] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    A[:3, 3] = np.asarray(pivot) - A[:3, :3] @ np.asarray(pivot)
+    return A

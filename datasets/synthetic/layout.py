@@ -10,6 +10,7 @@ the beds away from the path (0 .. hall_length), z = 0 on the paved path.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,6 +57,19 @@ class Layout:
         return self.path_y0 + self.cfg.path_width
 
     @property
+    def path_centre_y(self) -> float:
+        """y of the path's centre line, where the robot drives and the floor is at z = 0."""
+        return (self.path_y0 + self.path_y1) / 2
+
+    def floor_z(self, y: np.ndarray | float) -> np.ndarray | float:
+        """Height of the (tilted) floor plane at ``y``: ``tan(floor_slope_deg) * (y - path_centre_y)``.
+
+        Bed, furrow and path heights of the layout are relative to this plane; it is 0 everywhere
+        on a level floor (the default).
+        """
+        return np.tan(np.radians(self.cfg.floor_slope_deg)) * (np.asarray(y, np.float64) - self.path_centre_y)
+
+    @property
     def inner_x(self) -> tuple[float, float]:
         return self.cfg.wall_thickness, self.cfg.hall_width - self.cfg.wall_thickness
 
@@ -68,6 +82,10 @@ class Layout:
         return self.edges.shape[1] // 2
 
     # ------------------------------------------------------------------ queries
+    def depth_below_lower_bed(self) -> np.ndarray:
+        """(rows, furrows) depth of each furrow bottom below its lower neighbouring bed (m)."""
+        return lower_neighbour_z(self.bed_z) - self.furrow_z
+
     def edges_at(self, y: np.ndarray) -> np.ndarray:
         """Bed edges (N, 2 * beds) at the given y, linear between mesh rows like the mesh."""
         j, f = self.row_at(y)
@@ -190,8 +208,8 @@ class Layout:
                 "depth": _r(np.mean(bed_top - self.furrow_z[:, f])),
                 "y_min": _r(y0), "y_max": _r(y1), "pole_line": f in pole_lines,
             })
-        path_mid = (self.path_y0 + self.path_y1) / 2
-        return {
+        path_mid = self.path_centre_y
+        return _with_geometry_case(c, path_mid, {
             "seed": c.seed,
             "hall": {"width": c.hall_width, "length": c.hall_length, "wall_thickness": c.wall_thickness,
                      "wall_height": c.wall_height},
@@ -210,7 +228,26 @@ class Layout:
             "entrance": [0.0, _r(path_mid)],
             "exit": [c.hall_width, _r(path_mid)],
             "frame": "metres, z up; x along the paved path from the entrance, y along the beds",
-        }
+        })
+
+
+#: GreenhouseConfig fields of the geometry cases and their defaults (the twin's usual greenhouse)
+GEOMETRY_CASE_DEFAULTS = {f.name: f.default for f in dataclasses.fields(GreenhouseConfig)
+                          if f.name in ("furrow_depth", "furrow_fill", "floor_slope_deg", "plant_spread")}
+
+
+def _with_geometry_case(cfg: GreenhouseConfig, path_mid: float, scene: dict) -> dict:
+    """``scene`` plus a ``geometry`` entry when a geometry-case field is off its default.
+
+    The entry names the furrow depth, fill, plant spread and the floor plane (slope and the y
+    where it is at z = 0); heights elsewhere in scene.json are relative to that plane. Default
+    greenhouses get no entry, so their scene.json stays as it was.
+    """
+    values = {k: getattr(cfg, k) for k in GEOMETRY_CASE_DEFAULTS}
+    if values != GEOMETRY_CASE_DEFAULTS:
+        plane = "the floor plane z = tan(floor_slope_deg) * (y - floor_reference_y)"
+        scene["geometry"] = {**values, "floor_reference_y": _r(path_mid), "heights": f"above {plane}"}
+    return scene
 
 
 def _flat_points(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -288,11 +325,44 @@ def build_layout(cfg: GreenhouseConfig) -> Layout:
     along = np.stack([_wavy(rng, t, 0.01) for _ in range(beds)], axis=1)
     dent_z = 0.5 * (dents[:, 0::2] + dents[:, 1::2])
     bed_z = np.clip(bed_h[None, :] + along - 0.03 * dent_z, -cfg.bed_height_range, cfg.bed_height_range)
-    depth = cfg.furrow_depth + rng.uniform(-0.02, 0.02, beds + 1)
-    padded = np.concatenate([bed_z[:, :1], bed_z, bed_z[:, -1:]], axis=1)
-    furrow_z = np.minimum(padded[:, :-1], padded[:, 1:]) - depth[None, :]
+    depth = furrow_depths(cfg, rng, beds + 1)
+    furrow_z = lower_neighbour_z(bed_z) - depth[None, :]
+    if cfg.furrow_fill > 0:  # a stream of its own: the draws above stay as they were
+        fill_rng = np.random.default_rng([cfg.seed, 5])
+        levels = np.stack([_fill_levels(fill_rng, t) for _ in range(beds + 1)], axis=1)
+        furrow_z = furrow_z + cfg.furrow_fill * depth[None, :] * levels
     poles = _poles(cfg, boundaries, path_y1, y_end)
     return Layout(cfg, rows_y, edges, bed_z, furrow_z, poles, boundaries)
+
+
+def lower_neighbour_z(bed_z: np.ndarray) -> np.ndarray:
+    """(rows, beds + 1) surface of each furrow's lower neighbouring bed (the wall furrows: their one bed)."""
+    padded = np.concatenate([bed_z[:, :1], bed_z, bed_z[:, -1:]], axis=1)
+    return np.minimum(padded[:, :-1], padded[:, 1:])
+
+
+def furrow_depths(cfg: GreenhouseConfig, rng: np.random.Generator, count: int) -> np.ndarray:
+    """Depth of each furrow below its lower neighbouring bed: ``furrow_depth`` +/- 2 cm, never negative.
+
+    The jitter shrinks with shallow furrows (at most the depth itself), so flat-planted beds
+    (``furrow_depth`` 0) have furrows level with their lower bed, never bumps above it.
+    """
+    jitter = min(0.02, cfg.furrow_depth)
+    return np.maximum(cfg.furrow_depth + rng.uniform(-jitter, jitter, count), 0.0)
+
+
+def _fill_levels(rng: np.random.Generator, t: np.ndarray) -> np.ndarray:
+    """Fill of one furrow along its length ``t`` (0..1): smooth, flat-topped patches of silt or water.
+
+    About one patch per 5 m (at least one), each 1.5..4 m long with a level of 0.5..1 and
+    0.3 m soft ends; where patches overlap the higher one counts.
+    """
+    out = np.zeros_like(t)
+    for _ in range(1 + rng.poisson(t[-1] / 5.0)):
+        centre, half, level = rng.uniform(0, t[-1]), rng.uniform(0.75, 2.0), rng.uniform(0.5, 1.0)
+        window = 0.5 * (np.tanh((t - centre + half) / 0.3) - np.tanh((t - centre - half) / 0.3))
+        out = np.maximum(out, level * window)
+    return out
 
 
 def _nominal_edges(cfg: GreenhouseConfig, rng: np.random.Generator, x0: float, x1: float,

@@ -121,6 +121,19 @@ def ground_mesh(layout: Layout, rng: np.random.Generator, soil: tuple[int, int, 
     return Mesh(vertices.astype(np.float32), faces.astype(np.uint32), labels, materials, colours)
 
 
+def on_floor(mesh: Mesh, layout: Layout) -> Mesh:
+    """``mesh`` on the layout's floor plane: every vertex raised by ``layout.floor_z`` at its y.
+
+    A shear along z, so vertical edges (walls, poles) stay vertical and x, y are kept: the
+    top-down truth is the same on a sloped floor. A level floor returns ``mesh`` itself.
+    """
+    if layout.cfg.floor_slope_deg == 0 or len(mesh.vertices) == 0:
+        return mesh
+    vertices = mesh.vertices.astype(np.float64)
+    vertices[:, 2] += layout.floor_z(vertices[:, 1])
+    return Mesh(vertices.astype(np.float32), mesh.faces, mesh.labels, mesh.materials, mesh.colours)
+
+
 #: nominal base colours; each greenhouse tints them (soils and concrete differ between halls)
 BASE_COLOURS = {SOIL_TOP: (112, 92, 74), CONCRETE: (150, 148, 142), KERB: (120, 118, 112),
                 WALL: (196, 202, 198), STEEL: (150, 155, 160)}

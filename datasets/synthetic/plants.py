@@ -1,7 +1,8 @@
 """Cabbage plants on the beds: rosettes of bent leaves whose size follows the growth stage.
 
 Seedlings (7 days) leave most of the bed bare; at 28 days the outer leaves of the two rows
-cover the bed edges and hang into the furrows.
+cover the bed edges and reach a few centimetres over the furrows. ``plant_spread`` scales
+the rosette radius (1.5 at 28 days: leaves well into the furrows).
 """
 
 from __future__ import annotations
@@ -41,8 +42,9 @@ def plant_positions(layout: Layout, rng: np.random.Generator) -> np.ndarray:
 
 
 def plant_mesh(layout: Layout, rng: np.random.Generator) -> Mesh:
-    """All leaves of all plants as one mesh (4 triangles per leaf)."""
+    """All leaves of all plants as one mesh (4 triangles per leaf), on the level floor."""
     radius, leaves, green = STAGES[layout.cfg.growth_stage]
+    radius = radius * layout.cfg.plant_spread
     centres = plant_positions(layout, rng)
     n = len(centres)
     if n == 0:
