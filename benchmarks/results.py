@@ -12,7 +12,7 @@ from pathlib import Path
 
 from benchmarks.common import RESULTS_DIR, machine_line
 
-ORDER = ("synthetic", "segmentation", "training", "mapping", "planning")
+ORDER = ("synthetic", "segmentation", "training", "mapping", "geometry", "planning")
 
 
 def _fmt(value: object) -> str:

@@ -48,6 +48,10 @@ raster:
   weighting: across_beds    # across_beds (inverse variance of the across-bed position) | none (paper)
   depth_noise: 0.0033       # depth error std at 1 m, grows with depth^2 (D455: 2 % at 6 m)
   noise_floor: 0.005        # m, smallest position std a point is credited with
+  geometry: true            # furrows as dips below their banks, poles as standing points (mapping/terrain.py)
+  furrow_window: 0.6        # m across the beds; must exceed the widest furrow
+  stand_height: 0.35        # m; points above it stand out of the ground (poles), crops stay below
+  pole_points: 10           # standing points that make a cell a pole
 
 output:
   dir: outputs/infer_rgbd

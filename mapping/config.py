@@ -126,9 +126,20 @@ class RasterConfig:
     weighting: str = "across_beds"
     depth_noise: float = 0.0033  # depth error std at 1 m (grows with depth^2): D455, 2 % at 6 m
     noise_floor: float = 0.005  # m, smallest position std a point is credited with
+    # geometry: the ground's shape as evidence (mapping/terrain.py): furrows are dips below
+    # their banks, poles stand out of the ground; scores and features methods only
+    geometry: bool = True
+    furrow_window: float = 0.6  # m across the beds, wider than the widest furrow (pole lines: 0.5)
+    stand_height: float = 0.35  # m above the ground plane: higher points stand (poles), crops stay below
+    pole_points: int = 10  # standing points that make a cell a pole (background)
 
     def __post_init__(self) -> None:
         require(self.resolution > 0, "raster.resolution", "must be positive")
+        require(
+            self.furrow_window >= 3 * self.resolution, "raster.furrow_window", "must span at least 3 cells"
+        )
+        require(self.stand_height > 0, "raster.stand_height", "must be positive")
+        require(self.pole_points >= 1, "raster.pole_points", "must be >= 1")
         require(self.h0 > 0, "raster.h0", "must be positive")
         require(self.weighting in ("none", "across_beds"), "raster.weighting", "must be none or across_beds")
         require(self.depth_noise >= 0, "raster.depth_noise", "must be >= 0")

@@ -43,6 +43,7 @@ from mapping.raster import (
 )
 from mapping.readers import RGBDSequence, open_sequence
 from mapping.semantics import SemanticSource, make_source
+from mapping.terrain import TerrainGrid, fuse_terrain, network_log_posterior
 
 log = logging.getLogger(__name__)
 
@@ -242,26 +243,75 @@ def alignment(
 
 def rasterize(
     cloud: SemanticCloud, source: SemanticSource, cfg: InferRGBDConfig, timer: Timer
-) -> tuple[np.ndarray, GridSpec]:
+) -> tuple[np.ndarray, GridSpec, np.ndarray | None]:
+    """Classes per cell, the grid, and the mean point scores per cell (None for majority)."""
     r = cfg.raster
     bounds = cloud.band_bounds(r.h0)
     spec = GridSpec.covering(np.zeros((0, 2)) if bounds is None else bounds, r.resolution)
     k = len(source.class_table)
+    mean = None
     with timer("raster"):
         if r.method == "scores":
-            classes = rasterize_scores(
-                ((c.points, c.scores, c.weights) for c in cloud.chunks), spec, k, r.h0
-            ).classes()
+            grid = rasterize_scores(((c.points, c.scores, c.weights) for c in cloud.chunks), spec, k, r.h0)
+            classes, mean = grid.classes(), grid.mean_scores()
         elif r.method == "features":
             W, b = source.classifier()
-            classes, _ = rasterize_features(
+            classes, mean = rasterize_features(
                 ((c.points, c.features, c.weights) for c in cloud.chunks), spec, W, b, r.h0
             )
         else:
             classes = rasterize_majority(
                 ((c.points, c.scores.argmax(axis=1)) for c in cloud.chunks), spec, k, r.h0
             )
-    return classes, spec
+    return classes, spec, mean
+
+
+def apply_geometry(
+    cloud: SemanticCloud,
+    spec: GridSpec,
+    classes: np.ndarray,
+    mean_scores: np.ndarray | None,
+    shares: np.ndarray,
+    source: SemanticSource,
+    cfg: InferRGBDConfig,
+    timer: Timer,
+    beds_aligned: bool,
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """raster.geometry: the classes and shares corrected by the ground's shape, and a record."""
+    r = cfg.raster
+    why = None
+    if mean_scores is None or source.score_kind == "none":
+        why = "raster.method=majority" if mean_scores is None else "semantics.source=none"
+        why += " has no per-cell posterior to correct"
+    elif not beds_aligned:
+        why = "no bed yaw was found, so the map's x axis need not run across the beds"
+    if why is not None:
+        log.info("raster.geometry skipped: %s", why)
+        return classes, shares, {"applied": False, "reason": why}
+    with timer("geometry"):
+        terrain = TerrainGrid(spec, r.h0, r.stand_height)
+        for c in cloud.chunks:
+            terrain.add(c.points)
+        result = fuse_terrain(
+            network_log_posterior(mean_scores, source.score_kind == "logits"),
+            shares,
+            terrain,
+            source.class_table,
+            r.furrow_window,
+            r.pole_points,
+        )
+    info = result.info
+    log.info(
+        "geometry: furrow depth %.3f m over bed roughness %.3f m; %d cells turned furrow, %d left it; "
+        "%d pole cells, %d stray background cells relabelled",
+        info["furrow_depth_m"],
+        info["roughness_m"],
+        info["cells_changed_to_furrow"],
+        info["cells_changed_from_furrow"],
+        info["pole_cells"],
+        info["stray_background_cells"],
+    )
+    return result.classes, result.shares, {"applied": True, **info}
 
 
 def class_shares(cloud: SemanticCloud, spec: GridSpec, num_classes: int, h0: float) -> np.ndarray:
@@ -369,7 +419,15 @@ def run(cfg: InferRGBDConfig) -> MappingResult:
     if cfg.fusion.voxel_size > 0:
         with timer("voxels"):
             cloud = voxel_downsample(cloud, cfg.fusion.voxel_size)
-    classes, spec = rasterize(cloud, source, cfg, timer)
+    classes, spec, mean_scores = rasterize(cloud, source, cfg, timer)
+    with timer("shares"):
+        shares = class_shares(cloud, spec, len(source.class_table), cfg.raster.h0)
+    geometry = {"applied": False, "reason": "raster.geometry=false"}
+    if cfg.raster.geometry:
+        beds_aligned = not cfg.align.yaw or align_info.get("yaw_rad") is not None
+        classes, shares, geometry = apply_geometry(
+            cloud, spec, classes, mean_scores, shares, source, cfg, timer, beds_aligned
+        )
     mode = "odometry" if use_odometry else "given"
     name = Path(seq.path).name or "sequence"
     out_dir = Path(cfg.output.dir) / f"{name}_{mode}"
@@ -381,12 +439,11 @@ def run(cfg: InferRGBDConfig) -> MappingResult:
             "poses": mode,
             **source.describe(),
             "raster_method": cfg.raster.method,
+            "raster_geometry": bool(geometry["applied"]),
             "h0": cfg.raster.h0,
             "map_from_input": map_from_input.tolist(),
         },
     )
-    with timer("shares"):
-        shares = class_shares(cloud, spec, len(source.class_table), cfg.raster.h0)
     with timer("evaluate"):
         metrics = evaluate(seq, traj, grid, map_from_input, use_odometry, shares)
     metrics.update(
@@ -395,6 +452,7 @@ def run(cfg: InferRGBDConfig) -> MappingResult:
             "keyframes": len(traj.keyframes),
             "points_fused": fused_points,
             "points_kept": len(cloud),
+            "geometry": geometry,
             **info,
             "alignment": align_info,
         }

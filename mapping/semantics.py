@@ -76,6 +76,9 @@ class SemanticSource:
 
     name = ""
     class_table: ClassTable = GREENHOUSE
+    #: What the point scores are: ``logits`` of a network, one-hot ``votes`` of labels, or
+    #: ``none`` (no semantics); raster.geometry reads a cell's posterior accordingly.
+    score_kind = "logits"
 
     def classifier(self) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
         """Weight ``(K, C)`` and bias ``(K,)`` with ``scores = W @ features + b``."""
@@ -97,6 +100,7 @@ class LabelSource(SemanticSource):
     """Ground-truth label images: one-hot features, identity classifier; 255 pixels get none."""
 
     name = "labels"
+    score_kind = "votes"
 
     def __init__(self, class_table: ClassTable = GREENHOUSE) -> None:
         self.class_table = class_table
@@ -128,6 +132,7 @@ class GeometrySource(SemanticSource):
     the map is an occupancy map of observed cells."""
 
     name = "none"
+    score_kind = "none"
 
     def __init__(self, class_table: ClassTable = GREENHOUSE) -> None:
         self.class_table = class_table

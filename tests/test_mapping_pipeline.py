@@ -26,8 +26,9 @@ def pattern(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.where(y < -0.4, PATH, cls)
 
 
-def write_floor_sequence(folder, xs, empty=(), missing=()):
-    """A camera 1 m above a flat floor looking straight down, moving along x (TUM layout)."""
+def write_floor_sequence(folder, xs, empty=(), missing=(), furrow_depth=0.0):
+    """A camera 1 m above a flat floor looking straight down, moving along x (TUM layout);
+    with ``furrow_depth`` the furrow pixels read that much farther (a dip)."""
     for sub in ("rgb", "depth", "labels"):
         (folder / sub).mkdir(parents=True)
     u, v = np.meshgrid(np.arange(W), np.arange(H))
@@ -41,7 +42,12 @@ def write_floor_sequence(folder, xs, empty=(), missing=()):
         name = f"{k / 10:.6f}.png"
         cv2.imwrite(str(folder / "rgb" / name), GREENHOUSE.colorize(labels)[..., ::-1])
         cv2.imwrite(str(folder / "labels" / name), labels)
-        depth = np.zeros((H, W), np.uint16) if k in empty else np.full((H, W), 1000, np.uint16)
+        # a ray that meets the furrow's bottom reads 1 + depth; one that enters the furrow but
+        # meets its side wall reads half that dip (the wall's points are furrow too)
+        s = 1.0 + furrow_depth
+        bottom = pattern(x0 + (u - W / 2) / F * s, -(v - H / 2) / F * s) == FURROW
+        dip = np.where(bottom, furrow_depth, np.where(labels == FURROW, furrow_depth / 2, 0.0))
+        depth = np.zeros((H, W), np.uint16) if k in empty else (1000 * (1 + dip)).astype(np.uint16)
         if k not in missing:
             cv2.imwrite(str(folder / "depth" / name), depth)
         poses.append(T)
@@ -113,12 +119,37 @@ def test_the_three_rasterizations_agree_on_labels(tmp_path) -> None:
 
     def grid(method: str, weighting: str) -> np.ndarray:
         over = {"raster.method": method, "raster.weighting": weighting, "output.clouds": False}
+        over["raster.geometry"] = False  # majority has no posterior for it to correct
         return run(_config(tmp_path / method / weighting, seq, **over)).grid.classes
 
     plain = [grid(m, "none") for m in ("scores", "features", "majority")]
     np.testing.assert_array_equal(plain[0], plain[1])
     np.testing.assert_array_equal(plain[0], plain[2])
     np.testing.assert_array_equal(grid("scores", "across_beds"), grid("features", "across_beds"))
+
+
+def test_geometry_is_recorded_and_leaves_true_labels_as_they_are(tmp_path) -> None:
+    """On true labels the ground's shape has little to correct: flat floor or 0.15 m furrows, the
+    map is as accurate as without geometry (only cells split between classes may change); the
+    furrows' depth is found; majority skips it."""
+    for depth in (0.0, 0.15):
+        seq = write_floor_sequence(tmp_path / f"floor{depth}", np.arange(0.0, 1.61, 0.2), furrow_depth=depth)
+        on = run(_config(tmp_path / f"on{depth}", seq, **{"output.clouds": False}))
+        off = run(
+            _config(tmp_path / f"off{depth}", seq, **{"output.clouds": False, "raster.geometry": False})
+        )
+        assert on.metrics["geometry"]["applied"] and on.grid.metadata["raster_geometry"]
+        assert not off.metrics["geometry"]["applied"] and not off.grid.metadata["raster_geometry"]
+        changed = on.grid.classes != off.grid.classes
+        assert changed.mean() < 0.05 and (changed.any() or depth == 0.0)
+        assert _accuracy_vs_pattern(on.grid) >= _accuracy_vs_pattern(off.grid) - 0.005
+        assert abs(on.metrics["geometry"]["furrow_depth_m"] - depth) < 0.02
+    majority = run(
+        _config(tmp_path / "majority", seq, **{"output.clouds": False, "raster.method": "majority"})
+    )
+    assert (
+        not majority.metrics["geometry"]["applied"] and "majority" in majority.metrics["geometry"]["reason"]
+    )
 
 
 def test_tilted_and_turned_input_is_levelled(tmp_path) -> None:

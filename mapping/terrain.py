@@ -1,0 +1,314 @@
+"""The ground's shape as evidence for the map's classes (``raster.geometry``).
+
+The network decides a cell's class from colour alone and errs where colour is weakest: at the
+thin furrows, where soil on a bed's side slope looks like the bed. The fused cloud knows better
+there: every furrow is a channel about 0.15 m deep between two beds, and every support pole is a
+steel tube standing out of the ground. This module turns both into per-cell evidence and
+combines it with the network's per-cell posterior:
+
+- ``TerrainGrid``: running per-cell sums over the same chunks as the score grid (points in the
+  height band, their summed height, points standing above ``stand_height``). Exact and
+  streaming: three numbers per cell, no points kept.
+- ``depression``: how far a cell lies below the banks on both sides of it across the beds (a
+  morphological closing of the height raster along x, minus the height). A bed cell has about
+  0, a furrow cell the furrow's depth, whatever the beds' own heights or the floor's slope.
+- ``furrow_log_likelihood_ratio``: ``log p(depression | furrow) - log p(depression | bed)``, from
+  histograms of the depression weighted by the network's own posteriors on this map (no ground
+  truth, no constants tuned on a greenhouse). A map whose furrows are not deeper than its beds
+  (flat-planted beds) yields flat histograms and no evidence.
+- ``fuse_terrain``: adds the ratio to the network's log-posterior of furrow (Bayes; path and
+  background are flat ground to the depression, as a bed is), weighted by the depression's
+  share in the mix below (about 1 for a network that errs at every furrow edge, near 0 for
+  true labels, whose split cells the depression only re-counts); re-splits each cell's soil
+  share between bed and furrow by an inverse-variance mix of the network's furrow fraction and
+  the depression's (the shares give the measured widths their sub-cell edges); marks cells with
+  standing points (poles) as background and gives small background blobs with nothing
+  standing their best other class.
+
+Figures: ``benchmarks/RESULTS.md`` (section "Furrows and poles from geometry").
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numba import njit
+from scipy import ndimage
+
+from core.classes import UNKNOWN, ClassTable
+
+log = logging.getLogger(__name__)
+
+#: Depression histogram bins (m): the evidence is a step function of the depression.
+DEPRESSION_BINS = np.arange(-0.05, 0.40 + 1e-9, 0.02)
+#: Height given to unseen cells in the closing: below any ground, so they never raise a bank.
+_UNSEEN = -1e3
+#: Share of each class's histogram mass spread evenly over the bins (a Dirichlet prior in
+#: proportion to the class's total, so equal shapes give a ratio of exactly 0).
+_PRIOR_MASS = 0.01
+#: Floor of a one-hot vote share before its log is taken (ground-truth labels as the source).
+VOTE_FLOOR = 1e-3
+
+
+@njit(cache=True, nogil=True)
+def _accumulate_terrain(points, x0, y0, res, nx, ny, h0, stand_lo, stand_hi, acc):
+    """Per point in the grid: band points add 1 and their height to ``acc[cell, 0:2]``, points
+    between ``stand_lo`` and ``stand_hi`` add 1 to ``acc[cell, 2]``."""
+    for i in range(points.shape[0]):
+        z = points[i, 2]
+        in_band = -h0 < z < h0
+        standing = stand_lo < z < stand_hi
+        if not (in_band or standing):
+            continue
+        ix = int(np.floor((np.float64(points[i, 0]) - x0) / res))
+        iy = int(np.floor((np.float64(points[i, 1]) - y0) / res))
+        if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
+            continue
+        cell = iy * nx + ix
+        if in_band:
+            acc[cell, 0] += 1.0
+            acc[cell, 1] += z
+        if standing:
+            acc[cell, 2] += 1.0
+
+
+class TerrainGrid:
+    """Running per-cell ground statistics of a map-frame cloud (ground at z = 0)."""
+
+    def __init__(self, spec, h0: float = 0.5, stand_height: float = 0.35, stand_top: float = 2.5) -> None:
+        self.spec, self.h0 = spec, h0
+        self.stand_height, self.stand_top = stand_height, stand_top
+        self.acc = np.zeros((spec.size, 3), np.float64)  # band points, their height sum, standing points
+
+    def add(self, points: np.ndarray) -> None:
+        """Accumulate one chunk of map-frame points."""
+        s = self.spec
+        _accumulate_terrain(
+            np.ascontiguousarray(points, np.float32),
+            s.origin[0],
+            s.origin[1],
+            s.resolution,
+            s.shape[1],
+            s.shape[0],
+            self.h0,
+            self.stand_height,
+            self.stand_top,
+            self.acc,
+        )
+
+    def height(self) -> np.ndarray:
+        """``(ny, nx)`` mean height of the band points per cell, NaN where none fell."""
+        n, total = self.acc[:, 0], self.acc[:, 1]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(n > 0, total / n, np.nan).reshape(self.spec.shape)
+
+    def standing(self) -> np.ndarray:
+        """``(ny, nx)`` number of points standing above ``stand_height`` per cell."""
+        return self.acc[:, 2].reshape(self.spec.shape)
+
+
+def depression(height: np.ndarray, window_cells: int) -> np.ndarray:
+    """``(ny, nx)`` depth of each cell below its banks across the beds (x), 0 where unobserved.
+
+    The closing (dilation then erosion) along x with a ``window_cells`` line fills every dip
+    narrower than the window up to its lower bank; minus the height that is the dip's depth at
+    the cell. The window must exceed the widest furrow (it then never spans a whole bed's width
+    of dip). Unobserved cells take part as the lowest ground, so they never raise a bank: a cell
+    seen on one side only gets no depth from the unseen side.
+    """
+    observed = np.isfinite(height)
+    half = window_cells // 2 + 1  # the grid's outside is unseen too: padded as the lowest ground
+    filled = np.pad(np.where(observed, height, _UNSEEN), ((0, 0), (half, half)), constant_values=_UNSEEN)
+    kernel = np.ones((1, window_cells | 1), np.uint8)
+    closed = cv2.morphologyEx(filled.astype(np.float32), cv2.MORPH_CLOSE, kernel)[:, half:-half]
+    return np.where(observed, closed - height, 0.0).astype(np.float32)
+
+
+def furrow_log_likelihood_ratio(
+    dep: np.ndarray, observed: np.ndarray, p_bed: np.ndarray, p_furrow: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per cell ``log p(dep | furrow) - log p(dep | bed)`` and the ratio per bin of
+    ``DEPRESSION_BINS``.
+
+    The two likelihoods are histograms of the observed cells' depression, each cell counted with
+    the network's posterior of the class (soft labels), plus a small even prior (1 % of the class's mass), so
+    the ratio is calibrated on the map itself: its shape follows this greenhouse's furrow depth
+    and its noise, and a bin both classes fill alike carries no evidence.
+    """
+    nbins = len(DEPRESSION_BINS) - 1
+    index = np.clip(np.digitize(dep, DEPRESSION_BINS) - 1, 0, nbins - 1)
+    counts = {}
+    for name, p in (("bed", p_bed), ("furrow", p_furrow)):
+        hist = np.bincount(index[observed], weights=p[observed], minlength=nbins)
+        counts[name] = hist + _PRIOR_MASS * max(hist.sum(), 1.0) / nbins
+    per_bin = np.log(counts["furrow"] / counts["furrow"].sum()) - np.log(counts["bed"] / counts["bed"].sum())
+    return np.where(observed, per_bin[index], 0.0), per_bin
+
+
+def depression_fraction(dep: np.ndarray, bed: np.ndarray, furrow: np.ndarray) -> tuple[np.ndarray, dict]:
+    """Each cell's furrow fraction read from its depression: 0 up to the beds' own roughness
+    (90th percentile of the bed cells' depression), 1 from the furrows' depth (median of the
+    furrow cells') less that roughness, linear between, so a cell on a side slope's middle, the
+    class boundary, reads one half."""
+    rough = float(np.percentile(dep[bed], 90)) if bed.any() else 0.0
+    depth = float(np.median(dep[furrow])) if furrow.any() else 0.0
+    span = depth - 2 * rough
+    if span <= 0:
+        return np.zeros_like(dep), {"roughness_m": rough, "furrow_depth_m": depth}
+    return np.clip((dep - rough) / span, 0.0, 1.0), {"roughness_m": rough, "furrow_depth_m": depth}
+
+
+def _interior_error(fraction: np.ndarray, bed_inside: np.ndarray, furrow_inside: np.ndarray) -> float:
+    """Mean squared error of a furrow fraction where the answer is known to be 0 or 1."""
+    errors = np.concatenate([fraction[bed_inside] ** 2, (1.0 - fraction[furrow_inside]) ** 2])
+    return float(errors.mean()) if len(errors) else float("nan")
+
+
+def mix_furrow_shares(
+    net_fraction: np.ndarray, geo_fraction: np.ndarray, classes: np.ndarray, bed: int, furrow: int
+) -> tuple[np.ndarray, float]:
+    """Inverse-variance mix of two estimates of each cell's furrow fraction, and the network's
+    weight. Each estimate's variance is its error inside beds and furrows (cells whose
+    neighbours across x have the same class), where the true fraction is 0 or 1: ground-truth
+    labels thus keep almost all the weight, a weak network gives most of it to the depression."""
+    bed_inside = ndimage.binary_erosion(classes == bed, np.ones((1, 5)))
+    furrow_inside = ndimage.binary_erosion(classes == furrow, np.ones((1, 3)))
+    var_net = _interior_error(net_fraction, bed_inside, furrow_inside)
+    var_geo = _interior_error(geo_fraction, bed_inside, furrow_inside)
+    if not np.isfinite(var_net) or not np.isfinite(var_geo):
+        return net_fraction, 1.0
+    w = (1 / max(var_net, 1e-6)) / (1 / max(var_net, 1e-6) + 1 / max(var_geo, 1e-6))
+    return w * net_fraction + (1 - w) * geo_fraction, float(w)
+
+
+def pole_cells(standing: np.ndarray, min_points: int) -> np.ndarray:
+    """Cells with at least ``min_points`` points standing above the ground's band."""
+    return standing >= min_points
+
+
+def unsupported_blobs(
+    classes: np.ndarray, background: int, standing: np.ndarray, max_cells: int
+) -> np.ndarray:
+    """Small background blobs (at most ``max_cells``, 8-connected) without a single standing
+    point: colour called them obstacles, but nothing stands there."""
+    labels, n = ndimage.label(classes == background, structure=np.ones((3, 3)))
+    if n == 0:
+        return np.zeros(classes.shape, bool)
+    index = np.arange(1, n + 1)
+    size = ndimage.sum_labels(np.ones(classes.shape), labels, index)
+    stand = ndimage.sum_labels(standing, labels, index)
+    bad = np.zeros(n + 1, bool)
+    bad[1:] = (size <= max_cells) & (stand == 0)
+    return bad[labels]
+
+
+def network_log_posterior(mean_scores: np.ndarray, logits: bool) -> np.ndarray:
+    """``(K, ny, nx)`` per-cell log-posterior from the mean point scores: the log-softmax of the
+    mean logits, or the log of the vote shares when the scores are one-hot labels."""
+    if logits:
+        finite = np.isfinite(mean_scores).all(axis=0)
+        safe = np.where(finite, mean_scores, 0.0)
+        shifted = safe - safe.max(axis=0, keepdims=True)
+        return np.where(finite, shifted - np.log(np.exp(shifted).sum(axis=0, keepdims=True)), np.nan)
+    return np.log(np.maximum(mean_scores, VOTE_FLOOR))
+
+
+def resplit_soil(
+    shares: np.ndarray, dep: np.ndarray, reference: np.ndarray, observed: np.ndarray, bed: int, furrow: int
+) -> tuple[np.ndarray, float, dict]:
+    """``shares`` with each observed cell's soil share (bed + furrow) re-split by the mix of the
+    network's furrow fraction and the depression's; the network's weight in that mix; and the
+    furrow depth and bed roughness read from the depression. ``reference``: the classes the
+    two fractions are judged against."""
+    shares = shares.copy()
+    soil = shares[bed] + shares[furrow]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        net_fraction = np.where(soil > 0, shares[furrow] / soil, 0.0)
+    geo_fraction, depth_info = depression_fraction(
+        dep, observed & (reference == bed), observed & (reference == furrow)
+    )
+    fraction, net_weight = mix_furrow_shares(net_fraction, geo_fraction, reference, bed, furrow)
+    shares[furrow] = np.where(observed, soil * fraction, shares[furrow])
+    shares[bed] = np.where(observed, soil * (1 - fraction), shares[bed])
+    return shares, net_weight, depth_info
+
+
+def mark_poles(
+    classes: np.ndarray,
+    scores: np.ndarray,
+    standing: np.ndarray,
+    observed: np.ndarray,
+    background: int,
+    pole_points: int,
+    max_cells: int,
+) -> tuple[np.ndarray, dict]:
+    """Cells with standing points become background; small bare background blobs take their
+    best other class of ``scores`` ``(K, ny, nx)``."""
+    classes = classes.copy()
+    poles = pole_cells(standing, pole_points) & observed
+    classes[poles] = background
+    stray = unsupported_blobs(classes, background, standing, max_cells) & observed
+    if stray.any():
+        other = np.where(observed, scores, -np.inf)
+        other[background] = -np.inf
+        classes[stray] = other.argmax(axis=0)[stray]
+    return classes, {"pole_cells": int(poles.sum()), "stray_background_cells": int(stray.sum())}
+
+
+@dataclass
+class TerrainResult:
+    classes: np.ndarray  # (ny, nx) int8
+    shares: np.ndarray  # (K, ny, nx)
+    info: dict
+
+
+def fuse_terrain(
+    log_posterior: np.ndarray,
+    shares: np.ndarray,
+    terrain: TerrainGrid,
+    table: ClassTable,
+    window_m: float,
+    pole_points: int,
+    pole_diameter_m: float = 0.25,
+) -> TerrainResult:
+    """The map's classes and class shares with the ground's shape taken into account.
+
+    ``log_posterior`` ``(K, ny, nx)``: the network's per-cell log-posterior (NaN unobserved);
+    ``shares`` ``(K, ny, nx)``: each cell's fraction of points per class.
+    """
+    bed, furrow, background = (table.id(n) for n in ("planting_bed", "furrow", "background"))
+    height = terrain.height()
+    observed = np.isfinite(log_posterior).all(axis=0) & np.isfinite(height)
+    dep = depression(height, int(round(window_m / terrain.spec.resolution)))
+    post = np.exp(np.where(observed, log_posterior, -np.inf))
+    llr, per_bin = furrow_log_likelihood_ratio(dep, observed, post[bed], post[furrow])
+    fused = np.where(observed, log_posterior, 0.0)
+    before = np.where(observed, fused.argmax(axis=0), UNKNOWN)
+    # The classes with the evidence at full weight are the reference for judging the two
+    # estimates of each cell's furrow fraction (the network's own classes would vouch for it).
+    # Path and background are flat ground to the depression, as a bed is.
+    reference = (fused + np.eye(len(fused))[furrow][:, None, None] * llr).argmax(axis=0)
+    shares, net_weight, depth_info = resplit_soil(shares, dep, reference, observed, bed, furrow)
+    # The evidence then counts as much as the depression does in that mix: a network already
+    # right at the furrows' edges (true labels) keeps its classes, since in a cell split between
+    # two classes the depression only re-counts the split the network saw.
+    fused[furrow] += (1.0 - net_weight) * llr
+    classes = np.where(observed, fused.argmax(axis=0), UNKNOWN).astype(np.int8)
+    max_cells = int((pole_diameter_m / terrain.spec.resolution) ** 2)
+    classes, pole_info = mark_poles(
+        classes, fused, terrain.standing(), observed, background, pole_points, max_cells
+    )
+    info = {
+        "furrow_llr_per_bin": np.round(per_bin, 3).tolist(),
+        "depression_bins_m": np.round(DEPRESSION_BINS, 3).tolist(),
+        **{k: round(v, 4) for k, v in depth_info.items()},
+        "network_share_weight": round(net_weight, 4),
+        "evidence_weight": round(1.0 - net_weight, 4),
+        "cells_changed_to_furrow": int(((classes == furrow) & (before != furrow)).sum()),
+        "cells_changed_from_furrow": int(((classes != furrow) & (before == furrow)).sum()),
+        **pole_info,
+    }
+    return TerrainResult(classes, shares, info)

@@ -1,0 +1,199 @@
+"""The ground's shape as map evidence (mapping/terrain.py): known answers and invariants."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.classes import GREENHOUSE, UNKNOWN
+from mapping.raster import GridSpec
+from mapping.terrain import (
+    TerrainGrid,
+    depression,
+    depression_fraction,
+    furrow_log_likelihood_ratio,
+    fuse_terrain,
+    mix_furrow_shares,
+    network_log_posterior,
+    unsupported_blobs,
+)
+
+BG, BED, FURROW, PATH = (GREENHOUSE.id(n) for n in GREENHOUSE.names)
+RES = 0.05
+
+
+def bed_profile(nx: int = 60, ny: int = 20, low_bed: float = 0.0, high_bed: float = 0.1, depth: float = 0.15):
+    """Heights of two beds (cells 0-19 at ``low_bed``, 26-59 at ``high_bed``) and a 0.3 m furrow
+    (cells 20-25) ``depth`` below the lower one; and the true classes."""
+    x = np.arange(nx)
+    row = np.where(x < 20, low_bed, high_bed)
+    furrow = (x >= 20) & (x < 26)
+    row = np.where(furrow, low_bed - depth, row)
+    classes = np.where(furrow, FURROW, BED)
+    return np.tile(row, (ny, 1)).astype(np.float64), np.tile(classes, (ny, 1))
+
+
+def test_depression_is_the_depth_below_the_lower_bank() -> None:
+    height, truth = bed_profile()
+    dep = depression(height, window_cells=12)
+    np.testing.assert_allclose(dep[truth == FURROW], 0.15, atol=1e-6)
+    np.testing.assert_allclose(dep[truth == BED], 0.0, atol=1e-6)
+
+
+def test_depression_ignores_a_floor_sloping_across_the_beds() -> None:
+    """A floor tilted along x (3 degrees) is no dip: closing a monotonic profile leaves it as it is."""
+    height, truth = bed_profile()
+    tilted = height + 0.0025 * np.arange(height.shape[1])[None, :]
+    dep = depression(tilted, window_cells=12)
+    np.testing.assert_allclose(dep[truth == BED], 0.0, atol=1e-6)
+    assert (dep[truth == FURROW] > 0.13).all()
+
+
+def test_unobserved_cells_never_make_a_dip() -> None:
+    """A bed cell next to unseen cells has no depression; a furrow seen with one bank only
+    gets none from the unseen side."""
+    height, _ = bed_profile()
+    height[:, 26:] = np.nan  # the right bank is unseen
+    dep = depression(height, window_cells=12)
+    assert np.all(dep[:, 26:] == 0)
+    np.testing.assert_allclose(dep[:, :20], 0.0, atol=1e-6)
+    np.testing.assert_allclose(dep[:, 20:26], 0.0, atol=1e-6)
+
+
+def test_terrain_grid_agrees_with_numpy() -> None:
+    rng = np.random.default_rng(0)
+    spec = GridSpec((0.0, 0.0), RES, (10, 12))
+    points = np.column_stack(
+        [rng.uniform(-0.1, 0.7, 5000), rng.uniform(-0.1, 0.6, 5000), rng.uniform(-1, 3, 5000)]
+    )
+    grid = TerrainGrid(spec, h0=0.5, stand_height=0.35, stand_top=2.5)
+    grid.add(points[:2000])
+    grid.add(points[2000:])
+    ix = np.floor(points[:, 0] / RES).astype(int)
+    iy = np.floor(points[:, 1] / RES).astype(int)
+    inside = (ix >= 0) & (ix < 12) & (iy >= 0) & (iy < 10)
+    band = inside & (np.abs(points[:, 2]) < 0.5)
+    cell = iy * 12 + ix
+    n = np.bincount(cell[band], minlength=120)
+    total = np.bincount(cell[band], weights=points[band, 2], minlength=120)
+    stand = inside & (points[:, 2] > 0.35) & (points[:, 2] < 2.5)
+    expected = np.where(n > 0, total / np.maximum(n, 1), np.nan).reshape(10, 12)
+    np.testing.assert_allclose(grid.height(), expected, rtol=1e-5)
+    np.testing.assert_array_equal(grid.standing(), np.bincount(cell[stand], minlength=120).reshape(10, 12))
+
+
+def test_log_likelihood_ratio_favours_furrow_at_furrow_depth_and_is_flat_without_dips() -> None:
+    height, truth = bed_profile()
+    dep = depression(height, 12)
+    observed = np.ones(dep.shape, bool)
+    p_furrow = np.where(truth == FURROW, 0.6, 0.1)
+    llr, _ = furrow_log_likelihood_ratio(dep, observed, 1 - p_furrow, p_furrow)
+    assert (llr[truth == FURROW] > 1).all() and (llr[truth == BED] < 0).all()
+    flat, _ = furrow_log_likelihood_ratio(np.zeros_like(dep), observed, 1 - p_furrow, p_furrow)
+    np.testing.assert_allclose(flat, 0.0, atol=1e-9)  # flat-planted beds: no evidence
+
+
+def test_network_log_posterior_normalizes_and_keeps_unobserved_unknown() -> None:
+    mean = np.array([[[1.0, np.nan]], [[3.0, np.nan]], [[-2.0, np.nan]], [[0.0, np.nan]]])
+    logp = network_log_posterior(mean, logits=True)
+    np.testing.assert_allclose(np.exp(logp[:, 0, 0]).sum(), 1.0)
+    assert logp[:, 0, 0].argmax() == 1 and np.isnan(logp[:, 0, 1]).all()
+    votes = network_log_posterior(np.array([[[1.0]], [[0.0]]]), logits=False)
+    np.testing.assert_allclose(votes[:, 0, 0], [0.0, np.log(1e-3)])
+
+
+def _posterior(truth: np.ndarray, missed: np.ndarray) -> np.ndarray:
+    """A weak network's log-posterior: right but unsure on beds and most furrow cells, and
+    calling the ``missed`` furrow cells bed (0.6 against 0.3)."""
+    p = np.full((4, *truth.shape), 0.05)
+    p[BED] = np.where(truth == BED, 0.8, 0.3)
+    p[FURROW] = np.where(truth == FURROW, 0.6, 0.1)
+    p[BED][missed], p[FURROW][missed] = 0.6, 0.3
+    return np.log(p / p.sum(axis=0))
+
+
+def _terrain(height: np.ndarray, standing: np.ndarray | None = None) -> TerrainGrid:
+    """A terrain grid holding ``height`` (one point per cell) and ``standing`` counts."""
+    ny, nx = height.shape
+    grid = TerrainGrid(GridSpec((0.0, 0.0), RES, (ny, nx)))
+    grid.acc[:, 0] = 1.0
+    grid.acc[:, 1] = height.ravel()
+    if standing is not None:
+        grid.acc[:, 2] = standing.ravel()
+    return grid
+
+
+def test_fusion_recovers_furrow_cells_the_network_missed() -> None:
+    height, truth = bed_profile()
+    missed = (truth == FURROW) & (np.arange(truth.shape[1])[None, :] % 3 == 0)
+    logp = _posterior(truth, missed)
+    shares = np.exp(logp)
+    result = fuse_terrain(logp, shares, _terrain(height), GREENHOUSE, window_m=0.6, pole_points=10)
+    assert (logp.argmax(axis=0)[missed] == BED).all()  # the network alone misses them
+    np.testing.assert_array_equal(result.classes, truth)
+    assert result.info["cells_changed_to_furrow"] == missed.sum()
+    np.testing.assert_allclose(result.info["furrow_depth_m"], 0.15, atol=1e-6)
+
+
+def test_fusion_changes_nothing_on_flat_planted_beds() -> None:
+    _, truth = bed_profile()
+    missed = (truth == FURROW) & (np.arange(truth.shape[1])[None, :] % 3 == 0)
+    logp = _posterior(truth, missed)
+    flat = np.zeros(truth.shape)
+    result = fuse_terrain(logp, np.exp(logp), _terrain(flat), GREENHOUSE, window_m=0.6, pole_points=10)
+    np.testing.assert_array_equal(result.classes, logp.argmax(axis=0))
+
+
+def test_standing_points_make_a_pole_and_a_bare_background_blob_is_relabelled() -> None:
+    height, truth = bed_profile()
+    logp = _posterior(truth, np.zeros(truth.shape, bool))
+    stray = (slice(4, 6), slice(5, 7))  # colour says obstacle, nothing stands there
+    logp[BG][stray] = 5.0
+    standing = np.zeros(truth.shape)
+    standing[10, 40] = 50  # a pole in the right bed
+    result = fuse_terrain(logp, np.exp(logp), _terrain(height, standing), GREENHOUSE, 0.6, pole_points=10)
+    assert result.classes[10, 40] == BG
+    assert (result.classes[stray] == BED).all()
+    assert result.info["pole_cells"] == 1 and result.info["stray_background_cells"] == 4
+
+
+def test_unsupported_blobs_spare_large_regions_and_standing_blobs() -> None:
+    classes = np.full((20, 20), BED)
+    classes[:, :8] = BG  # a wall-sized region
+    classes[10:12, 14:16] = BG  # a pole-sized blob with a standing point
+    classes[2:4, 14:16] = BG  # a bare blob
+    standing = np.zeros((20, 20))
+    standing[10, 14] = 3
+    bare = unsupported_blobs(classes, BG, standing, max_cells=25)
+    assert bare.sum() == 4 and bare[2:4, 14:16].all()
+
+
+def test_share_mix_trusts_the_more_accurate_estimate() -> None:
+    _, truth = bed_profile()
+    exact = (truth == FURROW).astype(float)
+    noisy = np.clip(exact + np.random.default_rng(0).normal(0, 0.3, exact.shape), 0, 1)
+    mixed, w = mix_furrow_shares(exact, noisy, truth, BED, FURROW)
+    assert w > 0.99 and np.abs(mixed - exact).max() < 0.01
+    _, w_swapped = mix_furrow_shares(noisy, exact, truth, BED, FURROW)
+    assert w_swapped < 0.01
+
+
+def test_depression_fraction_reads_half_at_half_depth() -> None:
+    dep = np.array([[0.0, 0.075, 0.15, 0.15, 0.3]])
+    bed = np.array([[True, False, False, False, False]])
+    furrow = np.array([[False, False, True, True, False]])
+    fraction, info = depression_fraction(dep, bed, furrow)
+    np.testing.assert_allclose(fraction, [[0.0, 0.5, 1.0, 1.0, 1.0]], atol=0.01)
+    assert info["roughness_m"] == 0.0
+
+
+@pytest.mark.parametrize("observed_columns", [slice(0, 60), slice(0, 30)])
+def test_unobserved_cells_stay_unknown(observed_columns) -> None:
+    height, truth = bed_profile()
+    logp = _posterior(truth, np.zeros(truth.shape, bool))
+    mask = np.zeros(truth.shape, bool)
+    mask[:, observed_columns] = True
+    logp[:, ~mask] = np.nan
+    height[~mask] = np.nan
+    result = fuse_terrain(logp, np.exp(logp), _terrain(height), GREENHOUSE, 0.6, 10)
+    assert (result.classes[~mask] == UNKNOWN).all() and (result.classes[mask] != UNKNOWN).all()
