@@ -4,13 +4,28 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# Open3D needs libusb at import time; install it from Debian when it is missing.
-if ! ldconfig -p | grep -q 'libusb-1.0.so.0'; then
+# Debian libraries needed at run time, installed when missing: libusb for Open3D (required at
+# import time), and the OpenGL / X11 runtime that pyorbslam3's ORB-SLAM3 and Pangolin link
+# (optional: without them ORB-SLAM3 poses are unavailable and their tests skip).
+have=$(ldconfig -p)
+missing() { ! grep -q "[[:space:]]$1 " <<<"$have"; }
+required=()
+missing libusb-1.0.so.0 && required+=(libusb-1.0-0 libgomp1)
+orbslam=()
+for lib_pkg in libOpenGL.so.0:libopengl0 libGLX.so.0:libglx0 libGL.so.1:libgl1 libEGL.so.1:libegl1 \
+               libX11.so.6:libx11-6 libXext.so.6:libxext6 libSM.so.6:libsm6 libICE.so.6:libice6; do
+  missing "${lib_pkg%%:*}" && orbslam+=("${lib_pkg##*:}")
+done
+if [ $((${#required[@]} + ${#orbslam[@]})) -gt 0 ]; then
   if [ "$(id -u)" = 0 ]; then
-    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 libgomp1
-  else
-    echo "libusb-1.0-0 is missing: install it (sudo apt-get install libusb-1.0-0)" >&2
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${required[@]}" "${orbslam[@]}"
+  elif [ ${#required[@]} -gt 0 ]; then
+    echo "libusb-1.0-0 is missing: install it (sudo apt-get install ${required[*]} ${orbslam[*]})" >&2
     exit 1
+  else
+    echo "ORB-SLAM3 poses (pyorbslam3) need the Debian libraries ${orbslam[*]}:" \
+         "sudo apt-get install ${orbslam[*]} (until then they are unavailable and their tests skip)" >&2
   fi
 fi
 
@@ -19,3 +34,5 @@ PYTHON=${PYTHON:-python3}
 .venv/bin/python -m pip install --quiet --upgrade pip
 .venv/bin/python -m pip install --quiet -r requirements.txt
 .venv/bin/python -c "import torch, transformers, open3d, onnxruntime" >/dev/null
+.venv/bin/python -c "import pyorbslam3" >/dev/null 2>&1 ||
+  echo "pyorbslam3 does not import: ORB-SLAM3 poses are unavailable (see docs/mapping.md)" >&2
