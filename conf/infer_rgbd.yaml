@@ -1,14 +1,14 @@
 # python infer_rgbd.py [group=option ...] [key=value ...]   (docs/mapping.md)
 # No arguments: the default synthetic survey (rendered on first use), the training run's
 # checkpoint if one exists (else ground-truth labels, with a warning), the sequence's poses.
-# Group rgbd (synthetic | sevenscenes | redwood) picks the input; poses.source=odometry tracks.
+# Group rgbd (synthetic | sevenscenes | redwood) picks the input; poses.source=odometry or orbslam3 tracks.
 defaults:
   - _self_                  # first: an rgbd group may set poses.* for its sensor
   - rgbd: synthetic
   - override hydra/job_logging: stdout
 
 poses:
-  source: auto              # auto = given if the sequence has a trajectory, else odometry
+  source: auto              # auto = given if the sequence has a trajectory, else odometry; or given | odometry | orbslam3
   keyframe_translation: 0.10
   keyframe_rotation: 10.0
   odometry_scale: 2
@@ -17,6 +17,9 @@ poses:
   odometry_term: hybrid     # hybrid (photometric + geometric) | color (photometric only; rgbd=synthetic)
   odometry_max_jump: 0.1    # m per frame from the constant-velocity guess; a registration beyond it is replaced by the guess
   odometry_max_jump_rotation: 5.0   # degrees per frame, likewise
+  vocabulary: null          # orbslam3: DBoW2 text vocabulary; null = $PYORBSLAM3_VOCAB, then the package cache (python -m mapping.vocabulary builds one)
+  orbslam_settings: null    # orbslam3: an ORB-SLAM3 1.0 settings file; null = written from the sequence's intrinsics
+  loop_closing: true        # orbslam3: ORB-SLAM3's loop closer
 
 semantics:
   source: auto              # auto | labels | checkpoint | bundle | none

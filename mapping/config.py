@@ -35,7 +35,9 @@ class InputConfig:
 @dataclass
 class PosesConfig:
     """``given``: the sequence's trajectory; ``odometry``: the built-in RGB-D odometry;
-    ``auto``: given when the sequence has poses, else odometry."""
+    ``orbslam3``: ORB-SLAM3 RGB-D (pyorbslam3, optional; mapping/orbslam.py), whose final
+    bundle-adjusted poses re-place the fused keyframes; ``auto``: given when the sequence has
+    poses, else odometry."""
 
     source: str = "auto"
     keyframe_translation: float = 0.10  # m moved since the last keyframe
@@ -46,10 +48,15 @@ class PosesConfig:
     odometry_term: str = "hybrid"  # Open3D Jacobian: hybrid (photometric + geometric) or color
     odometry_max_jump: float = 0.1  # m per frame from the constant-velocity guess, else rejected
     odometry_max_jump_rotation: float = 5.0  # degrees per frame, likewise
+    vocabulary: str | None = None  # DBoW2 text vocabulary; null: $PYORBSLAM3_VOCAB, then the cache
+    orbslam_settings: str | None = None  # an ORB-SLAM3 1.0 settings file; null: written from the intrinsics
+    loop_closing: bool = True  # ORB-SLAM3's loop closer (its default)
 
     def __post_init__(self) -> None:
         require(
-            self.source in ("auto", "given", "odometry"), "poses.source", "must be auto, given or odometry"
+            self.source in ("auto", "given", "odometry", "orbslam3"),
+            "poses.source",
+            "must be auto, given, odometry or orbslam3",
         )
         require(self.keyframe_translation >= 0, "poses.keyframe_translation", "must be >= 0")
         require(self.keyframe_rotation >= 0, "poses.keyframe_rotation", "must be >= 0")

@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from core.config import to_plain
 from core.gridmap import SemanticGridMap
-from core.io import atomic_path, read_json, write_json
+from core.io import atomic_path, read_json, write_json, write_text
 from core.tum import write_trajectory
 from mapping.cloud import (
     SemanticCloud,
@@ -101,18 +101,25 @@ def _frame_indices(cfg: InferRGBDConfig, n: int) -> list[int]:
     return list(range(cfg.input.first, last + 1, cfg.input.step))
 
 
-def fuse_sequence(
-    seq: RGBDSequence,
-    source: SemanticSource,
-    cfg: InferRGBDConfig,
-    timer: Timer,
-    use_odometry: bool,
-    with_features: bool,
-) -> tuple[SemanticCloud, Trajectory, dict]:
-    """Stream the frames: pose, keyframe decision, semantics, back-projection, fusion."""
-    p, f = cfg.poses, cfg.fusion
-    odometry = (
-        RGBDOdometry(
+def pose_source(cfg: InferRGBDConfig, seq: RGBDSequence) -> str:
+    """``given``, ``odometry`` or ``orbslam3``: where this run's poses come from."""
+    source = cfg.poses.source
+    if source == "auto":
+        return "given" if seq.poses is not None else "odometry"
+    if source == "given" and seq.poses is None:
+        raise ValueError(
+            f"poses.source=given but {seq.path} has no trajectory; "
+            "set input.trajectory or poses.source=odometry (or orbslam3)"
+        )
+    return source
+
+
+def make_tracker(seq: RGBDSequence, cfg: InferRGBDConfig, mode: str, work_dir: Path):
+    """The pose estimator of ``mode`` (None for given poses): ``step(frame)`` gives
+    ``(pose, is_keyframe)`` or None for a frame without a pose."""
+    p = cfg.poses
+    if mode == "odometry":
+        return RGBDOdometry(
             seq.intrinsics,
             p.keyframe_translation,
             p.keyframe_rotation,
@@ -123,9 +130,58 @@ def fuse_sequence(
             max_jump=p.odometry_max_jump,
             max_jump_rotation=p.odometry_max_jump_rotation,
         )
-        if use_odometry
-        else None
-    )
+    if mode == "orbslam3":
+        from mapping.orbslam import ORBSLAM3Tracker  # optional (GPL-3.0): imported only when asked for
+
+        return ORBSLAM3Tracker.for_sequence(
+            seq,
+            p.vocabulary,
+            p.orbslam_settings,
+            keyframe_translation=p.keyframe_translation,
+            keyframe_rotation=p.keyframe_rotation,
+            loop_closing=p.loop_closing,
+            work_dir=work_dir / "orbslam3",
+        )
+    return None
+
+
+def fuse_sequence(
+    seq: RGBDSequence,
+    source: SemanticSource,
+    cfg: InferRGBDConfig,
+    timer: Timer,
+    mode: str,
+    with_features: bool,
+    work_dir: Path,
+) -> tuple[SemanticCloud, Trajectory, dict]:
+    """Stream the frames: pose, keyframe decision, semantics, back-projection, fusion; then, for
+    ORB-SLAM3, move every fused keyframe to its final (loop-closed, bundle-adjusted) pose."""
+    tracker = make_tracker(seq, cfg, mode, work_dir)
+    try:
+        cloud, traj, skipped = _fuse_frames(seq, source, cfg, timer, tracker, with_features)
+        info = {"skipped": skipped, "odometry_failures": getattr(tracker, "failures", 0)}
+        if mode == "orbslam3":
+            with timer("poses"):
+                info["tracking"] = replace_with_final_poses(cloud, traj, tracker.finish(), work_dir)
+    except BaseException:
+        if hasattr(tracker, "close"):
+            tracker.close()
+        raise
+    if not cloud.chunks:
+        raise ValueError(f"{seq.path}: no keyframe produced any point (skipped: {skipped})")
+    return cloud, traj, info
+
+
+def _fuse_frames(
+    seq: RGBDSequence,
+    source: SemanticSource,
+    cfg: InferRGBDConfig,
+    timer: Timer,
+    tracker,
+    with_features: bool,
+) -> tuple[SemanticCloud, Trajectory, dict]:
+    """The frame loop: a frame without depth or without a pose is never fused."""
+    p, f = cfg.poses, cfg.fusion
     is_keyframe = KeyframeSelector(p.keyframe_translation, p.keyframe_rotation)
     cloud, traj = SemanticCloud(), Trajectory()
     skipped = {"no_pose": 0, "empty_depth": 0, "no_points": 0}
@@ -136,10 +192,10 @@ def fuse_sequence(
             skipped["empty_depth"] += 1
             continue
         with timer("poses"):
-            if odometry is not None:
-                tracked = odometry.step(frame)
+            if tracker is not None:
+                tracked = tracker.step(frame)
                 if tracked is None:
-                    skipped["empty_depth"] += 1
+                    skipped["no_pose"] += 1
                     continue
                 pose, key = tracked
             else:
@@ -165,9 +221,38 @@ def fuse_sequence(
             skipped["no_points"] += 1
             continue
         traj.keyframes.append(frame.index)
-    if not cloud.chunks:
-        raise ValueError(f"{seq.path}: no keyframe produced any point (skipped: {skipped})")
-    return cloud, traj, {"skipped": skipped, "odometry_failures": odometry.failures if odometry else 0}
+    return cloud, traj, skipped
+
+
+def replace_with_final_poses(cloud: SemanticCloud, traj: Trajectory, final, work_dir: Path) -> dict:
+    """Move each fused keyframe's points and each frame's pose to ORB-SLAM3's final pose
+    (``final``: an ``ORBSLAM3Trajectory``); a frame it kept no pose for keeps its online one.
+    Writes the per-frame tracking states; returns what was done."""
+    online = dict(zip(traj.indices, traj.poses))
+    moved, shifts = 0, []
+    for chunk in cloud.chunks:
+        correction = final.correction(chunk.keyframe, online[chunk.keyframe])
+        if correction is None:
+            continue
+        R, t = correction[:3, :3].astype(np.float32), correction[:3, 3].astype(np.float32)
+        chunk.points = chunk.points @ R.T + t
+        moved += 1
+        shifts.append(float(np.linalg.norm(correction[:3, 3])))
+    finals = {int(i): P for i, P in zip(final.indices, final.poses)}
+    traj.poses = [finals.get(int(i), P) for i, P in zip(traj.indices, traj.poses)]
+    work_dir.mkdir(parents=True, exist_ok=True)
+    write_text(
+        work_dir / "tracking_states.csv",
+        "frame,timestamp,state\n" + "".join(f"{i},{t:.6f},{state}\n" for i, t, state in final.states),
+    )
+    return {
+        "state_counts": dict(final.state_counts),
+        "map_resets": final.map_resets,
+        "loop_events": final.loop_events,
+        "jumps_absorbed": final.jumps,
+        "keyframes_moved_to_final_pose": moved,
+        "largest_keyframe_shift_m": round(max(shifts, default=0.0), 4),
+    }
 
 
 def remove_noise(cloud: SemanticCloud, cfg: InferRGBDConfig, timer: Timer) -> SemanticCloud:
@@ -327,19 +412,19 @@ def evaluate(
     traj: Trajectory,
     grid: SemanticGridMap,
     map_from_input: np.ndarray,
-    use_odometry: bool,
+    estimated: bool,
     shares: np.ndarray | None = None,
 ) -> dict:
-    """Trajectory error (odometry vs given poses) and map scores vs the twin's ground truth."""
+    """Trajectory error (estimated vs the sequence's poses) and map scores vs the twin's truth."""
     metrics: dict = {}
-    world_from_input = np.eye(4) if not use_odometry else None
-    if use_odometry and seq.poses is not None:
+    world_from_input = np.eye(4) if not estimated else None
+    if estimated and seq.poses is not None:
         truth = seq.poses[np.asarray(traj.indices)]
         fps = 1.0 / np.median(np.diff(traj.timestamps)) if len(traj.timestamps) > 1 else None
         err = trajectory_errors(np.stack(traj.poses), truth, fps)
         metrics["trajectory"] = err
         world_from_input = np.asarray(err["frame_alignment"])
-        log.info("odometry ATE RMSE %.4f m over %d frames", err["ate_rmse_m"], err["frames"])
+        log.info("estimated poses: ATE RMSE %.4f m over %d frames", err["ate_rmse_m"], err["frames"])
     if seq.scene_dir is not None and world_from_input is not None:
         world_from_map = world_from_input @ np.linalg.inv(map_from_input)
         truth_map = SemanticGridMap.load(seq.scene_dir / "gt_map.yaml")
@@ -387,12 +472,10 @@ def run(cfg: InferRGBDConfig) -> MappingResult:
     timer = Timer()
     start = time.perf_counter()
     seq = resolve_sequence(cfg)
-    use_odometry = cfg.poses.source == "odometry" or (cfg.poses.source == "auto" and seq.poses is None)
-    if cfg.poses.source == "given" and seq.poses is None:
-        raise ValueError(
-            f"poses.source=given but {seq.path} has no trajectory; "
-            "set input.trajectory or poses.source=odometry"
-        )
+    mode = pose_source(cfg, seq)
+    estimated = mode != "given"
+    name = Path(seq.path).name or "sequence"
+    out_dir = Path(cfg.output.dir) / f"{name}_{mode}"
     source = make_source(
         cfg.semantics.source,
         cfg.semantics.checkpoint,
@@ -406,11 +489,11 @@ def run(cfg: InferRGBDConfig) -> MappingResult:
         seq.path,
         seq.kind,
         len(seq),
-        "odometry" if use_odometry else "the given trajectory",
+        mode if estimated else "the given trajectory",
         source.name,
     )
     with_features = cfg.raster.method == "features"
-    cloud, traj, info = fuse_sequence(seq, source, cfg, timer, use_odometry, with_features)
+    cloud, traj, info = fuse_sequence(seq, source, cfg, timer, mode, with_features, out_dir)
     fused_points = len(cloud)
     cloud = remove_noise(cloud, cfg, timer)
     map_from_input, align_info = alignment(cloud, traj, source, cfg, timer)
@@ -428,9 +511,6 @@ def run(cfg: InferRGBDConfig) -> MappingResult:
         classes, shares, geometry = apply_geometry(
             cloud, spec, classes, mean_scores, shares, source, cfg, timer, beds_aligned
         )
-    mode = "odometry" if use_odometry else "given"
-    name = Path(seq.path).name or "sequence"
-    out_dir = Path(cfg.output.dir) / f"{name}_{mode}"
     grid = spec.to_map(
         classes,
         source.class_table,
@@ -445,7 +525,7 @@ def run(cfg: InferRGBDConfig) -> MappingResult:
         },
     )
     with timer("evaluate"):
-        metrics = evaluate(seq, traj, grid, map_from_input, use_odometry, shares)
+        metrics = evaluate(seq, traj, grid, map_from_input, estimated, shares)
     metrics.update(
         {
             "frames_tracked": len(traj.poses),

@@ -301,3 +301,34 @@ def test_a_second_camera_in_one_process_is_refused(orbslam3, small_vocab):
     other = Intrinsics(376.7, 376.7, 319.5, 239.5, 640, 480)
     with pytest.raises(RuntimeError, match="needs a new process"):
         ORBSLAM3Tracker(other, small_vocab[0], name="twin")
+
+
+def test_infer_rgbd_maps_on_orbslam3_final_poses(orbslam3, shared_data, tmp_path):
+    """poses.source=orbslam3 in the mapping run: frames tracked, keyframes moved to the final
+    poses, ATE against the dataset's poses, the states written; nothing fused without a pose."""
+    from core.config import to_typed
+    from mapping.config import InferRGBDConfig
+    from mapping.pipeline import run
+
+    vocab, _ = build_vocabulary(
+        [shared_data / "open3d_redwood" / "RGBD"], tmp_path / "voc.txt", k=4, levels=3, progress=False
+    )
+    cfg = to_typed(
+        {
+            "input": {"sequence": str(shared_data / "sevenscenes_redkitchen"), "last": 79},
+            "poses": {"source": "orbslam3", "vocabulary": str(vocab)},
+            "semantics": {"source": "none"},
+            "output": {"dir": str(tmp_path / "out"), "clouds": False},
+        },
+        InferRGBDConfig,
+    )
+    result = run(cfg)
+    m = result.metrics
+    assert result.out_dir.name == "sevenscenes_redkitchen_orbslam3"
+    assert m["tracking"]["state_counts"].get("OK", 0) >= 75
+    assert m["frames_tracked"] + m["skipped"]["no_pose"] + m["skipped"]["empty_depth"] == 80
+    assert 3 <= m["tracking"]["keyframes_moved_to_final_pose"] <= m["keyframes"]
+    assert m["trajectory"]["ate_rmse_m"] < 0.03
+    states = (result.out_dir / "tracking_states.csv").read_text().splitlines()
+    assert states[0] == "frame,timestamp,state" and len(states) == 81
+    assert (result.out_dir / "orbslam3" / "orbslam3_CameraTrajectory.txt").is_file()
