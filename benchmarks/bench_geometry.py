@@ -108,8 +108,9 @@ def summarize(out_dir: Path) -> dict:
 
 
 def _ratio(on: float | None, off: float | None) -> float | None:
-    """How many times smaller the error is with geometry (errors: MRE, or 1 - IoU)."""
-    if on is None or off is None or on <= 0:
+    """How many times smaller the error is with geometry (errors: MRE, or 1 - IoU); None when
+    either is missing or the error with geometry is nil (a ratio of rounding noise)."""
+    if on is None or off is None or on < 1e-9:
         return None
     return off / on
 
@@ -130,6 +131,9 @@ def table_rows(name: str, semantics: str, on: dict, off: dict) -> list[dict]:
         ("pole_mre", "pole spacing MRE", True),
     ):
         a, b = on.get(key), off.get(key)
+        if a is None and b is None:
+            continue  # e.g. no two pole lines in view
+        a, b = (None if v is None else round(v, 6) for v in (a, b))
         ratio = (
             _ratio(a, b) if is_error else _ratio(None if a is None else 1 - a, None if b is None else 1 - b)
         )
