@@ -68,6 +68,7 @@ CLEANUPS = {
     "default": CleanupConfig(),  # conf/cleanup.yaml: seams, path-edge specks, short breaks
     "rows": CleanupConfig(fit_furrow_rows_margin_m=0.0),  # plus the furrow-row fit
     "rows margin": CleanupConfig(fit_furrow_rows_margin_m=0.05),  # the fit, a cell inside at 5 cm
+    "no breaks": CleanupConfig(close_furrow_breaks_m=None),  # the defaults less the furrow breaks
 }
 
 
@@ -82,6 +83,7 @@ class Variant:
     edge: float = 1.0  # conf/plan.yaml
 
 
+BUILT_EXTRA = "SC-A*, cleanup without furrow breaks"  # also reported for built maps
 VARIANTS = (
     Variant("SC-A* (the defaults: K=0, edge cost 1, cleanup default)"),
     Variant("SC-A*, edge cost 0 (the paper's costs)", edge=0.0),
@@ -91,6 +93,7 @@ VARIANTS = (
     Variant("SC-A*, cleanup rows", cleanup="rows"),
     Variant("SC-A*, cleanup rows, edge cost 0", cleanup="rows", edge=0.0),
     Variant("SC-A*, K=8, cleanup rows margin", shift_cells=8, cleanup="rows margin"),
+    Variant("SC-A*, cleanup without furrow breaks", cleanup="no breaks"),
     Variant("grid A*", planner="astar"),
     Variant("RRT", planner="rrt"),
 )
@@ -152,6 +155,12 @@ class BuiltMap:
     severity: float = float("nan")
 
 
+def built_name(out_dir: str | Path) -> str:
+    """``built_<folder above>_<folder>``: maps of one sequence built two ways keep apart."""
+    out = Path(out_dir)
+    return f"built_{out.parent.name}_{out.name}"
+
+
 def built_map(out_dir: str | Path) -> BuiltMap:
     """The map in an ``infer_rgbd.py`` output folder and its sequence's true raster in its frame."""
     out = Path(out_dir)
@@ -164,7 +173,7 @@ def built_map(out_dir: str | Path) -> BuiltMap:
     x0, x1, _, _ = grid.extent  # the survey maps part of the hall: its exit is where the map ends
     ends[:, 0] = np.clip(ends[:, 0], x0, x1)
     scene = {"entrance": ends[0].tolist(), "exit": ends[1].tolist()}
-    return BuiltMap(f"built_{out.name}", truth, grid, scene)
+    return BuiltMap(built_name(out), truth, grid, scene)
 
 
 def _baseline(name: str, grid: SemanticGridMap, robot: Robot) -> GridAStar | RRT:
@@ -310,13 +319,13 @@ def main() -> None:
     if args.out != "imperfect_maps":
         title += f" ({args.out})"
     for folder in args.built:
-        name = f"built_{Path(folder).name}"
+        name = built_name(folder)
         mine = [r for r in built_rows if r["map"] == name]
         table += [{"measure": f"{name}, {r['variant']}: bed legs done / possible; clean",
                    "ours": r["done"] / r["possible"] if r["possible"] else float("nan"), "unit": "share",
                    "reference": r["clean"] / r["done"] if r["done"] else float("nan"),
                    "reference_name": "clean share", "note": f"{r['done']}/{r['possible']} legs"}
-                  for r in mine if r["variant"] in (variants[0].name, "grid A*", "RRT")]
+                  for r in mine if r["variant"] in (variants[0].name, BUILT_EXTRA, "grid A*", "RRT")]
         meta = SemanticGridMap.load(Path(folder) / "grid_map.yaml").metadata or {}
         labels = f"{meta.get('source', '?')} {meta.get('bundle', '')}".strip()
         made = f"poses {meta.get('poses', '?')}, labels from {labels}"
