@@ -160,7 +160,7 @@ def fuse_sequence(
     try:
         cloud, traj, skipped = _fuse_frames(seq, source, cfg, timer, tracker, with_features)
         info = {"skipped": skipped, "odometry_failures": getattr(tracker, "failures", 0)}
-        if mode == "orbslam3":
+        if hasattr(tracker, "finish"):  # a tracker that optimizes its poses after the run
             with timer("poses"):
                 info["tracking"] = replace_with_final_poses(cloud, traj, tracker.finish(), work_dir)
     except BaseException:
@@ -225,9 +225,13 @@ def _fuse_frames(
 
 
 def replace_with_final_poses(cloud: SemanticCloud, traj: Trajectory, final, work_dir: Path) -> dict:
-    """Move each fused keyframe's points and each frame's pose to ORB-SLAM3's final pose
-    (``final``: an ``ORBSLAM3Trajectory``); a frame it kept no pose for keeps its online one.
-    Writes the per-frame tracking states; returns what was done."""
+    """Move each fused keyframe's points and each frame's pose to the tracker's final pose.
+
+    ``final``: what the tracker's ``finish()`` returns (``mapping.orbslam.ORBSLAM3Trajectory``
+    or the like): ``indices``/``poses`` of the final trajectory, ``correction(index, online)``
+    and, optionally, per-frame ``states`` and counters. A frame without a final pose keeps its
+    online one. Writes the per-frame states when there are any; returns what was done.
+    """
     online = dict(zip(traj.indices, traj.poses))
     moved, shifts = 0, []
     for chunk in cloud.chunks:
@@ -240,16 +244,16 @@ def replace_with_final_poses(cloud: SemanticCloud, traj: Trajectory, final, work
         shifts.append(float(np.linalg.norm(correction[:3, 3])))
     finals = {int(i): P for i, P in zip(final.indices, final.poses)}
     traj.poses = [finals.get(int(i), P) for i, P in zip(traj.indices, traj.poses)]
-    work_dir.mkdir(parents=True, exist_ok=True)
-    write_text(
-        work_dir / "tracking_states.csv",
-        "frame,timestamp,state\n" + "".join(f"{i},{t:.6f},{state}\n" for i, t, state in final.states),
-    )
+    states = getattr(final, "states", [])
+    if states:
+        work_dir.mkdir(parents=True, exist_ok=True)
+        write_text(
+            work_dir / "tracking_states.csv",
+            "frame,timestamp,state\n" + "".join(f"{i},{t:.6f},{state}\n" for i, t, state in states),
+        )
+    counters = ("state_counts", "map_resets", "loop_events", "jumps")
     return {
-        "state_counts": dict(final.state_counts),
-        "map_resets": final.map_resets,
-        "loop_events": final.loop_events,
-        "jumps_absorbed": final.jumps,
+        **{k: getattr(final, k) for k in counters if hasattr(final, k)},
         "keyframes_moved_to_final_pose": moved,
         "largest_keyframe_shift_m": round(max(shifts, default=0.0), 4),
     }
