@@ -105,6 +105,21 @@ def draw_map_vs_truth(built: SemanticGridMap, truth: SemanticGridMap, path: Path
     plt.close(fig)
 
 
+def _poses_line(metrics: dict, built: SemanticGridMap) -> str:
+    """Which poses and which rasterization the map was built with (ground truth named as such)."""
+    meta = built.metadata or {}
+    poses = meta.get("poses", "?")
+    if poses == "given":
+        text = "Poses: the survey's TRUE poses (`poses.source=given`; a user's poses are estimated)"
+    else:
+        ate = metrics.get("trajectory", {}).get("ate_rmse_m")
+        text = f"Poses: estimated ({poses})"
+        if ate is not None:
+            text += f", ATE RMSE {ate:.3f} m against the true ones"
+    geometry = "on" if meta.get("raster_geometry") else "off"
+    return f"{text}; furrows and poles from geometry (`raster.geometry`) {geometry}."
+
+
 def map_section(layout: Layout) -> list[str]:
     """Map quality against the true raster and the section-3.2 measurements (Tables 5 and 7)."""
     metrics = read_json(layout.map / "metrics.json")
@@ -115,7 +130,8 @@ def map_section(layout: Layout) -> list[str]:
     quality = metrics["map"]
     lines = ["## 2. Semantic map of an unseen greenhouse (robot bundle on ONNX Runtime)", "",
              f"{metrics['keyframes']} keyframes of {metrics['frames_tracked']} frames, "
-             f"{metrics['points_kept']:,} points kept; {quality['observed_area_m2']:.0f} m² observed.", "",
+             f"{metrics['points_kept']:,} points kept; {quality['observed_area_m2']:.0f} m² observed. "
+             f"{_poses_line(metrics, built)}", "",
              f"![semantic map beside the true map]({_rel(picture, layout.out)})", ""]
     names = list(quality["per_class"])
     lines += _table(["map vs truth", "cell accuracy", "mIoU", *[f"{n.replace('_', ' ')} IoU" for n in names]],

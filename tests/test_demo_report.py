@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 
+from core.classes import GREENHOUSE
 from core.gridmap import SemanticGridMap
 from core.io import read_json, write_json
 from demo.config import DemoConfig
 from demo.pipeline import Layout, stage_commands
-from demo.report import build_report
+from demo.report import _poses_line, build_report
 
 
 def _planner(time_s, length, turns, violations):
@@ -161,3 +162,13 @@ def test_paths_on_the_built_map_are_judged_on_the_true_map(tiny_run):
     # a point robot on column 20: every state lies on the true bed; on column 24 none does
     assert "| sc_astar | 10 | 0 |" in text and "| astar | 0 | 0 |" in text
     assert "violations on the true map" in text
+
+
+def test_the_map_section_names_its_poses_and_geometry() -> None:
+    def grid(meta: dict) -> SemanticGridMap:
+        return SemanticGridMap(np.zeros((2, 2), np.int8), 0.05, (0.0, 0.0), GREENHOUSE, meta)
+
+    given = _poses_line({}, grid({"poses": "given", "raster_geometry": True}))
+    assert "TRUE poses" in given and "`raster.geometry`) on" in given
+    estimated = _poses_line({"trajectory": {"ate_rmse_m": 0.1234}}, grid({"poses": "orbslam3"}))
+    assert "estimated (orbslam3)" in estimated and "0.123 m" in estimated and ") off" in estimated
