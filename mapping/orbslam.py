@@ -305,6 +305,15 @@ class ORBSLAM3Trajectory:
 
 
 # --------------------------------------------------------------------------- tracker
+def _sequence_kwargs(seq: RGBDSequence) -> dict:
+    """The tracker arguments a sequence gives: frame rate (median stamp gap), name, depth camera."""
+    stamps = np.asarray(seq.timestamps, float)
+    gaps = np.diff(stamps)
+    gaps = gaps[gaps > 0]
+    fps = 1.0 / float(np.median(gaps)) if len(gaps) else 30.0
+    return {"fps": fps, "name": str(seq.path), "depth_intrinsics": seq.depth_intrinsics}
+
+
 # ORB-SLAM3 keeps the calibration and image bounds of the first frame it sees in static members
 # of its Frame class, for the whole process: a second tracker with another camera would track
 # with the first one's (measured: the twin's survey after 7-Scenes lost tracking at once).
@@ -407,12 +416,8 @@ class ORBSLAM3Tracker:
     @classmethod
     def for_sequence(cls, seq: RGBDSequence, vocabulary=None, settings=None, **kwargs) -> ORBSLAM3Tracker:
         """A tracker with the sequence's intrinsics, frame rate and name."""
-        stamps = np.asarray(seq.timestamps, float)
-        gaps = np.diff(stamps)
-        gaps = gaps[gaps > 0]
-        kwargs.setdefault("fps", 1.0 / float(np.median(gaps)) if len(gaps) else 30.0)
-        kwargs.setdefault("name", str(seq.path))
-        return cls(seq.intrinsics, vocabulary, settings, depth_intrinsics=seq.depth_intrinsics, **kwargs)
+        kwargs = {**_sequence_kwargs(seq), **kwargs}
+        return cls(seq.intrinsics, vocabulary, settings, **kwargs)
 
     @property
     def initialized(self) -> bool:
@@ -607,6 +612,132 @@ class ORBSLAM3Tracker:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+# --------------------------------------------------------------------------- own process
+def _serve(conn, args: tuple, kwargs: dict) -> None:
+    """The child side of ``ORBSLAM3Process``: one tracker, commands over ``conn``."""
+    try:
+        tracker = ORBSLAM3Tracker(*args, **kwargs)
+    except BaseException as err:  # noqa: BLE001 - every failure goes back to the parent
+        conn.send(("error", _portable(err)))
+        return
+    conn.send(("ok", None))
+    while True:
+        command, payload = conn.recv()
+        try:
+            if command == "step":
+                conn.send(("ok", (tracker.step(payload), tracker.failures)))
+                continue
+            result = tracker.finish() if command == "finish" else tracker.close()
+            conn.send(("ok", (result, tracker.failures)))
+        except BaseException as err:  # noqa: BLE001
+            tracker.close()
+            conn.send(("error", _portable(err)))
+        return
+
+
+def _portable(err: BaseException) -> BaseException:
+    """``err`` if it pickles, else a RuntimeError with its message."""
+    import pickle
+
+    try:
+        pickle.dumps(err)
+        return err
+    except Exception:  # noqa: BLE001
+        return RuntimeError(f"{type(err).__name__}: {err}")
+
+
+class ORBSLAM3Process:
+    """``ORBSLAM3Tracker`` in a process of its own, with the same ``step`` / ``finish`` /
+    ``close`` / ``failures``.
+
+    Why: in one process with ONNX Runtime and the other native libraries of the mapping run,
+    ORB-SLAM3's threads crashed ONNX Runtime's inference (a segmentation fault at the second
+    keyframe, measured with ``poses.loop_closing=false``; with ORB-SLAM3 alone or ONNX Runtime
+    alone no crash); and ORB-SLAM3 keeps one camera per process. A spawned child that holds
+    only ORB-SLAM3 avoids both; a frame costs one pickled copy of its colour and depth.
+    """
+
+    def __init__(self, *args, timeout_s: float = 120.0, **kwargs) -> None:
+        import multiprocessing as mp
+
+        self.name = str(kwargs.get("name", "RGB-D sequence"))
+        self.timeout_s = timeout_s
+        context = mp.get_context("spawn")
+        self._conn, child = context.Pipe()
+        self._process = context.Process(target=_serve, args=(child, args, kwargs), daemon=True)
+        self._process.start()
+        child.close()
+        self.failures = 0
+        self._open = True
+        self._receive()
+
+    @classmethod
+    def for_sequence(cls, seq: RGBDSequence, vocabulary=None, settings=None, **kwargs) -> ORBSLAM3Process:
+        """As ``ORBSLAM3Tracker.for_sequence``."""
+        kwargs = {**_sequence_kwargs(seq), **kwargs}
+        return cls(seq.intrinsics, vocabulary, settings, **kwargs)
+
+    def _receive(self):
+        waited = 0.0
+        while not self._conn.poll(1.0):
+            waited += 1.0
+            if not self._process.is_alive():
+                self._open = False
+                raise RuntimeError(
+                    f"{self.name}: the ORB-SLAM3 process died (exit code {self._process.exitcode})"
+                )
+            if waited >= self.timeout_s:
+                self.close()
+                raise RuntimeError(f"{self.name}: ORB-SLAM3 gave no answer within {self.timeout_s:.0f} s")
+        try:
+            status, payload = self._conn.recv()
+        except EOFError:
+            self._open = False
+            self._process.join(timeout=10)
+            raise RuntimeError(
+                f"{self.name}: the ORB-SLAM3 process died (exit code {self._process.exitcode})"
+            ) from None
+        if status == "error":
+            self._open = False
+            self._process.join(timeout=10)
+            raise payload
+        return payload
+
+    def _call(self, command: str, payload=None):
+        if not self._open:
+            raise RuntimeError(f"{self.name}: the ORB-SLAM3 process is no longer running")
+        self._conn.send((command, payload))
+        result, self.failures = self._receive()
+        return result
+
+    def step(self, frame: Frame) -> tuple[np.ndarray, bool] | None:
+        """Track one frame in the child (labels and given pose are not sent)."""
+        light = Frame(frame.index, frame.timestamp, frame.rgb, frame.depth, frame.name)
+        return self._call("step", light)
+
+    def finish(self) -> ORBSLAM3Trajectory:
+        result = self._call("finish")
+        self._stop()
+        return result
+
+    def close(self) -> None:
+        """Stop the child, whatever its state."""
+        if self._open and self._process.is_alive():
+            try:
+                self._conn.send(("close", None))
+                self._conn.poll(10.0) and self._conn.recv()
+            except (OSError, EOFError):
+                pass
+        self._stop()
+
+    def _stop(self) -> None:
+        self._open = False
+        self._process.join(timeout=10)
+        if self._process.is_alive():
+            self._process.kill()
+            self._process.join()
 
 
 # --------------------------------------------------------------------------- command line

@@ -131,9 +131,10 @@ def make_tracker(seq: RGBDSequence, cfg: InferRGBDConfig, mode: str, work_dir: P
             max_jump_rotation=p.odometry_max_jump_rotation,
         )
     if mode == "orbslam3":
-        from mapping.orbslam import ORBSLAM3Tracker  # optional (GPL-3.0): imported only when asked for
+        # optional (GPL-3.0): imported only when asked for; in its own process (ORBSLAM3Process)
+        from mapping.orbslam import ORBSLAM3Process
 
-        return ORBSLAM3Tracker.for_sequence(
+        return ORBSLAM3Process.for_sequence(
             seq,
             p.vocabulary,
             p.orbslam_settings,
