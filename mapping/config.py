@@ -50,7 +50,9 @@ class PosesConfig:
     odometry_max_jump_rotation: float = 5.0  # degrees per frame, likewise
     vocabulary: str | None = None  # DBoW2 text vocabulary; null: $PYORBSLAM3_VOCAB, then the cache
     orbslam_settings: str | None = None  # an ORB-SLAM3 1.0 settings file; null: written from the intrinsics
-    loop_closing: bool = True  # ORB-SLAM3's loop closer (its default)
+    # ORB-SLAM3's loop closer: off, as identical beds make it join different rows (measured,
+    # docs/experiments/2026-12-16-orbslam3.md)
+    loop_closing: bool = False
 
     def __post_init__(self) -> None:
         require(
