@@ -2,6 +2,8 @@
 # Stages: data -> train (experiment=quick) -> evaluate -> export (robot bundle) -> map an unseen
 # greenhouse with the bundle (ONNX Runtime) -> clean the built map (python -m planning.cleanup,
 # every edit kept as a layer) -> plan the paper's task with SC-A* and the paper's robot -> report.md.
+# The main map uses the survey's TRUE poses; the same survey is mapped, cleaned and planned again
+# on estimated poses (ORB-SLAM3), as a user without true poses would, and reported beside it.
 defaults:
   - demo_schema
   - _self_
@@ -19,6 +21,7 @@ map_overrides: [fusion.max_depth=5.0]   # the paper's working range (crops and g
 cleanup_overrides: []
 plan_overrides: []
 task: conf/tasks/paper_system_test.yaml
+estimated_poses: orbslam3  # the survey mapped again on estimated poses (orbslam3 | odometry | none); reported beside the true-pose map
 skip_existing: false
 
 hydra:

@@ -18,7 +18,7 @@ from omegaconf import DictConfig
 
 from core.config import CONF_DIR, ConfigError, to_typed
 from demo.config import DemoConfig
-from demo.pipeline import CRITICAL, run_demo
+from demo.pipeline import CRITICAL, ESTIMATED, run_demo
 from demo.report import build_report
 
 ConfigStore.instance().store(name="demo_schema", node=DemoConfig)
@@ -35,6 +35,10 @@ def main(cfg: DictConfig) -> None:
         sys.exit("demo: " + "; ".join(failed.values()))
     report = build_report(layout, failed)
     log.info("report: %s", report)
+    for stage in ESTIMATED:  # reported in the report, not a failure of the demo
+        if stage in failed:
+            log.warning("demo: on estimated poses, %s", failed[stage])
+    failed = {k: v for k, v in failed.items() if k not in ESTIMATED}
     if failed:
         sys.exit("demo: report written, but " + "; ".join(failed.values()))
 

@@ -70,9 +70,28 @@ class Layout:
     def stages(self) -> Path:
         return self.out / "stages.json"
 
+    @property
+    def vocabulary(self) -> Path:
+        """ORB-SLAM3's vocabulary, built from the training greenhouses' images (not the survey's)."""
+        return self.data / "orb_vocabulary.txt"
+
+    def map_estimated(self, poses: str) -> Path:
+        return self.out / "map_estimated" / f"{SURVEY_NAME}_{poses}"
+
+    @property
+    def cleaned_estimated(self) -> Path:
+        return self.out / "cleanup_estimated"
+
+    @property
+    def plan_estimated(self) -> Path:
+        return self.out / "plan_estimated"
+
 
 # Stages whose failure leaves nothing for the later ones to work on.
 CRITICAL = ("data", "train", "export", "map", "cleanup")
+# Stages that measure the survey on estimated poses: their failure (a plan the drifted map does
+# not allow) is reported, not a failure of the demo.
+ESTIMATED = ("vocabulary", "map_estimated", "cleanup_estimated", "plan_estimated")
 
 
 class StageFailed(RuntimeError):
@@ -104,11 +123,24 @@ def _render_survey(cfg: DemoConfig, layout: Layout) -> None:
     generate_survey(survey, layout.sequence.parent)
 
 
+def estimated_pose_source(cfg: DemoConfig) -> str | None:
+    """``orbslam3`` when asked for and pyorbslam3 imports, else ``odometry``; None for ``none``."""
+    if cfg.estimated_poses == "none":
+        return None
+    if cfg.estimated_poses == "orbslam3":
+        try:
+            import pyorbslam3  # noqa: F401
+        except ImportError as err:
+            log.warning("estimated poses: ORB-SLAM3 unavailable (%s), the built-in odometry instead", err)
+            return "odometry"
+    return cfg.estimated_poses
+
+
 def stage_commands(cfg: DemoConfig, layout: Layout) -> dict[str, list[str]]:
     """The command line of every subprocess stage, in the order they run."""
     py = sys.executable
     plan_common = [f"task={cfg.task}"]
-    return {
+    commands = {
         "train": [py, "train.py", f"dataset.root={layout.data / 'segmentation'}", *cfg.train_overrides,
                   f"hydra.run.dir={layout.train}", f"run_dir={layout.train}"],
         "evaluate": [py, "evaluate.py", f"checkpoints=[{layout.train}]",
@@ -125,6 +157,24 @@ def stage_commands(cfg: DemoConfig, layout: Layout) -> dict[str, list[str]]:
                           f"output_dir={layout.plan_truth}", f"hydra.run.dir={layout.plan_truth}",
                           *cfg.plan_overrides],
     }
+    poses = estimated_pose_source(cfg)
+    if poses is None:
+        return commands
+    mapped = layout.map_estimated(poses)
+    pose_args = [f"poses.source={poses}"]
+    if poses == "orbslam3":
+        images = layout.data / "segmentation" / "images"  # other greenhouses than the survey's
+        commands["vocabulary"] = [py, "-m", "mapping.vocabulary", str(images), str(layout.vocabulary)]
+        pose_args.append(f"poses.vocabulary={layout.vocabulary}")
+    commands["map_estimated"] = [py, "infer_rgbd.py", f"input.sequence={layout.sequence}", *pose_args,
+                                 "semantics.source=bundle", f"semantics.bundle={layout.bundle}",
+                                 f"output.dir={mapped.parent}", *cfg.map_overrides]
+    commands["cleanup_estimated"] = [py, "-m", "planning.cleanup", f"map={mapped / 'grid_map.yaml'}",
+                                     f"output_dir={layout.cleaned_estimated}", *cfg.cleanup_overrides]
+    commands["plan_estimated"] = [py, "-m", "planning", f"map={layout.cleaned_estimated / 'grid_map.yaml'}",
+                                  *plan_common, f"output_dir={layout.plan_estimated}",
+                                  f"hydra.run.dir={layout.plan_estimated}", *cfg.plan_overrides]
+    return commands
 
 
 def _done(name: str, layout: Layout) -> bool:
@@ -138,6 +188,10 @@ def _done(name: str, layout: Layout) -> bool:
         "cleanup": layout.cleaned / "cleanup.json",
         "plan": layout.plan / "plan.json",
         "plan_on_truth": layout.plan_truth / "plan.json",
+        "vocabulary": layout.vocabulary,
+        "map_estimated": next((layout.out / "map_estimated").glob("*/metrics.json"), Path("-")),
+        "cleanup_estimated": layout.cleaned_estimated / "cleanup.json",
+        "plan_estimated": layout.plan_estimated / "plan.json",
     }[name]
     return marker.is_file()
 
@@ -157,6 +211,9 @@ def run_demo(cfg: DemoConfig) -> tuple[Layout, dict[str, str]]:
     for name in ("data", *commands):
         if cfg.skip_existing and _done(name, layout) and name in times:
             log.info("== stage %s: outputs exist, skipped", name)
+            continue
+        if name in ESTIMATED and any(stage in failed for stage in ESTIMATED):
+            log.info("== stage %s: skipped, an earlier stage on estimated poses failed", name)
             continue
         failed.pop(name, None)
         start = time.perf_counter()

@@ -20,7 +20,7 @@ from benchmarks.common import machine_line
 from core.classes import UNKNOWN_COLOUR
 from core.gridmap import SemanticGridMap
 from core.io import read_json, write_text
-from demo.pipeline import Layout
+from demo.pipeline import ESTIMATED, Layout
 from mapping.measure import truth_on_built_map
 from planning.evaluate import evaluate_path
 from planning.robot import Robot
@@ -189,16 +189,16 @@ def _plan_lines(folder: Path, stage: str, layout: Layout, failed: dict[str, str]
     return lines + _table(header, _planner_rows(read_json(folder / "comparison.json")))
 
 
-def _judged_on_truth(layout: Layout) -> list[str]:
+def _judged_on_truth(map_dir: Path, plan_dir: Path) -> list[str]:
     """Every planner's path on the built map checked cell by cell on the true map: the crop it
     would crush. The twin's truth is resampled onto the built map's grid (mapping.measure)."""
-    truth = truth_on_built_map(layout.map)
-    comparison = layout.plan / "comparison.json"
+    truth = truth_on_built_map(map_dir)
+    comparison = plan_dir / "comparison.json"
     if truth is None or not comparison.is_file():
         return []
     rows = []
     for k, name in enumerate(read_json(comparison)):
-        plan = read_json(layout.plan / "plan.json" if k == 0 else layout.plan / name / "plan.json")
+        plan = read_json(plan_dir / "plan.json" if k == 0 else plan_dir / name / "plan.json")
         r = plan["robot"]
         robot = Robot(r["length_m"], r["width_m"], r["track_width_m"])
         waypoints = [Waypoint(w["x"], w["y"], w["heading"], w["action"]) for w in plan["waypoints"]]
@@ -209,13 +209,48 @@ def _judged_on_truth(layout: Layout) -> list[str]:
             *_table(["planner", "violations on the true map", "turn violations on the true map"], rows)]
 
 
+def estimated_section(layout: Layout, failed: dict[str, str]) -> list[str]:
+    """The survey mapped, cleaned and planned again on estimated poses, beside the true-pose map."""
+    found = sorted((layout.out / "map_estimated").glob("*/metrics.json"))
+    before_plan = [k for k in ESTIMATED if k != "plan_estimated"]  # a failed plan is shown with it
+    errors = [f"**Stage {k} failed**: {failed[k]}" for k in before_plan if k in failed]
+    if not found and not errors:
+        return []
+    lines = ["## 3b. The same survey on estimated poses (what a user without true poses gets)", ""]
+    lines += [line for e in errors for line in (e, "")]
+    if not found:
+        return lines
+    folder = found[0].parent
+    metrics = read_json(found[0])
+    reference = read_json(layout.map / "metrics.json")
+    built = SemanticGridMap.load(folder / "grid_map.yaml")
+    trajectory = metrics.get("trajectory", {})
+    lines += [f"{_poses_line(metrics, built)} Relative pose error "
+              f"{_num(1000 * trajectory.get('rpe_trans_rmse_m_per_frame', float('nan')), 1)} mm per frame; "
+              f"{metrics['frames_tracked']} of {metrics['frames_tracked'] + metrics['skipped']['no_pose']} "
+              "frames tracked.", ""]
+    names = list(metrics["map"]["per_class"])
+    rows = []
+    for label, m in (("estimated poses", metrics), ("true poses (reference)", reference)):
+        err = m.get("measurements", {}).get("errors", {})
+        furrow = err.get("furrow_width", {}).get("mre")
+        rows.append([label, _num(m["map"]["miou"]), *[_num(m["map"]["per_class"][n]["iou"]) for n in names],
+                     "-" if furrow is None else _num(100 * furrow, 2) + " %"])
+    lines += _table(["map", "mIoU", *[f"{n.replace('_', ' ')} IoU" for n in names], "furrow width MRE"], rows)
+    lines += ["The paper's task planned on that map (after the same cleanup):", ""]
+    lines += _plan_lines(layout.plan_estimated, "plan_estimated", layout, failed)
+    if "plan_estimated" not in failed:
+        lines += _judged_on_truth(folder, layout.plan_estimated)
+    return lines
+
+
 def planning_section(layout: Layout, failed: dict[str, str]) -> list[str]:
     """SC-A* on the built map with the baselines (Table 6), those paths judged on the true map,
     and the same task planned on the true map."""
     lines = ["## 3. The paper's task (entrance, bed 5, bed 15, exit) planned on the built map", ""]
     lines += _plan_lines(layout.plan, "plan", layout, failed)
     if "plan" not in failed:
-        lines += _judged_on_truth(layout)
+        lines += _judged_on_truth(layout.map, layout.plan)
     lines += ["The same task on the twin's true map:", ""]
     return lines + _plan_lines(layout.plan_truth, "plan_on_truth", layout, failed)
 
@@ -255,7 +290,8 @@ def build_report(layout: Layout, failed: dict[str, str] | None = None) -> Path:
              f"Run {time.strftime('%Y-%m-%d %H:%M %Z')} on {machine_line()}. Every figure below is read "
              "from this run's own output files in this folder.", ""]
     lines += segmentation_section(layout) + map_section(layout)
-    lines += planning_section(layout, failed) + timings_section(layout, failed)
+    lines += planning_section(layout, failed) + estimated_section(layout, failed)
+    lines += timings_section(layout, failed)
     path = layout.out / "report.md"
     write_text(path, "\n".join(lines))
     return path

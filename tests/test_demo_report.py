@@ -121,13 +121,48 @@ def test_missing_stage_output_names_the_file(tiny_run):
 
 def test_stage_commands_point_every_stage_into_the_demo_folder(tmp_path):
     layout = Layout(tmp_path / "out", tmp_path / "data")
-    commands = stage_commands(DemoConfig(), layout)
-    assert list(commands) == ["train", "evaluate", "export", "map", "cleanup", "plan", "plan_on_truth"]
+    commands = stage_commands(DemoConfig(estimated_poses="odometry"), layout)
+    main = ["train", "evaluate", "export", "map", "cleanup", "plan", "plan_on_truth"]
+    assert list(commands) == [*main, "map_estimated", "cleanup_estimated", "plan_estimated"]
     assert f"semantics.bundle={layout.bundle}" in commands["map"]
+    assert "poses.source=given" in commands["map"] and "poses.source=odometry" in commands["map_estimated"]
     assert f"map={layout.map / 'grid_map.yaml'}" in commands["cleanup"]
     assert f"map={layout.cleaned / 'grid_map.yaml'}" in commands["plan"]  # the planner gets the cleaned map
+    mapped = layout.map_estimated("odometry")
+    assert f"map={mapped / 'grid_map.yaml'}" in commands["cleanup_estimated"]
+    assert f"map={layout.cleaned_estimated / 'grid_map.yaml'}" in commands["plan_estimated"]
     for name, command in commands.items():
         assert any(str(layout.out) in part for part in command), name
+    assert list(stage_commands(DemoConfig(estimated_poses="none"), layout)) == main
+
+
+def test_orbslam3_poses_come_with_a_vocabulary_from_other_greenhouses(tmp_path):
+    pytest.importorskip("pyorbslam3")
+    layout = Layout(tmp_path / "out", tmp_path / "data")
+    commands = stage_commands(DemoConfig(), layout)
+    assert str(layout.data / "segmentation" / "images") in commands["vocabulary"]
+    assert f"poses.vocabulary={layout.vocabulary}" in commands["map_estimated"]
+    assert list(commands).index("vocabulary") < list(commands).index("map_estimated")
+
+
+def test_estimated_pose_section_sits_beside_the_true_pose_map(tiny_run):
+    """The survey on estimated poses: ATE named, both maps' mIoU, its plan judged on the truth;
+    a plan the drifted map does not allow is shown with its reason."""
+    mapped = tiny_run.map_estimated("orbslam3")
+    classes = SemanticGridMap.load(tiny_run.map / "grid_map.yaml").classes
+    SemanticGridMap(classes, 0.05, metadata={"poses": "orbslam3"}).save(mapped / "grid_map.yaml")
+    metrics = read_json(tiny_run.map / "metrics.json")
+    metrics["map"]["miou"] = 0.6414
+    metrics["trajectory"] = {"ate_rmse_m": 0.3012, "rpe_trans_rmse_m_per_frame": 0.0025}
+    metrics["skipped"] = {"no_pose": 9}
+    write_json(mapped / "metrics.json", metrics)
+    failed = {"plan_estimated": "stage 'plan_estimated' failed (exit 1): bed 5: goal invalid"}
+    text = build_report(tiny_run, failed).read_text()
+    section = text[text.index("## 3b."):text.index("## 4.")]
+    assert "estimated (orbslam3), ATE RMSE 0.301 m" in section and "2.5 mm per frame" in section
+    assert "491 of 500 frames tracked" in section
+    assert "| estimated poses | 0.641 |" in section and "| true poses (reference) | 0.932 |" in section
+    assert "bed 5: goal invalid" in section
 
 
 def test_demo_config_rejects_a_hall_too_small_for_bed_15():
