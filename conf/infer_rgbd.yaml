@@ -19,7 +19,7 @@ poses:
   odometry_max_jump_rotation: 5.0   # degrees per frame, likewise
   vocabulary: null          # orbslam3: DBoW2 text vocabulary; null = $PYORBSLAM3_VOCAB, then the package cache (python -m mapping.vocabulary builds one)
   orbslam_settings: null    # orbslam3: an ORB-SLAM3 1.0 settings file; null = written from the sequence's intrinsics
-  loop_closing: false       # orbslam3: ORB-SLAM3's loop closer; off: identical beds make it join different rows (docs/experiments/2026-12-16-orbslam3.md)
+  loop_closing: true        # orbslam3: ORB-SLAM3's loop closer; off crashed ORB-SLAM3 here, on can join identical beds (docs/experiments/2026-12-16-orbslam3.md)
 
 semantics:
   source: auto              # auto | labels | checkpoint | bundle | none

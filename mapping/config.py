@@ -50,9 +50,9 @@ class PosesConfig:
     odometry_max_jump_rotation: float = 5.0  # degrees per frame, likewise
     vocabulary: str | None = None  # DBoW2 text vocabulary; null: $PYORBSLAM3_VOCAB, then the cache
     orbslam_settings: str | None = None  # an ORB-SLAM3 1.0 settings file; null: written from the intrinsics
-    # ORB-SLAM3's loop closer: off, as identical beds make it join different rows (measured,
-    # docs/experiments/2026-12-16-orbslam3.md)
-    loop_closing: bool = False
+    # ORB-SLAM3's loop closer, on as ORB-SLAM3 is built to run: off (loopClosing: 0) crashed it
+    # here, and on greenhouse rows it can join different, identical beds (docs/experiments)
+    loop_closing: bool = True
 
     def __post_init__(self) -> None:
         require(

@@ -652,11 +652,11 @@ class ORBSLAM3Process:
     """``ORBSLAM3Tracker`` in a process of its own, with the same ``step`` / ``finish`` /
     ``close`` / ``failures``.
 
-    Why: in one process with ONNX Runtime and the other native libraries of the mapping run,
-    ORB-SLAM3's threads crashed ONNX Runtime's inference (a segmentation fault at the second
-    keyframe, measured with ``poses.loop_closing=false``; with ORB-SLAM3 alone or ONNX Runtime
-    alone no crash); and ORB-SLAM3 keeps one camera per process. A spawned child that holds
-    only ORB-SLAM3 avoids both; a frame costs one pickled copy of its colour and depth.
+    Why: ORB-SLAM3 can crash the process it runs in (with its loop closer off, a segmentation
+    fault in one of its threads, reproducible here on 7-Scenes; a known weakness of running it
+    without loop closing), which in the mapping run would lose everything fused so far without
+    a word; in a child, a crash is a one-line error naming the exit code. It also lifts
+    ORB-SLAM3's one camera per process. A frame costs one pickled copy of its colour and depth.
     """
 
     def __init__(self, *args, timeout_s: float = 120.0, **kwargs) -> None:
