@@ -1,8 +1,8 @@
 """The one definition of the semantic classes used by datasets, models, maps and planners.
 
-Class ids follow DESIGN.md: 0 background, 1 planting bed, 2 furrow, 3 paved path; 255 is
-the ignore label in label images and -1 the unknown value in maps. Code looks classes up by
-name (``GREENHOUSE.id("furrow")``), never by repeating numbers.
+Class ids follow docs/design.md ("Formats: classes"): 0 background, 1 planting bed, 2 furrow,
+3 paved path; 255 is the ignore label in label images and -1 the unknown value in maps. Code
+looks classes up by name (``GREENHOUSE.id("furrow")``), never by repeating numbers.
 """
 
 from __future__ import annotations

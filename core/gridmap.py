@@ -4,7 +4,7 @@ In memory a map is an ``int8`` array ``classes[iy, ix]`` of class ids (``UNKNOWN
 never-observed cells). Cell ``(iy, ix)`` covers ``x in origin_x + [ix, ix + 1) * resolution``
 and ``y in origin_y + [iy, iy + 1) * resolution``: row 0 is the smallest y.
 
-On disk (DESIGN.md) a map is three files with one stem:
+On disk (docs/design.md, "Formats: semantic grid map") a map is three files with one stem:
 
 - ``STEM.yaml``: a ROS ``map_server``-style header (``image``, ``resolution``,
   ``origin: [x, y, yaw]``) plus ``array``, ``unknown`` and the class table;

@@ -1,4 +1,4 @@
-"""The RGB-D sequence contract (TUM RGB-D layout, DESIGN.md): intrinsics, file lists, poses.
+"""The RGB-D sequence contract (TUM layout; docs/design.md, "Formats: RGB-D sequence").
 
 A sequence folder holds ``rgb/``, ``depth/`` (16-bit PNG, depth = value / depth_scale metres),
 ``rgb.txt`` and ``depth.txt`` (``timestamp path`` per line, ``#`` comments), optional

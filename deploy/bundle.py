@@ -1,4 +1,4 @@
-"""The robot bundle (INTERFACES.md): everything the mapping stage needs, readable without torch.
+"""The robot bundle (docs/design.md, "Formats: robot bundle"): what mapping needs, without torch.
 
 ``<bundle>/``
 - ``model.onnx``: input ``pixel_values`` float32 (B, 3, H, W) normalised; outputs ``logits``

@@ -1,9 +1,10 @@
 """ONNX and TorchScript export of a segmentation network, each verified against PyTorch.
 
 Both formats give two outputs, ``logits`` (B, K, H, W) at the input size and ``features``
-(B, C, H/s, W/s), the fused map the classifier reads (DESIGN.md: the mapping stage reuses that
-classifier). The batch dimension is dynamic. A verification runs the exported model and the
-PyTorch model on the same seeded inputs, at batch sizes other than the one traced, and raises
+(B, C, H/s, W/s), the fused map the classifier reads (docs/design.md, "Formats: segmentation
+model outputs": the mapping stage reuses that classifier). The batch dimension is dynamic. A
+verification runs the exported model and the PyTorch model on the same seeded inputs, at batch
+sizes other than the one traced, and raises
 ``ExportVerificationError`` when the largest absolute difference exceeds the tolerance:
 SegFormer exports have been reported to lose accuracy silently, so no export is trusted unchecked.
 """

@@ -3,8 +3,8 @@
 ``T_M`` rotates the RANSAC dominant plane ``n^T x + b = 0`` onto ``z = 0`` (``R_M n = e_z``,
 ``t_M = (0, 0, b)``), with ``n`` pointing to the side of the cameras. A yaw about ``z`` then
 turns the map so that bed edges run along the grid's y axis and the paved path lies at small
-y (the digital twin's world convention, INTERFACES.md). Both form the 4x4 ``map_from_input``
-saved with the map.
+y (the digital twin's world convention, docs/design.md, "Formats: world frame"). Both form the
+4x4 ``map_from_input`` saved with the map.
 """
 
 from __future__ import annotations

@@ -5,11 +5,12 @@ Every network is a ``SegmentationModel``: ``forward(pixel_values)`` takes normal
 resolution ``(B, K, H, W)``. Networks whose logits come from a 1x1 classifier over a fused
 feature map (SegFormer) also return ``features`` ``(B, C, h, w)`` at their native resolution
 and expose the classifier through ``classifier_parameters()``; the mapping stage applies that
-classifier to averaged features (DESIGN.md: no second classifier).
+classifier to averaged features (docs/design.md, "Formats: segmentation model outputs": no
+second classifier).
 
 Each network lives in its own module and registers itself with ``@register_model("name")``;
 ``build_model(name, num_classes, **options)`` constructs it, and ``save_pretrained`` /
-``from_pretrained`` give the checkpoint folder of DESIGN.md.
+``from_pretrained`` give the checkpoint folder (docs/design.md, "Formats: checkpoint").
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 ``SegFormerB0`` wraps ``transformers.SegformerForSemanticSegmentation`` so that the checkpoint
 folder stays the library's own (``config.json`` + ``model.safetensors``, loadable with
 ``SegformerForSemanticSegmentation.from_pretrained``). Two things differ from the library's
-forward (DESIGN.md pitfalls): logits are upsampled to the input size, because transformers
+forward (docs/design.md, "Known pitfalls"): logits are upsampled to the input size, because transformers
 returns them at 1/4 resolution, and the fused 256-d decoder map that enters the 1x1
 classifier is returned as ``features`` so that the mapping stage can apply the same classifier
 to averaged features.

@@ -193,7 +193,7 @@ def test_group_splits_keep_groups_whole():
 
 
 def test_transformers_imports_beside_our_datasets_package():
-    """Our top-level ``datasets`` must not break transformers (DESIGN.md pitfall)."""
+    """Our top-level ``datasets`` must not break transformers (docs/design.md, "Known pitfalls")."""
     code = (
         "import datasets.folder, transformers; "
         "from transformers import SegformerForSemanticSegmentation; "

@@ -1,4 +1,4 @@
-"""Writers of the twin's outputs in the formats of INTERFACES.md.
+"""Writers of the twin's outputs in the formats of docs/design.md ("Formats").
 
 - ``generate_segmentation_dataset``: images/, labels/, splits.csv, dataset.json, scenes/;
 - ``generate_sequence``: a TUM RGB-D folder with labels/, depth_gt/ (exact depth, same

@@ -39,7 +39,7 @@ class Greenhouse:
         return SemanticGridMap(self.layout.raster(resolution), resolution, (0.0, 0.0), metadata=meta)
 
     def scene_dict(self) -> dict:
-        """The scene.json content (INTERFACES.md)."""
+        """The scene.json content (docs/design.md, "Formats: scene.json")."""
         return self.layout.scene_dict()
 
     def robot_pose(self, x: float, y: float, yaw_deg: float, ground_z: float = 0.0, roll_deg: float = 0.0,

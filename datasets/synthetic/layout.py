@@ -4,8 +4,9 @@ The layout is the single source of truth for geometry, labels and the true raste
 ground mesh is built from its rows of bed-edge positions, and ``class_at`` answers with the
 same piecewise-linear edges, so a point on the mesh and the raster cell under it always agree.
 
-World frame (INTERFACES.md): metres, z up, x along the paved path (0 .. hall_width), y along
-the beds away from the path (0 .. hall_length), z = 0 on the paved path.
+World frame (docs/design.md, "Formats: world frame"): metres, z up, x along the paved path
+(0 .. hall_width), y along the beds away from the path (0 .. hall_length), z = 0 on the paved
+path.
 """
 
 from __future__ import annotations
@@ -178,7 +179,7 @@ class Layout:
 
     # ------------------------------------------------------------------ scene.json
     def scene_dict(self) -> dict:
-        """The true dimensions (scene.json content, INTERFACES.md)."""
+        """The true dimensions (scene.json content, docs/design.md, "Formats: scene.json")."""
         c = self.cfg
         y0, y1 = self.beds_y
         stations = {f"{d:g}": self.edges_at(np.array([y0 + d]))[0] for d in WIDTH_STATIONS if y0 + d < y1}
