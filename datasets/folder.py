@@ -4,6 +4,7 @@ Project layout::
 
     root/images/NAME.png|jpg   root/labels/NAME.png (uint8 ids, 255 ignore)
     root/splits.csv            name,split,greenhouse,growth_stage (split: train/val/test)
+    root/classes.yaml          optional: {names, palette} of the label ids (the converters write it)
 
 mmseg layout::
 
@@ -18,11 +19,15 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
+import yaml
+
+from core.classes import ClassTable
 from datasets.images import IMAGE_SUFFIXES, find_image
 
 SPLITS_FILE = "splits.csv"
 SPLIT_COLUMNS = ("name", "split", "greenhouse", "growth_stage")
 SPLIT_NAMES = ("train", "val", "test")
+CLASSES_FILE = "classes.yaml"
 
 
 @dataclass(frozen=True)
@@ -63,6 +68,18 @@ def read_samples(root: str | os.PathLike, split: str, layout: str = "auto") -> l
     if not samples:
         raise ValueError(f"{root}: no {split} images found ({layout} layout)")
     return samples
+
+
+def read_class_file(root: str | os.PathLike) -> ClassTable | None:
+    """The class table stored beside the data (``root/classes.yaml``), or None when there is none."""
+    path = Path(root) / CLASSES_FILE
+    if not path.is_file():
+        return None
+    try:
+        return ClassTable.from_dict(yaml.safe_load(path.read_text()))
+    except (yaml.YAMLError, KeyError, TypeError, ValueError) as err:
+        reason = " ".join(str(err).split())
+        raise ValueError(f"{path}: not a class table {{names, palette}} ({reason})") from None
 
 
 def read_split_file(root: Path) -> list[Sample]:

@@ -7,8 +7,8 @@ from pathlib import Path
 import torch
 from torch.utils.data import DataLoader, Subset
 
-from core.config import to_typed
-from datasets.folder import Sample, read_samples
+from core.config import ConfigError, to_typed
+from datasets.folder import CLASSES_FILE, Sample, read_class_file, read_samples
 from datasets.segmentation import SegmentationDataset
 from engine.config import DatasetConfig
 from engine.distributed import World, barrier
@@ -29,6 +29,27 @@ def ensure_dataset(cfg: DatasetConfig, world: World) -> Path:
     if not root.exists():
         raise FileNotFoundError(f"dataset.root: {root} does not exist")
     return root
+
+
+def check_classes(cfg: DatasetConfig, root: Path) -> None:
+    """``ConfigError`` when ``root/classes.yaml`` (written by the converters) names other classes.
+
+    Without it a 3-class data set would train silently as a 4-class greenhouse network (its ids
+    0..2 are valid greenhouse ids too).
+    """
+    try:
+        stored = read_class_file(root)
+    except ValueError as err:
+        raise ConfigError(f"dataset.root: {err}") from None
+    if stored is None or list(stored.names) == list(cfg.classes.names):
+        return
+    palette = ",".join(f"[{r},{g},{b}]" for r, g, b in stored.palette)
+    raise ConfigError(
+        f"dataset.classes: {root / CLASSES_FILE} has the classes {list(stored.names)} but "
+        f"dataset.classes.names is {list(cfg.classes.names)}; give "
+        f"'dataset.classes.names=[{','.join(stored.names)}]' 'dataset.classes.palette=[{palette}]'"
+        " (or a conf/dataset/*.yaml holding that table)"
+    )
 
 
 def split_samples(cfg: DatasetConfig, root: Path) -> tuple[list[Sample], list[Sample]]:

@@ -13,6 +13,7 @@ and writes into ``cfg.run_dir`` (rank 0 alone writes):
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import shutil
@@ -32,7 +33,7 @@ from core.metrics import confusion_matrix, segmentation_metrics
 from datasets.statistics import class_pixel_counts
 from engine.checkpoint import load_training_state, save_checkpoint, unwrap
 from engine.config import CLASS_WEIGHT_POWERS, TrainConfig
-from engine.data import ensure_dataset, split_samples, train_loader, val_loader
+from engine.data import check_classes, ensure_dataset, split_samples, train_loader, val_loader
 from engine.distributed import World, all_reduce_sum, barrier, close_world, init_world
 from engine.plots import overlay_row, plot_curves
 from engine.preprocess import IMAGENET_MEAN, IMAGENET_STD, normalize
@@ -82,6 +83,7 @@ class Trainer:
         self.mean, self.std = IMAGENET_MEAN, IMAGENET_STD
         self.amp = cfg.amp and self.device.type == "cuda"
         root = ensure_dataset(cfg.dataset, world)
+        check_classes(cfg.dataset, root)
         self.train_samples, self.val_samples = split_samples(cfg.dataset, root)
         self.pixel_counts = self._pixel_counts()
         weights = (
@@ -92,7 +94,7 @@ class Trainer:
         self.loss_fn = SegmentationLoss(cfg.loss.alpha, weights, cfg.loss.epsilon).to(self.device)
         torch.manual_seed(cfg.seed)
         model = build_model(
-            cfg.model.name, len(self.classes), pretrained=cfg.model.pretrained, **cfg.model.options
+            cfg.model.name, len(self.classes), pretrained=cfg.model.pretrained, **self._model_options()
         )
         self.model = self._wrap(model.to(self.device))
         self.optimizer = build_optimizer(self.model.parameters(), cfg.optimizer)
@@ -125,6 +127,13 @@ class Trainer:
             counts = class_pixel_counts(self.train_samples, k)
         barrier(self.world)
         return counts if self.world.is_main else class_pixel_counts(self.train_samples, k)
+
+    def _model_options(self) -> dict[str, Any]:
+        """``model.options``, plus the class names for networks that record them (SegFormer's id2label)."""
+        options = dict(self.cfg.model.options)
+        if "class_names" in inspect.signature(model_class(self.cfg.model.name)).parameters:
+            options.setdefault("class_names", list(self.classes.names))
+        return options
 
     def _wrap(self, model: torch.nn.Module) -> torch.nn.Module:
         if not self.world.distributed:

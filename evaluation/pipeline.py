@@ -10,9 +10,9 @@ import numpy as np
 import torch
 
 from core.classes import ClassTable
-from core.config import require, to_plain
+from core.config import ConfigError, require, to_plain
 from core.io import write_json, write_text
-from datasets.folder import SPLIT_NAMES, read_samples
+from datasets.folder import CLASSES_FILE, SPLIT_NAMES, read_class_file, read_samples
 from deploy.pipeline import resolve_checkpoint
 from engine.checkpoint import DEFAULT_RUN_DIR, load_checkpoint, read_metadata
 from evaluation.profiling import (
@@ -148,6 +148,13 @@ def run_evaluation(cfg: EvaluateConfig) -> dict:
             raise ValueError(f"{checkpoint}: classes {meta['classes']['names']} differ from the first "
                              f"checkpoint's {list(classes.names)}; compare networks of one class table")
     root, layout = _dataset(cfg.data, metadata[0])
+    try:
+        stored = read_class_file(root)
+    except ValueError as err:
+        raise ConfigError(f"data.root: {err}") from None
+    if stored is not None and stored.names != classes.names:
+        raise ConfigError(f"data.root: {root / CLASSES_FILE} has the classes {list(stored.names)} but the "
+                          f"checkpoint {checkpoints[0]} was trained on {list(classes.names)}")
     samples = read_samples(root, cfg.data.split, layout)[: cfg.data.max_images]
     models = [m["model"] for m in metadata]
     labels = _labels(checkpoints, models, cfg.names)
@@ -159,9 +166,11 @@ def run_evaluation(cfg: EvaluateConfig) -> dict:
         entries.append(entry)
         results.append(result)
         fps = entry["speed"]["fps"] if entry["speed"] else float("nan")
-        print(f"{label}: OA {entry['metrics']['overall_accuracy']:.4f}, mIoU {entry['metrics']['miou']:.4f}, "
-              f"furrow IoU {entry['metrics']['furrow_iou']:.4f}, {entry['params'] / 1e6:.2f} M params, "
-              f"{fps:.2f} FPS on {entry['device']}")
+        metrics = entry["metrics"]
+        ious = (f"furrow IoU {metrics['furrow_iou']:.4f}" if "furrow_iou" in metrics else
+                ", ".join(f"{name} IoU {per['iou']:.4f}" for name, per in metrics["per_class"].items()))
+        print(f"{label}: OA {metrics['overall_accuracy']:.4f}, mIoU {metrics['miou']:.4f}, {ious}, "
+              f"{entry['params'] / 1e6:.2f} M params, {fps:.2f} FPS on {entry['device']}")
     if len(entries) > 1 and cfg.examples:
         images, truths, _ = zip(*results[0].examples)
         predictions = {e["label"]: [p for _, _, p in r.examples] for e, r in zip(entries, results)}

@@ -18,9 +18,14 @@ from evaluation.testset import FURROW
 
 
 def comparison_columns(class_names: Sequence[str]) -> list[str]:
-    """Table 4's columns: model, cost, then OA, mIoU, furrow IoU and the other classes' IoU."""
+    """Table 4's columns: model, cost, then OA, mIoU, furrow IoU and the other classes' IoU.
+
+    Without a furrow class (another class table) there is no furrow column: every class's IoU
+    then follows mIoU in class order.
+    """
+    furrow = ["furrow_iou"] if FURROW in class_names else []
     others = [f"iou_{name}" for name in class_names if name != FURROW]
-    return ["model", "params_m", "gflops", "fps", "overall_accuracy", "miou", "furrow_iou", *others,
+    return ["model", "params_m", "gflops", "fps", "overall_accuracy", "miou", *furrow, *others,
             "mean_accuracy", "mean_f1", "fps_device", "checkpoint"]
 
 
@@ -29,7 +34,9 @@ def comparison_row(entry: Mapping) -> dict:
     metrics = entry["metrics"]
     row = {"model": entry["label"], "params_m": entry["params"] / 1e6, "gflops": entry.get("gflops"),
            "fps": (entry.get("speed") or {}).get("fps"), "overall_accuracy": metrics["overall_accuracy"],
-           "miou": metrics["miou"], "furrow_iou": metrics["furrow_iou"]}
+           "miou": metrics["miou"]}
+    if "furrow_iou" in metrics:
+        row["furrow_iou"] = metrics["furrow_iou"]
     for name, per in metrics["per_class"].items():
         if name != FURROW:
             row[f"iou_{name}"] = per["iou"]

@@ -74,9 +74,10 @@ def _batches(samples: Sequence[Sample], batch_size: int, num_classes: int):
 
 
 def add_furrow_iou(metrics: dict) -> dict:
-    """The furrow IoU at the top level, as the paper reports it beside mIoU (NaN without a furrow class)."""
+    """The furrow IoU at the top level, as the paper reports it beside mIoU; a class table
+    without a furrow class (another data set) gets no such key."""
     per_class = metrics["per_class"]
-    return {**metrics, "furrow_iou": per_class[FURROW]["iou"] if FURROW in per_class else float("nan")}
+    return {**metrics, "furrow_iou": per_class[FURROW]["iou"]} if FURROW in per_class else dict(metrics)
 
 
 def evaluate_split(
