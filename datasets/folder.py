@@ -1,4 +1,4 @@
-"""Labelled image folders: the project layout (DESIGN.md) and the mmseg layout.
+"""Labelled image folders, project and mmseg layouts (docs/design.md, "Formats: segmentation data sets").
 
 Project layout::
 

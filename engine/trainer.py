@@ -325,7 +325,7 @@ class Trainer:
             f.write(json.dumps({"step": self.step, **scalars}) + "\n")
 
     def metadata(self) -> dict[str, Any]:
-        """greenhouse.json content (INTERFACES.md: classes, normalisation, input size, step, ...)."""
+        """greenhouse.json content (docs/design.md, "Formats: checkpoint")."""
         return {
             "model": self.cfg.model.name,
             "classes": self.classes.to_dict(),
