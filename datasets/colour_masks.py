@@ -439,7 +439,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     palette = ",".join(f"[{r},{g},{b}]" for r, g, b in classes.palette)
     print(
         f"train with: python train.py dataset=folder dataset.root={args.out} "
-        f"'dataset.classes.names=[{','.join(classes.names)}]' 'dataset.classes.palette=[{palette}]'"
+        f"'dataset.classes.names=[{','.join(classes.names)}]' 'dataset.classes.palette=[{palette}]' "
+        f"hydra.run.dir=outputs/train/{Path(args.out).name}"
     )
 
 

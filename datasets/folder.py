@@ -4,7 +4,7 @@ Project layout::
 
     root/images/NAME.png|jpg   root/labels/NAME.png (uint8 ids, 255 ignore)
     root/splits.csv            name,split,greenhouse,growth_stage (split: train/val/test)
-    root/classes.yaml          optional: {names, palette} of the label ids (the converters write it)
+    root/classes.yaml          optional: {names, palette} of the label ids (datasets.colour_masks writes it)
 
 mmseg layout::
 

@@ -32,7 +32,7 @@ def ensure_dataset(cfg: DatasetConfig, world: World) -> Path:
 
 
 def check_classes(cfg: DatasetConfig, root: Path) -> None:
-    """``ConfigError`` when ``root/classes.yaml`` (written by the converters) names other classes.
+    """``ConfigError`` when ``root/classes.yaml`` (datasets.colour_masks writes it) names other classes.
 
     Without it a 3-class data set would train silently as a 4-class greenhouse network (its ids
     0..2 are valid greenhouse ids too).
