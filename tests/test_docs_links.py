@@ -23,7 +23,7 @@ SKIP_DIRS = {".venv", "outputs", "data", "multirun", "node_modules", "__pycache_
 # when the references were replaced; the citation each needs is in the commit that added this
 # test. The test fails on a new file and on a listed one that no longer cites them, so the set
 # only shrinks.
-PENDING_OLD_REFERENCES = {"docs/training.md"}
+PENDING_OLD_REFERENCES: set[str] = set()
 
 _FENCE = re.compile(r"^(```|~~~).*?^\1", re.M | re.S)
 _CODE_SPAN = re.compile(r"`[^`\n]*`")
