@@ -19,12 +19,6 @@ OLD_DESIGN_FILES = ("DESIGN" + ".md", "INTERFACES" + ".md")
 SUFFIXES = {".py", ".md", ".yaml", ".yml"}
 SKIP_DIRS = {".venv", "outputs", "data", "multirun", "node_modules", "__pycache__"}
 
-# Files that still cite an old design file because another engineer had uncommitted work in them
-# when the references were replaced; the citation each needs is in the commit that added this
-# test. The test fails on a new file and on a listed one that no longer cites them, so the set
-# only shrinks.
-PENDING_OLD_REFERENCES: set[str] = set()
-
 _FENCE = re.compile(r"^(```|~~~).*?^\1", re.M | re.S)
 _CODE_SPAN = re.compile(r"`[^`\n]*`")
 _INLINE_LINK = re.compile(r"!?\[[^\]\n]*\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)")
@@ -68,11 +62,7 @@ def _design_sections() -> set[str]:
 def test_no_file_refers_to_the_old_design_files() -> None:
     found = {str(p.relative_to(ROOT)) for p in _repository_files()
              if any(name in p.read_text(errors="replace") for name in OLD_DESIGN_FILES)}
-    assert found == PENDING_OLD_REFERENCES, (
-        f"new references to {OLD_DESIGN_FILES} (cite docs/design.md instead): "
-        f"{sorted(found - PENDING_OLD_REFERENCES)}; fixed, remove from PENDING_OLD_REFERENCES: "
-        f"{sorted(PENDING_OLD_REFERENCES - found)}"
-    )
+    assert not found, f"references to {OLD_DESIGN_FILES} (cite docs/design.md instead): {sorted(found)}"
 
 
 def test_design_citations_name_existing_sections() -> None:
