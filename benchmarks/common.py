@@ -52,14 +52,22 @@ def machine_info() -> dict:
         "gpu": _gpu_name(),
         "python": platform.python_version(),
         "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        # how busy the machine was when the figures were written (other jobs slow timings)
+        "load_average_1min": round(os.getloadavg()[0], 2),
     }
 
 
 def machine_line(info: dict | None = None) -> str:
-    """One-line description for tables: ``CPU (N cores, M GiB), GPU``."""
+    """One-line description for tables: ``CPU (N cores, M GiB), GPU``, and the load average when
+    the result was written (older results have none)."""
     info = info or machine_info()
     gpu = info.get("gpu") or "no GPU"
-    return f"{info['cpu']} ({info['cores']} cores, {info['memory_gib']} GiB), {gpu}"
+    line = f"{info['cpu']} ({info['cores']} cores, {info['memory_gib']} GiB), {gpu}"
+    load = info.get("load_average_1min")
+    if load is not None:
+        busy = " (busy: other jobs ran beside it)" if load > 0.75 * info["cores"] else ""
+        line += f"; load average {load:.1f} when written{busy}"
+    return line
 
 
 def time_call(fn: Callable[[], object], repeats: int = 5, warmup: int = 1) -> dict:

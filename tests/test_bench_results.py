@@ -48,3 +48,12 @@ def test_one_benchmark_rewrites_only_its_own_section(tmp_path):
     assert "| Mapping | Mapping work | time | 0.5 | s |" in after
     assert "| Planning | Planning work | time | 0.125 | s |" in after
     assert "| Planning | Planning work | time | 0.25 | s |" not in after
+
+
+def test_machine_line_says_when_the_machine_was_busy() -> None:
+    from benchmarks.common import machine_line
+
+    info = {"cpu": "CPU", "cores": 2, "memory_gib": 8.0, "gpu": None}
+    assert machine_line(info) == "CPU (2 cores, 8.0 GiB), no GPU"  # results written before the load was kept
+    assert machine_line({**info, "load_average_1min": 0.4}).endswith("load average 0.4 when written")
+    assert "busy" in machine_line({**info, "load_average_1min": 3.4})
