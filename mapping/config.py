@@ -48,6 +48,11 @@ class PosesConfig:
     odometry_term: str = "hybrid"  # Open3D Jacobian: hybrid (photometric + geometric) or color
     odometry_max_jump: float = 0.1  # m per frame from the constant-velocity guess, else rejected
     odometry_max_jump_rotation: float = 5.0  # degrees per frame, likewise
+    # loop closure of the built-in odometry (pose graph, mapping/odometry.py): off by default,
+    # measured in docs/experiments/2026-12-16-odometry-loops.md
+    odometry_loop_closure: bool = False
+    odometry_loop_radius: float = 1.5  # m between estimated camera centres of a loop candidate
+    odometry_loop_max_candidates: int = 3  # loop registrations tried per keyframe
     vocabulary: str | None = None  # DBoW2 text vocabulary; null: $PYORBSLAM3_VOCAB, then the cache
     orbslam_settings: str | None = None  # an ORB-SLAM3 1.0 settings file; null: written from the intrinsics
     # ORB-SLAM3's loop closer, on as ORB-SLAM3 is built to run: off (loopClosing: 0) crashed it
@@ -67,6 +72,8 @@ class PosesConfig:
         require(self.odometry_max_depth > 0, "poses.odometry_max_depth", "must be positive")
         require(self.odometry_max_jump > 0, "poses.odometry_max_jump", "must be positive")
         require(self.odometry_max_jump_rotation > 0, "poses.odometry_max_jump_rotation", "must be positive")
+        require(self.odometry_loop_radius > 0, "poses.odometry_loop_radius", "must be positive")
+        require(self.odometry_loop_max_candidates >= 0, "poses.odometry_loop_max_candidates", "must be >= 0")
 
 
 @dataclass

@@ -129,6 +129,9 @@ def make_tracker(seq: RGBDSequence, cfg: InferRGBDConfig, mode: str, work_dir: P
             term=p.odometry_term,
             max_jump=p.odometry_max_jump,
             max_jump_rotation=p.odometry_max_jump_rotation,
+            loop_closure=p.odometry_loop_closure,
+            loop_radius=p.odometry_loop_radius,
+            loop_max_candidates=p.odometry_loop_max_candidates,
         )
     if mode == "orbslam3":
         # optional (GPL-3.0): imported only when asked for; in its own process (ORBSLAM3Process)
