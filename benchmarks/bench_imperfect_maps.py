@@ -29,10 +29,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from benchmarks.common import RESULTS_DIR, machine_line, write_result
+from benchmarks.common import RESULTS_DIR, write_result
 from benchmarks.imperfect_maps import DEFAULT_SEEDS, DEFAULT_SEVERITIES, ImperfectMap, imperfect_maps
 from core.gridmap import SemanticGridMap
 from core.io import read_json
+from core.machine import machine_line
 from mapping.measure import (
     built_map_sequence,
     map_from_world_points,

@@ -22,8 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import time_call, write_result
+from benchmarks.common import write_result
 from core.io import read_json
+from core.machine import time_call
 from mapping.cloud import SemanticCloud
 from mapping.geometry import backproject
 from mapping.odometry import RGBDOdometry, trajectory_errors

@@ -22,10 +22,11 @@ import time
 
 import numpy as np
 
-from benchmarks.common import machine_line, write_result
+from benchmarks.common import write_result
 from benchmarks.literal_sc_astar import LiteralSCAStar
 from core.classes import GREENHOUSE
 from core.gridmap import SemanticGridMap
+from core.machine import machine_line
 from planning.config import robot_profile
 from planning.greenhouse import detect_layout
 from planning.primitives import Costs

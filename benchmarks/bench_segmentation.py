@@ -20,8 +20,9 @@ import onnxruntime as ort
 import torch
 import yaml
 
-from benchmarks.common import time_call, write_result
+from benchmarks.common import write_result
 from core.classes import GREENHOUSE
+from core.machine import time_call
 from deploy.fold import fold_for_export
 from deploy.formats import example_inputs, export_onnx, verify_onnx
 from deploy.runtime import session_options

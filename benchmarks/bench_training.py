@@ -21,8 +21,9 @@ from pathlib import Path
 import torch
 from transformers import SegformerForSemanticSegmentation
 
-from benchmarks.common import time_call, write_result
+from benchmarks.common import write_result
 from core.classes import GREENHOUSE
+from core.machine import time_call
 from losses import SegmentationLoss
 from models import build_model
 

@@ -10,7 +10,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from benchmarks.common import RESULTS_DIR, machine_line
+from benchmarks.common import RESULTS_DIR
+from core.machine import machine_line
 
 ORDER = ("synthetic", "segmentation", "training", "mapping", "geometry", "planning")
 

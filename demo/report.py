@@ -16,10 +16,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import Patch
 
-from benchmarks.common import machine_line
 from core.classes import UNKNOWN_COLOUR
 from core.gridmap import SemanticGridMap
 from core.io import read_json, write_text
+from core.machine import machine_line
 from demo.pipeline import ESTIMATED, Layout
 from mapping.measure import truth_on_built_map
 from planning.evaluate import evaluate_path

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from benchmarks.common import machine_info, time_call
+from core.machine import machine_info, time_call
 from models.registry import SegmentationModel
 
 #: The paper's image size (section 3.1), as [H, W].

@@ -1,7 +1,7 @@
 import json
 
-from benchmarks.common import machine_info
 from benchmarks.results import render_results
+from core.machine import machine_info
 
 
 def test_results_page_renders_every_part_and_scaling(tmp_path):
@@ -51,7 +51,7 @@ def test_one_benchmark_rewrites_only_its_own_section(tmp_path):
 
 
 def test_machine_line_says_when_the_machine_was_busy() -> None:
-    from benchmarks.common import machine_line
+    from core.machine import machine_line
 
     info = {"cpu": "CPU", "cores": 2, "memory_gib": 8.0, "gpu": None}
     assert machine_line(info) == "CPU (2 cores, 8.0 GiB), no GPU"  # results written before the load was kept

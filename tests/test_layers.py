@@ -17,8 +17,8 @@ TWIN = "datasets.synthetic"
 
 # left to the layering work of issue 18
 KNOWN_TWIN_IMPORTS = {"mapping/survey.py", "engine/data.py"}
-KNOWN_BENCHMARK_IMPORTS = {"evaluation/profiling.py", "demo/report.py"}
-KNOWN_CYCLES = {frozenset({"datasets", "engine"}), frozenset({"benchmarks", "evaluation"})}
+KNOWN_BENCHMARK_IMPORTS: set[str] = set()
+KNOWN_CYCLES = {frozenset({"datasets", "engine"})}
 
 
 def _unit(path: Path) -> str:
