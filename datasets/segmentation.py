@@ -20,17 +20,17 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from core.preprocess import resize_image, resize_label
 from datasets.augment import AugmentConfig, augment, build_augmentation, build_crop
 from datasets.folder import Sample
 from datasets.images import read_label, read_rgb
-from engine.preprocess import resize_image, resize_label
 
 
 class SegmentationDataset(Dataset):
     """Images resized to ``input_size`` [H, W] with their labels, augmented when configured.
 
     An item is ``{"image": uint8 (H, W, 3), "label": int64 (H, W), "index": int}``;
-    normalisation happens on the device (engine.preprocess.normalize).
+    normalisation happens on the device (core.preprocess.normalize).
     """
 
     def __init__(

@@ -6,7 +6,7 @@
 >>> scores = seg.classify_features(mean_feature)  # (..., C) -> (..., K), the network's own classifier
 
 Nothing is unpickled: ``metadata.json`` is JSON, the classifier is safetensors, the network ONNX.
-The preprocessing is that of ``engine.preprocess.prepare`` (resize to ``input_size`` with area
+The preprocessing is that of ``core.preprocess.prepare`` (resize to ``input_size`` with area
 filtering when shrinking, bilinear otherwise, then ``(x / 255 - mean) / std``), written here in
 NumPy because the robot side must not need torch; a test holds the two equal.
 """

@@ -30,13 +30,13 @@ from tqdm import tqdm
 from core.config import to_plain
 from core.io import write_json
 from core.metrics import confusion_matrix, segmentation_metrics
+from core.preprocess import IMAGENET_MEAN, IMAGENET_STD, normalize
 from datasets.statistics import class_pixel_counts
 from engine.checkpoint import load_training_state, save_checkpoint, unwrap
 from engine.config import CLASS_WEIGHT_POWERS, TrainConfig
 from engine.data import check_classes, ensure_dataset, split_samples, train_loader, val_loader
 from engine.distributed import World, all_reduce_sum, barrier, close_world, init_world
 from engine.plots import overlay_row, plot_curves
-from engine.preprocess import IMAGENET_MEAN, IMAGENET_STD, normalize
 from engine.schedule import build_optimizer, build_scheduler
 from losses import SegmentationLoss, inverse_frequency_weights
 from models.registry import build_model, model_class

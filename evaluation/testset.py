@@ -1,7 +1,7 @@
 """Metrics of one network over a labelled split, from one confusion matrix (core.metrics).
 
 Each image is resized to the network's input size and normalised exactly as in training
-(engine.preprocess.prepare); the logits are resized back to the label's own resolution
+(core.preprocess.prepare); the logits are resized back to the label's own resolution
 (bilinear) before the argmax, so that networks trained at different input sizes are scored on
 the same pixels. Label 255 is ignored; 0 is background, a class like any other.
 """
@@ -18,9 +18,9 @@ from tqdm import tqdm
 
 from core.classes import ClassTable
 from core.metrics import confusion_matrix, segmentation_metrics
+from core.preprocess import prepare
 from datasets.folder import Sample
 from datasets.images import read_label, read_rgb
-from engine.preprocess import prepare
 from models.registry import SegmentationModel
 
 #: The class the paper scores on its own (Table 4: "ditch"/furrow IoU).

@@ -172,7 +172,7 @@ class _NetworkSource(SemanticSource):
 
 class CheckpointSource(_NetworkSource):
     """A train.py checkpoint folder: SegFormer features and its own 1x1 classifier (torch), with
-    the training's own preprocessing (``engine.preprocess.prepare``)."""
+    the training's own preprocessing (``core.preprocess.prepare``)."""
 
     name = "checkpoint"
 
@@ -190,7 +190,7 @@ class CheckpointSource(_NetworkSource):
         self._torch = torch
 
     def _features(self, rgb: np.ndarray) -> np.ndarray:
-        from engine.preprocess import prepare
+        from core.preprocess import prepare
 
         pixels = prepare(
             rgb, self.meta.get("input_size") or rgb.shape[:2], self.meta["mean"], self.meta["std"]

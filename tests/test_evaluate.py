@@ -22,9 +22,9 @@ from torchmetrics.classification import (
 )
 
 from core.classes import GREENHOUSE, IGNORE_LABEL
+from core.preprocess import IMAGENET_MEAN, IMAGENET_STD
 from datasets.folder import Sample
 from engine.checkpoint import save_checkpoint
-from engine.preprocess import IMAGENET_MEAN, IMAGENET_STD
 from evaluation.pipeline import DataConfig, EvaluateConfig, ProfileConfig, run_evaluation
 from evaluation.profiling import gflops, measure_fps, parameter_count
 from evaluation.report import comparison_columns

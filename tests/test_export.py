@@ -15,13 +15,13 @@ import torch.nn.functional as F
 from safetensors.numpy import load_file
 
 from core.classes import GREENHOUSE
+from core.preprocess import IMAGENET_MEAN, IMAGENET_STD, prepare
 from deploy.bundle import write_bundle
 from deploy.fold import fold_for_export
 from deploy.formats import ExportVerificationError, example_inputs, verify_onnx
 from deploy.pipeline import ExportConfig, run_export
 from deploy.runtime import BUNDLE_FILES, BundleSegmenter
 from engine.checkpoint import load_checkpoint, save_checkpoint
-from engine.preprocess import IMAGENET_MEAN, IMAGENET_STD, prepare
 from evaluation.profiling import gflops
 from models.registry import build_model
 

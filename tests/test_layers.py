@@ -18,7 +18,7 @@ TWIN = "datasets.synthetic"
 # left to the layering work of issue 18
 KNOWN_TWIN_IMPORTS = {"mapping/survey.py", "engine/data.py"}
 KNOWN_BENCHMARK_IMPORTS: set[str] = set()
-KNOWN_CYCLES = {frozenset({"datasets", "engine"})}
+KNOWN_CYCLES: set[frozenset[str]] = set()
 
 
 def _unit(path: Path) -> str:

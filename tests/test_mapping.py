@@ -318,8 +318,8 @@ def test_checkpoint_source_scores_are_the_networks_logits(tiny_checkpoint) -> No
     """Per-point scores from the stride-4 features + classifier equal SegFormer's upsampled logits."""
     import torch
 
+    from core.preprocess import prepare
     from engine.checkpoint import load_checkpoint
-    from engine.preprocess import prepare
     from mapping.readers import Frame
     from mapping.semantics import CheckpointSource, make_source
 

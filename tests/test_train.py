@@ -17,6 +17,7 @@ from seg_data import write_folder_dataset
 
 from core.classes import GREENHOUSE
 from core.config import ConfigError, to_typed
+from core.preprocess import normalize
 from datasets.augment import AugmentConfig
 from datasets.folder import read_samples
 from datasets.segmentation import SegmentationDataset
@@ -24,7 +25,6 @@ from engine import trainer as trainer_module
 from engine.checkpoint import read_metadata
 from engine.config import DatasetConfig, LossConfig, ModelConfig, TrainConfig
 from engine.distributed import init_world
-from engine.preprocess import normalize
 from engine.sampler import StepSampler
 from engine.schedule import OptimizerConfig, ScheduleConfig
 from engine.sweep import sweep_rows, to_markdown

@@ -8,8 +8,8 @@ import torch
 from transformers import SegformerForSemanticSegmentation
 
 from core.classes import GREENHOUSE
+from core.preprocess import IMAGENET_MEAN, IMAGENET_STD, normalize, prepare
 from engine.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
-from engine.preprocess import IMAGENET_MEAN, IMAGENET_STD, normalize, prepare
 from models import build_model
 
 
