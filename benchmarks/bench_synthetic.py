@@ -26,6 +26,7 @@ from datasets.synthetic.greenhouse import build_greenhouse
 from datasets.synthetic.render import Renderer
 
 FRAMES = 20
+SURVEY_STEP = 4  # every 4th survey frame (2 m of drive between 10 sampled frames)
 
 
 def _per_frame(fn, poses: list[np.ndarray], cpu: list | None = None) -> float:  # noqa: ANN001
@@ -95,6 +96,7 @@ def main() -> None:
         generate_segmentation_dataset(one_group, tmp)
         per_group = time.perf_counter() - start
     images = len(default.conditions) * default.views_per_condition
+    keypoints = _survey_keypoints(camera)
 
     table = [
         {"measure": "render 640x480 colour+depth+labels (overcast, 21 d)", "ours": 1 / ours,
@@ -112,6 +114,11 @@ def main() -> None:
         {"measure": f"segmentation data set: one group ({images} images, build + PNGs)", "ours": per_group,
          "unit": "s", "note": f"default {groups} groups ({groups * images} images): about "
                               f"{per_group * groups / 60:.1f} min"},
+        {"measure": f"ORB keypoints per frame, default survey (every {SURVEY_STEP}th of its frames)",
+         "ours": float(keypoints.min()), "unit": "keypoints (fewest)", "goal": ">= 300 on every frame",
+         "note": f"OpenCV ORB, 1000 wanted; 10th percentile {np.percentile(keypoints, 10):.0f}, median "
+                 f"{np.median(keypoints):.0f}, {int((keypoints < 300).sum())} of {len(keypoints)} frames "
+                 "below 300"},
     ]
     # CPU time (all threads) per frame: less distorted by the other processes than wall time
     scaling = [{"work": f"{w}x{h} image", "measure": "render CPU time", "value": s * 1000, "unit": "ms"}
@@ -130,6 +137,23 @@ def main() -> None:
         extra = f" (reference {row['reference']:.3g}, ratio {row['ratio']:.1f})" if "reference" in row else ""
         print(f"{row['measure']}: {row['ours']:.3g} {row['unit']}{extra}")
     print(f"wrote {path}")
+
+
+def _survey_keypoints(camera: CameraConfig) -> np.ndarray:
+    """ORB keypoints (OpenCV, 1000 wanted) on every ``SURVEY_STEP``th frame of the default survey: what a
+    feature tracker such as ORB-SLAM3 has to work with (a real 7-Scenes frame gives about 750)."""
+    import cv2
+
+    from mapping.survey import SurveyConfig, survey_poses
+
+    cfg = SurveyConfig()
+    greenhouse = build_greenhouse(cfg.greenhouse_config(), camera)
+    orb = cv2.ORB_create(1000)
+    counts = []
+    for i, pose in enumerate(survey_poses(cfg, greenhouse, camera)[::SURVEY_STEP]):
+        grey = cv2.cvtColor(greenhouse.render(pose, noise_seed=i)[0], cv2.COLOR_RGB2GRAY)
+        counts.append(len(orb.detect(grey, None)))
+    return np.array(counts)
 
 
 def _load() -> str:

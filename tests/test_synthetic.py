@@ -456,3 +456,36 @@ def test_path_views_look_at_the_beds_or_along_the_path() -> None:
     assert 0.3 < (along < 90).mean() < 0.7  # both directions along the path
     mixed = np.array([_path_yaw(0.2, rng) for _ in range(2000)])
     assert abs(((mixed < 35) | (mixed > 145)).mean() - 0.2) < 0.03
+
+
+def test_specks_give_a_feature_tracker_corners_on_the_plain_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Looking along the paved path at the kerb and the wall (the survey's outbound view), ORB finds
+    the >= 300 keypoints a feature tracker needs only because of the specks (issue 12)."""
+    import datasets.synthetic.render as render
+
+    camera = CameraConfig()
+    gh = build_greenhouse(dataclasses.replace(SMALL, growth_stage=7), camera)
+    pose = gh.robot_pose(2.0, gh.layout.path_centre_y, -35.0)
+    orb = cv2.ORB_create(1000)
+
+    def keypoints() -> int:
+        grey = cv2.cvtColor(gh.render(pose, noise_seed=0)[0], cv2.COLOR_RGB2GRAY)
+        return len(orb.detect(grey, None))
+
+    with_specks = keypoints()
+    monkeypatch.setattr(render, "_SPECK_CONTRAST", np.zeros_like(render._SPECK_CONTRAST))
+    without = keypoints()
+    assert with_specks >= 300 > 3 * without, (with_specks, without)
+
+
+def test_speck_field_is_sparse_signed_and_tiles() -> None:
+    from datasets.synthetic.textures import speck_field
+
+    s = speck_field(np.random.default_rng(0), 256, 24.0, 0.1)
+    assert s.dtype == np.float32 and s.min() >= -1 and s.max() <= 1
+    assert 0.08 < np.mean(s != 0) <= 0.1 + 1e-3  # the coverage, edges included
+    assert (s > 0.5).mean() > 0.02 and (s < -0.5).mean() > 0.02  # light and dark specks
+    # periodic: the seam between the last and first column is no rougher than any other column pair
+    seam = np.abs(s[:, -1] - s[:, 0]).mean()
+    inner = np.abs(np.diff(s, axis=1)).mean(axis=0)
+    assert seam <= np.percentile(inner, 99)

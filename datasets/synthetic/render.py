@@ -32,7 +32,7 @@ from datasets.synthetic.mesh import (
     Mesh,
 )
 from datasets.synthetic.shading import depth_kernel, frame_kernel, lit_kernel, rays_kernel, shadow_rays_kernel
-from datasets.synthetic.textures import fractal_noise, uniform_field
+from datasets.synthetic.textures import fractal_noise, speck_field, uniform_field
 
 _FINE = 512  # texels of the fine texture (4 mm each: 2.05 m tile)
 _COARSE = 256  # texels of the coarse texture (10 cm each: 25.6 m tile)
@@ -61,6 +61,12 @@ _FINE_CONTRAST = _material_table({SOIL_TOP: 0.55, SOIL_LOW: 0.55, CONCRETE: 0.25
                                   STEEL: 0.2, LEAF: 0.25})
 _COARSE_CONTRAST = _material_table({SOIL_TOP: 0.35, SOIL_LOW: 0.35, CONCRETE: 0.2, KERB: 0.1, WALL: 0.1,
                                     STEEL: 0.05, LEAF: 0.1})
+# specks on the fine texture's texels (stones and clods, aggregate, dirt on the film): the corners
+# a feature tracker finds on real surfaces, which the smooth grain and blotches lack
+_SPECK_CONTRAST = _material_table({SOIL_TOP: 0.2, SOIL_LOW: 0.2, CONCRETE: 0.25, KERB: 0.22, WALL: 0.15,
+                                   STEEL: 0.08})
+_SPECK_CYCLES = 48.0  # per fine tile (2.05 m): specks of about 1-2 cm
+_SPECK_COVERAGE = 0.1
 
 
 class Renderer:
@@ -86,6 +92,8 @@ class Renderer:
         rng = np.random.default_rng([seed, 7])
         self.fine = fractal_noise(rng, _FINE, 1.0, 2.0)
         self.coarse = fractal_noise(rng, _COARSE, 1.4)
+        # a stream of its own, so that the other textures and noise banks do not depend on it
+        self.specks = speck_field(np.random.default_rng([seed, 8]), _FINE, _SPECK_CYCLES, _SPECK_COVERAGE)
         h, w = camera.height, camera.width
         K = intrinsics(camera)
         u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
@@ -145,8 +153,9 @@ class Renderer:
         labels, rgb = np.empty(n, np.uint8), np.empty((n, 3), np.uint8)
         has_layout = self.layout is not None
         frame_kernel(origin, R, self.ray_u, self.ray_v, t, prim, normals, self.n_triangles, self.labels,
-                     self.materials, self.colours, self.fine, self.coarse, 250.0, 10.0, _FINE_CONTRAST,
-                     _COARSE_CONTRAST, self.condition == "wet", _WATER_RGB, _MOSS_RGB, has_layout,
+                     self.materials, self.colours, self.fine, self.coarse, self.specks, 250.0, 10.0,
+                     _FINE_CONTRAST, _COARSE_CONTRAST, _SPECK_CONTRAST, self.condition == "wet", _WATER_RGB,
+                     _MOSS_RGB, has_layout,
                      *self._classifier, light, self.sun, shadowed, self.vignette, self.colour_noise,
                      colour_offset, *noise, exact, labels, rgb, depth)
         if not has_layout and (labels == PLANT).any():

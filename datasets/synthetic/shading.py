@@ -61,8 +61,8 @@ def _exact(t, prim, n_tri, i):  # noqa: ANN001, ANN202
 
 
 @njit(inline="always", cache=True)
-def _albedo(k, px, py, pz, nz, materials, colours, fine, coarse, fine_scale, coarse_scale,  # noqa: ANN001, ANN202
-            fine_contrast, coarse_contrast, wet, water_rgb, moss_rgb):
+def _albedo(k, px, py, pz, nz, materials, colours, fine, coarse, specks, fine_scale, coarse_scale,  # noqa: ANN001, ANN202
+            fine_contrast, coarse_contrast, speck_contrast, wet, water_rgb, moss_rgb):
     """Textured base colour ``(r, g, b, standing water)`` of triangle ``k`` at the hit point."""
     m = materials[k]
     if abs(nz) > 0.6:  # ground-like: texture in plan view, else on the vertical faces
@@ -72,7 +72,9 @@ def _albedo(k, px, py, pz, nz, materials, colours, fine, coarse, fine_scale, coa
     fine_mask, coarse_mask = fine.shape[0] - 1, coarse.shape[0] - 1
     f = fine[int(v * fine_scale) & fine_mask, int(u * fine_scale) & fine_mask]
     g = coarse[int(v * coarse_scale) & coarse_mask, int(u * coarse_scale) & coarse_mask]
-    factor = (1 + fine_contrast[m] * (f - 0.5)) * (1 + coarse_contrast[m] * (g - 0.5))
+    s = specks[int(v * fine_scale) & fine_mask, int(u * fine_scale) & fine_mask]
+    factor = ((1 + fine_contrast[m] * (f - 0.5)) * (1 + coarse_contrast[m] * (g - 0.5))
+              * (1 + speck_contrast[m] * s))
     a0, a1, a2 = colours[k, 0] * factor, colours[k, 1] * factor, colours[k, 2] * factor
     if wet and (m == SOIL_LOW or m == SOIL_TOP):
         wetness = min(max(g * 1.6 - 0.3, 0.0), 1.0)
@@ -123,9 +125,9 @@ def _luminance(a0, a1, a2):  # noqa: ANN001, ANN202
 
 @njit(parallel=True, cache=True, fastmath=True)
 def frame_kernel(origin, R, ray_u, ray_v, t, prim, normals, n_tri, tri_labels, materials,  # noqa: ANN001, ANN201
-                 colours, fine, coarse, fine_scale, coarse_scale, fine_contrast, coarse_contrast, wet,
-                 water_rgb, moss_rgb, has_layout, frame, rows_y, edges, mean, dev, window,
-                 light, sun, shadowed, vignette, colour_noise, colour_offset,
+                 colours, fine, coarse, specks, fine_scale, coarse_scale, fine_contrast, coarse_contrast,
+                 speck_contrast, wet, water_rgb, moss_rgb, has_layout, frame, rows_y, edges, mean, dev,
+                 window, light, sun, shadowed, vignette, colour_noise, colour_offset,
                  depth_noise, depth_offset, smooth, sy, sx, dropout, oy, ox, mix, sensor, use_noise,
                  exact, labels, rgb, depth):
     """Everything after the primary cast, one pixel at a time.
@@ -133,10 +135,11 @@ def frame_kernel(origin, R, ray_u, ray_v, t, prim, normals, n_tri, tri_labels, m
     ``t``, ``prim``, ``normals``: Open3D's hit distance, primitive id (``>= n_tri`` = miss) and
     normal per pixel. Per-triangle tables (one extra entry for misses) give class, material
     and colour; a plant pixel takes the ground class under its hit point (``ground_class`` on
-    the layout arrays) when ``has_layout``. ``light``: ambient, sky and sun weights and the
-    exposure; ``shadowed[i]`` is true where the shadow ray of pixel ``i`` was blocked (read
-    only when the sun weight is positive). Colour noise is ``colour_noise`` from
-    ``colour_offset``; depth noise ``mix[0] * depth_noise[depth_offset + i] + mix[1] *
+    the layout arrays) when ``has_layout``. The albedo is the triangle's colour times the fine
+    grain, the coarse blotches and the specks, each with its per-material contrast. ``light``:
+    ambient, sky and sun weights and the exposure; ``shadowed[i]`` is true where the shadow ray
+    of pixel ``i`` was blocked (read only when the sun weight is positive). Colour noise is
+    ``colour_noise`` from ``colour_offset``; depth noise ``mix[0] * depth_noise[depth_offset + i] + mix[1] *
     smooth[sy + r, sx + c]`` and holes where ``dropout[oy + r, ox + c]`` is below the hole
     probability. Writes ``exact``, ``labels``, ``rgb`` (N, 3) and ``depth`` (N,).
     """
@@ -149,8 +152,9 @@ def frame_kernel(origin, R, ray_u, ray_v, t, prim, normals, n_tri, tri_labels, m
         exact[i] = z0
         px, py, pz = origin[0] + dx * z0, origin[1] + dy * z0, origin[2] + dz * z0
         nx, ny, nz = _facing(normals, i, dx, dy, dz)
-        a0, a1, a2, water = _albedo(k, px, py, pz, nz, materials, colours, fine, coarse, fine_scale,
-                                    coarse_scale, fine_contrast, coarse_contrast, wet, water_rgb, moss_rgb)
+        a0, a1, a2, water = _albedo(k, px, py, pz, nz, materials, colours, fine, coarse, specks, fine_scale,
+                                    coarse_scale, fine_contrast, coarse_contrast, speck_contrast, wet,
+                                    water_rgb, moss_rgb)
         label = tri_labels[k]
         if label == PLANT and has_layout:
             label = ground_class(px, py, frame, rows_y, edges, mean, dev, window)

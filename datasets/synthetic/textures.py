@@ -35,3 +35,15 @@ def uniform_field(rng: np.random.Generator, shape: tuple[int, int], exponent: fl
     ranks = np.empty(img.size, np.float32)
     ranks[np.argsort(img, axis=None)] = (np.arange(img.size) + 0.5) / img.size
     return ranks.reshape(shape)
+
+
+def speck_field(rng: np.random.Generator, size: int, cycles: float, coverage: float) -> np.ndarray:
+    """Tileable specks (``size x size``, float32 in -1..1, 0 between specks): stones, clods, aggregate.
+
+    Band-limited noise from ``cycles`` per tile upwards; the ``coverage`` fraction of texels where
+    it is strongest become specks, light or dark by its sign, with a steep edge (a corner for a
+    feature detector, which smooth 1/f noise never gives).
+    """
+    g = fractal_noise(rng, size, 0.5, low_cut=cycles) - 0.5
+    q = np.quantile(np.abs(g), 1 - coverage)
+    return (np.sign(g) * np.clip((np.abs(g) - q) / (0.25 * q), 0, 1)).astype(np.float32)
