@@ -18,6 +18,7 @@ import hydra
 from omegaconf import DictConfig
 
 from core.config import CONF_DIR, ConfigError, to_typed
+from datasets.synthetic.generate import render_segmentation_dataset
 from engine.config import TrainConfig
 from engine.trainer import TrainingDiverged, run_training
 
@@ -25,7 +26,7 @@ from engine.trainer import TrainingDiverged, run_training
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="train")
 def main(cfg: DictConfig) -> None:
     try:
-        run_training(to_typed(cfg, TrainConfig))
+        run_training(to_typed(cfg, TrainConfig), render_dataset=render_segmentation_dataset)
     except (ConfigError, TrainingDiverged) as err:
         sys.exit(f"train.py: {err}")
 

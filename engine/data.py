@@ -2,32 +2,37 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch.utils.data import DataLoader, Subset
 
-from core.config import ConfigError, to_typed
+from core.config import ConfigError
 from datasets.folder import CLASSES_FILE, Sample, read_class_file, read_samples
 from datasets.segmentation import SegmentationDataset
 from engine.config import DatasetConfig
 from engine.distributed import World, barrier
 from engine.sampler import StepSampler
 
+#: Renders a segmentation data set into a folder from the ``dataset.synthetic`` overrides: the
+#: twin's, which ``train.py`` passes in (``datasets.synthetic.generate.render_segmentation_dataset``).
+DatasetRenderer = Callable[[dict[str, Any], Path], object]
 
-def ensure_dataset(cfg: DatasetConfig, world: World) -> Path:
-    """``cfg.root``; when missing and ``generate_synthetic`` is set, rank 0 renders the twin there."""
+
+def ensure_dataset(cfg: DatasetConfig, world: World, render: DatasetRenderer | None = None) -> Path:
+    """``cfg.root``; when missing and ``generate_synthetic`` is set, rank 0 renders it with ``render``."""
     root = Path(cfg.root)
-    if not root.exists() and cfg.generate_synthetic:
+    if not root.exists() and cfg.generate_synthetic and render is not None:
         if world.is_main:
-            from datasets.synthetic import SegmentationDatasetConfig
-            from datasets.synthetic.generate import generate_segmentation_dataset
-
             print(f"[train] {root} is missing: generating the synthetic greenhouse dataset there (once)")
-            generate_segmentation_dataset(to_typed(cfg.synthetic, SegmentationDatasetConfig), root)
+            render(cfg.synthetic, root)
         barrier(world)
     if not root.exists():
-        raise FileNotFoundError(f"dataset.root: {root} does not exist")
+        hint = (" (dataset.generate_synthetic renders the twin's data set there only when the caller "
+                "passes a renderer in, as train.py does)" if cfg.generate_synthetic else "")
+        raise FileNotFoundError(f"dataset.root: {root} does not exist{hint}")
     return root
 
 

@@ -1,7 +1,9 @@
 """The training loop: iteration-based, validated, checkpointed, resumable and data-parallel.
 
-``run_training(cfg)`` trains ``cfg.model`` on ``cfg.dataset`` with the loss of equation (2)
-and writes into ``cfg.run_dir`` (rank 0 alone writes):
+``run_training(cfg, render_dataset=...)`` trains ``cfg.model`` on ``cfg.dataset`` with the loss of
+equation (2) (rendering a missing ``dataset.root`` with ``render_dataset`` when
+``dataset.generate_synthetic`` is on: ``train.py`` passes the twin's renderer) and writes into
+``cfg.run_dir`` (rank 0 alone writes):
 
 - ``checkpoints/best/`` (highest validation mIoU) and ``checkpoints/last/`` (with
   ``training_state.pt``), see engine.checkpoint;
@@ -34,7 +36,14 @@ from core.preprocess import IMAGENET_MEAN, IMAGENET_STD, normalize
 from datasets.statistics import class_pixel_counts
 from engine.checkpoint import load_training_state, save_checkpoint, unwrap
 from engine.config import CLASS_WEIGHT_POWERS, TrainConfig
-from engine.data import check_classes, ensure_dataset, split_samples, train_loader, val_loader
+from engine.data import (
+    DatasetRenderer,
+    check_classes,
+    ensure_dataset,
+    split_samples,
+    train_loader,
+    val_loader,
+)
 from engine.distributed import World, all_reduce_sum, barrier, close_world, init_world
 from engine.plots import overlay_row, plot_curves
 from engine.schedule import build_optimizer, build_scheduler
@@ -46,11 +55,14 @@ class TrainingDiverged(RuntimeError):
     """The loss became NaN or infinite; the last good checkpoint is kept."""
 
 
-def run_training(cfg: TrainConfig) -> dict[str, Any]:
-    """Train as configured (one process, or one rank of a torchrun job); returns the summary."""
+def run_training(cfg: TrainConfig, *, render_dataset: DatasetRenderer | None = None) -> dict[str, Any]:
+    """Train as configured (one process, or one rank of a torchrun job); returns the summary.
+
+    ``render_dataset`` renders ``dataset.root`` when it is missing and ``dataset.generate_synthetic``
+    is on (without it a missing root is an error)."""
     world = init_world(cfg.device)
     try:
-        return Trainer(cfg, world).fit()
+        return Trainer(cfg, world, render_dataset).fit()
     finally:
         close_world(world)
 
@@ -76,13 +88,13 @@ def _set_rng_state(state: dict[str, Any]) -> None:
 class Trainer:
     """One run; see the module docstring for what it writes."""
 
-    def __init__(self, cfg: TrainConfig, world: World) -> None:
+    def __init__(self, cfg: TrainConfig, world: World, render_dataset: DatasetRenderer | None = None) -> None:
         self.cfg, self.world, self.device = cfg, world, world.device
         self.run_dir = Path(cfg.run_dir)
         self.classes = cfg.dataset.classes.table()
         self.mean, self.std = IMAGENET_MEAN, IMAGENET_STD
         self.amp = cfg.amp and self.device.type == "cuda"
-        root = ensure_dataset(cfg.dataset, world)
+        root = ensure_dataset(cfg.dataset, world, render_dataset)
         check_classes(cfg.dataset, root)
         self.train_samples, self.val_samples = split_samples(cfg.dataset, root)
         self.pixel_counts = self._pixel_counts()

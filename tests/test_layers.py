@@ -16,7 +16,7 @@ PACKAGES = ("core", "datasets", "models", "losses", "engine", "mapping", "planni
 TWIN = "datasets.synthetic"
 
 # left to the layering work of issue 18
-KNOWN_TWIN_IMPORTS = {"mapping/survey.py", "engine/data.py"}
+KNOWN_TWIN_IMPORTS = {"mapping/survey.py"}
 KNOWN_BENCHMARK_IMPORTS: set[str] = set()
 KNOWN_CYCLES: set[frozenset[str]] = set()
 

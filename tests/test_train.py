@@ -275,3 +275,19 @@ def test_sweep_table_is_sorted_by_best_miou(tmp_path):
     assert [r["best_miou"] for r in rows] == [0.83, 0.72, 0.61] and rows[0]["optimizer"] == "sgd"
     table = to_markdown(rows)
     assert table.splitlines()[2].startswith("| 1 | segformer_b0 | sgd | 5e-04 | 0.0100 | 0.7000")
+
+
+def test_a_missing_dataset_root_is_rendered_only_by_the_renderer_passed_in(tmp_path: Path) -> None:
+    """engine never imports the twin: train.py passes its renderer in (docs/design.md, "Layers")."""
+    from engine.data import ensure_dataset
+    from engine.distributed import World
+
+    cfg = DatasetConfig(root=str(tmp_path / "missing"), synthetic={"greenhouses": 1})
+    with pytest.raises(FileNotFoundError, match="passes a renderer in"):
+        ensure_dataset(cfg, World())
+    calls = []
+    root = ensure_dataset(cfg, World(), lambda options, folder: (calls.append(options), folder.mkdir()))
+    assert root == tmp_path / "missing" and calls == [{"greenhouses": 1}]
+    with pytest.raises(FileNotFoundError) as err:
+        ensure_dataset(DatasetConfig(root=str(tmp_path / "other"), generate_synthetic=False), World())
+    assert "renderer" not in str(err.value)

@@ -1,6 +1,7 @@
 """Writers of the twin's outputs in the formats of docs/design.md ("Formats").
 
-- ``generate_segmentation_dataset``: images/, labels/, splits.csv, dataset.json, scenes/;
+- ``generate_segmentation_dataset``: images/, labels/, splits.csv, dataset.json, scenes/
+  (``render_segmentation_dataset``: the same from a dict of overrides, as ``train.py`` passes it);
 - ``generate_sequence``: a TUM RGB-D folder with labels/, depth_gt/ (exact depth, same
   format as depth/), groundtruth.txt, intrinsics.json, scene.json and the true raster
   gt_map.{yaml,png,npy};
@@ -17,13 +18,14 @@ import csv
 import dataclasses
 import io
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 from tqdm import tqdm
 
 from core.classes import GREENHOUSE
-from core.config import to_plain
+from core.config import to_plain, to_typed
 from core.io import atomic_path, write_json, write_text
 from core.tum import write_file_list, write_trajectory
 from datasets.synthetic.config import (
@@ -218,6 +220,13 @@ def write_sequence(
         greenhouse.true_raster(map_resolution).save(tmp / "gt_map.yaml")
         write_json(tmp / "generator.json", generator)
     return folder
+
+
+def render_segmentation_dataset(overrides: dict[str, Any], out_dir: str | Path) -> Path:
+    """``generate_segmentation_dataset`` of ``SegmentationDatasetConfig`` with ``overrides`` (the
+    training config's ``dataset.synthetic``): the renderer ``train.py`` passes to the trainer for a
+    missing ``dataset.root``."""
+    return generate_segmentation_dataset(to_typed(overrides, SegmentationDatasetConfig), out_dir)
 
 
 def generate_sequence(cfg: SequenceConfig, out_dir: str | Path) -> Path:
