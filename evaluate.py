@@ -8,21 +8,16 @@ See docs/evaluation.md.
 
 from __future__ import annotations
 
-import sys
-
-import hydra
 from omegaconf import DictConfig
 
-from core.config import CONF_DIR, ConfigError, to_typed
+from core.cli import hydra_main
+from core.config import to_typed
 from evaluation.pipeline import EvaluateConfig, run_evaluation
 
 
-@hydra.main(config_path=CONF_DIR, config_name="evaluate", version_base="1.3")
+@hydra_main("evaluate.py", "evaluate")
 def main(cfg: DictConfig) -> None:
-    try:
-        run_evaluation(to_typed(cfg, EvaluateConfig))
-    except (ConfigError, FileNotFoundError) as err:
-        sys.exit(f"evaluate.py: {err}")
+    run_evaluation(to_typed(cfg, EvaluateConfig))
 
 
 if __name__ == "__main__":

@@ -6,22 +6,21 @@
 
 from __future__ import annotations
 
-import sys
-
-import hydra
 from omegaconf import DictConfig
 
-from core.config import CONF_DIR, ConfigError, to_typed
+from core.cli import NOT_DONE, fail, hydra_main
+from core.config import to_typed
 from deploy.formats import ExportVerificationError
 from deploy.pipeline import ExportConfig, run_export
 
 
-@hydra.main(config_path=CONF_DIR, config_name="export", version_base="1.3")
+@hydra_main("export.py", "export")
 def main(cfg: DictConfig) -> None:
+    typed = to_typed(cfg, ExportConfig)
     try:
-        run_export(to_typed(cfg, ExportConfig))
-    except (ConfigError, FileNotFoundError, ExportVerificationError) as err:
-        sys.exit(f"export.py: {err}")
+        run_export(typed)
+    except ExportVerificationError as err:  # the export does not match the network: not shipped
+        fail("export.py", err, NOT_DONE)
 
 
 if __name__ == "__main__":

@@ -11,23 +11,17 @@ Outputs go to outputs/infer_rgbd/<sequence>_<given|odometry>/. See docs/mapping.
 
 from __future__ import annotations
 
-import sys
-
-import hydra
 from omegaconf import DictConfig
 
-from core.config import CONF_DIR, ConfigError, to_typed
+from core.cli import hydra_main
+from core.config import to_typed
 from mapping.config import InferRGBDConfig
-from mapping.geometry import PoseError
 from mapping.pipeline import run
 
 
-@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="infer_rgbd")
+@hydra_main("infer_rgbd.py", "infer_rgbd")  # PoseError, ConfigError: ValueErrors, one line
 def main(cfg: DictConfig) -> None:
-    try:
-        result = run(to_typed(cfg, InferRGBDConfig))
-    except (ConfigError, PoseError, FileNotFoundError, ValueError) as err:
-        sys.exit(f"infer_rgbd.py: {err}")
+    result = run(to_typed(cfg, InferRGBDConfig))
     print(f"infer_rgbd.py: wrote {result.out_dir}")
 
 

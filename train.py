@@ -12,23 +12,22 @@ See docs/training.md.
 
 from __future__ import annotations
 
-import sys
-
-import hydra
 from omegaconf import DictConfig
 
-from core.config import CONF_DIR, ConfigError, to_typed
+from core.cli import NOT_DONE, fail, hydra_main
+from core.config import to_typed
 from datasets.synthetic.generate import render_segmentation_dataset
 from engine.config import TrainConfig
 from engine.trainer import TrainingDiverged, run_training
 
 
-@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="train")
+@hydra_main("train.py", "train")
 def main(cfg: DictConfig) -> None:
+    typed = to_typed(cfg, TrainConfig)
     try:
-        run_training(to_typed(cfg, TrainConfig), render_dataset=render_segmentation_dataset)
-    except (ConfigError, TrainingDiverged) as err:
-        sys.exit(f"train.py: {err}")
+        run_training(typed, render_dataset=render_segmentation_dataset)
+    except TrainingDiverged as err:  # the run stopped, its last good checkpoint kept
+        fail("train.py", err, NOT_DONE)
 
 
 if __name__ == "__main__":

@@ -7,13 +7,13 @@ already in ``outputs/bench/``. A failing benchmark is reported and the others st
 
 from __future__ import annotations
 
-import argparse
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 from benchmarks.results import render_results
+from core.cli import ArgumentParser
 from core.io import write_text
 
 HERE = Path(__file__).resolve().parent
@@ -34,7 +34,7 @@ def run(name: str) -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="*", help=f"benchmarks to run (default: all of {discover()})")
     parser.add_argument("--render-only", action="store_true", help="only rewrite RESULTS.md")
     args = parser.parse_args(argv)

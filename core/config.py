@@ -32,12 +32,54 @@ def require(condition: bool, key: str, message: str) -> None:
 
 def to_typed(cfg: DictConfig | dict, schema: type[T]) -> T:
     """Merge ``cfg`` onto ``schema`` and instantiate it (type checks plus ``__post_init__``)."""
+    merged = None
     try:
         merged = OmegaConf.merge(OmegaConf.structured(schema), cfg)
         return OmegaConf.to_object(merged)  # type: ignore[return-value]
     except OmegaConfBaseException as err:
         key = getattr(err, "full_key", None)
-        raise ConfigError(f"{key}: {err.msg}" if key else str(err)) from None
+        text = omegaconf_message(err)
+        raise ConfigError(f"{key}: {text}" if key else text) from None
+    except ConfigError as err:  # a nested schema's check names its key from its own name
+        if merged is None:
+            raise
+        raise ConfigError(_keyed_where_given(merged, str(err))) from None
+
+
+def _keyed_where_given(merged: DictConfig, text: str) -> str:
+    """``text`` ("greenhouse.growth_stage: ...", raised by a nested dataclass's check) with the
+    key as the user gives it ("truth.growth_stage: ..."): the deepest node whose own check
+    raises the same message names the key."""
+    key, sep, rest = text.partition(": ")
+    leaf = key.rsplit(".", 1)[-1]
+    found = None
+
+    def visit(node: DictConfig, path: str) -> None:
+        nonlocal found
+        for name in node:
+            child = node._get_node(name)
+            if not isinstance(child, DictConfig) or child._is_none() or child._is_missing():
+                continue
+            sub_path = f"{path}.{name}" if path else str(name)
+            if leaf in child and OmegaConf.get_type(child) not in (dict, None):
+                try:
+                    OmegaConf.to_object(child)
+                except ConfigError as err:
+                    if str(err) == text:
+                        found = sub_path
+                except Exception:
+                    pass
+            visit(child, sub_path)
+
+    visit(merged, "")
+    return f"{found}.{leaf}{sep}{rest}" if found and sep else text
+
+
+def omegaconf_message(err: Exception) -> str:
+    """An OmegaConf error's message without the indented details it appends (``full_key: ...``,
+    ``object_type=...``)."""
+    text = str(getattr(err, "msg", None) or err)
+    return " ".join(line.strip() for line in text.splitlines() if line.strip() and not line[0].isspace())
 
 
 def to_plain(obj: Any) -> Any:

@@ -50,6 +50,7 @@ import yaml
 from tqdm import tqdm
 
 from core.classes import GREENHOUSE, IGNORE_LABEL, ClassTable
+from core.cli import ArgumentParser, one_line_errors
 from core.io import atomic_path, write_json, write_text
 from datasets.folder import SPLIT_COLUMNS, SPLIT_NAMES, SPLITS_FILE
 from datasets.images import IMAGE_SUFFIXES, read_rgb
@@ -368,7 +369,7 @@ def _colour(text: str) -> tuple[int, int, int]:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = ArgumentParser(prog="python -m datasets.colour_masks", description=__doc__.split("\n\n")[0])
     parser.add_argument("images", help="folder of images (*.png|jpg|jpeg, searched recursively)")
     parser.add_argument("masks", help="folder of colour masks, same subfolders as the images")
     parser.add_argument("out", help="output folder (images/, labels/, splits.csv, classes.yaml)")
@@ -409,7 +410,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("always")
         warnings.showwarning = _one_line_warning
-        try:
+        with one_line_errors(parser.prog):
             classes = read_class_table(args.classes) if args.classes else GREENHOUSE
             report = convert_folder(
                 args.images,
@@ -426,8 +427,6 @@ def main(argv: Sequence[str] | None = None) -> None:
                 args.strict,
                 not args.no_progress,
             )
-        except (ConversionError, FileNotFoundError, ValueError) as err:
-            sys.exit(f"datasets.colour_masks: {err}")
     counts = report["split_counts"]
     total = sum(report["class_pixels"].values()) or 1
     shares = ", ".join(f"{n} {v / total:.1%}" for n, v in report["class_pixels"].items())

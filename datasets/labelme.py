@@ -14,7 +14,6 @@ growth stage) and puts each group wholly in train, val or test in about the give
 
 from __future__ import annotations
 
-import argparse
 import base64
 import json
 import os
@@ -27,6 +26,7 @@ import cv2
 import numpy as np
 
 from core.classes import GREENHOUSE, IGNORE_LABEL, ClassTable
+from core.cli import ArgumentParser, one_line_errors
 from datasets.folder import SPLIT_COLUMNS, SPLIT_NAMES
 from datasets.images import read_rgb
 
@@ -169,7 +169,7 @@ def convert_folder(
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = ArgumentParser(prog="python -m datasets.labelme", description=__doc__.split("\n\n")[0])
     parser.add_argument("src", help="folder with LabelMe *.json (searched recursively)")
     parser.add_argument("out", help="output folder (images/, labels/, splits.csv)")
     parser.add_argument(
@@ -179,7 +179,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--unlabelled", choices=("background", "ignore"), default="background")
     args = parser.parse_args(argv)
     unlabelled = GREENHOUSE.id("background") if args.unlabelled == "background" else IGNORE_LABEL
-    out = convert_folder(args.src, args.out, ratios=args.ratios, seed=args.seed, unlabelled=unlabelled)
+    with one_line_errors(parser.prog):
+        out = convert_folder(args.src, args.out, ratios=args.ratios, seed=args.seed, unlabelled=unlabelled)
     print(f"wrote {out}/images, {out}/labels and {out}/splits.csv")
 
 

@@ -10,13 +10,12 @@ to rebuild only what is missing).
 from __future__ import annotations
 
 import logging
-import sys
 
-import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from core.config import CONF_DIR, ConfigError, to_typed
+from core.cli import NOT_DONE, fail, hydra_main
+from core.config import to_typed
 from demo.config import DemoConfig
 from demo.pipeline import CRITICAL, ESTIMATED, run_demo
 from demo.report import build_report
@@ -25,14 +24,11 @@ ConfigStore.instance().store(name="demo_schema", node=DemoConfig)
 log = logging.getLogger("demo")
 
 
-@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="demo")
+@hydra_main("demo", "demo")
 def main(cfg: DictConfig) -> None:
-    try:
-        layout, failed = run_demo(to_typed(cfg, DemoConfig))
-    except ConfigError as err:
-        sys.exit(f"demo: {err}")
+    layout, failed = run_demo(to_typed(cfg, DemoConfig))
     if any(stage in CRITICAL for stage in failed):
-        sys.exit("demo: " + "; ".join(failed.values()))
+        fail("demo", "; ".join(failed.values()), NOT_DONE)
     report = build_report(layout, failed)
     log.info("report: %s", report)
     for stage in ESTIMATED:  # reported in the report, not a failure of the demo
@@ -40,7 +36,7 @@ def main(cfg: DictConfig) -> None:
             log.warning("demo: on estimated poses, %s", failed[stage])
     failed = {k: v for k, v in failed.items() if k not in ESTIMATED}
     if failed:
-        sys.exit("demo: report written, but " + "; ".join(failed.values()))
+        fail("demo", "report written, but " + "; ".join(failed.values()), NOT_DONE)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,6 @@ iteration, and the per-class IoU at the best checkpoint. Rows are sorted by best
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import json
@@ -18,6 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from core.cli import ArgumentParser, one_line_errors
 from core.io import write_text
 
 AXES = ("model", "optimizer", "lr", "weight_decay", "alpha", "class_weights")
@@ -88,10 +88,13 @@ def aggregate(sweep_dir: str | os.PathLike) -> tuple[Path, Path]:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description="Best validation mIoU per configuration of a sweep.")
+    parser = ArgumentParser(
+        prog="python -m engine.sweep", description="Best validation mIoU per configuration of a sweep."
+    )
     parser.add_argument("sweep_dir", help="a Hydra sweep folder, e.g. outputs/sweeps/grid")
     args = parser.parse_args(argv)
-    md, csv_path = aggregate(args.sweep_dir)
+    with one_line_errors(parser.prog):
+        md, csv_path = aggregate(args.sweep_dir)
     print(md.read_text(), end="")
     print(f"wrote {md} and {csv_path}")
 

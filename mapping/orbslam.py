@@ -798,11 +798,13 @@ def track_sequence(
 
 
 def main(argv: list[str] | None = None) -> None:
-    import argparse
     import json
-    import sys
 
-    parser = argparse.ArgumentParser(description="Track an RGB-D sequence with ORB-SLAM3 (pyorbslam3).")
+    from core.cli import ArgumentParser, one_line_errors
+
+    parser = ArgumentParser(
+        prog="python -m mapping.orbslam", description="Track an RGB-D sequence with ORB-SLAM3 (pyorbslam3)."
+    )
     parser.add_argument("sequence", help="any sequence mapping.readers.open_sequence opens")
     parser.add_argument("--vocabulary", help="DBoW2 text vocabulary (default: find_vocabulary's lookup)")
     parser.add_argument("--settings", help="ORB-SLAM3 1.0 settings (default: written from the intrinsics)")
@@ -811,12 +813,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", help="folder for the settings and ORB-SLAM3's trajectories (default: none)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    try:
+    with one_line_errors(parser.prog, ImportError):  # ImportError: pyorbslam3 is not installed
         summary = track_sequence(
             args.sequence, args.vocabulary, args.settings, args.frames, not args.no_loop_closing, args.out
         )
-    except (ValueError, FileNotFoundError, ImportError) as err:
-        sys.exit(f"python -m mapping.orbslam: {err}")
     print(json.dumps(summary))
 
 

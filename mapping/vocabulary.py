@@ -25,11 +25,9 @@ then pyorbslam3's cache (``$PYORBSLAM3_CACHE``, else ``$XDG_CACHE_HOME/pyorbslam
 
 from __future__ import annotations
 
-import argparse
 import logging
 import math
 import os
-import sys
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -41,6 +39,7 @@ import numpy as np
 from numba import njit
 from tqdm import tqdm
 
+from core.cli import ArgumentParser, one_line_errors
 from core.io import atomic_path
 
 log = logging.getLogger(__name__)
@@ -463,7 +462,9 @@ def build_vocabulary(
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description="Build a DBoW2 text vocabulary (ORB) for ORB-SLAM3.")
+    parser = ArgumentParser(
+        prog="python -m mapping.vocabulary", description="Build a DBoW2 text vocabulary (ORB) for ORB-SLAM3."
+    )
     parser.add_argument("inputs", nargs="+", help="image files, folders of images or RGB-D sequences")
     parser.add_argument("out", help="vocabulary file to write (e.g. ORBvoc.txt)")
     parser.add_argument("--k", type=int, default=10, help="branching factor (default 10)")
@@ -473,12 +474,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    try:
+    with one_line_errors(parser.prog):
         path, s = build_vocabulary(
             args.inputs, args.out, args.k, args.levels, args.images, args.features, args.seed
         )
-    except (ValueError, FileNotFoundError) as err:
-        sys.exit(f"python -m mapping.vocabulary: {err}")
     print(
         f"wrote {path}: {s['words']} words, {s['nodes']} nodes (k={args.k}, L={args.levels}) from "
         f"{s['descriptors']} descriptors of {s['images']} images in {s['total_s']} s "

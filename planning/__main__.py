@@ -11,18 +11,16 @@ when the first planner (SC-A*) leaves a leg of the task undone, after writing th
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable
 
-import hydra
 from omegaconf import DictConfig
 
-from core.config import CONF_DIR, ConfigError, to_typed
+from core.cli import NOT_DONE, fail, hydra_main
+from core.config import to_typed
 from core.gridmap import SemanticGridMap
 from planning.config import PlanConfig
 from planning.greenhouse import BedNotFoundError
 from planning.pipeline import comparison_table, run
-from planning.task import TaskError
 
 
 def twin_source(cfg: PlanConfig) -> Callable[[], tuple[SemanticGridMap, dict]]:
@@ -41,13 +39,10 @@ def twin_source(cfg: PlanConfig) -> Callable[[], tuple[SemanticGridMap, dict]]:
     return load
 
 
-@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="plan")
+@hydra_main("python -m planning", "plan", BedNotFoundError)  # TaskError, ConfigError: ValueErrors
 def main(cfg: DictConfig) -> None:
-    try:
-        typed = to_typed(cfg, PlanConfig)
-        result = run(typed, {"twin": twin_source(typed)})
-    except (ConfigError, TaskError, FileNotFoundError, ValueError, BedNotFoundError) as err:
-        sys.exit(f"python -m planning: {err}")
+    typed = to_typed(cfg, PlanConfig)
+    result = run(typed, {"twin": twin_source(typed)})
     r = result.robot
     print(f"robot {r.length_m:.2f} x {r.width_m:.2f} m, tracks {r.track_width_m:.2f} m ({result.robot_note})")
     print(comparison_table(result.outcomes), end="")
@@ -58,8 +53,8 @@ def main(cfg: DictConfig) -> None:
     print(f"python -m planning: wrote {result.out_dir}")
     if undone:  # the outputs are written, but the task is not done: say so in the exit status
         leg = undone[0]
-        sys.exit(f"python -m planning: {first.planner} completed {len(first.legs) - len(undone)} of "
-                 f"{len(first.legs)} legs; the first left undone: {leg.leg.name}: {leg.result.reason}")
+        fail("python -m planning", f"{first.planner} completed {len(first.legs) - len(undone)} of "
+             f"{len(first.legs)} legs; the first left undone: {leg.leg.name}: {leg.result.reason}", NOT_DONE)
 
 
 if __name__ == "__main__":

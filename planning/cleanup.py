@@ -43,7 +43,7 @@ import numpy as np
 from scipy import ndimage
 
 from core.classes import UNKNOWN
-from core.config import CONF_DIR, require
+from core.config import require
 from core.gridmap import SemanticGridMap
 from core.io import atomic_path, save_png, write_json
 from planning.greenhouse import detect_layout, sheared_grid
@@ -410,22 +410,17 @@ def run(cfg: CleanupCLIConfig) -> tuple[Path, CleanupResult]:
 
 def cli() -> None:
     """``python -m planning.cleanup``: clean a map given on the command line (Hydra overrides)."""
-    import sys
-
-    import hydra
     from hydra.core.config_store import ConfigStore
     from omegaconf import DictConfig
 
-    from core.config import ConfigError, to_typed
+    from core.cli import hydra_main
+    from core.config import to_typed
 
     ConfigStore.instance().store(name="cleanup_schema", node=CleanupCLIConfig)
 
-    @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="cleanup")
+    @hydra_main("python -m planning.cleanup", "cleanup")
     def main(cfg: DictConfig) -> None:
-        try:
-            out, result = run(to_typed(cfg, CleanupCLIConfig))
-        except (ConfigError, FileNotFoundError, ValueError) as err:
-            sys.exit(f"python -m planning.cleanup: {err}")
+        out, result = run(to_typed(cfg, CleanupCLIConfig))
         counts = ", ".join(f"{k} {v}" for k, v in result.counts.items())
         print(f"python -m planning.cleanup: {counts}; wrote {out}")
 

@@ -143,7 +143,7 @@ def test_one_line_errors_name_the_file(tmp_path, capsys):
     with pytest.raises(ValueError, match=r"002_annotation\.png: cannot decode"):
         _convert(images, masks, out)
 
-    # the command line: one line on stderr, exit status 1
+    # the command line: one line on stderr, exit status 2 (core.cli)
     argv = [
         str(images),
         str(masks),
@@ -154,10 +154,12 @@ def test_one_line_errors_name_the_file(tmp_path, capsys):
         "_annotation",
         "--no-progress",
     ]
+    capsys.readouterr()
     with pytest.raises(SystemExit) as exit_info:
         main(argv)
-    text = str(exit_info.value.code)
-    assert text.startswith("datasets.colour_masks: ") and "002_annotation.png" in text and "\n" not in text
+    text = capsys.readouterr().err.splitlines()[-1]  # after the warnings about unknown colours
+    assert exit_info.value.code == 2
+    assert text.startswith("python -m datasets.colour_masks: ") and "002_annotation.png" in text
 
     with pytest.raises(ConversionError, match="not a data set folder"):
         _convert(images, masks, tmp_path / "src")  # never replaces a folder that is not a data set

@@ -150,17 +150,21 @@ def test_wrong_vocabulary_is_refused(tmp_path, content, why):
 def test_builder_errors_name_the_problem(tmp_path, capsys):
     empty = tmp_path / "empty"
     empty.mkdir()
-    with pytest.raises(SystemExit, match=f"{empty}: no images"):
-        main([str(empty), str(tmp_path / "v.txt")])
     broken = tmp_path / "broken.png"
     broken.write_bytes(b"not a png")
-    with pytest.raises(SystemExit, match=f"{broken}: unreadable image"):
-        main([str(broken), str(tmp_path / "v.txt")])
     images = textured_images(tmp_path / "img", n=1)
-    with pytest.raises(SystemExit, match="too few for k=20"):
-        main([str(images[0]), str(tmp_path / "v.txt"), "--k", "20", "--features", "10"])
-    with pytest.raises(SystemExit, match="missing: not found"):
-        main([str(tmp_path / "missing"), str(tmp_path / "v.txt")])
+    for argv, expected in (
+        ([str(empty)], f"{empty}: no images"),
+        ([str(broken)], f"{broken}: unreadable image"),
+        ([str(images[0]), "--k", "20", "--features", "10"], "too few for k=20"),
+        ([str(tmp_path / "missing")], "missing: not found"),
+    ):
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as exit_info:
+            main([*argv[:1], str(tmp_path / "v.txt"), *argv[1:]])
+        last = capsys.readouterr().err.splitlines()[-1]  # after tqdm's progress (\r-separated)
+        assert exit_info.value.code == 2, last
+        assert last.startswith("python -m mapping.vocabulary: ") and expected in last
     assert not (tmp_path / "v.txt").exists()
 
 

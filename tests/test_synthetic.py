@@ -420,19 +420,24 @@ def test_cli_writes_truth(tmp_path: Path) -> None:
     out = tmp_path / "truth"
     proc = subprocess.run([sys.executable, "-m", "datasets.synthetic", "mode=truth", f"out_dir={out}",
                            "truth.hall_width=12", "truth.hall_length=10", "truth.pole_spacing=6",
-                           "truth_resolutions=[0.05,0.1]"], cwd=REPO, capture_output=True, text=True)
+                           "truth_resolutions=[0.05,0.1]", f"hydra.run.dir={tmp_path / 'run'}"],
+                          cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     grid = SemanticGridMap.load(out / "gt_map_10cm.yaml")
     assert grid.shape == (100, 120)
     assert (out / "scene.json").is_file() and (out / "gt_map_5cm.npy").is_file()
-    bad = subprocess.run([sys.executable, "-m", "datasets.synthetic", "mode=truth", "truth.growth_stage=8"],
-                         cwd=REPO, capture_output=True, text=True)
-    assert bad.returncode != 0 and "truth.growth_stage" in bad.stderr + bad.stdout
+    bad = subprocess.run([sys.executable, "-m", "datasets.synthetic", "mode=truth", "truth.growth_stage=8",
+                          f"out_dir={tmp_path / 'bad'}", f"hydra.run.dir={tmp_path / 'hydra'}"],
+                         cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and bad.stderr == (
+        "python -m datasets.synthetic: truth.growth_stage: must be one of (7, 10, 14, 21, 28) (days)\n"
+    )
+    assert not (tmp_path / "bad").exists()
 
 
 def test_transformers_imports_beside_the_datasets_package() -> None:
     code = "import datasets.synthetic, transformers; from transformers import SegformerConfig; print('ok')"
-    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and "ok" in proc.stdout, proc.stderr
 
 

@@ -10,11 +10,11 @@ Examples::
 
 from __future__ import annotations
 
-import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from core.config import CONF_DIR, to_typed
+from core.cli import hydra_main
+from core.config import to_typed
 from datasets.synthetic.cli import SyntheticCLIConfig
 from datasets.synthetic.generate import (
     generate_preview,
@@ -26,7 +26,7 @@ from datasets.synthetic.generate import (
 ConfigStore.instance().store(name="synthetic_schema", node=SyntheticCLIConfig)
 
 
-@hydra.main(config_path=CONF_DIR, config_name="synthetic", version_base="1.3")
+@hydra_main("python -m datasets.synthetic", "synthetic")
 def main(raw: DictConfig) -> None:
     cfg = to_typed(raw, SyntheticCLIConfig)
     if cfg.mode == "segmentation":
