@@ -66,7 +66,7 @@ _COARSE_CONTRAST = _material_table({SOIL_TOP: 0.35, SOIL_LOW: 0.35, CONCRETE: 0.
 _SPECK_CONTRAST = _material_table({SOIL_TOP: 0.2, SOIL_LOW: 0.2, CONCRETE: 0.25, KERB: 0.22, WALL: 0.15,
                                    STEEL: 0.08})
 _SPECK_CYCLES = 48.0  # per fine tile (2.05 m): specks of about 1-2 cm
-_SPECK_COVERAGE = 0.1
+_SPECK_COVERAGE = 0.05  # per read of the tile (two reads: shading._albedo)
 
 
 class Renderer:

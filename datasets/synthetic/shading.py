@@ -24,6 +24,8 @@ AMBIENT, SKY_WEIGHT, SUN_WEIGHT, EXPOSURE = range(4)
 #: indices into the ``sensor`` parameter array (DepthConfig values)
 (ERROR_K, MIN_RANGE, MAX_RANGE, EDGE_THRESHOLD, EDGE_DROPOUT, DARK_DROPOUT, DARK_LEVEL,
  WATER_DROPOUT) = range(8)
+#: scale of the speck tile's second, turned read (1 / sqrt(2): incommensurate with the first)
+SPECK_SCALE = 0.7071067811865476
 
 
 @njit(parallel=True, cache=True, fastmath=True)
@@ -72,7 +74,11 @@ def _albedo(k, px, py, pz, nz, materials, colours, fine, coarse, specks, fine_sc
     fine_mask, coarse_mask = fine.shape[0] - 1, coarse.shape[0] - 1
     f = fine[int(v * fine_scale) & fine_mask, int(u * fine_scale) & fine_mask]
     g = coarse[int(v * coarse_scale) & coarse_mask, int(u * coarse_scale) & coarse_mask]
-    s = specks[int(v * fine_scale) & fine_mask, int(u * fine_scale) & fine_mask]
+    # two reads of the speck tile, the second turned and scaled by irrational factors: their sum
+    # never repeats, so no place looks like the one a tile (2 m) further on
+    ru, rv = (0.6 * u - 0.8 * v) * SPECK_SCALE, (0.8 * u + 0.6 * v) * SPECK_SCALE
+    s = (specks[int(v * fine_scale) & fine_mask, int(u * fine_scale) & fine_mask]
+         + specks[int(rv * fine_scale) & fine_mask, int(ru * fine_scale) & fine_mask])
     factor = ((1 + fine_contrast[m] * (f - 0.5)) * (1 + coarse_contrast[m] * (g - 0.5))
               * (1 + speck_contrast[m] * s))
     a0, a1, a2 = colours[k, 0] * factor, colours[k, 1] * factor, colours[k, 2] * factor
