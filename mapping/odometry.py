@@ -655,32 +655,30 @@ def track_sequence(path: str, frames: int | None = None, **options) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    import argparse
     import json
-    import sys
 
-    parser = argparse.ArgumentParser(description="Track an RGB-D sequence with the built-in RGB-D odometry.")
+    from core.cli import ArgumentParser, one_line_errors
+
+    parser = ArgumentParser(prog="python -m mapping.odometry",
+                            description="Track an RGB-D sequence with the built-in RGB-D odometry.")
     parser.add_argument("sequence", help="any sequence mapping.readers.open_sequence opens")
     parser.add_argument("--frames", type=int, help="track only the first N frames")
     parser.add_argument("--term", default="hybrid", choices=sorted(JACOBIANS))
     parser.add_argument("--loop-closure", action="store_true")
-    parser.add_argument("--loop-radius", type=float, default=1.5)
-    parser.add_argument("--loop-max-candidates", type=int, default=3)
-    parser.add_argument("--max-jump-rotation", type=float, default=5.0)
+    parser.add_argument("--loop-radius", type=float, help="m (default: RGBDOdometry's)")
+    parser.add_argument("--loop-max-candidates", type=int, help="per keyframe (default: RGBDOdometry's)")
+    parser.add_argument("--max-jump-rotation", type=float, help="degrees per frame (default: RGBDOdometry's)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        summary = track_sequence(
-            args.sequence,
-            args.frames,
-            term=args.term,
-            max_jump_rotation=args.max_jump_rotation,
-            loop_closure=args.loop_closure,
-            loop_radius=args.loop_radius,
-            loop_max_candidates=args.loop_max_candidates,
-        )
-    except (ValueError, FileNotFoundError) as err:
-        sys.exit(f"python -m mapping.odometry: {err}")
+    given = {
+        "max_jump_rotation": args.max_jump_rotation,
+        "loop_radius": args.loop_radius,
+        "loop_max_candidates": args.loop_max_candidates,
+    }
+    options = {k: v for k, v in given.items() if v is not None}
+    with one_line_errors(parser.prog):
+        summary = track_sequence(args.sequence, args.frames, term=args.term, loop_closure=args.loop_closure,
+                                 **options)
     print(json.dumps(summary))
 
 
