@@ -15,7 +15,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from core.classes import ClassTable
+from core.classes import UNKNOWN, ClassTable
+from core.gridmap import SemanticGridMap
+from core.layout import path_band
 
 log = logging.getLogger(__name__)
 
@@ -123,7 +125,9 @@ def bed_yaw(xy: np.ndarray, classes: np.ndarray, table: ClassTable, resolution: 
 
     The bed edges' direction modulo 90 degrees is the circular mean of 4x the gradient angle of
     the bed raster; which of the four axis directions is right comes from the edges (along y)
-    and from the path's side. None when there are no beds to align to.
+    and from the beds' side of the paved path band (``core.layout.path_band`` on a raster of the
+    points, the rule the measurements and the planner use). None when there are no beds to
+    align to.
     """
     bed = classes == table.id("planting_bed")
     if bed.sum() < 100 or (~bed).sum() < 100:
@@ -137,7 +141,20 @@ def bed_yaw(xy: np.ndarray, classes: np.ndarray, table: ClassTable, resolution: 
     if np.abs(gy).sum() > np.abs(gx).sum():  # edge normals along y: beds run along x, turn 90 deg
         theta += np.pi / 2
         rotated = xy @ yaw_matrix(theta)[:2, :2].T
-    path = classes == table.id("paved_path")
-    if path.sum() >= 100 and np.median(rotated[path, 1]) > np.median(rotated[bed, 1]):
+    band = path_band(_class_raster(rotated, classes, table, resolution))
+    if band is not None and band.beds_towards_y < 0:  # the path at larger y than the beds: turn 180 deg
         theta += np.pi
     return float(np.arctan2(np.sin(theta), np.cos(theta)))
+
+
+def _class_raster(
+    xy: np.ndarray, classes: np.ndarray, table: ClassTable, resolution: float
+) -> SemanticGridMap:
+    """The points' most common class per cell (unknown where there are none), rows along y."""
+    lo = xy.min(axis=0)
+    ij = np.floor((xy - lo) / resolution).astype(np.int64)
+    nx, ny = ij.max(axis=0) + 1
+    k = len(table)
+    counts = np.bincount((ij[:, 1] * nx + ij[:, 0]) * k + classes, minlength=nx * ny * k).reshape(ny, nx, k)
+    cells = np.where(counts.any(axis=2), counts.argmax(axis=2), UNKNOWN).astype(np.int8)
+    return SemanticGridMap(cells, resolution, (float(lo[0]), float(lo[1])), table)

@@ -1,11 +1,12 @@
 """Measuring the greenhouse from the semantic grid map (paper section 3.2) and scoring the map.
 
 The map is expected in the aligned map frame of ``mapping.ground`` (beds along y, the paved path
-at small y). Measured from the map alone:
+at small y). The path band and the beds' side are those of ``core.layout.path_band``, the rule
+the alignment and the planner use too. Measured from the map alone:
 
 - the paved path width: path cells per column across the path band (columns where both edges
   are observed), trimmed mean;
-- bed and furrow widths at 1, 3 and 5 m from the path's far edge: runs of bed / furrow cells
+- bed and furrow widths at 1, 3 and 5 m from the path's edge on the beds' side: runs of bed / furrow cells
   along x in the rows of a +-0.25 m band, bounded on both sides by the neighbouring class
   (furrow beside bed, bed beside furrow), grouped across rows by their centre;
 - support poles: small background blobs enclosed by known ground; spacing between neighbouring
@@ -27,6 +28,7 @@ from scipy import ndimage
 from core.classes import IGNORE_LABEL, UNKNOWN
 from core.gridmap import SemanticGridMap
 from core.io import read_json
+from core.layout import PathBand, path_band
 from core.metrics import confusion_matrix, segmentation_metrics
 
 DISTANCES = (1.0, 3.0, 5.0)
@@ -46,25 +48,10 @@ def _runs(row: np.ndarray) -> list[tuple[int, int, int]]:
     return [(int(s), int(e), int(row[s])) for s, e in zip(starts, ends)]
 
 
-def path_band(m: SemanticGridMap) -> tuple[int, int] | None:
-    """Rows ``(first, last)`` of the paved path: the longest run of rows that are mostly path."""
-    path = m.mask("paved_path")
-    known = m.classes != UNKNOWN
-    frac = path.sum(axis=1) / np.maximum(known.sum(axis=1), 1)
-    rows = (frac > 0.5) & (known.sum(axis=1) >= 10)
-    best = None
-    for s, e, v in _runs(rows.astype(np.int8)):
-        if v and (best is None or e - s > best[1] - best[0] + 1):
-            best = (s, e - 1)
-    return best
-
-
-def measure_path_width(
-    m: SemanticGridMap, band: tuple[int, int], shares: np.ndarray | None = None
-) -> dict | None:
+def measure_path_width(m: SemanticGridMap, band: PathBand, shares: np.ndarray | None = None) -> dict | None:
     """Path width from the columns where the band and a margin on both sides are observed
     (path cells per column, or the sum of their path shares)."""
-    r0, r1 = band
+    r0, r1 = band.iy0, band.iy1
     margin = max(2, int(round(0.2 / m.resolution)))
     lo, hi = max(r0 - margin, 0), min(r1 + margin, m.shape[0] - 1)
     if r0 - margin < 0 or r1 + margin >= m.shape[0]:
@@ -98,18 +85,19 @@ def _run_width(m: SemanticGridMap, shares: np.ndarray | None, c: int, r: int, s:
 
 def measure_strips(
     m: SemanticGridMap,
-    band: tuple[int, int],
+    band: PathBand,
     shares: np.ndarray | None = None,
     distances=DISTANCES,
     half_band: float = 0.25,
 ) -> list[dict]:
-    """Widths of beds and furrows at each distance from the path's far edge (map frame)."""
+    """Widths of beds and furrows at each distance from the path's edge on the beds' side (map frame)."""
     bed, furrow = m.class_table.id("planting_bed"), m.class_table.id("furrow")
     neighbour = {bed: furrow, furrow: bed}
-    edge_y = m.origin[1] + (band[1] + 1) * m.resolution
+    edge_y = band.edge_y(m)
     out = []
     for d in distances:
-        y_lo, y_hi = edge_y + d - half_band, edge_y + d + half_band
+        centre = edge_y + band.beds_towards_y * d
+        y_lo, y_hi = centre - half_band, centre + half_band
         rows = [r for r in range(m.shape[0]) if y_lo <= m.origin[1] + (r + 0.5) * m.resolution < y_hi]
         found = []  # (class, centre x, width)
         for r in rows:
@@ -131,7 +119,7 @@ def measure_strips(
                         "class": m.class_table.names[c],
                         "distance": d,
                         "x": float(np.mean(xs)),
-                        "y": float(edge_y + d),
+                        "y": float(centre),
                         "width": float(np.mean(ws)),
                         "rows": len(group),
                     }

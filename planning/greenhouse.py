@@ -1,8 +1,9 @@
 """Greenhouse layout read off a semantic map: the paved path, the beds and the furrows.
 
 The layout is the digital twin's: the paved path runs along x, the beds and furrows run away
-from it along y. The path band is the longest run of rows that are mostly paved path; the beds
-lie on the side of it with more bed cells (usually larger y). The rows of a real greenhouse
+from it along y. The path band and the beds' side come from ``core.layout.path_band`` (the
+longest run of rows that are mostly paved path; the beds on the side with more bed cells), the
+rule the alignment and the measurements use too. The rows of a real greenhouse
 are not parallel to the map's grid, so the bed area is first sheared by the slope that makes
 its columns purest (``row_slope``, a few degrees at most); in that frame its columns are
 labelled bed or furrow by majority, runs of bed columns are the beds, numbered 1, 2, ... from
@@ -23,6 +24,7 @@ import numpy as np
 
 from core.classes import UNKNOWN
 from core.gridmap import SemanticGridMap
+from core.layout import MIN_ROW_CELLS, PATH_ROW_SHARE, PathBand, path_band
 
 
 class BedNotFoundError(KeyError):
@@ -64,9 +66,14 @@ class Layout:
     slope: float = 0.0
 
     @property
+    def band(self) -> PathBand:
+        """The path band and the beds' side as ``core.layout`` found them."""
+        return PathBand(self.path_iy0, self.path_iy1, self.beds_towards_y)
+
+    @property
     def edge_row(self) -> int:
         """The first row of the bed area, next to the paved path."""
-        return self.path_iy1 + 1 if self.beds_towards_y > 0 else self.path_iy0 - 1
+        return self.band.edge_row
 
     def depth(self, iy: np.ndarray | int) -> np.ndarray | int:
         """Rows from the path's edge into the beds (0 on the first bed row, negative on the path)."""
@@ -185,15 +192,16 @@ def row_slope(area: np.ndarray, furrow: int, bed: int, max_rows: int = 160) -> f
 
 def detect_layout(grid: SemanticGridMap, min_strip_m: float = 0.05) -> Layout:
     """Find the paved path, beds and furrows of a greenhouse map (see the module docstring)."""
-    path_rows = _fraction(grid, "paved_path", axis=1) >= 0.5
-    bands = _runs(path_rows)
-    if not bands:
-        raise ValueError("no paved path found: no row of the map is mostly paved_path")
-    iy0, iy1 = max(bands, key=lambda r: r[1] - r[0])
-    below, above = grid.classes[:iy0], grid.classes[iy1 + 1 :]
+    band = path_band(grid)
+    if band is None:
+        raise ValueError(
+            f"no paved path found: no row of the map is mostly paved_path (at least {MIN_ROW_CELLS} "
+            f"known cells, {PATH_ROW_SHARE:.0%} of them paved_path)"
+        )
+    iy0, iy1, towards = band.iy0, band.iy1, band.beds_towards_y
     bed_id = grid.class_table.id("planting_bed")
-    towards = 1 if (above == bed_id).sum() >= (below == bed_id).sum() else -1
-    rows = above if towards > 0 else below[::-1]  # counted from the path's edge
+    # the bed area's rows, counted from the path's edge
+    rows = grid.classes[iy1 + 1 :] if towards > 0 else grid.classes[:iy0][::-1]
     slope = row_slope(rows, grid.class_table.id("furrow"), bed_id)
     framed = _sheared(grid, iy0, iy1, towards, slope)
     area = SemanticGridMap(
@@ -211,11 +219,8 @@ def detect_layout(grid: SemanticGridMap, min_strip_m: float = 0.05) -> Layout:
     y0 = iy1 + 1 if towards > 0 else 0
     beds = _numbered_beds(_strips(framed, labels == 1, "planting_bed", min_cells, y0, area.shape[0]))
     furrows = _strips(framed, labels == 2, "furrow", min_cells, y0, area.shape[0])
-    _, _, gy0, _ = grid.extent
-    res = grid.resolution
-    return Layout(
-        iy0, iy1, gy0 + iy0 * res, gy0 + (iy1 + 1) * res, towards, tuple(beds), tuple(furrows), slope
-    )
+    y_min, y_max = band.y_range(grid)
+    return Layout(iy0, iy1, y_min, y_max, towards, tuple(beds), tuple(furrows), slope)
 
 
 def _sheared(grid: SemanticGridMap, iy0: int, iy1: int, towards: int, slope: float) -> SemanticGridMap:
