@@ -23,7 +23,7 @@ SURVEY_NAME = "demo_survey"
 
 
 @dataclass(frozen=True)
-class Layout:
+class DemoFolders:
     """Where each stage of one demo run writes."""
 
     out: Path
@@ -115,7 +115,7 @@ def _run(name: str, command: list[str]) -> float:
     return seconds
 
 
-def _render_survey(cfg: DemoConfig, layout: Layout) -> None:
+def _render_survey(cfg: DemoConfig, layout: DemoFolders) -> None:
     from mapping.survey import SurveyConfig, generate_survey
 
     survey = SurveyConfig(name=SURVEY_NAME, seed=cfg.survey_seed, hall_width=cfg.survey_hall_width,
@@ -136,7 +136,7 @@ def estimated_pose_source(cfg: DemoConfig) -> str | None:
     return cfg.estimated_poses
 
 
-def stage_commands(cfg: DemoConfig, layout: Layout) -> dict[str, list[str]]:
+def stage_commands(cfg: DemoConfig, layout: DemoFolders) -> dict[str, list[str]]:
     """The command line of every subprocess stage, in the order they run."""
     py = sys.executable
     plan_common = [f"task={cfg.task}"]
@@ -177,7 +177,7 @@ def stage_commands(cfg: DemoConfig, layout: Layout) -> dict[str, list[str]]:
     return commands
 
 
-def _done(name: str, layout: Layout) -> bool:
+def _done(name: str, layout: DemoFolders) -> bool:
     """Whether a stage's main output already exists (for ``skip_existing``)."""
     marker = {
         "data": layout.sequence / "groundtruth.txt",
@@ -196,13 +196,13 @@ def _done(name: str, layout: Layout) -> bool:
     return marker.is_file()
 
 
-def run_demo(cfg: DemoConfig) -> tuple[Layout, dict[str, str]]:
+def run_demo(cfg: DemoConfig) -> tuple[DemoFolders, dict[str, str]]:
     """Run every stage, recording wall times and failures in ``stages.json``.
 
     A failed planning stage is recorded and the others go on, so that the report shows why;
     a failed critical stage (``CRITICAL``) stops the run. Returns the layout and the failures.
     """
-    layout = Layout(Path(cfg.out_dir), Path(cfg.data_dir))
+    layout = DemoFolders(Path(cfg.out_dir), Path(cfg.data_dir))
     layout.out.mkdir(parents=True, exist_ok=True)
     resume = cfg.skip_existing and layout.stages.is_file()
     record = read_json(layout.stages) if resume else {"seconds": {}, "failed": {}}

@@ -20,7 +20,7 @@ from core.classes import UNKNOWN_COLOUR
 from core.gridmap import SemanticGridMap
 from core.io import read_json, write_text
 from core.machine import machine_line
-from demo.pipeline import ESTIMATED, Layout
+from demo.pipeline import ESTIMATED, DemoFolders
 from mapping.measure import truth_on_built_map
 from planning.evaluate import evaluate_path
 from planning.robot import Robot
@@ -50,7 +50,7 @@ def _rel(path: Path, root: Path) -> str:
     return os.path.relpath(path, root)
 
 
-def segmentation_section(layout: Layout) -> list[str]:
+def segmentation_section(layout: DemoFolders) -> list[str]:
     """Training summary, the Table-4 style metrics, confusion matrix and overlays."""
     summary = read_json(layout.train / "summary.json")
     comparison = read_json(layout.evaluate / "comparison.json")
@@ -120,7 +120,7 @@ def _poses_line(metrics: dict, built: SemanticGridMap) -> str:
     return f"{text}; furrows and poles from geometry (`raster.geometry`) {geometry}."
 
 
-def map_section(layout: Layout) -> list[str]:
+def map_section(layout: DemoFolders) -> list[str]:
     """Map quality against the true raster and the section-3.2 measurements (Tables 5 and 7)."""
     metrics = read_json(layout.map / "metrics.json")
     built = SemanticGridMap.load(layout.map / "grid_map.yaml")
@@ -174,7 +174,7 @@ def _plan_setting(plan: dict) -> list[str]:
                     if extra else "") + ".", ""]
 
 
-def _plan_lines(folder: Path, stage: str, layout: Layout, failed: dict[str, str]) -> list[str]:
+def _plan_lines(folder: Path, stage: str, layout: DemoFolders, failed: dict[str, str]) -> list[str]:
     lines = [f"**The planning stage failed**: {failed[stage]}", ""] if stage in failed else []
     if not (folder / "plan.json").is_file():  # failed before planning: nothing more to show
         return lines
@@ -209,7 +209,7 @@ def _judged_on_truth(map_dir: Path, plan_dir: Path) -> list[str]:
             *_table(["planner", "violations on the true map", "turn violations on the true map"], rows)]
 
 
-def estimated_section(layout: Layout, failed: dict[str, str]) -> list[str]:
+def estimated_section(layout: DemoFolders, failed: dict[str, str]) -> list[str]:
     """The survey mapped, cleaned and planned again on estimated poses, beside the true-pose map."""
     found = sorted((layout.out / "map_estimated").glob("*/metrics.json"))
     before_plan = [k for k in ESTIMATED if k != "plan_estimated"]  # a failed plan is shown with it
@@ -244,7 +244,7 @@ def estimated_section(layout: Layout, failed: dict[str, str]) -> list[str]:
     return lines
 
 
-def planning_section(layout: Layout, failed: dict[str, str]) -> list[str]:
+def planning_section(layout: DemoFolders, failed: dict[str, str]) -> list[str]:
     """SC-A* on the built map with the baselines (Table 6), those paths judged on the true map,
     and the same task planned on the true map."""
     lines = ["## 3. The paper's task (entrance, bed 5, bed 15, exit) planned on the built map", ""]
@@ -255,7 +255,7 @@ def planning_section(layout: Layout, failed: dict[str, str]) -> list[str]:
     return lines + _plan_lines(layout.plan_truth, "plan_on_truth", layout, failed)
 
 
-def timings_section(layout: Layout, failed: dict[str, str]) -> list[str]:
+def timings_section(layout: DemoFolders, failed: dict[str, str]) -> list[str]:
     """Per-stage costs as the paper's Table 8, and the wall time of every demo stage."""
     timings = read_json(layout.map / "timings.json")
     conversion = sum(timings.get(k, 0.0) for k in ("outliers", "align", "raster"))
@@ -279,7 +279,7 @@ def timings_section(layout: Layout, failed: dict[str, str]) -> list[str]:
     return lines
 
 
-def build_report(layout: Layout, failed: dict[str, str] | None = None) -> Path:
+def build_report(layout: DemoFolders, failed: dict[str, str] | None = None) -> Path:
     """Write ``report.md`` (and its map picture) into the demo folder; returns its path.
 
     ``failed`` maps the stages that failed to their error, which the report shows in place of

@@ -8,7 +8,7 @@ are not parallel to the map's grid, so the bed area is first sheared by the slop
 its columns purest (``row_slope``, a few degrees at most); in that frame its columns are
 labelled bed or furrow by majority, runs of bed columns are the beds, numbered 1, 2, ... from
 the x = 0 end of the path (the entrance side), as the twin numbers them. A strip's columns are
-those of the sheared frame: on map row ``iy`` they are shifted by ``Layout.row_shift(iy)``.
+those of the sheared frame: on map row ``iy`` they are shifted by ``DetectedLayout.row_shift(iy)``.
 
 On a reconstructed map two things would shift that numbering: slivers of bed cells (a strip
 under half the median bed width, e.g. against a wall) are not beds, and two beds merged where
@@ -52,8 +52,8 @@ class Strip:
 
 
 @dataclass(frozen=True)
-class Layout:
-    """The paved path band (rows ``[iy0, iy1]``), the beds and furrows in order of x, and the
+class DetectedLayout:
+    """The greenhouse layout ``detect_layout`` read off a map: the paved path band (rows ``[iy0, iy1]``), the beds and furrows in order of x, and the
     rows' slope (cells of x per cell of depth into the beds; 0 = along the grid's columns)."""
 
     path_iy0: int
@@ -190,7 +190,7 @@ def row_slope(area: np.ndarray, furrow: int, bed: int, max_rows: int = 160) -> f
     return best(around + np.arange(-k, k + 1) * fine)
 
 
-def detect_layout(grid: SemanticGridMap, min_strip_m: float = 0.05) -> Layout:
+def detect_layout(grid: SemanticGridMap, min_strip_m: float = 0.05) -> DetectedLayout:
     """Find the paved path, beds and furrows of a greenhouse map (see the module docstring)."""
     band = path_band(grid)
     if band is None:
@@ -220,7 +220,7 @@ def detect_layout(grid: SemanticGridMap, min_strip_m: float = 0.05) -> Layout:
     beds = _numbered_beds(_strips(framed, labels == 1, "planting_bed", min_cells, y0, area.shape[0]))
     furrows = _strips(framed, labels == 2, "furrow", min_cells, y0, area.shape[0])
     y_min, y_max = band.y_range(grid)
-    return Layout(iy0, iy1, y_min, y_max, towards, tuple(beds), tuple(furrows), slope)
+    return DetectedLayout(iy0, iy1, y_min, y_max, towards, tuple(beds), tuple(furrows), slope)
 
 
 def _sheared(grid: SemanticGridMap, iy0: int, iy1: int, towards: int, slope: float) -> SemanticGridMap:
@@ -235,7 +235,7 @@ def _sheared(grid: SemanticGridMap, iy0: int, iy1: int, towards: int, slope: flo
     return SemanticGridMap(classes, grid.resolution, grid.origin, grid.class_table)
 
 
-def sheared_grid(grid: SemanticGridMap, layout: Layout) -> SemanticGridMap:
+def sheared_grid(grid: SemanticGridMap, layout: DetectedLayout) -> SemanticGridMap:
     """The map in the layout's frame: bed area sheared so that every strip has fixed columns."""
     return _sheared(grid, layout.path_iy0, layout.path_iy1, layout.beds_towards_y, layout.slope)
 
@@ -287,7 +287,7 @@ def _strips(
     return out
 
 
-def clear_reach(grid: SemanticGridMap, layout: Layout) -> np.ndarray:
+def clear_reach(grid: SemanticGridMap, layout: DetectedLayout) -> np.ndarray:
     """``(nx,)``: per column, how many rows from the paved path's edge into the beds are furrow
     or path without a break: how far a track on that column can drive in."""
     step = layout.beds_towards_y
@@ -298,7 +298,7 @@ def clear_reach(grid: SemanticGridMap, layout: Layout) -> np.ndarray:
     return np.where(ok.all(0), ok.shape[0], (~ok).argmax(0))
 
 
-def _rows_to_work(grid: SemanticGridMap, layout: Layout, bed: Strip, end_tolerance_m: float) -> int:
+def _rows_to_work(grid: SemanticGridMap, layout: DetectedLayout, bed: Strip, end_tolerance_m: float) -> int:
     """Rows from the path's edge a track must drive to come within the tolerance of the bed's end."""
     if layout.beds_towards_y > 0:
         depth = bed.y_max - layout.path_y_max
@@ -307,7 +307,7 @@ def _rows_to_work(grid: SemanticGridMap, layout: Layout, bed: Strip, end_toleran
     return max(1, int(np.ceil((depth - end_tolerance_m) / grid.resolution - 1e-9)))
 
 
-def _known_beds(layout: Layout, beds: list[int]) -> list[Strip]:
+def _known_beds(layout: DetectedLayout, beds: list[int]) -> list[Strip]:
     """The named beds the layout holds (the planner reports the others); an error if it holds none."""
     found = {b.index: b for b in layout.beds}
     if not any(b in found for b in beds):
@@ -316,7 +316,7 @@ def _known_beds(layout: Layout, beds: list[int]) -> list[Strip]:
 
 
 def _reach_by_width(
-    column_reach: np.ndarray, layout: Layout, bed: Strip, t: int, halves: np.ndarray
+    column_reach: np.ndarray, layout: DetectedLayout, bed: Strip, t: int, halves: np.ndarray
 ) -> np.ndarray:
     """For each half width, the farthest any robot centre column lets both tracks (``t`` cells)
     drive into the furrows beside ``bed`` (rows from the path's edge; 0 without both furrows),
@@ -339,7 +339,7 @@ def _reach_by_width(
 
 def fit_robot_width(
     grid: SemanticGridMap,
-    layout: Layout,
+    layout: DetectedLayout,
     beds: list[int] | None,
     track_width_m: float,
     end_tolerance_m: float = 0.5,

@@ -19,7 +19,7 @@ from planning.baselines import RRT, GridAStar
 from planning.cleanup import load_layer
 from planning.config import PlanConfig
 from planning.draw import draw_plans
-from planning.greenhouse import Layout, detect_layout, fit_robot_width
+from planning.greenhouse import DetectedLayout, detect_layout, fit_robot_width
 from planning.io import read_movingai_map, write_plan
 from planning.primitives import Costs
 from planning.robot import Robot
@@ -121,7 +121,7 @@ def make_planner(
     )
 
 
-def _detect(grid: SemanticGridMap) -> tuple[Layout | None, str]:
+def _detect(grid: SemanticGridMap) -> tuple[DetectedLayout | None, str]:
     """The map's greenhouse layout, or None and why none was found."""
     try:
         return detect_layout(grid), ""

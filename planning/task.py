@@ -31,7 +31,7 @@ import yaml
 from core.config import CONF_DIR
 from core.gridmap import SemanticGridMap
 from planning.constraint import ConstraintTables, describe, violations_of
-from planning.greenhouse import Layout, Strip
+from planning.greenhouse import DetectedLayout, Strip
 from planning.robot import N_HEADINGS, footprint, heading_angle
 from planning.types import GoalRegion, Pose
 
@@ -162,7 +162,7 @@ def nearest_valid(
 def _end_of_path(
     tables: ConstraintTables,
     grid: SemanticGridMap,
-    layout: Layout,
+    layout: DetectedLayout,
     point: tuple[float, float] | None,
     at_exit: bool,
 ) -> Pose:
@@ -192,7 +192,7 @@ def _region(
     return GoalRegion(heading, iy0, iy1, ix0, ix1, cells[iy0 : iy1 + 1, ix0 : ix1 + 1].copy(), pose, name)
 
 
-def _corridor(grid: SemanticGridMap, layout: Layout, ix0: int, ix1: int) -> np.ndarray:
+def _corridor(grid: SemanticGridMap, layout: DetectedLayout, ix0: int, ix1: int) -> np.ndarray:
     """Full-map mask of the cells whose column lies in the strip columns ``[ix0, ix1]`` of the
     layout's frame (shifted along the rows' slope on every row)."""
     iy = np.arange(grid.shape[0])[:, None]
@@ -201,7 +201,11 @@ def _corridor(grid: SemanticGridMap, layout: Layout, ix0: int, ix1: int) -> np.n
 
 
 def bed_goals(
-    tables: ConstraintTables, grid: SemanticGridMap, layout: Layout, bed: Strip, end_tolerance_m: float
+    tables: ConstraintTables,
+    grid: SemanticGridMap,
+    layout: DetectedLayout,
+    bed: Strip,
+    end_tolerance_m: float,
 ) -> tuple[GoalRegion, GoalRegion]:
     """``(far end of the bed, back on the path in front of it)`` as goal regions for working ``bed``.
 
@@ -262,7 +266,7 @@ def _deepest_row(valid: np.ndarray, depth: np.ndarray) -> int:
 def _why_not_deep(
     tables: ConstraintTables,
     grid: SemanticGridMap,
-    layout: Layout,
+    layout: DetectedLayout,
     bed: Strip,
     over_bed: np.ndarray,
     hb: int,
@@ -313,7 +317,7 @@ def task_legs(
     task: Task,
     tables: ConstraintTables,
     grid: SemanticGridMap,
-    layout: Layout | None,
+    layout: DetectedLayout | None,
     end_tolerance_m: float = 0.5,
 ) -> list[Leg]:
     """The legs of a task: one per pose goal, two per worked bed, one to the end."""

@@ -7,7 +7,7 @@ from core.classes import GREENHOUSE
 from core.gridmap import SemanticGridMap
 from core.io import read_json, write_json
 from demo.config import DemoConfig
-from demo.pipeline import Layout, stage_commands
+from demo.pipeline import DemoFolders, stage_commands
 from demo.report import _poses_line, build_report
 
 
@@ -17,8 +17,8 @@ def _planner(time_s, length, turns, violations):
 
 
 @pytest.fixture
-def tiny_run(tmp_path) -> Layout:
-    layout = Layout(tmp_path / "demo", tmp_path / "data")
+def tiny_run(tmp_path) -> DemoFolders:
+    layout = DemoFolders(tmp_path / "demo", tmp_path / "data")
     write_json(layout.train / "summary.json", {"iterations": 123, "wall_time_s": 456.0, "device": "cpu",
                                                "best_miou": 0.8765, "best_step": 100})
     write_json(layout.evaluate / "comparison.json", {
@@ -120,7 +120,7 @@ def test_missing_stage_output_names_the_file(tiny_run):
 
 
 def test_stage_commands_point_every_stage_into_the_demo_folder(tmp_path):
-    layout = Layout(tmp_path / "out", tmp_path / "data")
+    layout = DemoFolders(tmp_path / "out", tmp_path / "data")
     commands = stage_commands(DemoConfig(estimated_poses="odometry"), layout)
     main = ["train", "evaluate", "export", "map", "cleanup", "plan", "plan_on_truth"]
     assert list(commands) == [*main, "map_estimated", "cleanup_estimated", "plan_estimated"]
@@ -138,7 +138,7 @@ def test_stage_commands_point_every_stage_into_the_demo_folder(tmp_path):
 
 def test_orbslam3_poses_come_with_a_vocabulary_from_other_greenhouses(tmp_path):
     pytest.importorskip("pyorbslam3")
-    layout = Layout(tmp_path / "out", tmp_path / "data")
+    layout = DemoFolders(tmp_path / "out", tmp_path / "data")
     commands = stage_commands(DemoConfig(), layout)
     assert str(layout.data / "segmentation" / "images") in commands["vocabulary"]
     assert f"poses.vocabulary={layout.vocabulary}" in commands["map_estimated"]
