@@ -126,7 +126,7 @@ class MapRun:
                              lateral_shift_cells=key[1])
                 task = parse_task({"goals": [{"bed": b} for b in BEDS], "end": "exit",
                                    "entrance": self.m.scene["entrance"], "exit": self.m.scene["exit"]})
-                self._legs[key] = sc, task_legs(task, sc.tables, grid, layout)
+                self._legs[key] = sc, task_legs(task, sc.tables, grid=grid, layout=layout)
             except (ValueError, TaskError):
                 pass
         return self._legs[key]
@@ -141,7 +141,7 @@ class MapRun:
             return None
         sc, legs = built
         planner = sc if variant.planner == "sc_astar" else _baseline(variant.planner, grid, self.robot)
-        return run_legs(planner, legs, grid, self.robot, must_satisfy_theta=False)
+        return run_legs(planner, legs, grid=grid, robot=self.robot, must_satisfy_theta=False)
 
 
 @dataclass(frozen=True)
@@ -244,7 +244,7 @@ def _picture(run: MapRun, variant: Variant, stem: str = "imperfect_maps") -> Non
         legs = [LegOutcome(leg.leg, leg.result, evaluate_path(grid, robot, leg.result.waypoints))
                 if leg.result.found else leg for leg in outcome.legs]
         judged = TaskOutcome(outcome.planner, legs)
-        draw_plans(grid, robot, [judged], RESULTS_DIR / f"{stem}_{name}.png",
+        draw_plans(grid, robot, [judged], path=RESULTS_DIR / f"{stem}_{name}.png",
                    title=f"{m.name}: {variant.name}, planned on the observed map, drawn on the {name} map")
 
 

@@ -142,7 +142,7 @@ def main() -> None:
     robot = Robot(profile.length_m, float(profile.width_m), profile.track_width_m)
     costs = Costs()
     start = time.perf_counter()
-    planner = SCAStar(grid, robot, costs, True, TURN_ZONE)
+    planner = SCAStar(grid, robot, costs, check_turn_sweep=True, turn_zone=TURN_ZONE)
     precompute = time.perf_counter() - start
     task = parse_task(
         {
@@ -152,13 +152,14 @@ def main() -> None:
             "exit": scene["exit"],
         }
     )
-    legs = task_legs(task, planner.tables, grid, layout)
+    legs = task_legs(task, planner.tables, grid=grid, layout=layout)
     print(
         f"greenhouse {grid.shape} cells at {grid.resolution} m, robot {robot}, Theta precompute "
         f"{planner.precompute_s:.2f} s (planner set-up {precompute:.2f} s incl. JIT load)"
     )
-    plain = SCAStar(grid, robot, costs, True, TURN_ZONE, prune_dead_ends=False)
-    literal = None if args.quick else LiteralSCAStar(grid, robot, costs, True, TURN_ZONE)
+    plain = SCAStar(grid, robot, costs, check_turn_sweep=True, turn_zone=TURN_ZONE, prune_dead_ends=False)
+    literal = None if args.quick else LiteralSCAStar(grid, robot, costs, check_turn_sweep=True,
+                                                     turn_zone=TURN_ZONE)
     rows = time_legs(planner, plain, legs, literal, repeats=5)
     search_ms = [r["sc_astar_ms"] for r in rows]
     summary = {
@@ -322,7 +323,7 @@ def bench_campus(
     before = rss_mib()
     big, offsets = campus(house, scene)
     start = time.perf_counter()
-    planner = SCAStar(big, robot, costs, True, TURN_ZONE)
+    planner = SCAStar(big, robot, costs, check_turn_sweep=True, turn_zone=TURN_ZONE)
     setup = time.perf_counter() - start
     arrays = planner.memory_bytes()
     # the same leg as in the single greenhouse (first house at the origin), and one across the campus

@@ -26,6 +26,7 @@ class LiteralSCAStar:
         grid: SemanticGridMap,
         robot: Robot,
         costs: Costs,
+        *,
         check_turn_sweep: bool = True,
         turn_zone: list[str] | None = None,
     ) -> None:

@@ -88,6 +88,7 @@ class _CentrePointPlanner:
         self,
         grid: SemanticGridMap,
         robot: Robot,
+        *,
         inflation_m: float | None,
         centre_classes: tuple[str, ...] | list[str],
     ) -> None:
@@ -216,12 +217,13 @@ class GridAStar(_CentrePointPlanner):
         self,
         grid: SemanticGridMap,
         robot: Robot,
+        *,
         inflation_m: float | None = None,
         centre_classes: tuple[str, ...] | list[str] = DEFAULT_CENTRE_CLASSES,
         corner_cutting: bool = False,
         max_expansions: int = 50_000_000,
     ) -> None:
-        super().__init__(grid, robot, inflation_m, centre_classes)
+        super().__init__(grid, robot, inflation_m=inflation_m, centre_classes=centre_classes)
         self.corner_cutting = corner_cutting
         self.max_expansions = int(max_expansions)
 
@@ -345,6 +347,7 @@ class RRT(_CentrePointPlanner):
         self,
         grid: SemanticGridMap,
         robot: Robot,
+        *,
         inflation_m: float | None = None,
         centre_classes: tuple[str, ...] | list[str] = DEFAULT_CENTRE_CLASSES,
         seed: int = 0,
@@ -353,7 +356,7 @@ class RRT(_CentrePointPlanner):
         goal_tolerance_m: float = 0.5,
         max_iterations: int = 20000,
     ) -> None:
-        super().__init__(grid, robot, inflation_m, centre_classes)
+        super().__init__(grid, robot, inflation_m=inflation_m, centre_classes=centre_classes)
         self.seed = int(seed)
         self.step_m = float(step_m)
         self.goal_bias = float(goal_bias)

@@ -38,6 +38,7 @@ def draw_plans(
     grid: SemanticGridMap,
     robot: Robot,
     outcomes: list[TaskOutcome],
+    *,
     path: str | os.PathLike,
     footprint_every_m: float | None = None,
     title: str = "",

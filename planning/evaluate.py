@@ -45,6 +45,7 @@ def evaluate_path(
     grid: SemanticGridMap,
     robot: Robot,
     waypoints: Sequence[Waypoint],
+    *,
     check_turn_sweep: bool = True,
     max_details: int = 20,
 ) -> dict:

@@ -53,8 +53,9 @@ class Strip:
 
 @dataclass(frozen=True)
 class DetectedLayout:
-    """The greenhouse layout ``detect_layout`` read off a map: the paved path band (rows ``[iy0, iy1]``), the beds and furrows in order of x, and the
-    rows' slope (cells of x per cell of depth into the beds; 0 = along the grid's columns)."""
+    """The greenhouse layout ``detect_layout`` read off a map: the paved path band (rows
+    ``[iy0, iy1]``), the beds and furrows in order of x, and the rows' slope (cells of x per cell
+    of depth into the beds; 0 = along the grid's columns)."""
 
     path_iy0: int
     path_iy1: int
@@ -340,6 +341,7 @@ def _reach_by_width(
 def fit_robot_width(
     grid: SemanticGridMap,
     layout: DetectedLayout,
+    *,
     beds: list[int] | None,
     track_width_m: float,
     end_tolerance_m: float = 0.5,

@@ -77,7 +77,10 @@ def make_robot(cfg: PlanConfig, task: Task, sources: MapSources | None = None) -
     layout, why = _detect(grid)
     if layout is None:
         raise ValueError(f"robot.fit_on: {r.fit_on} shows no greenhouse layout to fit the width to ({why})")
-    width = fit_robot_width(grid, layout, _task_beds(task), r.track_width_m, cfg.bed_end_tolerance_m)
+    width = fit_robot_width(
+        grid, layout, beds=_task_beds(task), track_width_m=r.track_width_m,
+        end_tolerance_m=cfg.bed_end_tolerance_m,
+    )
     return Robot(r.length_m, width, r.track_width_m), f"width {width:.2f} m fitted to the beds of {r.fit_on}"
 
 
@@ -91,7 +94,9 @@ def make_planner(
         return SCAStar(
             grid,
             robot,
-            costs=Costs(cfg.costs.step, cfg.costs.reverse, cfg.costs.turn, cfg.costs.edge),
+            costs=Costs(
+                step=cfg.costs.step, reverse=cfg.costs.reverse, turn=cfg.costs.turn, edge=cfg.costs.edge
+            ),
             check_turn_sweep=s.check_turn_sweep,
             turn_zone=s.turn_zone,
             max_expansions=s.max_expansions,
@@ -158,7 +163,7 @@ def run(cfg: PlanConfig, sources: MapSources | None = None) -> PlanRun:
     sc = make_planner("sc_astar", cfg, grid, robot)
     # Goal states are placed with SC-A*'s tables, so every planner gets the same legs.
     try:
-        legs = task_legs(task, sc.tables, grid, layout, cfg.bed_end_tolerance_m)
+        legs = task_legs(task, sc.tables, grid=grid, layout=layout, end_tolerance_m=cfg.bed_end_tolerance_m)
     except TaskError as err:
         # the map cannot hold the task at all (no paved path, nowhere to stand): one undone leg
         # carries the reason, so that the outputs are written and the CLI exits 1 with it
@@ -170,7 +175,8 @@ def run(cfg: PlanConfig, sources: MapSources | None = None) -> PlanRun:
         planner = sc if name == "sc_astar" else make_planner(name, cfg, grid, robot)
         outcomes.append(
             run_legs(
-                planner, legs, grid, robot, cfg.search.check_turn_sweep, must_satisfy_theta=name == "sc_astar"
+                planner, legs, grid=grid, robot=robot, check_turn_sweep=cfg.search.check_turn_sweep,
+                must_satisfy_theta=name == "sc_astar",
             )
         )
     out = Path(cfg.output_dir)
@@ -195,7 +201,8 @@ def run(cfg: PlanConfig, sources: MapSources | None = None) -> PlanRun:
     title = (
         f"{cfg.map}: robot {robot.length_m:.2f} x {robot.width_m:.2f} m, tracks {robot.track_width_m:.2f} m"
     )
-    draw_plans(grid, robot, outcomes[:1], out / "plan.png", cfg.footprint_every_m, title, cleanup)
+    drawing = {"footprint_every_m": cfg.footprint_every_m, "title": title, "cleanup_layer": cleanup}
+    draw_plans(grid, robot, outcomes[:1], path=out / "plan.png", **drawing)
     if len(outcomes) > 1:
-        draw_plans(grid, robot, outcomes, out / "comparison.png", cfg.footprint_every_m, title, cleanup)
+        draw_plans(grid, robot, outcomes, path=out / "comparison.png", **drawing)
     return PlanRun(out, outcomes, robot, robot_note)

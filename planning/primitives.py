@@ -53,7 +53,7 @@ MOVE_DY = np.array([0, 1, 1, 1, 0, -1, -1, -1], np.int64)
 AXIS_HEADINGS = (0, 2, 4, 6)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Costs:
     """Cost per metre driven forward (``step``), factor for reversing, cost of one 45 degree turn,
     cost per track cell on a furrow's edge per state entered (``edge``, module docstring)."""

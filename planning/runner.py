@@ -62,6 +62,7 @@ class TaskOutcome:
 def run_legs(
     planner: Planner,
     legs: list[Leg],
+    *,
     grid: SemanticGridMap,
     robot: Robot,
     check_turn_sweep: bool = True,
@@ -83,7 +84,9 @@ def run_legs(
             continue
         goal = leg.goal.pose if isinstance(leg.goal, GoalRegion) and not regions else leg.goal
         result = planner.plan(here, goal)
-        metrics = evaluate_path(grid, robot, result.waypoints, check_turn_sweep) if result.found else {}
+        metrics = {}
+        if result.found:
+            metrics = evaluate_path(grid, robot, result.waypoints, check_turn_sweep=check_turn_sweep)
         if result.found and must_satisfy_theta and (metrics["violations"] or metrics["turn_violations"]):
             result.status = VERIFICATION_FAILED
             result.reason = f"the evaluator found violations: {metrics['violation_details'][:3]}"

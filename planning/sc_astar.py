@@ -49,6 +49,7 @@ class SCAStar:
         grid: SemanticGridMap,
         robot: Robot,
         costs: Costs | None = None,
+        *,
         check_turn_sweep: bool = True,
         turn_zone: tuple[str, ...] | list[str] | None = None,
         max_expansions: int = 50_000_000,

@@ -204,6 +204,7 @@ def bed_goals(
     tables: ConstraintTables,
     grid: SemanticGridMap,
     layout: DetectedLayout,
+    *,
     bed: Strip,
     end_tolerance_m: float,
 ) -> tuple[GoalRegion, GoalRegion]:
@@ -316,6 +317,7 @@ def _check_poses_inside(task: Task, grid: SemanticGridMap) -> None:
 def task_legs(
     task: Task,
     tables: ConstraintTables,
+    *,
     grid: SemanticGridMap,
     layout: DetectedLayout | None,
     end_tolerance_m: float = 0.5,
@@ -346,7 +348,7 @@ def task_legs(
             continue
         try:
             bed = layout.bed(goal.bed)  # type: ignore[union-attr]
-            far, entry = bed_goals(tables, grid, layout, bed, end_tolerance_m)
+            far, entry = bed_goals(tables, grid, layout, bed=bed, end_tolerance_m=end_tolerance_m)
         except (KeyError, TaskError) as err:
             # The robot stays where it is and the task goes on with the next goal.
             legs.append(Leg(f"bed {goal.bed}", here, None, error=f"goal invalid: {err.args[0]}"))

@@ -198,7 +198,8 @@ def test_sc_astar_is_optimal_against_dijkstra(seed: int) -> None:
             assert result.cost == pytest.approx(dist[goal], abs=1e-9)
             _check_transitions(planner, result.waypoints)
             assert (
-                evaluate_path(grid, robot, result.waypoints, planner.tables.check_turn_sweep)["violations"]
+                evaluate_path(grid, robot, result.waypoints,
+                              check_turn_sweep=planner.tables.check_turn_sweep)["violations"]
                 == 0
             )
             compared += 1
@@ -326,12 +327,12 @@ def test_layout_task_and_bed_work() -> None:
     assert [b.index for b in layout.beds] == [1, 2, 3] and len(layout.furrows) == 4
     assert (layout.path_iy0, layout.path_iy1, layout.beds_towards_y) == (1, 12, 1)
     assert layout.bed(2).ix0 == 9 and layout.bed(2).ix1 == 13
-    width = fit_robot_width(grid, layout, [2], 0.2)
+    width = fit_robot_width(grid, layout, beds=[2], track_width_m=0.2)
     assert width == pytest.approx(0.9)  # 9 cells: tracks on the two 2-cell furrows
     robot = Robot(0.5, width, 0.2)
     planner = SCAStar(grid, robot, turn_zone=["paved_path"])
     task = parse_task({"goals": [{"bed": 2}, {"bed": 9}], "end": "exit"})
-    legs = task_legs(task, planner.tables, grid, layout)
+    legs = task_legs(task, planner.tables, grid=grid, layout=layout)
     assert [leg.name for leg in legs] == [
         "bed 2: up to the far end",
         "bed 2: back to the path",
@@ -339,7 +340,7 @@ def test_layout_task_and_bed_work() -> None:
         "to the exit",
     ]
     assert "bed 9 not found" in legs[2].error
-    outcome = run_legs(planner, legs, grid, robot, must_satisfy_theta=True)
+    outcome = run_legs(planner, legs, grid=grid, robot=robot, must_satisfy_theta=True)
     assert [leg.result.status for leg in outcome.legs] == [OK, OK, GOAL_INVALID, OK]
     up = outcome.legs[0].result.waypoints
     assert up[-1].theta == pytest.approx(math.pi / 2) and up[-1].x == pytest.approx(1.15)
@@ -369,11 +370,11 @@ def test_real_csv_map_multi_bed_task(shared_data) -> None:
     assert len(layout.beds) == 13 and layout.beds_towards_y == 1
     assert layout.path_y_max == pytest.approx(0.54, abs=0.031)
     task = parse_task({"goals": [{"bed": 3}, {"bed": 7}, {"bed": 11}], "end": "exit"})
-    robot = Robot(0.3, fit_robot_width(grid, layout, [3, 7, 11], 0.03), 0.03)
+    robot = Robot(0.3, fit_robot_width(grid, layout, beds=[3, 7, 11], track_width_m=0.03), 0.03)
     planner = SCAStar(grid, robot, turn_zone=["paved_path"])
-    legs = task_legs(task, planner.tables, grid, layout)
-    sc = run_legs(planner, legs, grid, robot, must_satisfy_theta=True).totals()
-    astar = run_legs(GridAStar(grid, robot), legs, grid, robot).totals()
+    legs = task_legs(task, planner.tables, grid=grid, layout=layout)
+    sc = run_legs(planner, legs, grid=grid, robot=robot, must_satisfy_theta=True).totals()
+    astar = run_legs(GridAStar(grid, robot), legs, grid=grid, robot=robot).totals()
     assert sc["status"] == OK and sc["legs_ok"] == 7 and sc["violations"] == 0 and sc["turn_violations"] == 0
     assert astar["violations"] > 0  # Table 6: the centre-point baseline crosses the beds
 
@@ -456,10 +457,10 @@ def test_beds_towards_negative_y_are_worked_too() -> None:
     flipped = SemanticGridMap(grid.classes[::-1].copy(), grid.resolution)  # path at the top, beds below
     layout = detect_layout(flipped)
     assert layout.beds_towards_y == -1 and [b.index for b in layout.beds] == [1, 2, 3]
-    robot = Robot(0.5, fit_robot_width(flipped, layout, [2], 0.2), 0.2)
+    robot = Robot(0.5, fit_robot_width(flipped, layout, beds=[2], track_width_m=0.2), 0.2)
     planner = SCAStar(flipped, robot, turn_zone=["paved_path"])
-    legs = task_legs(parse_task({"goals": [{"bed": 2}]}), planner.tables, flipped, layout)
-    outcome = run_legs(planner, legs, flipped, robot, must_satisfy_theta=True)
+    legs = task_legs(parse_task({"goals": [{"bed": 2}]}), planner.tables, grid=flipped, layout=layout)
+    outcome = run_legs(planner, legs, grid=flipped, robot=robot, must_satisfy_theta=True)
     totals = outcome.totals()
     assert totals["status"] == OK and totals["violations"] == 0
     far = outcome.legs[0].result.waypoints[-1]  # where working the bed ended

@@ -55,8 +55,8 @@ def test_a_seam_blocks_the_bed_until_filled() -> None:
     for g in (grid, fill_unknown_seams(grid, 0.5)[0]):
         planner = SCAStar(g, robot, turn_zone=["paved_path"])
         layout = detect_layout(g)
-        legs = task_legs(task, planner.tables, g, layout, end_tolerance_m=1.0)
-        outcome = run_legs(planner, legs, g, robot, must_satisfy_theta=True)
+        legs = task_legs(task, planner.tables, grid=g, layout=layout, end_tolerance_m=1.0)
+        outcome = run_legs(planner, legs, grid=g, robot=robot, must_satisfy_theta=True)
         statuses.append([leg.result.status for leg in outcome.legs])
         if statuses[-1][0] != OK:
             assert "unknown" in outcome.legs[0].result.reason
@@ -103,8 +103,8 @@ def test_a_furrow_mouth_band_blocks_the_bed_until_closed() -> None:
     statuses = []
     for g in (grid, close_furrow_breaks(grid, 0.2)[0]):
         planner = SCAStar(g, robot, turn_zone=["paved_path"])
-        legs = task_legs(task, planner.tables, g, detect_layout(g), end_tolerance_m=1.0)
-        outcome = run_legs(planner, legs, g, robot, must_satisfy_theta=True)
+        legs = task_legs(task, planner.tables, grid=g, layout=detect_layout(g), end_tolerance_m=1.0)
+        outcome = run_legs(planner, legs, grid=g, robot=robot, must_satisfy_theta=True)
         statuses.append([leg.result.status for leg in outcome.legs])
         if statuses[-1][0] != OK:
             assert "track on planting_bed" in outcome.legs[0].result.reason
@@ -115,12 +115,12 @@ def test_bed_not_on_the_map_says_what_was_detected() -> None:
     grid = greenhouse_map(beds=3)
     layout = detect_layout(grid)
     with pytest.raises(BedNotFoundError) as err:
-        fit_robot_width(grid, layout, [5, 15], 0.2)
+        fit_robot_width(grid, layout, beds=[5, 15], track_width_m=0.2)
     message = str(err.value)
     assert message.startswith("bed 5 not found; detected: paved path y 0.10..1.30 m, 3 beds (x 0.20-0.70")
     assert "3 beds" in message and "4 furrows" in message and "merge" in message
     # beds the map holds are fitted, the others are left to the planner, which reports them
-    assert fit_robot_width(grid, layout, [2, 15], 0.2) == pytest.approx(0.9)
+    assert fit_robot_width(grid, layout, beds=[2, 15], track_width_m=0.2) == pytest.approx(0.9)
 
 
 def test_task_poses_outside_the_map_and_empty_tasks_are_errors() -> None:
@@ -134,7 +134,7 @@ def test_task_poses_outside_the_map_and_empty_tasks_are_errors() -> None:
     ):
         outside = rf"t\.yaml: {where}: pose .* lies outside the map \(x 0.00\.\.2\.30"
         with pytest.raises(TaskError, match=outside):
-            task_legs(parse_task(data, "t.yaml"), planner.tables, grid, layout)
+            task_legs(parse_task(data, "t.yaml"), planner.tables, grid=grid, layout=layout)
     with pytest.raises(TaskError, match="nothing to plan"):
         parse_task({"goals": [], "end": None}, "t.yaml")
     with pytest.raises(TaskError, match=r"unknown keys \['foo'\] \(a task has start, goals, end"):
@@ -228,13 +228,15 @@ def test_width_fit_asks_what_working_the_bed_asks() -> None:
     grid = greenhouse_map(beds=3, furrow_cells=3, bed_rows=40)  # bed rows 13..52
     layout = detect_layout(grid)
     assert clear_reach(grid, layout)[[0, 3, 8]].tolist() == [40, 0, 40]  # furrow, bed, furrow
-    assert fit_robot_width(grid, layout, [2], 0.2, end_tolerance_m=0.0) == pytest.approx(1.1)
+    width = fit_robot_width(grid, layout, beds=[2], track_width_m=0.2, end_tolerance_m=0.0)
+    assert width == pytest.approx(1.1)
 
     def fit(stray: list[tuple[int, list[int]]], tolerance: float = 0.0) -> float:
         classes = grid.classes.copy()
         for row, cols in stray:
             classes[row, cols] = BED
-        return fit_robot_width(SemanticGridMap(classes, grid.resolution), layout, [2], 0.2, tolerance)
+        return fit_robot_width(SemanticGridMap(classes, grid.resolution), layout, beds=[2], track_width_m=0.2,
+                               end_tolerance_m=tolerance)
 
     # one stray cell where a furrow column meets the path rules out the width that uses it
     assert fit([(13, [10])]) == pytest.approx(1.1)
@@ -251,11 +253,11 @@ def test_width_fit_never_puts_both_tracks_in_one_furrow() -> None:
     # furrows 6 cells wide: a 5-cell robot fits inside one, tracks on its columns 0-1 and 3-4
     grid = greenhouse_map(beds=3, furrow_cells=6, bed_rows=40)  # bed 2 on columns 17-21
     layout = detect_layout(grid)
-    assert fit_robot_width(grid, layout, [2], 0.2) > 0.5  # straddles bed 2
+    assert fit_robot_width(grid, layout, beds=[2], track_width_m=0.2) > 0.5  # straddles bed 2
     classes = grid.classes.copy()
     classes[13, 22:28] = BED  # the high-x furrow of bed 2 is closed at the path
     with pytest.raises(ValueError, match="no robot width"):
-        fit_robot_width(SemanticGridMap(classes, grid.resolution), layout, [2], 0.2)
+        fit_robot_width(SemanticGridMap(classes, grid.resolution), layout, beds=[2], track_width_m=0.2)
 
 
 def test_map_header_without_its_class_array_names_what_is_missing(tmp_path) -> None:

@@ -348,7 +348,8 @@ def _check_plan(
     assert total == pytest.approx(result.cost, abs=1e-9)
     stats.shift_paths += any(w.action.startswith("shift") for w in result.waypoints)
     if evaluate:
-        m = evaluate_path(grid, planner.robot, result.waypoints, planner.tables.check_turn_sweep)
+        m = evaluate_path(grid, planner.robot, result.waypoints,
+                          check_turn_sweep=planner.tables.check_turn_sweep)
         assert m["violations"] == 0 and m["turn_violations"] == 0, m["violation_details"]
         assert m["states"] == len(result.waypoints)
         stats.evaluated += 1

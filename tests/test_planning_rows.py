@@ -42,8 +42,9 @@ def test_layout_fits_the_rows_slope_and_keeps_the_beds(degrees: float) -> None:
 def _work_bed_2(grid: SemanticGridMap, shift_cells: int):
     planner = SCAStar(grid, ROBOT, turn_zone=["paved_path"], lateral_shift_cells=shift_cells)
     layout = detect_layout(grid)
-    legs = task_legs(parse_task({"goals": [{"bed": 2}], "end": None}), planner.tables, grid, layout)
-    return layout, run_legs(planner, legs, grid, ROBOT, must_satisfy_theta=True)
+    task = parse_task({"goals": [{"bed": 2}], "end": None})
+    legs = task_legs(task, planner.tables, grid=grid, layout=layout)
+    return layout, run_legs(planner, legs, grid=grid, robot=ROBOT, must_satisfy_theta=True)
 
 
 @pytest.mark.parametrize("degrees", [3.0, 5.0])
@@ -77,14 +78,14 @@ def test_a_bed_blocked_far_up_names_where_and_what() -> None:
     layout = detect_layout(broken)
     with pytest.raises(TaskError, match=r"bed 1: valid states reach only y = [34]\.\d+ m of the bed ending "
                        r"at 7\.30 m .*next, centred at \(.*track on planting_bed"):
-        bed_goals(planner.tables, broken, layout, layout.bed(1), 0.5)
+        bed_goals(planner.tables, broken, layout, bed=layout.bed(1), end_tolerance_m=0.5)
 
 
 def test_goal_regions_give_baselines_a_representative_pose() -> None:
     grid = slanted_map(3.0)
     planner = SCAStar(grid, ROBOT, turn_zone=["paved_path"], lateral_shift_cells=8)
     layout = detect_layout(grid)
-    far, back = bed_goals(planner.tables, grid, layout, layout.bed(2), 0.5)
+    far, back = bed_goals(planner.tables, grid, layout, bed=layout.bed(2), end_tolerance_m=0.5)
     for region in (far, back):
         iy, ix = (int(v) for v in grid.world_to_cell(region.pose.x, region.pose.y))
         assert region.cells[iy - region.iy0, ix - region.ix0]  # the pose is one of the region's states
@@ -107,8 +108,9 @@ def test_edge_cost_keeps_the_tracks_off_the_furrows_edges() -> None:
     for edge in (0.0, 1.0):
         planner = SCAStar(grid, robot, Costs(edge=edge), turn_zone=["paved_path"])
         layout = detect_layout(grid)
-        legs = task_legs(parse_task({"goals": [{"bed": 2}], "end": None}), planner.tables, grid, layout)
-        outcome = run_legs(planner, legs, grid, robot, must_satisfy_theta=True)
+        task = parse_task({"goals": [{"bed": 2}], "end": None})
+        legs = task_legs(task, planner.tables, grid=grid, layout=layout)
+        outcome = run_legs(planner, legs, grid=grid, robot=robot, must_satisfy_theta=True)
         assert outcome.totals()["status"] == OK
 
         n = 0

@@ -53,7 +53,8 @@ def test_paper_system_task_on_a_40m_twin_greenhouse() -> None:
         }
     )
     outcome = run_legs(
-        planner, task_legs(task, planner.tables, grid, layout), grid, robot, must_satisfy_theta=True
+        planner, task_legs(task, planner.tables, grid=grid, layout=layout), grid=grid, robot=robot,
+        must_satisfy_theta=True,
     )
     totals = outcome.totals()
     assert totals["status"] == "ok" and totals["legs_ok"] == 5, totals["reason"]
