@@ -15,13 +15,14 @@ from omegaconf import DictConfig
 
 from core.cli import hydra_main
 from core.config import to_typed
+from datasets.synthetic.survey import ensure_default_sequence
 from mapping.config import InferRGBDConfig
 from mapping.pipeline import run
 
 
 @hydra_main("infer_rgbd.py", "infer_rgbd")  # PoseError, ConfigError: ValueErrors, one line
 def main(cfg: DictConfig) -> None:
-    result = run(to_typed(cfg, InferRGBDConfig))
+    result = run(to_typed(cfg, InferRGBDConfig), default_sequence=ensure_default_sequence)
     print(f"infer_rgbd.py: wrote {result.out_dir}")
 
 

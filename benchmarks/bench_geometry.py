@@ -10,7 +10,7 @@ rasterization alone. Semantics come from:
 
 Sequences: the demo's survey (``data/demo/sequences/demo_survey``), the default 56 m survey,
 and the twin's hard cases under ``data/synthetic/sequences/cases/`` (flat beds, wet furrows,
-overhanging plants, a sloped floor) when rendered (``python -m mapping.survey cases``).
+overhanging plants, a sloped floor) when rendered (``python -m datasets.synthetic.survey cases``).
 Reported per run: map mIoU and furrow IoU against the true raster, bed / furrow width MRE and
 pole spacing MRE (section 3.2), and the geometry's conversion time.
 

@@ -38,7 +38,7 @@ SHARED = Path(os.environ.get("GREENHOUSE_SHARED", Path(__file__).resolve().paren
 def survey_frames(n: int) -> tuple[list[Frame], object]:
     """``n`` rendered 640x480 frames of the survey drive (beds in view), without touching disk."""
     from datasets.synthetic import CameraConfig, GreenhouseConfig, build_greenhouse
-    from mapping.survey import SurveyConfig, survey_poses
+    from datasets.synthetic.survey import SurveyConfig, survey_poses
 
     camera = CameraConfig()
     greenhouse = build_greenhouse(GreenhouseConfig(), camera)

@@ -116,7 +116,7 @@ def _run(name: str, command: list[str]) -> float:
 
 
 def _render_survey(cfg: DemoConfig, layout: DemoFolders) -> None:
-    from mapping.survey import SurveyConfig, generate_survey
+    from datasets.synthetic.survey import SurveyConfig, generate_survey
 
     survey = SurveyConfig(name=SURVEY_NAME, seed=cfg.survey_seed, hall_width=cfg.survey_hall_width,
                           end_x=cfg.survey_end_x, fps=cfg.survey_fps)

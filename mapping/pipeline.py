@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -84,13 +85,17 @@ class MappingResult:
     out_dir: Path
 
 
-def resolve_sequence(cfg: InferRGBDConfig) -> RGBDSequence:
-    """Open the configured sequence (rendering the default survey on first use)."""
+#: Gives the default input's folder, rendering it first when missing: the twin's survey, which
+#: ``infer_rgbd.py`` passes in (``datasets.synthetic.survey.ensure_default_sequence``).
+DefaultSequence = Callable[[Path], Path]
+
+
+def resolve_sequence(cfg: InferRGBDConfig, default_sequence: DefaultSequence | None = None) -> RGBDSequence:
+    """Open the configured sequence; without ``input.sequence``, the default one
+    (``DEFAULT_SEQUENCE``, through ``default_sequence`` when it is given)."""
     path = cfg.input.sequence
     if not path:
-        from mapping.survey import ensure_default_sequence
-
-        path = str(ensure_default_sequence(DEFAULT_SEQUENCE))
+        path = str(default_sequence(Path(DEFAULT_SEQUENCE)) if default_sequence else DEFAULT_SEQUENCE)
     topics = {k: getattr(cfg.input, k) for k in ("rgb_topic", "depth_topic", "info_topic", "pose_topic")}
     topics = {k: v for k, v in topics.items() if v}
     return open_sequence(path, cfg.input.trajectory, cfg.input.max_dt, **topics)
@@ -475,11 +480,14 @@ def save_picture(path: Path, grid: SemanticGridMap, traj: Trajectory, map_from_i
     plt.close(fig)
 
 
-def run(cfg: InferRGBDConfig) -> MappingResult:
-    """Map one sequence end to end and write every output; returns what was built."""
+def run(cfg: InferRGBDConfig, *, default_sequence: DefaultSequence | None = None) -> MappingResult:
+    """Map one sequence end to end and write every output; returns what was built.
+
+    ``default_sequence`` renders the default input when ``input.sequence`` is empty and it is
+    missing (``infer_rgbd.py`` passes the twin's survey)."""
     timer = Timer()
     start = time.perf_counter()
-    seq = resolve_sequence(cfg)
+    seq = resolve_sequence(cfg, default_sequence)
     mode = pose_source(cfg, seq)
     estimated = mode != "given"
     name = Path(seq.path).name or "sequence"

@@ -15,8 +15,8 @@ PACKAGES = ("core", "datasets", "models", "losses", "engine", "mapping", "planni
             "demo", "benchmarks")
 TWIN = "datasets.synthetic"
 
-# left to the layering work of issue 18
-KNOWN_TWIN_IMPORTS = {"mapping/survey.py"}
+# violations that predate the test (issue 18 removed the last ones): only ever shrink
+KNOWN_TWIN_IMPORTS: set[str] = set()
 KNOWN_BENCHMARK_IMPORTS: set[str] = set()
 KNOWN_CYCLES: set[frozenset[str]] = set()
 

@@ -192,6 +192,21 @@ def test_missing_poses_in_given_mode_is_an_error(tmp_path) -> None:
         run(_config(tmp_path, seq, **{"poses.source": "given"}))
 
 
+
+def test_the_default_input_comes_from_the_renderer_passed_in(tmp_path) -> None:
+    """mapping never imports the twin: without input.sequence the default survey is whatever the
+    caller's renderer gives for DEFAULT_SEQUENCE (infer_rgbd.py passes the twin's)."""
+    from pathlib import Path
+
+    from mapping.config import DEFAULT_SEQUENCE
+    from mapping.pipeline import resolve_sequence
+
+    seq = write_floor_sequence(tmp_path / "floor", [0.0, 0.2])
+    asked = []
+    cfg = _config(tmp_path, seq, **{"input.sequence": ""})
+    opened = resolve_sequence(cfg, lambda path: (asked.append(path), seq)[1])
+    assert asked == [Path(DEFAULT_SEQUENCE)] and Path(opened.path) == seq
+
 # ------------------------------------------------------------------ measuring the map
 def greenhouse_map() -> tuple[SemanticGridMap, dict]:
     """Path 2.0 m (40 cells), then beds 1.1 m / furrows 0.3 m along y, poles 2x2 cells in furrows."""

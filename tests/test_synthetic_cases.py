@@ -18,7 +18,7 @@ from core.tum import read_trajectory
 from datasets.synthetic import CameraConfig, GreenhouseConfig, build_greenhouse
 from datasets.synthetic.layout import build_layout
 from datasets.synthetic.mesh import PLANT
-from mapping.survey import (
+from datasets.synthetic.survey import (
     CASE_SURVEY,
     CASES,
     SurveyConfig,

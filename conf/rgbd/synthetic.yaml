@@ -1,5 +1,5 @@
 # @package _global_
-# The default synthetic survey drive (mapping/survey.py), rendered by the digital twin on first use.
+# The default synthetic survey drive (datasets/synthetic/survey.py), rendered by the digital twin on first use.
 input:
   sequence: ""
   trajectory: null

@@ -12,7 +12,10 @@ rendered with the twin's ``Greenhouse.render`` and written in the twin's TUM lay
 ``SurveyConfig.greenhouse`` overrides the twin's ``GreenhouseConfig``; the geometry cases
 (``CASES``: flat-planted beds, filled wet furrows, leaves overhanging the furrows, a sloped
 floor), where a furrow is not the 0.15 m channel a geometric cue expects, are short surveys
-rendered by ``python -m mapping.survey cases [OUT_DIR [NAME ...]]``.
+rendered by ``python -m datasets.synthetic.survey cases [OUT_DIR [NAME ...]]``.
+
+Part of the twin: only entry points and the demo use it (``infer_rgbd.py`` passes
+``ensure_default_sequence`` to ``mapping.pipeline.run`` as the default input's renderer).
 """
 
 from __future__ import annotations
@@ -25,9 +28,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
-from core.config import require, to_plain, to_typed
+from core.classes import GREENHOUSE
+from core.config import ConfigError, require, to_plain, to_typed
+from core.tum import read_file_list, read_trajectory
+from datasets.synthetic.config import CameraConfig, GreenhouseConfig
+from datasets.synthetic.generate import colour_depth, write_sequence
+from datasets.synthetic.greenhouse import Greenhouse, build_greenhouse, camera_pose
+from datasets.synthetic.layout import Layout, build_layout
 
 log = logging.getLogger(__name__)
 
@@ -53,10 +63,8 @@ class SurveyConfig:
     def __post_init__(self) -> None:
         self.greenhouse_config()  # a bad override stops the run here, its key named
 
-    def greenhouse_config(self):  # noqa: ANN201 - datasets.synthetic.GreenhouseConfig, imported lazily
+    def greenhouse_config(self) -> GreenhouseConfig:
         """The surveyed greenhouse: ``seed``, ``hall_width`` and the ``greenhouse`` overrides."""
-        from datasets.synthetic import GreenhouseConfig
-
         names = {f.name for f in dataclasses.fields(GreenhouseConfig)}
         for key in self.greenhouse:
             require(key in names, f"survey.greenhouse.{key}", "not a GreenhouseConfig field")
@@ -66,10 +74,8 @@ class SurveyConfig:
                         GreenhouseConfig)
 
 
-def survey_poses(cfg: SurveyConfig, greenhouse, camera) -> np.ndarray:
+def survey_poses(cfg: SurveyConfig, greenhouse: Greenhouse, camera: CameraConfig) -> np.ndarray:
     """Camera-to-world poses of the survey (path centre line, the camera's mounting, on the floor)."""
-    from datasets.synthetic import camera_pose
-
     layout = greenhouse.layout
     y = layout.path_centre_y
     ground, slope = layout.floor_z(y), layout.cfg.floor_slope_deg  # the robot stands on the floor
@@ -92,9 +98,6 @@ def generate_survey(cfg: SurveyConfig, out_dir: str | Path) -> Path:
     generator.json holds the survey config (its ``greenhouse`` overrides included) and the full
     greenhouse config they gave.
     """
-    from datasets.synthetic import CameraConfig, build_greenhouse
-    from datasets.synthetic.generate import write_sequence
-
     camera = CameraConfig()
     greenhouse_cfg = cfg.greenhouse_config()
     greenhouse = build_greenhouse(greenhouse_cfg, camera)
@@ -142,9 +145,6 @@ def generate_cases(out_dir: str | Path = CASES_DIR, names: list[str] | None = No
     Returns one summary per case: its folder, frames, wall seconds to render, and its furrows'
     depths (``furrow_depth_summary``).
     """
-    from core.tum import read_file_list
-    from datasets.synthetic.layout import build_layout
-
     out_dir = Path(out_dir)
     rows = []
     for name in names or list(CASES):
@@ -159,7 +159,7 @@ def generate_cases(out_dir: str | Path = CASES_DIR, names: list[str] | None = No
     return rows
 
 
-def furrow_depth_summary(layout) -> dict[str, float]:  # noqa: ANN001 - a datasets.synthetic Layout
+def furrow_depth_summary(layout: Layout) -> dict[str, float]:
     """Furrow depths of a layout (m): the scene.json mean (below the mean of the neighbouring beds),
     the mean, least and greatest depth below the lower neighbouring bed, and the floor's rise
     over the beds' length."""
@@ -175,12 +175,6 @@ def furrow_depth_summary(layout) -> dict[str, float]:  # noqa: ANN001 - a datase
 def cases_contact_sheet(folder: str | Path, names: list[str], x: float = 7.5) -> Path:
     """``folder/contact_sheet.jpg``: per case one return-leg frame (looking at the beds, camera
     nearest ``x``) as colour | labels | sensor depth, 320 x 240 each."""
-    import cv2
-
-    from core.classes import GREENHOUSE
-    from core.tum import read_file_list, read_trajectory
-    from datasets.synthetic.generate import colour_depth
-
     folder = Path(folder)
     rows = []
     for name in names:
@@ -207,16 +201,15 @@ def cases_contact_sheet(folder: str | Path, names: list[str], x: float = 7.5) ->
     return out
 
 
-USAGE = f"""usage: python -m mapping.survey cases [OUT_DIR [NAME ...]]
+USAGE = f"""usage: python -m datasets.synthetic.survey cases [OUT_DIR [NAME ...]]
 
 Renders the geometry-case surveys ({", ".join(CASES)}) into OUT_DIR/<name>
 (default {CASES_DIR}) and OUT_DIR/contact_sheet.jpg."""
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m mapping.survey cases [OUT_DIR [NAME ...]]``: render the geometry cases, print a summary."""
-    from core.config import ConfigError
-
+    """``python -m datasets.synthetic.survey cases [OUT_DIR [NAME ...]]``: render the geometry cases,
+    print a summary."""
     args = sys.argv[1:] if argv is None else argv
     if not args or args[0] != "cases":
         print(USAGE, file=sys.stderr)
