@@ -494,3 +494,31 @@ def test_speck_field_is_sparse_signed_and_tiles() -> None:
     seam = np.abs(s[:, -1] - s[:, 0]).mean()
     inner = np.abs(np.diff(s, axis=1)).mean(axis=0)
     assert seam <= np.percentile(inner, 99)
+
+
+def test_mip_stack_averages_blocks_and_keeps_the_mean() -> None:
+    from datasets.synthetic.textures import mip_stack
+
+    tile = np.random.default_rng(1).random((16, 16)).astype(np.float32)
+    stack = mip_stack(tile, 3)
+    assert stack.shape == (3, 16, 16) and np.array_equal(stack[0], tile)
+    assert np.isclose(stack[2, 5, 9], tile[4:8, 8:12].mean())  # texel (5, 9) lies in block (1, 2)
+    assert np.allclose(stack.mean(axis=(1, 2)), tile.mean())
+    assert stack[2].std() < stack[1].std() < stack[0].std()
+    with pytest.raises(ValueError, match="divisible by 4"):
+        mip_stack(tile[:10, :10], 3)
+
+
+def test_distant_texture_is_averaged_not_aliased() -> None:
+    """Far floor seen at a grazing angle: two renders a few millimetres apart differ there no more
+    than the sensor noise makes them (aliased texels would flicker from frame to frame)."""
+    camera = CameraConfig(width=160, height=120)
+    gh = build_greenhouse(dataclasses.replace(SMALL, growth_stage=7), camera)
+    y = gh.layout.path_centre_y
+    a = gh.render(gh.robot_pose(2.0, y, 0.0), noise_seed=0)[0].astype(float)
+    b = gh.render(gh.robot_pose(2.003, y, 0.0), noise_seed=0)[0].astype(float)
+    depth = gh.render(gh.robot_pose(2.0, y, 0.0), noise_seed=0)[1]
+    far = (depth > 4.0) & (depth < 7.0)
+    near = (depth > 0.5) & (depth < 1.2)
+    assert far.sum() > 200 and near.sum() > 200
+    assert np.abs(a - b)[far].mean() < 1.5, np.abs(a - b)[far].mean()  # 3.9 with level 0 only

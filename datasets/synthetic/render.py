@@ -32,10 +32,11 @@ from datasets.synthetic.mesh import (
     Mesh,
 )
 from datasets.synthetic.shading import depth_kernel, frame_kernel, lit_kernel, rays_kernel, shadow_rays_kernel
-from datasets.synthetic.textures import fractal_noise, speck_field, uniform_field
+from datasets.synthetic.textures import fractal_noise, mip_stack, speck_field, uniform_field
 
 _FINE = 512  # texels of the fine texture (4 mm each: 2.05 m tile)
 _COARSE = 256  # texels of the coarse texture (10 cm each: 25.6 m tile)
+_MIP_LEVELS = 8  # of the fine textures: down to 128 texels (0.5 m) per mean, a pixel at ~190 m
 _SKY_RGB = (0.88, 0.9, 0.92)
 _WATER_RGB = np.array([0.30, 0.32, 0.33], np.float32)
 _MOSS_RGB = np.array([0.26, 0.34, 0.15], np.float32)
@@ -90,10 +91,11 @@ class Renderer:
         self.colours = np.concatenate([mesh.colours.astype(np.float32) / 255, [_SKY_RGB]]).astype(np.float32)
         self.n_triangles = len(mesh.faces)
         rng = np.random.default_rng([seed, 7])
-        self.fine = fractal_noise(rng, _FINE, 1.0, 2.0)
+        self.fine = mip_stack(fractal_noise(rng, _FINE, 1.0, 2.0), _MIP_LEVELS)
         self.coarse = fractal_noise(rng, _COARSE, 1.4)
         # a stream of its own, so that the other textures and noise banks do not depend on it
-        self.specks = speck_field(np.random.default_rng([seed, 8]), _FINE, _SPECK_CYCLES, _SPECK_COVERAGE)
+        specks = speck_field(np.random.default_rng([seed, 8]), _FINE, _SPECK_CYCLES, _SPECK_COVERAGE)
+        self.specks = mip_stack(specks, _MIP_LEVELS)
         h, w = camera.height, camera.width
         K = intrinsics(camera)
         u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))

@@ -26,6 +26,7 @@ AMBIENT, SKY_WEIGHT, SUN_WEIGHT, EXPOSURE = range(4)
  WATER_DROPOUT) = range(8)
 #: scale of the speck tile's second, turned read (1 / sqrt(2): incommensurate with the first)
 SPECK_SCALE = 0.7071067811865476
+SPECK_LOD = -0.5  # log2(SPECK_SCALE): its texels are larger, so a pixel covers fewer of them
 
 
 @njit(parallel=True, cache=True, fastmath=True)
@@ -63,22 +64,38 @@ def _exact(t, prim, n_tri, i):  # noqa: ANN001, ANN202
 
 
 @njit(inline="always", cache=True)
-def _albedo(k, px, py, pz, nz, materials, colours, fine, coarse, specks, fine_scale, coarse_scale,  # noqa: ANN001, ANN202
-            fine_contrast, coarse_contrast, speck_contrast, wet, water_rgb, moss_rgb):
-    """Textured base colour ``(r, g, b, standing water)`` of triangle ``k`` at the hit point."""
+def _mip(stack, level, u, v, scale):  # noqa: ANN001, ANN202
+    """Texel of a mip stack (``mip_stack``) at world ``(u, v)``, ``scale`` texels per metre,
+    blended between the two levels around ``level`` (log2 of the texels one pixel covers)."""
+    mask, top = stack.shape[1] - 1, stack.shape[0] - 1
+    level = min(max(level, 0.0), top)
+    l0 = min(int(level), top - 1)
+    w = level - l0
+    iy, ix = int(v * scale) & mask, int(u * scale) & mask
+    return (1 - w) * stack[l0, iy, ix] + w * stack[l0 + 1, iy, ix]
+
+
+@njit(inline="always", cache=True)
+def _albedo(k, px, py, pz, nz, lod, materials, colours, fine, coarse, specks, fine_scale,  # noqa: ANN001, ANN202
+            coarse_scale, fine_contrast, coarse_contrast, speck_contrast, wet, water_rgb, moss_rgb):
+    """Textured base colour ``(r, g, b, standing water)`` of triangle ``k`` at the hit point.
+
+    ``fine`` and ``specks`` are mip stacks read at ``lod`` (log2 of the fine texels under the
+    pixel), so that texture finer than a pixel is averaged as a lens does, not aliased into
+    flicker that moves with the camera; the coarse texture never gets that fine.
+    """
     m = materials[k]
     if abs(nz) > 0.6:  # ground-like: texture in plan view, else on the vertical faces
         u, v = px, py
     else:
         u, v = px + py, pz
-    fine_mask, coarse_mask = fine.shape[0] - 1, coarse.shape[0] - 1
-    f = fine[int(v * fine_scale) & fine_mask, int(u * fine_scale) & fine_mask]
+    coarse_mask = coarse.shape[0] - 1
+    f = _mip(fine, lod, u, v, fine_scale)
     g = coarse[int(v * coarse_scale) & coarse_mask, int(u * coarse_scale) & coarse_mask]
     # two reads of the speck tile, the second turned and scaled by irrational factors: their sum
     # never repeats, so no place looks like the one a tile (2 m) further on
     ru, rv = (0.6 * u - 0.8 * v) * SPECK_SCALE, (0.8 * u + 0.6 * v) * SPECK_SCALE
-    s = (specks[int(v * fine_scale) & fine_mask, int(u * fine_scale) & fine_mask]
-         + specks[int(rv * fine_scale) & fine_mask, int(ru * fine_scale) & fine_mask])
+    s = _mip(specks, lod, u, v, fine_scale) + _mip(specks, lod + SPECK_LOD, ru, rv, fine_scale)
     factor = ((1 + fine_contrast[m] * (f - 0.5)) * (1 + coarse_contrast[m] * (g - 0.5))
               * (1 + speck_contrast[m] * s))
     a0, a1, a2 = colours[k, 0] * factor, colours[k, 1] * factor, colours[k, 2] * factor
@@ -151,6 +168,7 @@ def frame_kernel(origin, R, ray_u, ray_v, t, prim, normals, n_tri, tri_labels, m
     """
     width, height = ray_u.shape[0], ray_v.shape[0]
     sun_weight = light[SUN_WEIGHT]
+    inv_f = ray_u[1] - ray_u[0]  # 1 / fx: the rays are spaced by one pixel at z = 1
     for i in prange(t.shape[0]):
         r, c, dx, dy, dz = _direction(i, width, R, ray_u, ray_v)
         k = min(prim[i], n_tri)
@@ -158,9 +176,14 @@ def frame_kernel(origin, R, ray_u, ray_v, t, prim, normals, n_tri, tri_labels, m
         exact[i] = z0
         px, py, pz = origin[0] + dx * z0, origin[1] + dy * z0, origin[2] + dz * z0
         nx, ny, nz = _facing(normals, i, dx, dy, dz)
-        a0, a1, a2, water = _albedo(k, px, py, pz, nz, materials, colours, fine, coarse, specks, fine_scale,
-                                    coarse_scale, fine_contrast, coarse_contrast, speck_contrast, wet,
-                                    water_rgb, moss_rgb)
+        # the pixel's footprint: z / f on a surface facing the camera, stretched by the incidence
+        # along one axis (the geometric mean of the two axes: blur neither too much nor too little)
+        cos_inc = abs(nx * dx + ny * dy + nz * dz) / np.sqrt(dx * dx + dy * dy + dz * dz)
+        footprint = z0 * inv_f / np.sqrt(max(cos_inc, 0.05))
+        lod = np.log2(max(footprint * fine_scale, 1e-6))
+        a0, a1, a2, water = _albedo(k, px, py, pz, nz, lod, materials, colours, fine, coarse, specks,
+                                    fine_scale, coarse_scale, fine_contrast, coarse_contrast, speck_contrast,
+                                    wet, water_rgb, moss_rgb)
         label = tri_labels[k]
         if label == PLANT and has_layout:
             label = ground_class(px, py, frame, rows_y, edges, mean, dev, window)

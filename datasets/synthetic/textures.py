@@ -47,3 +47,18 @@ def speck_field(rng: np.random.Generator, size: int, cycles: float, coverage: fl
     g = fractal_noise(rng, size, 0.5, low_cut=cycles) - 0.5
     q = np.quantile(np.abs(g), 1 - coverage)
     return (np.sign(g) * np.clip((np.abs(g) - q) / (0.25 * q), 0, 1)).astype(np.float32)
+
+
+def mip_stack(tile: np.ndarray, levels: int) -> np.ndarray:
+    """``(levels, N, N)``: ``tile`` (``N x N``, N a power of two) averaged over 2^l x 2^l texel blocks
+    at level l, each block's mean repeated over the block, so that every level is read with the
+    texel index of level 0."""
+    n = tile.shape[0]
+    if levels < 2 or n % (1 << (levels - 1)):
+        raise ValueError(f"mip_stack: {levels} levels need a side divisible by {1 << (levels - 1)}, got {n}")
+    out = np.empty((levels, n, n), np.float32)
+    for level in range(levels):
+        b = 1 << level
+        means = tile.reshape(n // b, b, n // b, b).mean(axis=(1, 3))
+        out[level] = np.repeat(np.repeat(means, b, axis=0), b, axis=1)
+    return out
