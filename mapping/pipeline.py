@@ -158,6 +158,7 @@ def fuse_sequence(
     seq: RGBDSequence,
     source: SemanticSource,
     cfg: InferRGBDConfig,
+    *,
     timer: Timer,
     mode: str,
     with_features: bool,
@@ -294,6 +295,7 @@ def weigh_points(
     cloud: SemanticCloud,
     traj: Trajectory,
     map_from_input: np.ndarray,
+    *,
     cfg: InferRGBDConfig,
     beds_aligned: bool,
 ) -> None:
@@ -310,7 +312,7 @@ def weigh_points(
 
 
 def alignment(
-    cloud: SemanticCloud, traj: Trajectory, source: SemanticSource, cfg: InferRGBDConfig, timer: Timer
+    cloud: SemanticCloud, traj: Trajectory, source: SemanticSource, *, cfg: InferRGBDConfig, timer: Timer
 ) -> tuple[np.ndarray, dict]:
     """``map_from_input``: RANSAC ground (eq. 9-10) then the bed yaw; and what was found."""
     info: dict = {}
@@ -368,6 +370,7 @@ def apply_geometry(
     cloud: SemanticCloud,
     spec: GridSpec,
     classes: np.ndarray,
+    *,
     mean_scores: np.ndarray | None,
     shares: np.ndarray,
     source: SemanticSource,
@@ -412,7 +415,7 @@ def apply_geometry(
     return result.classes, result.shares, {"applied": True, **info}
 
 
-def class_shares(cloud: SemanticCloud, spec: GridSpec, num_classes: int, h0: float) -> np.ndarray:
+def class_shares(cloud: SemanticCloud, spec: GridSpec, *, num_classes: int, h0: float) -> np.ndarray:
     """``(K, ny, nx)`` (weighted) fraction of each cell's points whose own class is k: the
     sub-cell information the width measurements use (a running score grid over one-hot votes)."""
     eye = np.eye(num_classes, dtype=np.float32)
@@ -424,6 +427,7 @@ def evaluate(
     seq: RGBDSequence,
     traj: Trajectory,
     grid: SemanticGridMap,
+    *,
     map_from_input: np.ndarray,
     estimated: bool,
     shares: np.ndarray | None = None,
@@ -492,13 +496,10 @@ def run(cfg: InferRGBDConfig, *, default_sequence: DefaultSequence | None = None
     estimated = mode != "given"
     name = Path(seq.path).name or "sequence"
     out_dir = Path(cfg.output.dir) / f"{name}_{mode}"
+    sem = cfg.semantics
     source = make_source(
-        cfg.semantics.source,
-        cfg.semantics.checkpoint,
-        cfg.semantics.bundle,
-        seq.has_labels,
-        cfg.semantics.run_dir,
-        cfg.semantics.device,
+        sem.source, checkpoint=sem.checkpoint, bundle=sem.bundle, has_labels=seq.has_labels,
+        run_dir=sem.run_dir, device=sem.device,
     )
     log.info(
         "sequence %s (%s, %d frames), poses from %s, semantics from %s",
@@ -509,23 +510,26 @@ def run(cfg: InferRGBDConfig, *, default_sequence: DefaultSequence | None = None
         source.name,
     )
     with_features = cfg.raster.method == "features"
-    cloud, traj, info = fuse_sequence(seq, source, cfg, timer, mode, with_features, out_dir)
+    cloud, traj, info = fuse_sequence(
+        seq, source, cfg, timer=timer, mode=mode, with_features=with_features, work_dir=out_dir
+    )
     fused_points = len(cloud)
     cloud = remove_noise(cloud, cfg, timer)
-    map_from_input, align_info = alignment(cloud, traj, source, cfg, timer)
+    map_from_input, align_info = alignment(cloud, traj, source, cfg=cfg, timer=timer)
     cloud = cloud.transformed(map_from_input)
-    weigh_points(cloud, traj, map_from_input, cfg, align_info.get("yaw_rad") is not None)
+    weigh_points(cloud, traj, map_from_input, cfg=cfg, beds_aligned=align_info.get("yaw_rad") is not None)
     if cfg.fusion.voxel_size > 0:
         with timer("voxels"):
             cloud = voxel_downsample(cloud, cfg.fusion.voxel_size)
     classes, spec, mean_scores = rasterize(cloud, source, cfg, timer)
     with timer("shares"):
-        shares = class_shares(cloud, spec, len(source.class_table), cfg.raster.h0)
+        shares = class_shares(cloud, spec, num_classes=len(source.class_table), h0=cfg.raster.h0)
     geometry = {"applied": False, "reason": "raster.geometry=false"}
     if cfg.raster.geometry:
         beds_aligned = not cfg.align.yaw or align_info.get("yaw_rad") is not None
         classes, shares, geometry = apply_geometry(
-            cloud, spec, classes, mean_scores, shares, source, cfg, timer, beds_aligned
+            cloud, spec, classes, mean_scores=mean_scores, shares=shares, source=source, cfg=cfg, timer=timer,
+            beds_aligned=beds_aligned,
         )
     grid = spec.to_map(
         classes,
@@ -541,7 +545,7 @@ def run(cfg: InferRGBDConfig, *, default_sequence: DefaultSequence | None = None
         },
     )
     with timer("evaluate"):
-        metrics = evaluate(seq, traj, grid, map_from_input, estimated, shares)
+        metrics = evaluate(seq, traj, grid, map_from_input=map_from_input, estimated=estimated, shares=shares)
     metrics.update(
         {
             "frames_tracked": len(traj.poses),
@@ -554,7 +558,10 @@ def run(cfg: InferRGBDConfig, *, default_sequence: DefaultSequence | None = None
         }
     )
     with timer("write"):
-        write_outputs(out_dir, grid, cloud, traj, map_from_input, cfg, metrics, source)
+        write_outputs(
+            out_dir, grid, cloud, traj=traj, map_from_input=map_from_input, cfg=cfg, metrics=metrics,
+            source=source,
+        )
         save_npy(out_dir / "grid_map_shares.npy", shares.astype(np.float16))
     timings = {k: round(v, 4) for k, v in timer.seconds.items()}
     timings["total"] = round(time.perf_counter() - start, 3)
@@ -570,6 +577,7 @@ def write_outputs(
     out_dir: Path,
     grid: SemanticGridMap,
     cloud: SemanticCloud,
+    *,
     traj: Trajectory,
     map_from_input: np.ndarray,
     cfg: InferRGBDConfig,

@@ -243,6 +243,7 @@ def default_checkpoint(run_dir: str = "outputs/train/segformer_b0") -> Path | No
 
 def make_source(
     kind: str,
+    *,
     checkpoint: str | None,
     bundle: str | None,
     has_labels: bool,

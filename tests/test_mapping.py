@@ -325,7 +325,8 @@ def test_checkpoint_source_scores_are_the_networks_logits(tiny_checkpoint) -> No
 
     rgb = np.random.default_rng(6).integers(0, 255, (64, 64, 3)).astype(np.uint8)
     frame = Frame(0, 0.0, rgb, np.ones((64, 64), np.float32), "f")
-    source = make_source("auto", None, None, False, run_dir=str(tiny_checkpoint.parents[1]))
+    run_dir = str(tiny_checkpoint.parents[1])
+    source = make_source("auto", checkpoint=None, bundle=None, has_labels=False, run_dir=run_dir)
     assert isinstance(source, CheckpointSource)
     sem = source.predict(frame, with_features=True)
     assert sem.features.shape == (256, 16, 16) and sem.scores.shape == (4, 16, 16)
