@@ -107,19 +107,20 @@ def _dataset(cfg: DataConfig, metadata: dict) -> tuple[Path, str]:
     return Path(root), cfg.layout or trained_on.get("layout", "auto")
 
 
-def evaluate_checkpoint(checkpoint: Path, label: str, cfg: EvaluateConfig, samples: list,
+def evaluate_checkpoint(checkpoint: Path, label: str, cfg: EvaluateConfig, *, samples: list,
                         classes: ClassTable, device: torch.device) -> tuple[dict, SplitResult]:
     """Metrics and cost of one checkpoint; the entry is what the comparison table is made of."""
     model, metadata = load_checkpoint(checkpoint, device)
-    result = evaluate_split(model, samples, classes, metadata["input_size"], metadata["mean"],
-                            metadata["std"], device, cfg.data.batch_size, cfg.examples, cfg.progress)
+    result = evaluate_split(model, samples, classes, input_size=metadata["input_size"], mean=metadata["mean"],
+                            std=metadata["std"], device=device, batch_size=cfg.data.batch_size,
+                            examples=cfg.examples, progress=cfg.progress)
     entry = {"label": label, "model": metadata.get("model", model.name), "checkpoint": str(checkpoint),
              "input_size": metadata["input_size"], "step": metadata.get("step"),
              "params": parameter_count(model), "metrics": result.metrics,
              "confusion_matrix": result.confusion.tolist(), "device": device_name(device)}
     size = cfg.profile.input_size
     entry["gflops"] = gflops(model, size, device) if cfg.profile.flops else None
-    entry["speed"] = (measure_fps(model, size, device, cfg.profile.warmup, cfg.profile.repeats)
+    entry["speed"] = (measure_fps(model, size, device, warmup=cfg.profile.warmup, repeats=cfg.profile.repeats)
                       if cfg.profile.fps else None)
     return entry, result
 
@@ -129,11 +130,12 @@ def _write_checkpoint_outputs(entry: dict, result: SplitResult, classes: ClassTa
     rows = [{"truth": name, **dict(zip(classes.names, map(int, counts)))}
             for name, counts in zip(classes.names, result.confusion)]
     write_text(folder / "confusion_matrix.csv", csv_table(rows, ["truth", *classes.names]))
-    plot_confusion(result.confusion, classes.names, folder / "confusion_matrix.png",
-                   f"{entry['label']}: mIoU {entry['metrics']['miou']:.3f}")
+    plot_confusion(result.confusion, classes.names, path=folder / "confusion_matrix.png",
+                   title=f"{entry['label']}: mIoU {entry['metrics']['miou']:.3f}")
     if result.examples:
         images, labels, predictions = zip(*result.examples)
-        plot_overlays(images, labels, {entry["label"]: predictions}, classes, folder / "overlays.png")
+        plot_overlays(images, labels, {entry["label"]: predictions}, classes=classes,
+                      path=folder / "overlays.png")
 
 
 def run_evaluation(cfg: EvaluateConfig) -> dict:
@@ -161,7 +163,8 @@ def run_evaluation(cfg: EvaluateConfig) -> dict:
     out_dir = Path(cfg.output_dir)
     entries, results = [], []
     for checkpoint, label in zip(checkpoints, labels):
-        entry, result = evaluate_checkpoint(checkpoint, label, cfg, samples, classes, device)
+        entry, result = evaluate_checkpoint(checkpoint, label, cfg, samples=samples, classes=classes,
+                                            device=device)
         _write_checkpoint_outputs(entry, result, classes, out_dir / _slug(label))
         entries.append(entry)
         results.append(result)
@@ -174,10 +177,10 @@ def run_evaluation(cfg: EvaluateConfig) -> dict:
     if len(entries) > 1 and cfg.examples:
         images, truths, _ = zip(*results[0].examples)
         predictions = {e["label"]: [p for _, _, p in r.examples] for e, r in zip(entries, results)}
-        plot_overlays(images, truths, predictions, classes, out_dir / "comparison_overlays.png")
+        plot_overlays(images, truths, predictions, classes=classes, path=out_dir / "comparison_overlays.png")
     context = {"dataset": str(root), "split": cfg.data.split, "images": len(samples),
                "profile_size": cfg.profile.input_size, "device": device_name(device), "config": to_plain(cfg)}
-    paths = write_comparison(entries, classes.names, out_dir, context)
+    paths = write_comparison(entries, classes.names, out_dir=out_dir, context=context)
     print(paths["markdown"].read_text())
     print(f"tables -> {paths['markdown']}, {paths['csv']}, {paths['json']}; pictures under {out_dir}/")
     return {"entries": entries, "paths": {k: str(v) for k, v in paths.items()}, "context": context,

@@ -65,7 +65,7 @@ def _synchronize(device: torch.device) -> None:
 
 @torch.inference_mode()
 def measure_fps(model: SegmentationModel, input_size: Sequence[int] = PAPER_INPUT_SIZE,
-                device: torch.device | str = "cpu", warmup: int = 3, repeats: int = 10) -> dict:
+                device: torch.device | str = "cpu", *, warmup: int = 3, repeats: int = 10) -> dict:
     """Frames per second at batch 1: ``{fps, median_s, min_s, max_s, repeats, warmup, device}``."""
     device = torch.device(device)
     model.eval().to(device)

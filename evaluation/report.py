@@ -73,7 +73,7 @@ def csv_table(rows: Sequence[Mapping], columns: Sequence[str]) -> str:
     return out.getvalue()
 
 
-def write_comparison(entries: Sequence[Mapping], class_names: Sequence[str], out_dir: str | os.PathLike,
+def write_comparison(entries: Sequence[Mapping], class_names: Sequence[str], *, out_dir: str | os.PathLike,
                      context: Mapping) -> dict[str, Path]:
     """``comparison.md``, ``comparison.csv`` and ``comparison.json`` (rows + full entries + context)."""
     out_dir = Path(out_dir)
@@ -108,7 +108,9 @@ def _save_figure(fig, path: Path) -> Path:
     return path
 
 
-def plot_confusion(cm: np.ndarray, class_names: Sequence[str], path: str | os.PathLike, title: str) -> Path:
+def plot_confusion(
+    cm: np.ndarray, class_names: Sequence[str], *, path: str | os.PathLike, title: str
+) -> Path:
     """Row-normalised confusion matrix (recall on the diagonal) with the pixel counts written in."""
     plt = _pyplot()
     cm = np.asarray(cm, np.int64)
@@ -128,7 +130,7 @@ def plot_confusion(cm: np.ndarray, class_names: Sequence[str], path: str | os.Pa
 
 
 def plot_overlays(images: Sequence[np.ndarray], labels: Sequence[np.ndarray],
-                  predictions: Mapping[str, Sequence[np.ndarray]], classes: ClassTable,
+                  predictions: Mapping[str, Sequence[np.ndarray]], *, classes: ClassTable,
                   path: str | os.PathLike) -> Path:
     """Rows of image | ground truth | one prediction per network, classes blended in the palette."""
     plt = _pyplot()

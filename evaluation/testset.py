@@ -38,7 +38,7 @@ class SplitResult:
 
 @torch.no_grad()
 def predict_labels(
-    model: SegmentationModel, images: Sequence[np.ndarray], input_size: Sequence[int],
+    model: SegmentationModel, images: Sequence[np.ndarray], *, input_size: Sequence[int],
     mean: Sequence[float], std: Sequence[float], device: torch.device, output_size: Sequence[int],
 ) -> np.ndarray:
     """uint8 class ids ``(B, *output_size)`` for same-sized uint8 RGB ``images``."""
@@ -81,7 +81,7 @@ def add_furrow_iou(metrics: dict) -> dict:
 
 
 def evaluate_split(
-    model: SegmentationModel, samples: Sequence[Sample], classes: ClassTable, input_size: Sequence[int],
+    model: SegmentationModel, samples: Sequence[Sample], classes: ClassTable, *, input_size: Sequence[int],
     mean: Sequence[float], std: Sequence[float], device: torch.device, batch_size: int = 4,
     examples: int = 4, progress: bool = True,
 ) -> SplitResult:
@@ -94,8 +94,9 @@ def evaluate_split(
     bar = tqdm(total=len(samples), desc=f"evaluate {model.name}", unit="img", disable=not progress)
     for batch in _batches(samples, batch_size, k):
         labels = np.stack([label for _, _, label in batch])
-        predictions = predict_labels(model, [image for _, image, _ in batch], input_size, mean, std, device,
-                                     labels.shape[1:])
+        images = [image for _, image, _ in batch]
+        predictions = predict_labels(model, images, input_size=input_size, mean=mean, std=std, device=device,
+                                     output_size=labels.shape[1:])
         cm += confusion_matrix(labels, predictions, k)
         kept += [(image, label, pred) for (i, image, label), pred in zip(batch, predictions) if i in keep]
         bar.update(len(batch))

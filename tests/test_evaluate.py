@@ -65,8 +65,9 @@ def _write(root: Path, name: str, prediction: np.ndarray, label: np.ndarray) -> 
 
 def _evaluate(samples: list[Sample], input_size: list[int] | None = None, examples: int = 0):
     size = input_size or list(cv2.imread(str(samples[0].label), cv2.IMREAD_UNCHANGED).shape)
-    return evaluate_split(ColourOracle(), samples, GREENHOUSE, size, IMAGENET_MEAN, IMAGENET_STD,
-                          torch.device("cpu"), batch_size=2, examples=examples, progress=False)
+    return evaluate_split(ColourOracle(), samples, GREENHOUSE, input_size=size, mean=IMAGENET_MEAN,
+                          std=IMAGENET_STD, device=torch.device("cpu"), batch_size=2, examples=examples,
+                          progress=False)
 
 
 def test_hand_made_confusion_matrix_and_metrics(tmp_path: Path) -> None:
