@@ -11,7 +11,7 @@ from deploy.bundle import write_bundle
 from deploy.fold import fold_for_export
 from deploy.formats import EXPORTERS, export_torchscript, verify_torchscript
 from deploy.runtime import ONNX_FILE
-from engine.checkpoint import DEFAULT_RUN_DIR, latest_checkpoint, load_checkpoint
+from engine.checkpoint import DEFAULT_RUN_DIR, load_checkpoint, resolve_checkpoint
 
 TORCHSCRIPT_FILE = "model.torchscript.pt"
 REPORT_FILE = "export.json"
@@ -55,19 +55,6 @@ class ExportConfig:
         if self.input_size is not None:
             require(len(self.input_size) == 2 and min(self.input_size) >= 32, "input_size",
                     f"must be [H, W] with both >= 32 (got {self.input_size})")
-
-
-def resolve_checkpoint(checkpoint: str | None, run_dir: str) -> Path:
-    """A checkpoint folder from ``checkpoint`` (a checkpoint or a run folder) or the latest of ``run_dir``."""
-    if checkpoint is None:
-        return latest_checkpoint(run_dir)
-    path = Path(checkpoint)
-    if (path / "checkpoints").is_dir():
-        return latest_checkpoint(path)
-    if not path.is_dir():
-        raise FileNotFoundError(f"checkpoint: {path} is not a folder (give a checkpoint folder such as "
-                                f"{DEFAULT_RUN_DIR}/checkpoints/best, or a run folder)")
-    return path
 
 
 def run_export(cfg: ExportConfig) -> dict:

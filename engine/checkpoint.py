@@ -87,3 +87,16 @@ def latest_checkpoint(run_dir: str | os.PathLike = DEFAULT_RUN_DIR) -> Path:
         if (root / name / METADATA_FILE).is_file():
             return root / name
     raise FileNotFoundError(f"{root}: no checkpoint (best/ or last/); train one first with `python train.py`")
+
+
+def resolve_checkpoint(checkpoint: str | None, run_dir: str) -> Path:
+    """A checkpoint folder from ``checkpoint`` (a checkpoint or a run folder) or the latest of ``run_dir``."""
+    if checkpoint is None:
+        return latest_checkpoint(run_dir)
+    path = Path(checkpoint)
+    if (path / "checkpoints").is_dir():
+        return latest_checkpoint(path)
+    if not path.is_dir():
+        raise FileNotFoundError(f"checkpoint: {path} is not a folder (give a checkpoint folder such as "
+                                f"{DEFAULT_RUN_DIR}/checkpoints/best, or a run folder)")
+    return path

@@ -13,8 +13,7 @@ from core.classes import ClassTable
 from core.config import ConfigError, require, to_plain
 from core.io import write_json, write_text
 from datasets.folder import CLASSES_FILE, SPLIT_NAMES, read_class_file, read_samples
-from deploy.pipeline import resolve_checkpoint
-from engine.checkpoint import DEFAULT_RUN_DIR, load_checkpoint, read_metadata
+from engine.checkpoint import DEFAULT_RUN_DIR, load_checkpoint, read_metadata, resolve_checkpoint
 from evaluation.profiling import (
     PAPER_INPUT_SIZE,
     device_name,
