@@ -144,7 +144,7 @@ def _survey_keypoints(camera: CameraConfig) -> np.ndarray:
     feature tracker such as ORB-SLAM3 has to work with (a real 7-Scenes frame gives about 750)."""
     import cv2
 
-    from mapping.survey import SurveyConfig, survey_poses
+    from datasets.synthetic.survey import SurveyConfig, survey_poses
 
     cfg = SurveyConfig()
     greenhouse = build_greenhouse(cfg.greenhouse_config(), camera)
