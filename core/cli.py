@@ -22,7 +22,9 @@ Usage::
 ``EXPECTED`` (``ValueError``, hence ``core.config.ConfigError``, and ``OSError``, hence
 ``FileNotFoundError``) plus the extra exception types a command names are expected errors;
 anything else is a bug and keeps its traceback. ``HYDRA_FULL_ERROR=1`` in the environment
-shows the traceback of every error, expected or not, for every command.
+shows the traceback of every error, expected or not, for every command. OpenCV's own log lines
+(``[ERROR:0] ... readHeader``, printed beside the error our readers raise for the same file) are
+off in every command unless ``OPENCV_LOG_LEVEL`` is set.
 """
 
 from __future__ import annotations
@@ -45,6 +47,9 @@ DONE, NOT_DONE, BAD_INPUT = 0, 1, 2
 #: covers ``FileNotFoundError``, ``NotADirectoryError``, ``PermissionError``, ...
 EXPECTED: tuple[type[BaseException], ...] = (ValueError, OSError)
 
+# read by OpenCV when it first logs, so this holds even when cv2 is already imported
+os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")
+
 _DEBUG_ENV = "HYDRA_FULL_ERROR"
 #: Set beside ``HYDRA_FULL_ERROR`` while ``hydra_main`` has set it, so that the commands a run
 #: starts (the demo's stages) do not take it for the user's request for tracebacks.
@@ -57,7 +62,7 @@ def message(err: BaseException) -> str:
     if isinstance(err, OSError) and err.filename is not None and err.strerror:
         return f"{err.filename}: {err.strerror}"
     text = omegaconf_message(err) if _is_omegaconf(err) else None
-    if isinstance(err, KeyError) and len(err.args) == 1:  # str(KeyError) quotes its message
+    if text is None and isinstance(err, KeyError) and len(err.args) == 1:  # str(KeyError) quotes its message
         text = err.args[0]
     text = str(text if text is not None else err)
     cause = err.__cause__

@@ -97,6 +97,8 @@ def read_trajectory(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
             rows.append([float(v) for v in values])
         except ValueError:
             raise ValueError(f"{path}:{line_no}: not a number in {line!r}") from None
+        if not np.isfinite(rows[-1]).all():  # a NaN pose would drop out of every comparison silently
+            raise ValueError(f"{path}:{line_no}: not a finite pose: {line!r}")
     data = np.asarray(rows, dtype=np.float64).reshape(-1, 8)
     norms = np.linalg.norm(data[:, 4:8], axis=1)
     if np.any(np.abs(norms - 1) > 1e-3):

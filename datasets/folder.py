@@ -22,7 +22,7 @@ from pathlib import Path
 import yaml
 
 from core.classes import ClassTable
-from datasets.images import IMAGE_SUFFIXES, find_image
+from datasets.images import IMAGE_SUFFIXES, find_image, image_size
 
 SPLITS_FILE = "splits.csv"
 SPLIT_COLUMNS = ("name", "split", "greenhouse", "growth_stage")
@@ -39,6 +39,18 @@ class Sample:
     label: Path
     split: str
     group: str = ""
+
+
+def check_image_sizes(samples: list[Sample]) -> None:
+    """``ValueError`` naming the files when an image and its label differ in size or either is
+    not an image file, from the files' headers (cheap: nothing is decoded), so that a training
+    run stops before it writes anything rather than at the batch that meets the image."""
+    for sample in samples:
+        image, label = image_size(sample.image), image_size(sample.label)
+        if image != label:
+            raise ValueError(
+                f"{sample.label}: label size {label} differs from image {sample.image} size {image}"
+            )
 
 
 def detect_layout(root: str | os.PathLike) -> str:

@@ -52,6 +52,21 @@ def read_label(path: str | os.PathLike, num_classes: int) -> np.ndarray:
     return label.astype(np.uint8)
 
 
+def image_size(path: str | os.PathLike) -> tuple[int, int]:
+    """``(H, W)`` of an image file from its header alone (nothing decoded); ``ValueError``
+    naming ``path`` when it is not an image file."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as image:
+            width, height = image.size
+    except (UnidentifiedImageError, OSError, SyntaxError) as err:  # PIL's header errors
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"{path}: image file not found") from None
+        raise ValueError(f"{path}: cannot decode the image (corrupt or not an image file)") from err
+    return height, width
+
+
 def find_image(folder: Path, name: str) -> Path | None:
     """``folder/name`` with the first existing image suffix, or None."""
     for suffix in IMAGE_SUFFIXES:

@@ -24,11 +24,11 @@ ConfigStore.instance().store(name="demo_schema", node=DemoConfig)
 log = logging.getLogger("demo")
 
 
-@hydra_main("demo", "demo")
+@hydra_main("python -m demo", "demo")
 def main(cfg: DictConfig) -> None:
     layout, failed = run_demo(to_typed(cfg, DemoConfig))
     if any(stage in CRITICAL for stage in failed):
-        fail("demo", "; ".join(failed.values()), NOT_DONE)
+        fail("python -m demo", "; ".join(failed.values()), NOT_DONE)
     report = build_report(layout, failed)
     log.info("report: %s", report)
     for stage in ESTIMATED:  # reported in the report, not a failure of the demo
@@ -36,7 +36,7 @@ def main(cfg: DictConfig) -> None:
             log.warning("demo: on estimated poses, %s", failed[stage])
     failed = {k: v for k, v in failed.items() if k not in ESTIMATED}
     if failed:
-        fail("demo", "report written, but " + "; ".join(failed.values()), NOT_DONE)
+        fail("python -m demo", "report written, but " + "; ".join(failed.values()), NOT_DONE)
 
 
 if __name__ == "__main__":

@@ -141,7 +141,8 @@ def stage_commands(cfg: DemoConfig, layout: DemoFolders) -> dict[str, list[str]]
     py = sys.executable
     plan_common = [f"task={cfg.task}"]
     commands = {
-        "train": [py, "train.py", f"dataset.root={layout.data / 'segmentation'}", *cfg.train_overrides,
+        "train": [py, "train.py", f"dataset.root={layout.data / 'segmentation'}",
+                  "dataset.generate_synthetic=true", *cfg.train_overrides,
                   f"hydra.run.dir={layout.train}", f"run_dir={layout.train}"],
         "evaluate": [py, "evaluate.py", f"checkpoints=[{layout.train}]",
                      f"output_dir={layout.evaluate}", *cfg.evaluate_overrides],

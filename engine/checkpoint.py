@@ -17,6 +17,7 @@ run killed mid-save leaves the previous checkpoint intact.
 from __future__ import annotations
 
 import os
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -77,7 +78,14 @@ def load_training_state(folder: str | os.PathLike) -> dict[str, Any]:
     path = Path(folder) / TRAINING_STATE_FILE
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no training state to resume from")
-    return torch.load(path, map_location="cpu", weights_only=True)
+    if not zipfile.is_zipfile(path):  # torch.save writes a zip archive
+        raise ValueError(f"{path}: cannot be read as a training state (not a file torch.save wrote: "
+                         "truncated or overwritten?)")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # a damaged archive or one holding other objects
+        reason = " ".join(str(err).split())[:160]
+        raise ValueError(f"{path}: cannot be read as a training state ({reason})") from None
 
 
 def latest_checkpoint(run_dir: str | os.PathLike = DEFAULT_RUN_DIR) -> Path:

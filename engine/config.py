@@ -47,15 +47,21 @@ class ClassesConfig:
         return ClassTable(tuple(self.names), tuple(tuple(c) for c in self.palette))
 
 
+#: Where the twin's data set is rendered on first use (``dataset.generate_synthetic`` null).
+SYNTHETIC_ROOT = "data/synthetic/segmentation"
+
+
 @dataclass
 class DatasetConfig:
     """Where the labelled images are, how they are read, resized and augmented."""
 
-    root: str = "data/synthetic/segmentation"
+    root: str = SYNTHETIC_ROOT
     layout: str = "auto"  # auto | folder | mmseg
     # When root is missing: generate the digital twin's dataset there (datasets.synthetic),
-    # with these overrides of datasets.synthetic.SegmentationDatasetConfig.
-    generate_synthetic: bool = True
+    # with these overrides of datasets.synthetic.SegmentationDatasetConfig. null (auto): only
+    # when root is SYNTHETIC_ROOT, so that a mistyped root is an error, not a new data set;
+    # true: into any missing root (the demo's); false: never.
+    generate_synthetic: bool | None = None
     synthetic: dict[str, Any] = field(default_factory=dict)
     classes: ClassesConfig = field(default_factory=ClassesConfig)
     input_size: list[int] = field(default_factory=lambda: [480, 640])  # [H, W]

@@ -12,7 +12,7 @@ from torch.utils.data import DataLoader, Subset
 from core.config import ConfigError
 from datasets.folder import CLASSES_FILE, Sample, read_class_file, read_samples
 from datasets.segmentation import SegmentationDataset
-from engine.config import DatasetConfig
+from engine.config import SYNTHETIC_ROOT, DatasetConfig
 from engine.distributed import World, barrier
 from engine.sampler import StepSampler
 
@@ -22,16 +22,28 @@ DatasetRenderer = Callable[[dict[str, Any], Path], object]
 
 
 def ensure_dataset(cfg: DatasetConfig, world: World, render: DatasetRenderer | None = None) -> Path:
-    """``cfg.root``; when missing and ``generate_synthetic`` is set, rank 0 renders it with ``render``."""
+    """``cfg.root``; when missing and ``generate_synthetic`` is set, rank 0 renders it with ``render``.
+
+    ``generate_synthetic`` null renders only into ``SYNTHETIC_ROOT``: a mistyped root is an
+    error, never a new data set rendered there."""
     root = Path(cfg.root)
-    if not root.exists() and cfg.generate_synthetic and render is not None:
+    generate = cfg.generate_synthetic
+    if generate is None:
+        generate = root.absolute() == Path(SYNTHETIC_ROOT).absolute()
+    if not root.exists() and generate and render is not None:
         if world.is_main:
             print(f"[train] {root} is missing: generating the synthetic greenhouse dataset there (once)")
             render(cfg.synthetic, root)
         barrier(world)
     if not root.exists():
-        hint = (" (dataset.generate_synthetic renders the twin's data set there only when the caller "
-                "passes a renderer in, as train.py does)" if cfg.generate_synthetic else "")
+        if generate:
+            hint = (" (dataset.generate_synthetic renders the twin's data set there only when the caller "
+                    "passes a renderer in, as train.py does)")
+        elif cfg.generate_synthetic is None:
+            hint = (f" (the twin's data set is rendered on first use only into {SYNTHETIC_ROOT}; "
+                    f"give dataset.generate_synthetic=true to render it into {root})")
+        else:
+            hint = ""
         raise FileNotFoundError(f"dataset.root: {root} does not exist{hint}")
     return root
 

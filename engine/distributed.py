@@ -40,9 +40,14 @@ def pick_device(requested: str, local_rank: int = 0) -> torch.device:
     return torch.device(requested)
 
 
+def world_size() -> int:
+    """The number of processes of this job (torchrun's WORLD_SIZE; 1 without torchrun)."""
+    return int(os.environ.get("WORLD_SIZE", "1"))
+
+
 def init_world(requested_device: str = "auto") -> World:
     """Join the torchrun process group if there is one (backend chosen by the device)."""
-    size = int(os.environ.get("WORLD_SIZE", "1"))
+    size = world_size()
     rank = int(os.environ.get("RANK", "0"))
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     device = pick_device(requested_device, local_rank)

@@ -29,12 +29,13 @@ import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
-from core.config import to_plain
+from core.config import ConfigError, to_plain
 from core.io import write_json
 from core.metrics import confusion_matrix, segmentation_metrics
 from core.preprocess import IMAGENET_MEAN, IMAGENET_STD, normalize
+from datasets.folder import check_image_sizes
 from datasets.statistics import class_pixel_counts
-from engine.checkpoint import load_training_state, save_checkpoint, unwrap
+from engine.checkpoint import METADATA_FILE, load_training_state, read_metadata, save_checkpoint, unwrap
 from engine.config import CLASS_WEIGHT_POWERS, TrainConfig
 from engine.data import (
     DatasetRenderer,
@@ -44,7 +45,7 @@ from engine.data import (
     train_loader,
     val_loader,
 )
-from engine.distributed import World, all_reduce_sum, barrier, close_world, init_world
+from engine.distributed import World, all_reduce_sum, barrier, close_world, init_world, world_size
 from engine.plots import overlay_row, plot_curves
 from engine.schedule import build_optimizer, build_scheduler
 from losses import SegmentationLoss, inverse_frequency_weights
@@ -60,11 +61,57 @@ def run_training(cfg: TrainConfig, *, render_dataset: DatasetRenderer | None = N
 
     ``render_dataset`` renders ``dataset.root`` when it is missing and ``dataset.generate_synthetic``
     is on (without it a missing root is an error)."""
+    processes = world_size()
+    if cfg.batch_size % processes:  # before the process group, the data or the run folder
+        raise ConfigError(
+            f"batch_size: {cfg.batch_size} does not split over the {processes} processes "
+            f"(WORLD_SIZE); give a multiple of {processes}"
+        )
     world = init_world(cfg.device)
     try:
         return Trainer(cfg, world, render_dataset).fit()
     finally:
         close_world(world)
+
+
+#: Keys that may differ between a run and its resumption: how it is run, not what it trains.
+RESUME_MAY_CHANGE = ("resume", "progress", "log_every", "overlays", "run_dir", "device", "dataset.root",
+                     "dataset.num_workers")
+
+
+def check_resumable(cfg: TrainConfig) -> None:
+    """``ConfigError`` unless ``run_dir/checkpoints/last`` exists and was trained with ``cfg``
+    (up to ``RESUME_MAY_CHANGE``): ``resume=true`` continues a killed run, it never starts afresh
+    over it or goes on with other settings."""
+    last = Path(cfg.run_dir) / "checkpoints" / "last"
+    if not (last / METADATA_FILE).is_file():
+        raise ConfigError(
+            f"resume: {last} holds no checkpoint, so there is nothing to resume "
+            "(check run_dir / hydra.run.dir, or drop resume=true to start a new run)"
+        )
+    stored = _flat(read_metadata(last).get("config") or {})
+    current = _flat(to_plain(cfg))
+    changed = [
+        f"{key}={current.get(key)!r} (was {stored.get(key)!r})"
+        for key in sorted(set(stored) | set(current))
+        if stored.get(key) != current.get(key) and not key.startswith(RESUME_MAY_CHANGE)
+    ]
+    if changed:
+        listed = ", ".join(changed[:6]) + (" ..." if len(changed) > 6 else "")
+        raise ConfigError(
+            f"resume: the run in {last.parent.parent} was trained with other settings: {listed}; "
+            "resume with its own, or train anew in another run_dir"
+        )
+
+
+def _flat(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        if isinstance(value, dict) and value:
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
 
 
 def _rng_state() -> dict[str, Any]:
@@ -94,9 +141,13 @@ class Trainer:
         self.classes = cfg.dataset.classes.table()
         self.mean, self.std = IMAGENET_MEAN, IMAGENET_STD
         self.amp = cfg.amp and self.device.type == "cuda"
+        if cfg.resume:
+            check_resumable(cfg)
         root = ensure_dataset(cfg.dataset, world, render_dataset)
         check_classes(cfg.dataset, root)
         self.train_samples, self.val_samples = split_samples(cfg.dataset, root)
+        # before an old run in run_dir is replaced: a bad image must not cost it
+        check_image_sizes(self.train_samples + self.val_samples)
         self.pixel_counts = self._pixel_counts()
         weights = (
             inverse_frequency_weights(self.pixel_counts, CLASS_WEIGHT_POWERS[cfg.loss.class_weights])
@@ -117,11 +168,9 @@ class Trainer:
         # machine the CPU seconds are the load-independent cost.
         self.elapsed_s, self.cpu_s = 0.0, 0.0
         self.last_metrics: dict[str, Any] = {}
-        if cfg.resume and (self.run_dir / "checkpoints" / "last").is_dir():
+        if cfg.resume:
             self._resume()
         else:
-            if cfg.resume:
-                self._say(f"resume=true but {self.run_dir}/checkpoints/last does not exist: starting afresh")
             self._clear_run_dir()
             # Per-rank dropout and drop-path masks; the weights were drawn identically above.
             torch.manual_seed(cfg.seed + 1 + world.rank)

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from core.classes import UNKNOWN
 from core.config import to_plain
 from core.gridmap import SemanticGridMap
 from core.io import write_json, write_text
@@ -85,7 +86,7 @@ def make_robot(cfg: PlanConfig, task: Task, sources: MapSources | None = None) -
 
 
 def make_planner(
-    name: str, cfg: PlanConfig, grid: SemanticGridMap, robot: Robot
+    name: str, cfg: PlanConfig, *, grid: SemanticGridMap, robot: Robot
 ) -> SCAStar | GridAStar | RRT:
     """The planner called ``name`` with the settings of ``cfg``."""
     b = cfg.baselines
@@ -153,6 +154,9 @@ def run(cfg: PlanConfig, sources: MapSources | None = None) -> PlanRun:
     """Plan the task of ``cfg`` with every planner listed and write the outputs; ``sources``
     are the named maps (``twin``) the entry point offers."""
     grid, scene = load_map(cfg.map, cfg, sources)
+    if not (grid.classes != UNKNOWN).any():  # bad input, not a task left undone: nothing is written
+        raise ValueError(f"map: {cfg.map} has no observed cell ({grid.classes.size} cells, every one "
+                         "unknown): nothing to plan on")
     cleanup = None if cfg.map in (sources or {}) else load_layer(grid, cfg.map)
     task = load_task(cfg.task)
     if scene:
@@ -160,7 +164,7 @@ def run(cfg: PlanConfig, sources: MapSources | None = None) -> PlanRun:
         task.exit = task.exit or tuple(scene["exit"])
     layout, no_layout = _detect(grid)
     robot, robot_note = make_robot(cfg, task, sources)
-    sc = make_planner("sc_astar", cfg, grid, robot)
+    sc = make_planner("sc_astar", cfg, grid=grid, robot=robot)
     # Goal states are placed with SC-A*'s tables, so every planner gets the same legs.
     try:
         legs = task_legs(task, sc.tables, grid=grid, layout=layout, end_tolerance_m=cfg.bed_end_tolerance_m)
@@ -172,7 +176,7 @@ def run(cfg: PlanConfig, sources: MapSources | None = None) -> PlanRun:
         legs = [Leg("the task", Pose(x0, y0), None, error=f"goal invalid: {why}")]
     outcomes = []
     for name in cfg.planners:
-        planner = sc if name == "sc_astar" else make_planner(name, cfg, grid, robot)
+        planner = sc if name == "sc_astar" else make_planner(name, cfg, grid=grid, robot=robot)
         outcomes.append(
             run_legs(
                 planner, legs, grid=grid, robot=robot, check_turn_sweep=cfg.search.check_turn_sweep,

@@ -2,14 +2,31 @@
 
 from __future__ import annotations
 
+import json
+import os
+import re
 import subprocess
 import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from seg_data import write_folder_dataset
 
+from core.classes import UNKNOWN
 from core.cli import BAD_INPUT, ArgumentParser, fail, message, one_line_errors
-from core.config import ConfigError
+from core.config import ConfigError, to_plain, to_typed
+from core.gridmap import SemanticGridMap
+from engine.config import TrainConfig
+from tests.test_mapping_pipeline import write_floor_sequence
+from tests.test_planning import greenhouse_map
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -87,3 +104,459 @@ def test_hydra_errors_of_composition_and_of_the_task_are_one_line(tmp_path) -> N
         assert done.returncode == 2, done.stderr
         assert done.stderr.count("\n") == 1 and expected in done.stderr, done.stderr
         assert not run_dir.exists() and not (tmp_path / "out").exists()
+
+
+# ---------------------------------------------------------------------------- the bad-input table
+# Each row: a command given one bad input, the one line it must end with, its exit status. Every
+# row runs in its own folder; the inputs and a previous output are written there first, and the
+# folder must hold exactly the same files with the same bytes afterwards (nothing damaged, no
+# partial output). docs/errors.md lists the same rows (test_the_docs_list_every_row).
+
+PY = sys.executable
+PROGRESS = re.compile(r"\d+%\|")  # tqdm's progress lines on stderr, not messages
+TRAIN_SIZE = [
+    "dataset.input_size=[32,32]",
+    "schedule.max_iters=2",
+    "schedule.warmup_iters=1",
+    "val_every=2",
+    "checkpoint_every=2",
+    "batch_size=2",
+    "dataset.num_workers=0",
+    "progress=false",
+]
+
+
+@dataclass(frozen=True)
+class Row:
+    id: str
+    setup: Callable[[Path], list[str]]  # writes the inputs into the folder; returns the command line
+    expected: str  # part of the one line on stderr, after the command's name
+    status: int = BAD_INPUT
+    env: dict[str, str] = field(default_factory=dict)
+
+
+def _old_run(run: Path) -> Path:
+    """What a previous training run left in ``run`` (must survive a failed new run)."""
+    (run / "checkpoints" / "best").mkdir(parents=True)
+    (run / "checkpoints" / "best" / "greenhouse.json").write_text('{"step": 40}')
+    (run / "metrics.jsonl").write_text('{"step": 40}\n')
+    return run
+
+
+def _dataset(folder: Path, damage: Callable[[Path], object] | None = None) -> Path:
+    root = write_folder_dataset(folder / "data", {"train": 2, "val": 1, "test": 1}, size=(32, 32))
+    if damage is not None:
+        damage(root)
+    return root
+
+
+def _train(folder: Path, damage: Callable[[Path], object] | None = None, *extra: str) -> list[str]:
+    root = _dataset(folder, damage)
+    run = _old_run(folder / "run")
+    return [
+        PY,
+        "train.py",
+        "dataset=folder",
+        f"dataset.root={root}",
+        *TRAIN_SIZE,
+        f"hydra.run.dir={run}",
+        *extra,
+    ]
+
+
+def _resumable(folder: Path, *changed: str, state: bytes | None = b"not a zip") -> list[str]:
+    """A run folder whose last/ was trained with the command's config (up to ``changed``)."""
+    argv = _train(folder)
+    overrides = [a for a in argv[2:] if not a.startswith("hydra.")] + [f"run_dir={folder / 'run'}"]
+    with initialize_config_dir(str(REPO / "conf"), version_base="1.3"):
+        cfg = to_typed(compose("train", overrides=overrides), TrainConfig)
+    last = folder / "run" / "checkpoints" / "last"
+    last.mkdir(parents=True)
+    (last / "greenhouse.json").write_text(json.dumps({"step": 2, "config": to_plain(cfg)}))
+    if state is not None:
+        (last / "training_state.pt").write_bytes(state)
+    return [*argv, "resume=true", *changed]
+
+
+def _label(value: np.ndarray) -> Callable[[Path], object]:
+    return lambda root: cv2.imwrite(str(root / "labels" / "train_000.png"), value)
+
+
+def _sequence(folder: Path, damage: Callable[[Path], object] | None = None, **options) -> Path:
+    seq = write_floor_sequence(folder / "seq", np.linspace(0.0, 0.6, 4), **options)
+    if damage is not None:
+        damage(seq)
+    return seq
+
+
+def _infer(folder: Path, seq: Path | str, *extra: str) -> list[str]:
+    out = folder / "out"
+    (out / "old_map").mkdir(parents=True)
+    (out / "old_map" / "grid_map.yaml").write_text("resolution: 0.05\n")
+    return [
+        PY,
+        "infer_rgbd.py",
+        f"input.sequence={seq}",
+        "semantics.source=labels",
+        "fusion.rho=2",
+        f"output.dir={out}",
+        f"hydra.run.dir={folder.parent / (folder.name + '_hydra')}",
+        *extra,
+    ]
+
+
+def _plan(
+    folder: Path,
+    grid: SemanticGridMap | None = None,
+    task: str | None = None,
+    map_name: str = "map.yaml",
+    *extra: str,
+) -> list[str]:
+    if grid is not None:
+        grid.save(folder / "map.yaml")
+    task_path = folder / "task.yaml"
+    task_path.write_text(task if task is not None else "goals:\n  - {bed: 2}\nend: exit\n")
+    out = folder / "out"
+    out.mkdir()
+    (out / "plan.json").write_text('{"old": true}')
+    return [
+        PY,
+        "-m",
+        "planning",
+        f"map={folder / map_name}",
+        f"task={task_path}",
+        "planners=[sc_astar]",
+        "robot.length_m=0.5",
+        "robot.width_m=0.9",
+        "robot.track_width_m=0.2",
+        f"output_dir={out}",
+        f"hydra.run.dir={folder.parent / (folder.name + '_hydra')}",
+        *extra,
+    ]
+
+
+def _npy(folder: Path, array: np.ndarray, header: str | None = None) -> None:
+    np.save(folder / "map.npy", array)
+    (folder / "map.yaml").write_text(header or "array: map.npy\nresolution: 0.1\norigin: [0.0, 0.0, 0.0]\n")
+
+
+def _write(path: Path, text: str | bytes) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
+    return path
+
+
+def _hydra(folder: Path) -> str:
+    return f"hydra.run.dir={folder.parent / (folder.name + '_hydra')}"
+
+
+PALETTE_LABEL = np.tile(np.array([0, 127, 0], np.uint8), (32, 32, 1))  # a colour picture, not ids
+
+ROWS = [
+    # train.py: the data set
+    Row(
+        "train-label-size",
+        lambda f: _train(f, _label(np.zeros((16, 32), np.uint8))),
+        "train.py: {f}/data/labels/train_000.png: label size (16, 32) differs from image",
+    ),
+    Row(
+        "train-colour-label",
+        lambda f: _train(f, _label(PALETTE_LABEL)),
+        "labels/train_000.png: a label must be a single-channel image of class ids, not a colour picture",
+    ),
+    Row(
+        "train-corrupt-label",
+        lambda f: _train(f, lambda r: _write(r / "labels" / "train_000.png", b"\x89PNG\r\n")),
+        "labels/train_000.png: cannot decode the image (corrupt or not an image file)",
+    ),
+    Row(
+        "train-listed-file-missing",
+        lambda f: _train(f, lambda r: (r / "images" / "train_001.png").unlink()),
+        "data/splits.csv:3: no image images/train_001{.png,.jpg,.jpeg}",
+    ),
+    Row(
+        "train-label-ids-out-of-range",
+        lambda f: _train(f, _label(np.full((32, 32), 7, np.uint8))),
+        "labels/train_000.png: label values [7] are outside 0..3 (and 255 = ignore)",
+    ),
+    Row(
+        "train-splits-bad-header",
+        lambda f: _train(f, lambda r: _write(r / "splits.csv", "name,split\n")),
+        "data/splits.csv: missing columns ['greenhouse', 'growth_stage']",
+    ),
+    Row(
+        "train-mistyped-root",
+        lambda f: [
+            PY,
+            "train.py",
+            f"dataset.root={f / 'segmentaton'}",
+            *TRAIN_SIZE,
+            f"hydra.run.dir={_old_run(f / 'run')}",
+        ],
+        "segmentaton does not exist (the twin's data set is rendered on first use only into "
+        "data/synthetic/segmentation; give dataset.generate_synthetic=true",
+    ),
+    # train.py: the config
+    Row(
+        "train-unknown-key",
+        lambda f: _train(f, None, "optimiser.lr=0.1"),
+        "train.py: Could not override 'optimiser.lr'. To append to your config use +optimiser.lr=0.1 "
+        "(Key 'optimiser' is not in struct)",
+    ),
+    Row(
+        "train-key-not-in-schema",
+        lambda f: _train(f, None, "+optimizer.momentun=0.9"),
+        "train.py: optimizer.momentun: Key 'momentun' not in 'OptimizerConfig'",
+    ),
+    Row(
+        "train-wrong-type",
+        lambda f: _train(f, None, "batch_size=eight"),
+        "train.py: batch_size: Value 'eight' of type 'str' could not be converted to Integer",
+    ),
+    Row(
+        "train-negative-lr",
+        lambda f: _train(f, None, "optimizer.lr=-1"),
+        "train.py: optimizer.lr: must be positive, got -1.0",
+    ),
+    Row(
+        "train-cuda-without-gpu",
+        lambda f: _train(f, None, "device=cuda"),
+        "train.py: device: 'cuda' requested but CUDA is not available",
+    ),
+    Row(
+        "train-batch-not-split",
+        lambda f: _train(f, None, "batch_size=3"),
+        "train.py: batch_size: 3 does not split over the 2 processes (WORLD_SIZE)",
+        env={"WORLD_SIZE": "2"},
+    ),
+    # train.py: resume
+    Row(
+        "train-resume-without-last",
+        lambda f: _train(f, None, "resume=true"),
+        "/run/checkpoints/last holds no checkpoint, so there is nothing to resume",
+    ),
+    Row(
+        "train-resume-changed-config",
+        lambda f: _resumable(f, "optimizer.lr=0.01"),
+        "was trained with other settings: optimizer.lr=0.01 (was 0.001)",
+    ),
+    Row(
+        "train-resume-corrupt-state",
+        lambda f: _resumable(f),
+        "run/checkpoints/last/training_state.pt: cannot be read as a training state (not a file torch.save "
+        "wrote",
+    ),
+    # infer_rgbd.py
+    Row(
+        "map-sequence-missing",
+        lambda f: _infer(f, f / "no_such_sequence: sequence not found"),
+        "no_such_sequence: sequence not found",
+    ),
+    Row(
+        "map-no-intrinsics",
+        lambda f: _infer(f, _sequence(f, lambda s: (s / "intrinsics.json").unlink())),
+        "seq/intrinsics.json: a TUM sequence needs intrinsics.json",
+    ),
+    Row(
+        "map-no-rgbd-pairs",
+        lambda f: _infer(f, _sequence(f, lambda s: _write(s / "depth.txt", "# none\n"))),
+        "seq: no rgb/depth pairs within 0.02 s",
+    ),
+    Row(
+        "map-nan-poses",
+        lambda f: _infer(f, _sequence(f, _nan_pose)),
+        "seq/groundtruth.txt:4: not a finite pose: '0.200000 nan",
+    ),
+    Row(
+        "map-every-frame-empty",
+        lambda f: _infer(f, _sequence(f, empty=range(4))),
+        "seq: no keyframe produced any point (skipped: {'no_pose': 0, 'empty_depth': 4",
+    ),
+    # python -m planning
+    Row("plan-map-missing", lambda f: _plan(f, map_name="none.yaml"), "none.yaml: grid map header not found"),
+    Row(
+        "plan-all-unknown-map",
+        lambda f: _plan(f, SemanticGridMap(np.full((20, 30), UNKNOWN, np.int8), 0.1)),
+        "map.yaml has no observed cell (600 cells, every one unknown): nothing to plan on",
+    ),
+    Row(
+        "plan-class-ids-out-of-range",
+        lambda f: (_npy(f, np.full((20, 30), 9, np.int8)), _plan(f))[1],
+        "map.yaml: grid map holds class ids outside 0..3 and -1",
+    ),
+    Row(
+        "plan-header-no-resolution",
+        lambda f: (_npy(f, np.zeros((20, 30), np.int8), "array: map.npy\n"), _plan(f))[1],
+        "map.yaml: not a grid map header ('resolution')",
+    ),
+    Row(
+        "plan-header-not-yaml",
+        lambda f: (_write(f / "map.yaml", "resolution: [0.1\n"), _plan(f))[1],
+        "map.yaml: not a grid map header (while parsing a flow sequence",
+    ),
+    Row(
+        "plan-csv-colour-off-palette",
+        lambda f: (
+            _write(f / "map.csv", "x,y,R,G,B\n0.015,0.015,0,127,0\n0.045,0.015,1,2,3\n"),
+            _plan(f, map_name="map.csv"),
+        )[1],
+        "map.csv:3: colour (1, 2, 3) is not in the palette",
+    ),
+    Row(
+        "plan-task-missing",
+        lambda f: [*_plan(f, greenhouse_map()), f"task={f / 'none.yaml'}"],
+        "none.yaml: task file not found",
+    ),
+    Row(
+        "plan-task-not-yaml",
+        lambda f: _plan(f, greenhouse_map(), "goals: [{bed: 2\n"),
+        "task.yaml: not valid YAML (while parsing a flow mapping",
+    ),
+    Row(
+        "cleanup-map-missing",
+        lambda f: [
+            PY,
+            "-m",
+            "planning.cleanup",
+            f"map={f / 'none.yaml'}",
+            f"output_dir={f / 'out'}",
+            _hydra(f),
+        ],
+        "none.yaml: grid map header not found",
+    ),
+    # evaluate.py, export.py
+    Row(
+        "evaluate-no-checkpoint",
+        lambda f: [PY, "evaluate.py", f"run_dir={f / 'none'}", f"output_dir={f / 'out'}", _hydra(f)],
+        "none/checkpoints: no checkpoint (best/ or last/)",
+    ),
+    Row(
+        "export-no-checkpoint",
+        lambda f: [PY, "export.py", f"run_dir={f / 'none'}", f"output_dir={f / 'out'}", _hydra(f)],
+        "none/checkpoints: no checkpoint (best/ or last/)",
+    ),
+    # the smaller commands
+    Row(
+        "synthetic-bad-growth-stage",
+        lambda f: [
+            PY,
+            "-m",
+            "datasets.synthetic",
+            "mode=truth",
+            "truth.growth_stage=8",
+            f"out_dir={f / 'out'}",
+            _hydra(f),
+        ],
+        "truth.growth_stage: must be one of (7, 10, 14, 21, 28) (days)",
+    ),
+    Row(
+        "synthetic-unknown-mode",
+        lambda f: [PY, "-m", "datasets.synthetic", "mode=video", f"out_dir={f / 'out'}", _hydra(f)],
+        "mode: must be one of ('segmentation', 'sequence', 'truth', 'preview')",
+    ),
+    Row(
+        "demo-unknown-key",
+        lambda f: [PY, "-m", "demo", "skip_existing=maybe", _hydra(f)],
+        "python -m demo: Error merging override skip_existing=maybe (Value 'maybe' is not a valid bool",
+    ),
+    Row(
+        "labelme-source-missing",
+        lambda f: [PY, "-m", "datasets.labelme", str(f / "none"), str(f / "out")],
+        "none: no LabelMe *.json files",
+    ),
+    Row(
+        "labelme-corrupt-json",
+        lambda f: [
+            PY,
+            "-m",
+            "datasets.labelme",
+            str(_write(f / "src" / "a.json", "{not json").parent),
+            str(f / "out"),
+        ],
+        "src/a.json: not valid JSON (Expecting property name",
+    ),
+    Row(
+        "colour-masks-folder-missing",
+        lambda f: [PY, "-m", "datasets.colour_masks", str(f / "images"), str(f / "masks"), str(f / "out")],
+        "images: image folder not found",
+    ),
+    Row("sweep-no-summaries", lambda f: [PY, "-m", "engine.sweep", str(f)], "no summary.json found"),
+    Row(
+        "benchmarks-unknown-name",
+        lambda f: [PY, "-m", "benchmarks", "nonesuch"],
+        "error: unknown benchmarks ['nonesuch']",
+    ),
+    Row(
+        "vocabulary-input-missing",
+        lambda f: [PY, "-m", "mapping.vocabulary", str(f / "none"), str(f / "v.txt")],
+        "none: not found",
+    ),
+]
+
+
+def _nan_pose(seq: Path) -> None:
+    lines = (seq / "groundtruth.txt").read_text().splitlines()
+    fields = lines[-2].split()
+    fields[1] = "nan"
+    lines[-2] = " ".join(fields)
+    (seq / "groundtruth.txt").write_text("\n".join(lines) + "\n")
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _run(argv: list[str], folder: Path, env: dict[str, str]) -> dict:
+    before = _snapshot(folder)
+    start = time.perf_counter()
+    env = {k: v for k, v in {**os.environ, **env}.items() if k != "HYDRA_FULL_ERROR"}
+    done = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=300, env=env)
+    seconds = time.perf_counter() - start
+    return {"done": done, "before": before, "after": _snapshot(folder), "folder": folder, "seconds": seconds}
+
+
+@pytest.fixture(scope="module")
+def table(request, tmp_path_factory) -> dict[str, dict]:
+    """Every selected row: the inputs written one row after the other, then the commands run
+    two at a time (most of each run is the command's start-up)."""
+    wanted = {
+        item.callspec.params["row"].id
+        for item in request.session.items
+        if getattr(item, "callspec", None) and isinstance(item.callspec.params.get("row"), Row)
+    }
+    base = tmp_path_factory.mktemp("bad_inputs")
+    jobs = {}
+    for row in ROWS:
+        if row.id in wanted:
+            (base / row.id).mkdir()
+            jobs[row.id] = (row.setup(base / row.id), base / row.id, row.env)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        futures = {key: pool.submit(_run, *job) for key, job in jobs.items()}
+        return {key: future.result() for key, future in futures.items()}
+
+
+@pytest.mark.parametrize("row", ROWS, ids=[r.id for r in ROWS])
+def test_bad_input_ends_in_one_line_and_leaves_the_folder_as_it_was(table, row: Row) -> None:
+    if row.id == "train-cuda-without-gpu" and torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    result = table[row.id]
+    done, folder = result["done"], result["folder"]
+    prog = "python -m " + done.args[2] if done.args[1] == "-m" else Path(done.args[1]).name
+    lines = [line for line in done.stderr.splitlines() if line.strip() and not PROGRESS.search(line)]
+    assert "Traceback" not in done.stderr + done.stdout, done.stderr
+    assert done.returncode == row.status, done.stderr
+    assert len(lines) == 1 and lines[0].startswith(f"{prog}: "), done.stderr
+    assert row.expected.replace("{f}", str(folder)) in lines[0], lines[0]
+    assert "full_key" not in lines[0]  # OmegaConf's indented details are not part of the line
+    assert result["after"].keys() == result["before"].keys(), "files appeared or went"
+    assert all(result["after"][k] == v for k, v in result["before"].items()), "a file was changed"
+
+
+def test_the_docs_list_every_row() -> None:
+    """docs/errors.md holds each row with its line (paths relative to the row's folder) and status."""
+    page = (REPO / "docs" / "errors.md").read_text()
+    documented = {line.split("`")[1]: line for line in page.splitlines() if line.startswith("| `")}
+    assert set(documented) == {row.id for row in ROWS}
+    for row in ROWS:
+        line = documented[row.id]
+        assert f"`{row.expected.replace('{f}/', '')}`" in line and line.endswith(f"| {row.status} |"), row.id

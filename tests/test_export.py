@@ -202,6 +202,18 @@ def test_runtime_needs_no_torch(exported: dict) -> None:
     subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True)
 
 
+@pytest.mark.parametrize(
+    "image",
+    [np.zeros((64, 96, 3), np.float32), np.zeros((64, 96, 3), np.uint16), np.zeros((64, 96), np.uint8),
+     np.zeros((64, 96, 4), np.uint8)],
+    ids=["float32", "uint16", "grey", "rgba"],
+)
+def test_runtime_refuses_images_that_are_not_uint8_rgb(exported: dict, image: np.ndarray) -> None:
+    segmenter = BundleSegmenter(exported["bundle"])
+    with pytest.raises(ValueError, match=rf"expected uint8 RGB images \(H, W, 3\), got {image.dtype}"):
+        segmenter.labels(image)
+
+
 def test_runtime_names_a_folder_that_is_no_bundle(tmp_path: Path) -> None:
     (tmp_path / "model.onnx").write_bytes(b"")
     with pytest.raises(FileNotFoundError, match="missing weights.safetensors"):

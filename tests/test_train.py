@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -246,13 +244,6 @@ def test_every_experiment_and_sweep_config_composes():
     assert to_typed(_compose("loss=wce_dice"), TrainConfig).loss.class_weights == "inverse_frequency"
 
 
-def test_train_py_rejects_a_negative_lr_at_start_up():
-    run = subprocess.run(
-        [sys.executable, "train.py", "optimizer.lr=-1"], cwd=REPO, capture_output=True, text=True
-    )
-    assert run.returncode != 0 and "optimizer.lr: must be positive" in run.stderr
-
-
 def test_sweep_table_is_sorted_by_best_miou(tmp_path):
     for job, (opt, lr, miou) in enumerate(
         [("adamw", 1e-4, 0.61), ("sgd", 5e-4, 0.83), ("adamw", 5e-5, 0.72)]
@@ -282,7 +273,7 @@ def test_a_missing_dataset_root_is_rendered_only_by_the_renderer_passed_in(tmp_p
     from engine.data import ensure_dataset
     from engine.distributed import World
 
-    cfg = DatasetConfig(root=str(tmp_path / "missing"), synthetic={"greenhouses": 1})
+    cfg = DatasetConfig(root=str(tmp_path / "missing"), synthetic={"greenhouses": 1}, generate_synthetic=True)
     with pytest.raises(FileNotFoundError, match="passes a renderer in"):
         ensure_dataset(cfg, World())
     calls = []

@@ -1,7 +1,8 @@
 # The digital twin's segmentation dataset (datasets.synthetic), rendered on first use.
 root: data/synthetic/segmentation
 layout: folder
-generate_synthetic: true  # render it into root when root is missing
+generate_synthetic: null  # root missing: null renders it only into data/synthetic/segmentation
+                          # (a mistyped root is an error), true into any root, false never
 synthetic: {}             # overrides of datasets.synthetic.SegmentationDatasetConfig
 classes:
   names: [background, planting_bed, furrow, paved_path]
