@@ -226,6 +226,7 @@ def _shift_table(
 def compute_tables(
     grid: SemanticGridMap,
     robot: Robot,
+    *,
     check_turn_sweep: bool = True,
     turn_zone: tuple[str, ...] | list[str] | None = None,
     shift_cells: int = 0,
@@ -258,15 +259,15 @@ def compute_tables(
                     prefixes, robot, res, pad, state_ok, h, action, shift_cells, check_turn_sweep
                 )
     return ConstraintTables(
-        state_ok,
-        turn_ok,
-        res,
-        grid.origin,
-        robot,
-        check_turn_sweep,
-        tuple(turn_zone) if turn_zone else None,
-        shift_ok,
-        int(shift_cells),
+        state_ok=state_ok,
+        turn_ok=turn_ok,
+        resolution=res,
+        origin=grid.origin,
+        robot=robot,
+        check_turn_sweep=check_turn_sweep,
+        turn_zone=tuple(turn_zone) if turn_zone else None,
+        shift_ok=shift_ok,
+        shift_cells=int(shift_cells),
     )
 
 

@@ -67,7 +67,7 @@ class SCAStar:
             raise ValueError(f"lateral_shift_cells must be 0 (off) or at least 2, got {lateral_shift_cells}")
         start = time.perf_counter()
         self.tables: ConstraintTables = compute_tables(
-            grid, robot, check_turn_sweep, turn_zone, self.shift_cells
+            grid, robot, check_turn_sweep=check_turn_sweep, turn_zone=turn_zone, shift_cells=self.shift_cells
         )
         # The search reads the tables laid out (iy, ix, h): one cell's 8 states side by side.
         self._state_ok = np.ascontiguousarray(self.tables.state_ok.transpose(1, 2, 0))
