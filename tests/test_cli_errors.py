@@ -560,3 +560,15 @@ def test_the_docs_list_every_row() -> None:
     for row in ROWS:
         line = documented[row.id]
         assert f"`{row.expected.replace('{f}/', '')}`" in line and line.endswith(f"| {row.status} |"), row.id
+
+
+def test_a_partial_shared_data_folder_skips_what_it_lacks(tmp_path) -> None:
+    from conftest import SharedData
+
+    (tmp_path / "cwfid").mkdir()
+    data = SharedData(tmp_path)
+    assert data / "cwfid" == tmp_path / "cwfid"
+    with pytest.raises(pytest.skip.Exception, match="sevenscenes_redkitchen is absent"):
+        _ = data / "sevenscenes_redkitchen"
+    with pytest.raises(pytest.skip.Exception, match="frame-000000.png is absent"):
+        _ = data / "cwfid" / "frame-000000.png"

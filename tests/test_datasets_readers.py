@@ -199,5 +199,7 @@ def test_transformers_imports_beside_our_datasets_package():
         "from transformers import SegformerForSemanticSegmentation; "
         "import datasets; print(datasets.__file__)"
     )
-    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True, timeout=300
+    )
     assert Path(out.stdout.strip()).parent == REPO / "datasets"

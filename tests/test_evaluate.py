@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import cv2
@@ -229,12 +227,7 @@ def test_checkpoints_of_another_class_table_are_refused(runs: Path, tmp_path: Pa
     assert not (runs / "mixed").exists()  # refused before any work
 
 
-def test_evaluate_without_checkpoint_says_what_to_run(tmp_path: Path) -> None:
-    result = subprocess.run([sys.executable, "evaluate.py", f"run_dir={tmp_path / 'none'}",
-                             f"output_dir={tmp_path / 'out'}", f"hydra.run.dir={tmp_path / 'hydra'}"],
-                            cwd=REPO, capture_output=True, text=True)
-    assert result.returncode != 0
-    assert "train.py" in result.stderr and "no checkpoint" in result.stderr
+# evaluate.py without a checkpoint: tests/test_cli_errors.py, row evaluate-no-checkpoint
 
 
 def test_bad_config_values_name_the_key() -> None:

@@ -199,7 +199,7 @@ def test_runtime_needs_no_torch(exported: dict) -> None:
     code = ("import sys; from deploy.runtime import BundleSegmenter; import numpy as np; "
             f"s = BundleSegmenter({str(exported['bundle'])!r}); s.labels(np.zeros((64, 96, 3), np.uint8)); "
             "assert 'torch' not in sys.modules, 'torch was imported'")
-    subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True)
+    subprocess.run([sys.executable, "-c", code], cwd=REPO, check=True, timeout=300)
 
 
 @pytest.mark.parametrize(
@@ -236,10 +236,4 @@ def test_network_without_features_is_refused(tmp_path: Path) -> None:
         write_bundle(model, _metadata(), tmp_path / "bundle", tmp_path)
     assert not (tmp_path / "bundle").exists()
 
-
-def test_export_without_checkpoint_says_what_to_run(tmp_path: Path) -> None:
-    result = subprocess.run([sys.executable, "export.py", f"run_dir={tmp_path / 'none'}",
-                             f"output_dir={tmp_path / 'out'}", f"hydra.run.dir={tmp_path / 'hydra'}"],
-                            cwd=REPO, capture_output=True, text=True)
-    assert result.returncode != 0
-    assert "train.py" in result.stderr and "no checkpoint" in result.stderr
+# export.py without a checkpoint: tests/test_cli_errors.py, row export-no-checkpoint

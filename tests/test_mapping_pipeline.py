@@ -246,17 +246,44 @@ def test_measurements_of_a_drawn_map() -> None:
     assert errors["furrow_width"]["count"] >= 3 * 8 and errors["furrow_width"]["mae"] < 1e-9
     assert result["poles"]["poles"] == 4
     assert errors["pole_spacing"]["mae"] < 1e-9 and errors["pole_spacing_y"]["mae"] < 1e-9
-    assert map_accuracy(grid, grid, np.eye(4))["miou"] == 1.0
+
+
+def test_map_accuracy_counts_the_cells_that_differ_in_the_world_frame() -> None:
+    truth, _ = greenhouse_map()
+    built = truth.classes.copy()
+    wrong = np.zeros(truth.shape, bool)
+    wrong[100:110, 10:20] = True  # 100 bed cells mapped as furrow
+    built[wrong] = FURROW
+    built[150:, :] = UNKNOWN  # unobserved cells are not compared
+    compared = built != UNKNOWN
+    result = map_accuracy(SemanticGridMap(built, truth.resolution), truth, np.eye(4))
+    t, b = truth.classes[compared], built[compared]
+    assert result["compared_cells"] == compared.sum()
+    assert result["overall_accuracy"] == pytest.approx(1 - wrong.sum() / compared.sum())
+    bed, furrow = ((t == k) & (b == k) for k in (BED, FURROW))
+    assert result["per_class"]["planting_bed"]["iou"] == pytest.approx(bed.sum() / (t == BED).sum())
+    assert result["per_class"]["furrow"]["iou"] == pytest.approx(furrow.sum() / (b == FURROW).sum())
+    assert result["per_class"]["paved_path"]["iou"] == 1.0 and result["miou"] < 1.0
+    # a map whose cell 0 is the world's cell 3: right when T_world_map says so, wrong without
+    shifted = SemanticGridMap(truth.classes[:, 3:], truth.resolution, (0.0, 0.0))
+    T = np.eye(4)
+    T[0, 3] = 3 * truth.resolution
+    assert map_accuracy(shifted, truth, T)["miou"] == 1.0
+    assert map_accuracy(shifted, truth, np.eye(4))["miou"] < 0.9
 
 
 def test_pole_detection_needs_enclosed_small_blobs() -> None:
     grid, _ = greenhouse_map()
+    res = grid.resolution
+    drawn = {(round((ix + 1) * res, 3), round((iy + 1) * res, 3)) for ix in (62, 202) for iy in (90, 130)}
+    found = {(round(x, 3), round(y, 3)) for x, y in detect_poles(grid)}
+    assert found == drawn  # the four 2x2 blobs, at their centres
     classes = grid.classes.copy()
-    classes[120:126, 100:110] = UNKNOWN  # a pole next to unobserved cells does not count
-    iy, ix = np.nonzero(grid.classes[60:, :] == BG)
-    assert len(detect_poles(grid)) == 4
-    classes[80:88, 150:160] = BG  # a 0.4 m blob is no pole
-    assert len(detect_poles(SemanticGridMap(classes, grid.resolution))) <= 4
+    classes[128:134, 204:206] = UNKNOWN  # the pole at cells (130, 202) touches unobserved cells
+    classes[80:88, 150:158] = BG  # a 0.4 m blob inside a bed is no pole
+    classes[70:72, 30:32] = BG  # a 2x2 blob inside a bed, all known around it, is one
+    found = {(round(x, 3), round(y, 3)) for x, y in detect_poles(SemanticGridMap(classes, res))}
+    assert found == (drawn - {(round(203 * res, 3), round(131 * res, 3))}) | {(1.55, 3.55)}
 
 
 def test_voxel_downsampled_map_matches(tmp_path) -> None:

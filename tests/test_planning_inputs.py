@@ -142,8 +142,11 @@ def test_task_poses_outside_the_map_and_empty_tasks_are_errors() -> None:
 
 
 def _cli(*overrides: str) -> subprocess.CompletedProcess:
+    """``python -m planning`` with Hydra's run folder beside ``output_dir``, not in the repository."""
+    out = next(o.removeprefix("output_dir=") for o in overrides if o.startswith("output_dir="))
     return subprocess.run(
-        [sys.executable, "-m", "planning", *overrides], capture_output=True, text=True, timeout=300
+        [sys.executable, "-m", "planning", *overrides, f"hydra.run.dir={out}_hydra"],
+        capture_output=True, text=True, timeout=300,
     )
 
 

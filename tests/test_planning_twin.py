@@ -1,12 +1,12 @@
-"""Planning on the digital twin's true rasters (skipped where datasets.synthetic is absent)."""
+"""Planning on the digital twin's true rasters (the twin is part of the repository: a failing
+import fails these tests, it does not skip them)."""
 
 from __future__ import annotations
 
 import pytest
 
+import datasets.synthetic as synthetic
 from planning.greenhouse import detect_layout
-
-synthetic = pytest.importorskip("datasets.synthetic")
 
 
 @pytest.fixture(scope="module")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import socket
+import time
 from pathlib import Path
 
 import pytest
@@ -169,7 +170,13 @@ def test_two_process_gloo_ddp_equals_one_process_on_the_combined_batch(data, tmp
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     out = tmp_path / "ddp_grads.pt"
-    mp.spawn(_ddp_worker, args=(2, port, str(data), str(out)), nprocs=2, join=True)
+    workers = mp.spawn(_ddp_worker, args=(2, port, str(data), str(out)), nprocs=2, join=False)
+    deadline = time.monotonic() + 300  # a hung process group must fail the test, not the suite
+    while not workers.join(timeout=5):
+        if time.monotonic() > deadline:
+            for process in workers.processes:
+                process.kill()
+            pytest.fail("the two gloo processes did not finish within 300 s")
     ddp = {k.removeprefix("module."): v for k, v in torch.load(out, weights_only=True).items()}
     single = _gradients(data, rank=0, world_size=1)
     assert ddp.keys() == single.keys()
@@ -220,7 +227,7 @@ def test_bad_config_values_name_the_key(override, key):
         to_typed(_compose(override), TrainConfig)
 
 
-def test_every_experiment_and_sweep_config_composes():
+def test_every_experiment_config_composes():
     for overrides in (
         [],
         ["experiment=quick"],
@@ -242,6 +249,33 @@ def test_every_experiment_and_sweep_config_composes():
     # The CPU default tempers the eq.-(4) weights; naming the loss group (as sweep=loss does) wins.
     assert to_typed(_compose(), TrainConfig).loss.class_weights == "sqrt_inverse_frequency"
     assert to_typed(_compose("loss=wce_dice"), TrainConfig).loss.class_weights == "inverse_frequency"
+
+
+@pytest.mark.parametrize(("sweep", "jobs"), [("grid", 72), ("loss", 3)])
+def test_every_job_of_each_sweep_config_composes(sweep, jobs):
+    """conf/sweep/*: a multirun into its own folder of ``jobs`` jobs (the sweeper's comma lists),
+    every value of every axis in a valid TrainConfig (jobs covering each value once, to keep
+    composing cheap)."""
+    import math
+
+    with initialize_config_dir(str(REPO / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=[f"sweep={sweep}"], return_hydra_config=True)
+    assert cfg.hydra.mode.name == "MULTIRUN" and cfg.hydra.sweep.dir == f"outputs/sweeps/{sweep}"
+    params = {key: str(value).split(",") for key, value in cfg.hydra.sweeper.params.items()}
+    assert math.prod(len(v) for v in params.values()) == jobs
+    longest = max(len(v) for v in params.values())
+    for job in ({k: v[i % len(v)] for k, v in params.items()} for i in range(longest)):
+        typed = to_typed(_compose(f"sweep={sweep}", *(f"{k}={v}" for k, v in job.items())), TrainConfig)
+        assert typed.progress is False
+        if "optimizer" in job:
+            assert typed.optimizer.name == job["optimizer"]
+            assert typed.optimizer.lr == float(job["optimizer.lr"])
+            assert typed.optimizer.weight_decay == float(job["optimizer.weight_decay"])
+            assert typed.loss.alpha == float(job["loss.alpha"])
+        else:
+            assert (typed.loss.alpha, typed.loss.class_weights) == {
+                "ce": (1.0, "none"), "dice": (0.0, "none"), "wce_dice": (0.7, "inverse_frequency")
+            }[job["loss"]]
 
 
 def test_sweep_table_is_sorted_by_best_miou(tmp_path):
