@@ -17,7 +17,7 @@ poses:
   odometry_term: hybrid     # hybrid (photometric + geometric) | color (photometric only; rgbd=synthetic)
   odometry_max_jump: 0.1    # m per frame from the constant-velocity guess; a registration beyond it is replaced by the guess
   odometry_max_jump_rotation: 5.0   # degrees per frame, likewise
-  odometry_loop_closure: false      # odometry: loop closure in a pose graph (twin survey ATE 0.52 -> 0.13 m, twice the CPU; docs/mapping.md)
+  odometry_loop_closure: false      # odometry: loop closure in a pose graph (docs/experiments/2026-12-16-odometry-loops.md)
   odometry_loop_radius: 1.5         # m between estimated camera centres of a loop candidate
   odometry_loop_max_candidates: 3   # loop registrations tried per keyframe
   vocabulary: null          # orbslam3: DBoW2 text vocabulary; null = $PYORBSLAM3_VOCAB, then the package cache (python -m mapping.vocabulary builds one)

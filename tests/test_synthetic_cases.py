@@ -177,7 +177,7 @@ def test_plant_spread_puts_leaves_over_the_furrows_labelled_as_the_ground() -> N
 def test_survey_overrides_reach_the_greenhouse(tmp_path: Path) -> None:
     overrides = {"furrow_depth": 0.0, "floor_slope_deg": 2, "growth_stage": 28, "plant_spread": 1.25}
     cfg = SurveyConfig(name="s", seed=3, hall_width=12.0, start_x=1.0, end_x=1.5, fps=2.0, turn_rate=90.0,
-                       greenhouse=overrides)
+                       revisit=0.5, greenhouse=overrides)
     gh = cfg.greenhouse_config()
     got = (gh.seed, gh.hall_width, gh.furrow_depth, gh.floor_slope_deg, gh.growth_stage, gh.plant_spread)
     assert got == (3, 12.0, 0.0, 2.0, 28, 1.25)
@@ -193,6 +193,26 @@ def test_survey_overrides_reach_the_greenhouse(tmp_path: Path) -> None:
     assert np.allclose(height, 0.6 / np.cos(np.radians(2.0)), atol=1e-6)  # 0.6 m along the floor's normal
     sheet = cv2.imread(str(cases_contact_sheet(tmp_path, ["s"])))
     assert sheet.shape == (240, 960, 3)
+
+
+def test_survey_ends_on_its_first_views_again() -> None:
+    """The revisit turns back to the first heading and repeats the first ``revisit`` metres pose for
+    pose, so that a SLAM system sees its first views again; ``revisit=0`` ends on the way back."""
+    from datasets.synthetic import CameraConfig, build_greenhouse
+    from datasets.synthetic.survey import survey_poses
+
+    camera = CameraConfig(width=96, height=72)
+    cfg = SurveyConfig(seed=3, hall_width=12.0, start_x=1.0, end_x=4.0, fps=2.0, turn_rate=45.0, revisit=1.0)
+    gh = build_greenhouse(cfg.greenhouse_config(), camera)
+    plain = survey_poses(dataclasses.replace(cfg, revisit=0.0), gh, camera)
+    poses = survey_poses(cfg, gh, camera)
+    assert np.array_equal(poses[: len(plain)], plain)
+    turn = len(np.arange(cfg.out_yaw, 90.0 + 1e-9, 22.5)) - 1  # turn steps towards yaw 90
+    tail = poses[len(plain):]
+    assert len(tail) == turn + 1 + 4  # back through the turn's headings to yaw -35, x = 1.25 ... 2.0
+    assert np.allclose(tail[-5:], plain[:5])  # the first metre again, the same five poses
+    with pytest.raises(ConfigError, match=r"^survey\.revisit: must lie in \[0, end_x - start_x = 3\] m"):
+        SurveyConfig(start_x=1.0, end_x=4.0, revisit=3.5)
 
 
 def test_survey_override_errors_name_the_key() -> None:

@@ -9,6 +9,12 @@ odometry can follow. The outbound heading keeps the beds out of the outbound vie
 path along x, bed points carry the depth noise along x, across the furrows, and narrow them. Frames are
 rendered with the twin's ``Greenhouse.render`` and written in the twin's TUM layout.
 
+The way back never sees what the way out saw, so a SLAM system has no loop to close and its drift
+stays in the map (ORB-SLAM3 on the 56 m survey: ATE 0.10-0.18 m, several degrees of heading). The
+survey therefore ends as a surveyor would: it turns back to the first heading and drives the first
+``revisit`` metres again; ORB-SLAM3 recognises the place and closes the loop (figures:
+docs/experiments/2026-12-16-survey-loop.md).
+
 ``SurveyConfig.greenhouse`` overrides the twin's ``GreenhouseConfig``; the geometry cases
 (``CASES``: flat-planted beds, filled wet furrows, leaves overhanging the furrows, a sloped
 floor), where a furrow is not the 0.15 m channel a geometric cue expects, are short surveys
@@ -44,7 +50,9 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class SurveyConfig:
-    """Out along the path from ``start_x`` to ``end_x`` at ``out_yaw``, turn, back at yaw 90."""
+    """Out along the path from ``start_x`` to ``end_x`` at ``out_yaw``, turn, back at yaw 90; then,
+    with ``revisit`` > 0, turn back to ``out_yaw`` and drive ``revisit`` metres of the first leg again,
+    so that a SLAM system sees its first views again and can close the loop."""
 
     name: str = "survey_56m"
     start_x: float = 1.0
@@ -56,11 +64,14 @@ class SurveyConfig:
     map_resolution: float = 0.05
     seed: int = 0
     hall_width: float = 56.0
+    revisit: float = 3.0  # m of the first leg driven again at the end: SLAM closes its loop (0: none)
     # GreenhouseConfig overrides (e.g. growth_stage, condition, furrow_depth, furrow_fill,
     # floor_slope_deg, plant_spread); the greenhouse's seed and hall_width are the two keys above
     greenhouse: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        require(0.0 <= self.revisit <= self.end_x - self.start_x, "survey.revisit",
+                f"must lie in [0, end_x - start_x = {self.end_x - self.start_x:g}] m, got {self.revisit}")
         self.greenhouse_config()  # a bad override stops the run here, its key named
 
     def greenhouse_config(self) -> GreenhouseConfig:
@@ -89,6 +100,10 @@ def survey_poses(cfg: SurveyConfig, greenhouse: Greenhouse, camera: CameraConfig
     poses = [pose(x, cfg.out_yaw) for x in out_x]
     poses += [pose(out_x[-1], a) for a in turn]
     poses += [pose(x, 90.0) for x in out_x[::-1][1:]]
+    if cfg.revisit > 0:
+        poses += [pose(out_x[0], a) for a in turn[::-1] if a < 90.0 - 1e-9]  # back to the first heading
+        poses += [pose(out_x[0], cfg.out_yaw)]
+        poses += [pose(x, cfg.out_yaw) for x in out_x[1:] if x <= out_x[0] + cfg.revisit + 1e-9]
     return np.stack(poses)
 
 
@@ -129,7 +144,7 @@ CASES: dict[str, dict[str, Any]] = {
 }
 #: The short survey of every case: 20 m hall, out to x = 10 m past the first pole line (x = 8 m)
 #: and back looking at the beds, 5 frames/s (one frame every 0.1 m): 201 frames
-CASE_SURVEY: dict[str, Any] = {"seed": 101, "hall_width": 20.0, "end_x": 10.0, "fps": 5.0}
+CASE_SURVEY: dict[str, Any] = {"seed": 101, "hall_width": 20.0, "end_x": 10.0, "fps": 5.0, "revisit": 0.0}
 CASES_DIR = "data/synthetic/sequences/cases"
 
 
