@@ -14,7 +14,7 @@ data_dir: data/demo
 survey_seed: 101          # an unseen greenhouse (the training set uses seeds 0..4)
 survey_hall_width: 28.0   # m; the task works bed 15, so at least ~24 m
 survey_end_x: 24.5        # m driven along the paved path
-survey_fps: 5.0           # frames per second of the 0.5 m/s drive (one frame every 0.1 m)
+survey_fps: 10.0          # frames per second of the 0.5 m/s drive; at 5 ORB-SLAM3 lost the way back in half the runs (docs/experiments/2026-12-16-survey-loop.md)
 train_overrides: [experiment=quick]
 evaluate_overrides: [profile.repeats=5]
 map_overrides: [fusion.max_depth=5.0]   # the paper's working range (crops and ground 0.8-5 m away)

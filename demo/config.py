@@ -17,7 +17,7 @@ class DemoConfig:
     survey_seed: int = 101
     survey_hall_width: float = 28.0
     survey_end_x: float = 24.5
-    survey_fps: float = 5.0
+    survey_fps: float = 10.0
     # Stage options passed to the entry points as Hydra overrides.
     train_overrides: list[str] = field(default_factory=lambda: ["experiment=quick"])
     evaluate_overrides: list[str] = field(default_factory=lambda: ["profile.repeats=5"])
