@@ -7,7 +7,6 @@ import os
 import re
 import subprocess
 import sys
-import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -506,33 +505,60 @@ def _snapshot(folder: Path) -> dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
-def _run(argv: list[str], folder: Path, env: dict[str, str]) -> dict:
-    before = _snapshot(folder)
-    start = time.perf_counter()
-    env = {k: v for k, v in {**os.environ, **env}.items() if k != "HYDRA_FULL_ERROR"}
-    done = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=300, env=env)
-    seconds = time.perf_counter() - start
-    return {"done": done, "before": before, "after": _snapshot(folder), "folder": folder, "seconds": seconds}
+def _run_command(rows: list[tuple[str, list[str], dict[str, str]]], work: Path) -> dict[str, dict]:
+    """The rows of one command, one after the other in one process (tests/cli_rows.py)."""
+    jobs, results = work / "jobs.json", work / "results.json"
+    jobs.write_text(json.dumps([{"argv": argv[1:], "env": env} for _, argv, env in rows]))
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    subprocess.run(
+        [PY, str(REPO / "tests" / "cli_rows.py"), str(jobs), str(results)],
+        cwd=REPO,
+        check=True,
+        timeout=600,
+        env=env,
+    )
+    return {key: result for (key, _, _), result in zip(rows, json.loads(results.read_text()))}
 
 
 @pytest.fixture(scope="module")
 def table(request, tmp_path_factory) -> dict[str, dict]:
-    """Every selected row: the inputs written one row after the other, then the commands run
-    two at a time (most of each run is the command's start-up)."""
+    """Every selected row: the inputs written one row after the other, then each command's rows
+    in one process of their own (tests/cli_rows.py: the start-up, most of a bad-input run, paid
+    once per command), two commands at a time; the folders are compared after all have run
+    (no row touches another's folder)."""
     wanted = {
         item.callspec.params["row"].id
         for item in request.session.items
         if getattr(item, "callspec", None) and isinstance(item.callspec.params.get("row"), Row)
     }
     base = tmp_path_factory.mktemp("bad_inputs")
-    jobs = {}
+    commands: dict[str, list] = {}
+    argvs, before = {}, {}
     for row in ROWS:
         if row.id in wanted:
             (base / row.id).mkdir()
-            jobs[row.id] = (row.setup(base / row.id), base / row.id, row.env)
+            argvs[row.id] = row.setup(base / row.id)
+            before[row.id] = _snapshot(base / row.id)
+            command = " ".join(argvs[row.id][1:3] if argvs[row.id][1] == "-m" else argvs[row.id][1:2])
+            commands.setdefault(command, []).append((row.id, argvs[row.id], row.env))
+    work = tmp_path_factory.mktemp("bad_input_jobs")
+    folders = [work / str(i) for i in range(len(commands))]
+    for folder in folders:
+        folder.mkdir()
+    done: dict[str, dict] = {}
     with ThreadPoolExecutor(max_workers=2) as pool:
-        futures = {key: pool.submit(_run, *job) for key, job in jobs.items()}
-        return {key: future.result() for key, future in futures.items()}
+        for part in pool.map(_run_command, commands.values(), folders):
+            done.update(part)
+    return {
+        key: {
+            "done": done[key],
+            "argv": argvs[key],
+            "before": before[key],
+            "after": _snapshot(base / key),
+            "folder": base / key,
+        }
+        for key in argvs
+    }
 
 
 @pytest.mark.parametrize("row", ROWS, ids=[r.id for r in ROWS])
@@ -540,12 +566,13 @@ def test_bad_input_ends_in_one_line_and_leaves_the_folder_as_it_was(table, row: 
     if row.id == "train-cuda-without-gpu" and torch.cuda.is_available():
         pytest.skip("this machine has a GPU")
     result = table[row.id]
-    done, folder = result["done"], result["folder"]
-    prog = "python -m " + done.args[2] if done.args[1] == "-m" else Path(done.args[1]).name
-    lines = [line for line in done.stderr.splitlines() if line.strip() and not PROGRESS.search(line)]
-    assert "Traceback" not in done.stderr + done.stdout, done.stderr
-    assert done.returncode == row.status, done.stderr
-    assert len(lines) == 1 and lines[0].startswith(f"{prog}: "), done.stderr
+    done, argv, folder = result["done"], result["argv"], result["folder"]
+    prog = "python -m " + argv[2] if argv[1] == "-m" else Path(argv[1]).name
+    stderr = done["stderr"]
+    lines = [line for line in stderr.splitlines() if line.strip() and not PROGRESS.search(line)]
+    assert "Traceback" not in stderr + done["stdout"], stderr
+    assert done["returncode"] == row.status, stderr
+    assert len(lines) == 1 and lines[0].startswith(f"{prog}: "), stderr
     assert row.expected.replace("{f}", str(folder)) in lines[0], lines[0]
     assert "full_key" not in lines[0]  # OmegaConf's indented details are not part of the line
     assert result["after"].keys() == result["before"].keys(), "files appeared or went"
