@@ -12,8 +12,11 @@ Exit statuses, the same for every entry point:
 
 Usage::
 
-    @hydra_main("train.py", "train", TrainingDiverged)     # Hydra programs
-    def main(cfg: DictConfig) -> None: ...
+    @hydra_main("python -m planning", "plan", BedNotFoundError)  # Hydra programs (conf/plan.yaml)
+    def main(cfg: DictConfig) -> None:
+        ...
+        if undone:
+            fail("python -m planning", "2 of 3 legs done; ...", NOT_DONE)
 
     parser = ArgumentParser(prog="python -m engine.sweep")  # argparse programs
     with one_line_errors(parser.prog):
