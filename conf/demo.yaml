@@ -2,8 +2,8 @@
 # Stages: data -> train (experiment=quick) -> evaluate -> export (robot bundle) -> map an unseen
 # greenhouse with the bundle (ONNX Runtime) -> clean the built map (python -m planning.cleanup,
 # every edit kept as a layer) -> plan the paper's task with SC-A* and the paper's robot -> report.md.
-# The main map uses the survey's TRUE poses; the same survey is mapped, cleaned and planned again
-# on estimated poses (ORB-SLAM3), as a user without true poses would, and reported beside it.
+# The map is built on poses ORB-SLAM3 estimates, as a user without true poses would; the same
+# survey mapped on its TRUE poses is shown beside it as a reference row only, never planned on.
 defaults:
   - demo_schema
   - _self_
@@ -21,7 +21,8 @@ map_overrides: [fusion.max_depth=5.0]   # the paper's working range (crops and g
 cleanup_overrides: []
 plan_overrides: []
 task: conf/tasks/paper_system_test.yaml
-estimated_poses: orbslam3  # the survey mapped again on estimated poses (orbslam3 | odometry | none); reported beside the true-pose map
+poses: orbslam3            # of the map: orbslam3 (odometry without pyorbslam3) | odometry | given (the TRUE poses)
+reference_map: true        # also map on the true poses, as a reference row in the report
 skip_existing: false
 
 hydra:

@@ -1,7 +1,8 @@
 """``python -m demo`` (``make demo``): the whole pipeline on the digital twin, with a report.
 
 Generates the data, trains SegFormer-B0 with ``experiment=quick``, evaluates it, exports the
-robot bundle, maps an unseen synthetic greenhouse with the bundle on ONNX Runtime, plans the
+robot bundle, maps an unseen synthetic greenhouse with the bundle on ONNX Runtime and poses
+estimated by ORB-SLAM3 (the true-pose map beside it as a reference row only), plans the
 paper's task (entrance, bed 5, bed 15, exit) with SC-A* on the map it built, and writes
 ``outputs/demo/report.md``. Options: conf/demo.yaml (e.g. ``python -m demo skip_existing=true``
 to rebuild only what is missing).
@@ -17,7 +18,7 @@ from omegaconf import DictConfig
 from core.cli import NOT_DONE, fail, hydra_main
 from core.config import to_typed
 from demo.config import DemoConfig
-from demo.pipeline import CRITICAL, ESTIMATED, run_demo
+from demo.pipeline import CRITICAL, run_demo
 from demo.report import build_report
 
 ConfigStore.instance().store(name="demo_schema", node=DemoConfig)
@@ -31,10 +32,6 @@ def main(cfg: DictConfig) -> None:
         fail("python -m demo", "; ".join(failed.values()), NOT_DONE)
     report = build_report(layout, failed)
     log.info("report: %s", report)
-    for stage in ESTIMATED:  # reported in the report, not a failure of the demo
-        if stage in failed:
-            log.warning("demo: on estimated poses, %s", failed[stage])
-    failed = {k: v for k, v in failed.items() if k not in ESTIMATED}
     if failed:
         fail("python -m demo", "report written, but " + "; ".join(failed.values()), NOT_DONE)
 

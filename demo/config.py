@@ -25,9 +25,10 @@ class DemoConfig:
     cleanup_overrides: list[str] = field(default_factory=list)
     plan_overrides: list[str] = field(default_factory=list)
     task: str = "conf/tasks/paper_system_test.yaml"
-    # The survey mapped a second time as a user without true poses would: orbslam3 (the
-    # paper's SLAM; odometry when pyorbslam3 is not installed), odometry, or none (skip).
-    estimated_poses: str = "orbslam3"
+    # The poses the map is built on, as a user without true poses would: orbslam3 (the paper's
+    # SLAM; odometry when pyorbslam3 is not installed) or odometry; given = the survey's TRUE poses.
+    poses: str = "orbslam3"
+    reference_map: bool = True  # also map on the true poses, shown as a reference row only
     skip_existing: bool = False  # reuse a stage's outputs when they are already there
 
     def __post_init__(self) -> None:
@@ -36,5 +37,5 @@ class DemoConfig:
         require(0 < self.survey_end_x <= self.survey_hall_width - 1.0, "survey_end_x",
                 "must lie inside the hall, at least 1 m from the far wall")
         require(self.survey_fps > 0, "survey_fps", "must be positive")
-        require(self.estimated_poses in ("orbslam3", "odometry", "none"), "estimated_poses",
-                "must be orbslam3, odometry or none")
+        require(self.poses in ("orbslam3", "odometry", "given"), "poses",
+                "must be orbslam3, odometry or given")

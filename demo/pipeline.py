@@ -24,10 +24,11 @@ SURVEY_NAME = "demo_survey"
 
 @dataclass(frozen=True)
 class DemoFolders:
-    """Where each stage of one demo run writes."""
+    """Where each stage of one demo run writes; ``poses``: the pose source of its map."""
 
     out: Path
     data: Path
+    poses: str = "given"
 
     @property
     def train(self) -> Path:
@@ -52,7 +53,12 @@ class DemoFolders:
     @property
     def map(self) -> Path:
         """infer_rgbd writes one folder per sequence and pose source below its output dir."""
-        return self.out / "map" / f"{SURVEY_NAME}_given"
+        return self.out / "map" / f"{SURVEY_NAME}_{self.poses}"
+
+    @property
+    def reference_map(self) -> Path:
+        """The same survey mapped on its true poses: a reference row, never planned on."""
+        return self.out / "map_reference" / f"{SURVEY_NAME}_given"
 
     @property
     def cleaned(self) -> Path:
@@ -75,23 +81,8 @@ class DemoFolders:
         """ORB-SLAM3's vocabulary, built from the training greenhouses' images (not the survey's)."""
         return self.data / "orb_vocabulary.txt"
 
-    def map_estimated(self, poses: str) -> Path:
-        return self.out / "map_estimated" / f"{SURVEY_NAME}_{poses}"
-
-    @property
-    def cleaned_estimated(self) -> Path:
-        return self.out / "cleanup_estimated"
-
-    @property
-    def plan_estimated(self) -> Path:
-        return self.out / "plan_estimated"
-
-
 # Stages whose failure leaves nothing for the later ones to work on.
-CRITICAL = ("data", "train", "export", "map", "cleanup")
-# Stages that measure the survey on estimated poses: their failure (a plan the drifted map does
-# not allow) is reported, not a failure of the demo.
-ESTIMATED = ("vocabulary", "map_estimated", "cleanup_estimated", "plan_estimated")
+CRITICAL = ("data", "train", "export", "vocabulary", "map", "cleanup")
 
 
 class StageFailed(RuntimeError):
@@ -123,23 +114,24 @@ def _render_survey(cfg: DemoConfig, layout: DemoFolders) -> None:
     generate_survey(survey, layout.sequence.parent)
 
 
-def estimated_pose_source(cfg: DemoConfig) -> str | None:
-    """``orbslam3`` when asked for and pyorbslam3 imports, else ``odometry``; None for ``none``."""
-    if cfg.estimated_poses == "none":
-        return None
-    if cfg.estimated_poses == "orbslam3":
+def pose_source(cfg: DemoConfig) -> str:
+    """``cfg.poses``, with the built-in odometry for ``orbslam3`` when pyorbslam3 does not import."""
+    if cfg.poses == "orbslam3":
         try:
             import pyorbslam3  # noqa: F401
         except ImportError as err:
-            log.warning("estimated poses: ORB-SLAM3 unavailable (%s), the built-in odometry instead", err)
+            log.warning("poses: ORB-SLAM3 unavailable (%s), the built-in odometry instead", err)
             return "odometry"
-    return cfg.estimated_poses
+    return cfg.poses
 
 
 def stage_commands(cfg: DemoConfig, layout: DemoFolders) -> dict[str, list[str]]:
-    """The command line of every subprocess stage, in the order they run."""
+    """The command line of every subprocess stage, in the order they run; the map is built on
+    ``layout.poses`` (and, with ``cfg.reference_map``, once more on the true poses)."""
     py = sys.executable
     plan_common = [f"task={cfg.task}"]
+    mapping = [py, "infer_rgbd.py", f"input.sequence={layout.sequence}", "semantics.source=bundle",
+               f"semantics.bundle={layout.bundle}"]
     commands = {
         "train": [py, "train.py", f"dataset.root={layout.data / 'segmentation'}",
                   "dataset.generate_synthetic=true", *cfg.train_overrides,
@@ -147,34 +139,23 @@ def stage_commands(cfg: DemoConfig, layout: DemoFolders) -> dict[str, list[str]]
         "evaluate": [py, "evaluate.py", f"checkpoints=[{layout.train}]",
                      f"output_dir={layout.evaluate}", *cfg.evaluate_overrides],
         "export": [py, "export.py", f"run_dir={layout.train}", f"output_dir={layout.export}"],
-        "map": [py, "infer_rgbd.py", f"input.sequence={layout.sequence}", "poses.source=given",
-                "semantics.source=bundle", f"semantics.bundle={layout.bundle}",
-                f"output.dir={layout.map.parent}", *cfg.map_overrides],
-        "cleanup": [py, "-m", "planning.cleanup", f"map={layout.map / 'grid_map.yaml'}",
-                    f"output_dir={layout.cleaned}", *cfg.cleanup_overrides],
-        "plan": [py, "-m", "planning", f"map={layout.cleaned / 'grid_map.yaml'}", *plan_common,
-                 f"output_dir={layout.plan}", f"hydra.run.dir={layout.plan}", *cfg.plan_overrides],
-        "plan_on_truth": [py, "-m", "planning", f"map={layout.sequence / 'gt_map.yaml'}", *plan_common,
-                          f"output_dir={layout.plan_truth}", f"hydra.run.dir={layout.plan_truth}",
-                          *cfg.plan_overrides],
     }
-    poses = estimated_pose_source(cfg)
-    if poses is None:
-        return commands
-    mapped = layout.map_estimated(poses)
-    pose_args = [f"poses.source={poses}"]
-    if poses == "orbslam3":
+    pose_args = [f"poses.source={layout.poses}"]
+    if layout.poses == "orbslam3":
         images = layout.data / "segmentation" / "images"  # other greenhouses than the survey's
         commands["vocabulary"] = [py, "-m", "mapping.vocabulary", str(images), str(layout.vocabulary)]
         pose_args.append(f"poses.vocabulary={layout.vocabulary}")
-    commands["map_estimated"] = [py, "infer_rgbd.py", f"input.sequence={layout.sequence}", *pose_args,
-                                 "semantics.source=bundle", f"semantics.bundle={layout.bundle}",
-                                 f"output.dir={mapped.parent}", *cfg.map_overrides]
-    commands["cleanup_estimated"] = [py, "-m", "planning.cleanup", f"map={mapped / 'grid_map.yaml'}",
-                                     f"output_dir={layout.cleaned_estimated}", *cfg.cleanup_overrides]
-    commands["plan_estimated"] = [py, "-m", "planning", f"map={layout.cleaned_estimated / 'grid_map.yaml'}",
-                                  *plan_common, f"output_dir={layout.plan_estimated}",
-                                  f"hydra.run.dir={layout.plan_estimated}", *cfg.plan_overrides]
+    commands["map"] = [*mapping, *pose_args, f"output.dir={layout.map.parent}", *cfg.map_overrides]
+    if cfg.reference_map and layout.poses != "given":
+        commands["map_reference"] = [*mapping, "poses.source=given",
+                                     f"output.dir={layout.reference_map.parent}", *cfg.map_overrides]
+    commands["cleanup"] = [py, "-m", "planning.cleanup", f"map={layout.map / 'grid_map.yaml'}",
+                           f"output_dir={layout.cleaned}", *cfg.cleanup_overrides]
+    commands["plan"] = [py, "-m", "planning", f"map={layout.cleaned / 'grid_map.yaml'}", *plan_common,
+                        f"output_dir={layout.plan}", f"hydra.run.dir={layout.plan}", *cfg.plan_overrides]
+    commands["plan_on_truth"] = [py, "-m", "planning", f"map={layout.sequence / 'gt_map.yaml'}", *plan_common,
+                                 f"output_dir={layout.plan_truth}", f"hydra.run.dir={layout.plan_truth}",
+                                 *cfg.plan_overrides]
     return commands
 
 
@@ -186,13 +167,11 @@ def _done(name: str, layout: DemoFolders) -> bool:
         "evaluate": layout.evaluate / "comparison.json",
         "export": layout.bundle / "metadata.json",
         "map": layout.map / "metrics.json",
+        "map_reference": layout.reference_map / "metrics.json",
         "cleanup": layout.cleaned / "cleanup.json",
         "plan": layout.plan / "plan.json",
         "plan_on_truth": layout.plan_truth / "plan.json",
         "vocabulary": layout.vocabulary,
-        "map_estimated": next((layout.out / "map_estimated").glob("*/metrics.json"), Path("-")),
-        "cleanup_estimated": layout.cleaned_estimated / "cleanup.json",
-        "plan_estimated": layout.plan_estimated / "plan.json",
     }[name]
     return marker.is_file()
 
@@ -203,7 +182,7 @@ def run_demo(cfg: DemoConfig) -> tuple[DemoFolders, dict[str, str]]:
     A failed planning stage is recorded and the others go on, so that the report shows why;
     a failed critical stage (``CRITICAL``) stops the run. Returns the layout and the failures.
     """
-    layout = DemoFolders(Path(cfg.out_dir), Path(cfg.data_dir))
+    layout = DemoFolders(Path(cfg.out_dir), Path(cfg.data_dir), pose_source(cfg))
     layout.out.mkdir(parents=True, exist_ok=True)
     resume = cfg.skip_existing and layout.stages.is_file()
     record = read_json(layout.stages) if resume else {"seconds": {}, "failed": {}}
@@ -212,9 +191,6 @@ def run_demo(cfg: DemoConfig) -> tuple[DemoFolders, dict[str, str]]:
     for name in ("data", *commands):
         if cfg.skip_existing and _done(name, layout) and name in times:
             log.info("== stage %s: outputs exist, skipped", name)
-            continue
-        if name in ESTIMATED and any(stage in failed for stage in ESTIMATED):
-            log.info("== stage %s: skipped, an earlier stage on estimated poses failed", name)
             continue
         failed.pop(name, None)
         start = time.perf_counter()

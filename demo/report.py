@@ -20,7 +20,7 @@ from core.classes import UNKNOWN_COLOUR
 from core.gridmap import SemanticGridMap
 from core.io import read_json, write_text
 from core.machine import machine_line
-from demo.pipeline import ESTIMATED, DemoFolders
+from demo.pipeline import DemoFolders
 from mapping.measure import truth_on_built_map
 from planning.evaluate import evaluate_path
 from planning.robot import Robot
@@ -112,16 +112,32 @@ def _poses_line(metrics: dict, built: SemanticGridMap) -> str:
     if poses == "given":
         text = "Poses: the survey's TRUE poses (`poses.source=given`; a user's poses are estimated)"
     else:
-        ate = metrics.get("trajectory", {}).get("ate_rmse_m")
+        trajectory = metrics.get("trajectory", {})
         text = f"Poses: estimated ({poses})"
-        if ate is not None:
-            text += f", ATE RMSE {ate:.3f} m against the true ones"
+        if trajectory.get("ate_rmse_m") is not None:
+            text += f", ATE RMSE {trajectory['ate_rmse_m']:.3f} m against the true ones"
+        if trajectory.get("rpe_trans_rmse_m_per_frame") is not None:
+            text += f", RPE {1000 * trajectory['rpe_trans_rmse_m_per_frame']:.1f} mm per frame"
+        skipped = metrics.get("skipped", {}).get("no_pose")
+        if skipped is not None:
+            text += (f"; {metrics['frames_tracked']} of {metrics['frames_tracked'] + skipped} frames with a "
+                     "pose")
     geometry = "on" if meta.get("raster_geometry") else "off"
     return f"{text}; furrows and poles from geometry (`raster.geometry`) {geometry}."
 
 
-def map_section(layout: DemoFolders) -> list[str]:
-    """Map quality against the true raster and the section-3.2 measurements (Tables 5 and 7)."""
+def _quality_row(label: str, metrics: dict, names: list[str]) -> list[str]:
+    quality = metrics["map"]
+    furrow = metrics.get("measurements", {}).get("errors", {}).get("furrow_width", {}).get("mre")
+    return [label, _num(quality["overall_accuracy"]), _num(quality["miou"]),
+            *[_num(quality["per_class"][n]["iou"]) for n in names],
+            "-" if furrow is None else _num(100 * furrow, 2) + " %"]
+
+
+def map_section(layout: DemoFolders, failed: dict[str, str] | None = None) -> list[str]:
+    """Map quality against the true raster and the section-3.2 measurements (Tables 5 and 7); the
+    same survey mapped on its true poses, when the demo made that map, as a reference row."""
+    failed = failed or {}
     metrics = read_json(layout.map / "metrics.json")
     built = SemanticGridMap.load(layout.map / "grid_map.yaml")
     truth = SemanticGridMap.load(layout.sequence / "gt_map.yaml")
@@ -134,14 +150,20 @@ def map_section(layout: DemoFolders) -> list[str]:
              f"{_poses_line(metrics, built)}", "",
              f"![semantic map beside the true map]({_rel(picture, layout.out)})", ""]
     names = list(quality["per_class"])
-    lines += _table(["map vs truth", "cell accuracy", "mIoU", *[f"{n.replace('_', ' ')} IoU" for n in names]],
-                    [["cells observed", _num(quality["overall_accuracy"]), _num(quality["miou"]),
-                      *[_num(quality["per_class"][n]["iou"]) for n in names]]])
+    poses = layout.poses
+    rows = [_quality_row("this map" if poses == "given" else f"this map ({poses} poses)", metrics, names)]
+    reference = layout.reference_map / "metrics.json"
+    if poses != "given" and reference.is_file():
+        rows.append(_quality_row("the same survey on TRUE poses (reference)", read_json(reference), names))
+    lines += _table(["map vs truth (cells observed)", "cell accuracy", "mIoU",
+                     *[f"{n.replace('_', ' ')} IoU" for n in names], "furrow width MRE"], rows)
+    if "map_reference" in failed:
+        lines += [f"**The reference map on true poses failed**: {failed['map_reference']}", ""]
     errors = metrics["measurements"]["errors"]
     rows = [[label, str(errors[key]["count"]), _num(100 * errors[key]["mae"], 1),
              _num(100 * errors[key]["mre"], 2) + " %", PAPER_MRE[key]]
             for key, label in MEASURES.items() if key in errors]
-    lines += ["Measured on the map, against the twin's `scene.json` (as the paper's Tables 5 and 7):", ""]
+    lines += ["Measured on this map, against the twin's `scene.json` (as the paper's Tables 5 and 7):", ""]
     lines += _table(["dimension", "measurements", "MAE (cm)", "MRE", "paper's MRE"], rows)
     return lines
 
@@ -209,41 +231,6 @@ def _judged_on_truth(map_dir: Path, plan_dir: Path) -> list[str]:
             *_table(["planner", "violations on the true map", "turn violations on the true map"], rows)]
 
 
-def estimated_section(layout: DemoFolders, failed: dict[str, str]) -> list[str]:
-    """The survey mapped, cleaned and planned again on estimated poses, beside the true-pose map."""
-    found = sorted((layout.out / "map_estimated").glob("*/metrics.json"))
-    before_plan = [k for k in ESTIMATED if k != "plan_estimated"]  # a failed plan is shown with it
-    errors = [f"**Stage {k} failed**: {failed[k]}" for k in before_plan if k in failed]
-    if not found and not errors:
-        return []
-    lines = ["## 3b. The same survey on estimated poses (what a user without true poses gets)", ""]
-    lines += [line for e in errors for line in (e, "")]
-    if not found:
-        return lines
-    folder = found[0].parent
-    metrics = read_json(found[0])
-    reference = read_json(layout.map / "metrics.json")
-    built = SemanticGridMap.load(folder / "grid_map.yaml")
-    trajectory = metrics.get("trajectory", {})
-    lines += [f"{_poses_line(metrics, built)} Relative pose error "
-              f"{_num(1000 * trajectory.get('rpe_trans_rmse_m_per_frame', float('nan')), 1)} mm per frame; "
-              f"{metrics['frames_tracked']} of {metrics['frames_tracked'] + metrics['skipped']['no_pose']} "
-              "frames tracked.", ""]
-    names = list(metrics["map"]["per_class"])
-    rows = []
-    for label, m in (("estimated poses", metrics), ("true poses (reference)", reference)):
-        err = m.get("measurements", {}).get("errors", {})
-        furrow = err.get("furrow_width", {}).get("mre")
-        rows.append([label, _num(m["map"]["miou"]), *[_num(m["map"]["per_class"][n]["iou"]) for n in names],
-                     "-" if furrow is None else _num(100 * furrow, 2) + " %"])
-    lines += _table(["map", "mIoU", *[f"{n.replace('_', ' ')} IoU" for n in names], "furrow width MRE"], rows)
-    lines += ["The paper's task planned on that map (after the same cleanup):", ""]
-    lines += _plan_lines(layout.plan_estimated, "plan_estimated", layout, failed)
-    if "plan_estimated" not in failed:
-        lines += _judged_on_truth(folder, layout.plan_estimated)
-    return lines
-
-
 def planning_section(layout: DemoFolders, failed: dict[str, str]) -> list[str]:
     """SC-A* on the built map with the baselines (Table 6), those paths judged on the true map,
     and the same task planned on the true map."""
@@ -289,8 +276,8 @@ def build_report(layout: DemoFolders, failed: dict[str, str] | None = None) -> P
     lines = ["# Demo report: greenhouse semantic mapping and SC-A* planning", "",
              f"Run {time.strftime('%Y-%m-%d %H:%M %Z')} on {machine_line()}. Every figure below is read "
              "from this run's own output files in this folder.", ""]
-    lines += segmentation_section(layout) + map_section(layout)
-    lines += planning_section(layout, failed) + estimated_section(layout, failed)
+    lines += segmentation_section(layout) + map_section(layout, failed)
+    lines += planning_section(layout, failed)
     lines += timings_section(layout, failed)
     path = layout.out / "report.md"
     write_text(path, "\n".join(lines))

@@ -72,7 +72,7 @@ def test_report_has_every_section_and_the_run_numbers(tiny_run):
     assert "123 iterations" in text and "0.8765" in text
     assert "| segformer_b0 | 3.71 | 8.4 | 7.25 | 0.951 | 0.891 | 0.778 |" in text
     # map quality and measurements, from metrics.json
-    assert "| cells observed | 0.971 | 0.932 |" in text and "0.864" in text
+    assert "| this map | 0.971 | 0.932 |" in text and "0.864" in text
     assert "| bed width | 33 | 1.2 | 3.45 % |" in text
     assert "| furrow width | 36 | 1.1 | 4.56 % |" in text
     # planning, both maps, from comparison.json
@@ -120,49 +120,59 @@ def test_missing_stage_output_names_the_file(tiny_run):
 
 
 def test_stage_commands_point_every_stage_into_the_demo_folder(tmp_path):
-    layout = DemoFolders(tmp_path / "out", tmp_path / "data")
-    commands = stage_commands(DemoConfig(estimated_poses="odometry"), layout)
-    main = ["train", "evaluate", "export", "map", "cleanup", "plan", "plan_on_truth"]
-    assert list(commands) == [*main, "map_estimated", "cleanup_estimated", "plan_estimated"]
+    layout = DemoFolders(tmp_path / "out", tmp_path / "data", "odometry")
+    commands = stage_commands(DemoConfig(poses="odometry"), layout)
+    assert list(commands) == ["train", "evaluate", "export", "map", "map_reference", "cleanup", "plan",
+                              "plan_on_truth"]
     assert f"semantics.bundle={layout.bundle}" in commands["map"]
-    assert "poses.source=given" in commands["map"] and "poses.source=odometry" in commands["map_estimated"]
-    assert f"map={layout.map / 'grid_map.yaml'}" in commands["cleanup"]
-    assert f"map={layout.cleaned / 'grid_map.yaml'}" in commands["plan"]  # the planner gets the cleaned map
-    mapped = layout.map_estimated("odometry")
-    assert f"map={mapped / 'grid_map.yaml'}" in commands["cleanup_estimated"]
-    assert f"map={layout.cleaned_estimated / 'grid_map.yaml'}" in commands["plan_estimated"]
+    assert "poses.source=odometry" in commands["map"] and "poses.source=given" in commands["map_reference"]
+    assert layout.map.name == "demo_survey_odometry" and layout.reference_map.name == "demo_survey_given"
+    assert f"map={layout.map / 'grid_map.yaml'}" in commands["cleanup"]  # the estimated map is cleaned
+    assert f"map={layout.cleaned / 'grid_map.yaml'}" in commands["plan"]  # and planned on
     for name, command in commands.items():
         assert any(str(layout.out) in part for part in command), name
-    assert list(stage_commands(DemoConfig(estimated_poses="none"), layout)) == main
+    no_reference = stage_commands(DemoConfig(poses="odometry", reference_map=False), layout)
+    assert "map_reference" not in no_reference
+    truth = DemoFolders(tmp_path / "out", tmp_path / "data", "given")
+    given = stage_commands(DemoConfig(poses="given"), truth)
+    assert "poses.source=given" in given["map"] and "map_reference" not in given
 
 
 def test_orbslam3_poses_come_with_a_vocabulary_from_other_greenhouses(tmp_path):
     pytest.importorskip("pyorbslam3")
-    layout = DemoFolders(tmp_path / "out", tmp_path / "data")
+    layout = DemoFolders(tmp_path / "out", tmp_path / "data", "orbslam3")
     commands = stage_commands(DemoConfig(), layout)
     assert str(layout.data / "segmentation" / "images") in commands["vocabulary"]
-    assert f"poses.vocabulary={layout.vocabulary}" in commands["map_estimated"]
-    assert list(commands).index("vocabulary") < list(commands).index("map_estimated")
+    assert f"poses.vocabulary={layout.vocabulary}" in commands["map"]
+    assert list(commands).index("vocabulary") < list(commands).index("map")
 
 
-def test_estimated_pose_section_sits_beside_the_true_pose_map(tiny_run):
-    """The survey on estimated poses: ATE named, both maps' mIoU, its plan judged on the truth;
-    a plan the drifted map does not allow is shown with its reason."""
-    mapped = tiny_run.map_estimated("orbslam3")
+def test_estimated_pose_map_with_the_true_pose_map_as_reference_row(tiny_run):
+    """The map on estimated poses is the one reported, measured and planned on: ATE and RPE named,
+    the true-pose map only a reference row; a failed reference map is shown with its reason."""
+    layout = DemoFolders(tiny_run.out, tiny_run.data, "orbslam3")
     classes = SemanticGridMap.load(tiny_run.map / "grid_map.yaml").classes
-    SemanticGridMap(classes, 0.05, metadata={"poses": "orbslam3"}).save(mapped / "grid_map.yaml")
-    metrics = read_json(tiny_run.map / "metrics.json")
-    metrics["map"]["miou"] = 0.6414
+    SemanticGridMap(classes, 0.05, metadata={"poses": "orbslam3"}).save(layout.map / "grid_map.yaml")
+    SemanticGridMap(classes, 0.05, metadata={"poses": "given"}).save(layout.reference_map / "grid_map.yaml")
+    reference = read_json(tiny_run.map / "metrics.json")
+    write_json(layout.reference_map / "metrics.json", reference)
+    metrics = {**reference, "map": {**reference["map"], "miou": 0.6414}}
     metrics["trajectory"] = {"ate_rmse_m": 0.3012, "rpe_trans_rmse_m_per_frame": 0.0025}
     metrics["skipped"] = {"no_pose": 9}
-    write_json(mapped / "metrics.json", metrics)
-    failed = {"plan_estimated": "stage 'plan_estimated' failed (exit 1): bed 5: goal invalid"}
-    text = build_report(tiny_run, failed).read_text()
-    section = text[text.index("## 3b."):text.index("## 4.")]
-    assert "estimated (orbslam3), ATE RMSE 0.301 m" in section and "2.5 mm per frame" in section
-    assert "491 of 500 frames tracked" in section
-    assert "| estimated poses | 0.641 |" in section and "| true poses (reference) | 0.932 |" in section
-    assert "bed 5: goal invalid" in section
+    write_json(layout.map / "metrics.json", metrics)
+    write_json(layout.map / "timings.json", read_json(tiny_run.map / "timings.json"))
+    text = build_report(layout).read_text()
+    section = text[text.index("## 2."):text.index("## 3.")]
+    assert "estimated (orbslam3), ATE RMSE 0.301 m" in section and "RPE 2.5 mm per frame" in section
+    assert "491 of 500 frames with a pose" in section
+    assert "| this map (orbslam3 poses) | 0.971 | 0.641 |" in section
+    assert "| the same survey on TRUE poses (reference) | 0.971 | 0.932 |" in section
+    assert "| furrow width | 36 | 1.1 | 4.56 % |" in section  # measured on the estimated map
+    (layout.reference_map / "metrics.json").unlink()
+    failed = {"map_reference": "stage 'map_reference' failed (exit 2): no trajectory"}
+    section = build_report(layout, failed).read_text()
+    assert "TRUE poses (reference)" not in section.split("## 3.")[0].split("failed")[0]
+    assert "**The reference map on true poses failed**: stage 'map_reference' failed" in section
 
 
 def test_demo_config_rejects_a_hall_too_small_for_bed_15():
