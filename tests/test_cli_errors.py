@@ -490,6 +490,16 @@ ROWS = [
         lambda f: [PY, "-m", "mapping.vocabulary", str(f / "none"), str(f / "v.txt")],
         "none: not found",
     ),
+    Row(
+        "odometry-sequence-missing",
+        lambda f: [PY, "-m", "mapping.odometry", str(f / "none")],
+        "python -m mapping.odometry: {f}/none: sequence not found",
+    ),
+    Row(
+        "survey-unknown-case",
+        lambda f: [PY, "-m", "datasets.synthetic.survey", "cases", str(f / "cases"), "nosuch"],
+        "python -m datasets.synthetic.survey: cases: unknown case 'nosuch'",
+    ),
 ]
 
 

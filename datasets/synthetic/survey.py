@@ -38,7 +38,7 @@ import cv2
 import numpy as np
 
 from core.classes import GREENHOUSE
-from core.config import ConfigError, require, to_plain, to_typed
+from core.config import require, to_plain, to_typed
 from core.tum import read_file_list, read_trajectory
 from datasets.synthetic.config import CameraConfig, GreenhouseConfig
 from datasets.synthetic.generate import colour_depth, write_sequence
@@ -224,23 +224,23 @@ Renders the geometry-case surveys ({", ".join(CASES)}) into OUT_DIR/<name>
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m datasets.synthetic.survey cases [OUT_DIR [NAME ...]]``: render the geometry cases,
-    print a summary."""
+    print a summary. Bad input ends on one line, exit status 2 (core.cli)."""
+    from core.cli import BAD_INPUT, DONE, one_line_errors
+
+    prog = "python -m datasets.synthetic.survey"
     args = sys.argv[1:] if argv is None else argv
     if not args or args[0] != "cases":
         print(USAGE, file=sys.stderr)
-        return 2
-    try:
+        return BAD_INPUT
+    with one_line_errors(prog):
         rows = generate_cases(args[1] if len(args) > 1 else CASES_DIR, args[2:] or None)
-    except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
     for r in rows:
         low, high = r["below_lower_bed_min"], r["below_lower_bed_max"]
         below = f"{r['below_lower_bed_mean']:.3f} m ({low:.3f}..{high:.3f})"
         print(f"{r['name']:>13}: {r['frames']} frames in {r['seconds']:.1f} s -> {r['folder']}; furrow depth "
               f"{r['scene_depth_mean']:.3f} m (scene.json), below the lower bed {below}; "
               f"floor rise {r['floor_rise']:.2f} m")
-    return 0
+    return DONE
 
 
 if __name__ == "__main__":
