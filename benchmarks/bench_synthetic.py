@@ -126,7 +126,7 @@ def main() -> None:
     scaling += [{"work": f"growth stage {d} d ({n:,} triangles)", "measure": "render CPU time",
                  "value": s * 1000, "unit": "ms"} for d, n, s in stages]
     notes = [
-        f"Measured on the shared machine while other engineers train and test ({load} at the start).",
+        f"{load} at the start (the machine line above: the load when written).",
         "Under that load the Embree ray cast alone takes the share of the frame time given above; "
         "labels, shading and the depth model are one fused Numba kernel (workqueue threads, which "
         "sleep instead of spinning against Embree's threads).",

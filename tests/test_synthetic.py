@@ -496,17 +496,18 @@ def test_speck_field_is_sparse_signed_and_tiles() -> None:
     assert seam <= np.percentile(inner, 99)
 
 
-def test_mip_stack_averages_blocks_and_keeps_the_mean() -> None:
-    from datasets.synthetic.textures import mip_stack
+def test_mip_pyramid_averages_blocks_and_keeps_the_mean() -> None:
+    from datasets.synthetic.textures import mip_offset, mip_pyramid
 
     tile = np.random.default_rng(1).random((16, 16)).astype(np.float32)
-    stack = mip_stack(tile, 3)
-    assert stack.shape == (3, 16, 16) and np.array_equal(stack[0], tile)
-    assert np.isclose(stack[2, 5, 9], tile[4:8, 8:12].mean())  # texel (5, 9) lies in block (1, 2)
-    assert np.allclose(stack.mean(axis=(1, 2)), tile.mean())
-    assert stack[2].std() < stack[1].std() < stack[0].std()
+    pyramid = mip_pyramid(tile, 3)
+    assert pyramid.dtype == np.float32 and len(pyramid) == 256 + 64 + 16
+    assert np.array_equal(pyramid[:256], tile.ravel()) and mip_offset(16, 2) == 320
+    level2 = pyramid[320:].reshape(4, 4)
+    assert np.isclose(level2[1, 2], tile[4:8, 8:12].mean())  # texel (5, 9) lies in block (1, 2)
+    assert np.isclose(level2.mean(), tile.mean())
     with pytest.raises(ValueError, match="divisible by 4"):
-        mip_stack(tile[:10, :10], 3)
+        mip_pyramid(tile[:10, :10], 3)
 
 
 def test_distant_texture_is_averaged_not_aliased() -> None:

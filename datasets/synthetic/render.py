@@ -32,7 +32,7 @@ from datasets.synthetic.mesh import (
     Mesh,
 )
 from datasets.synthetic.shading import depth_kernel, frame_kernel, lit_kernel, rays_kernel, shadow_rays_kernel
-from datasets.synthetic.textures import fractal_noise, mip_stack, speck_field, uniform_field
+from datasets.synthetic.textures import fractal_noise, mip_pyramid, speck_field, uniform_field
 
 _FINE = 512  # texels of the fine texture (4 mm each: 2.05 m tile)
 _COARSE = 256  # texels of the coarse texture (10 cm each: 25.6 m tile)
@@ -91,11 +91,11 @@ class Renderer:
         self.colours = np.concatenate([mesh.colours.astype(np.float32) / 255, [_SKY_RGB]]).astype(np.float32)
         self.n_triangles = len(mesh.faces)
         rng = np.random.default_rng([seed, 7])
-        self.fine = mip_stack(fractal_noise(rng, _FINE, 1.0, 2.0), _MIP_LEVELS)
+        self.fine = mip_pyramid(fractal_noise(rng, _FINE, 1.0, 2.0), _MIP_LEVELS)
         self.coarse = fractal_noise(rng, _COARSE, 1.4)
         # a stream of its own, so that the other textures and noise banks do not depend on it
         specks = speck_field(np.random.default_rng([seed, 8]), _FINE, _SPECK_CYCLES, _SPECK_COVERAGE)
-        self.specks = mip_stack(specks, _MIP_LEVELS)
+        self.specks = mip_pyramid(specks, _MIP_LEVELS)
         h, w = camera.height, camera.width
         K = intrinsics(camera)
         u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
@@ -155,9 +155,9 @@ class Renderer:
         labels, rgb = np.empty(n, np.uint8), np.empty((n, 3), np.uint8)
         has_layout = self.layout is not None
         frame_kernel(origin, R, self.ray_u, self.ray_v, t, prim, normals, self.n_triangles, self.labels,
-                     self.materials, self.colours, self.fine, self.coarse, self.specks, 250.0, 10.0,
-                     _FINE_CONTRAST, _COARSE_CONTRAST, _SPECK_CONTRAST, self.condition == "wet", _WATER_RGB,
-                     _MOSS_RGB, has_layout,
+                     self.materials, self.colours, self.fine, self.coarse, self.specks, _FINE, _MIP_LEVELS,
+                     250.0, 10.0, _FINE_CONTRAST, _COARSE_CONTRAST, _SPECK_CONTRAST, self.condition == "wet",
+                     _WATER_RGB, _MOSS_RGB, has_layout,
                      *self._classifier, light, self.sun, shadowed, self.vignette, self.colour_noise,
                      colour_offset, *noise, exact, labels, rgb, depth)
         if not has_layout and (labels == PLANT).any():

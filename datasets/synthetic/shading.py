@@ -64,25 +64,38 @@ def _exact(t, prim, n_tri, i):  # noqa: ANN001, ANN202
 
 
 @njit(inline="always", cache=True)
-def _mip(stack, level, u, v, scale):  # noqa: ANN001, ANN202
-    """Texel of a mip stack (``mip_stack``) at world ``(u, v)``, ``scale`` texels per metre,
-    blended between the two levels around ``level`` (log2 of the texels one pixel covers)."""
-    mask, top = stack.shape[1] - 1, stack.shape[0] - 1
-    level = min(max(level, 0.0), top)
-    l0 = min(int(level), top - 1)
-    w = level - l0
-    iy, ix = int(v * scale) & mask, int(u * scale) & mask
-    return (1 - w) * stack[l0, iy, ix] + w * stack[l0 + 1, iy, ix]
+def _mip_texel(pyramid, side, level, iy, ix):  # noqa: ANN001, ANN202
+    """Texel ``(iy, ix)`` of level 0 read at ``level`` of a ``mip_pyramid`` of a ``side`` x ``side`` tile."""
+    offset, s = 0, side
+    for _ in range(level):
+        offset += s * s
+        s >>= 1
+    return pyramid[offset + (iy >> level) * s + (ix >> level)]
 
 
 @njit(inline="always", cache=True)
-def _albedo(k, px, py, pz, nz, lod, materials, colours, fine, coarse, specks, fine_scale,  # noqa: ANN001, ANN202
-            coarse_scale, fine_contrast, coarse_contrast, speck_contrast, wet, water_rgb, moss_rgb):
+def _mip(pyramid, side, levels, level, u, v, scale):  # noqa: ANN001, ANN202
+    """Texel of a ``mip_pyramid`` at world ``(u, v)``, ``scale`` texels per metre, blended between the
+    two levels around ``level`` (log2 of the texels one pixel covers)."""
+    top = levels - 1
+    level = min(max(level, 0.0), top)
+    l0 = min(int(level), top - 1)
+    w = level - l0
+    mask = side - 1
+    iy, ix = int(v * scale) & mask, int(u * scale) & mask
+    return (1 - w) * _mip_texel(pyramid, side, l0, iy, ix) + w * _mip_texel(pyramid, side, l0 + 1, iy, ix)
+
+
+@njit(inline="always", cache=True)
+def _albedo(k, px, py, pz, nz, lod, materials, colours, fine, coarse, specks, tile_side,  # noqa: ANN001, ANN202
+            mip_levels, fine_scale, coarse_scale, fine_contrast, coarse_contrast, speck_contrast, wet,
+            water_rgb, moss_rgb):
     """Textured base colour ``(r, g, b, standing water)`` of triangle ``k`` at the hit point.
 
-    ``fine`` and ``specks`` are mip stacks read at ``lod`` (log2 of the fine texels under the
-    pixel), so that texture finer than a pixel is averaged as a lens does, not aliased into
-    flicker that moves with the camera; the coarse texture never gets that fine.
+    ``fine`` and ``specks`` are mip pyramids (``textures.mip_pyramid``) of ``tile_side``-texel
+    tiles, read at ``lod`` (log2 of the fine texels under the pixel), so that texture finer than a
+    pixel is averaged as a lens does, not aliased into flicker that moves with the camera; the
+    coarse texture never gets that fine.
     """
     m = materials[k]
     if abs(nz) > 0.6:  # ground-like: texture in plan view, else on the vertical faces
@@ -90,12 +103,13 @@ def _albedo(k, px, py, pz, nz, lod, materials, colours, fine, coarse, specks, fi
     else:
         u, v = px + py, pz
     coarse_mask = coarse.shape[0] - 1
-    f = _mip(fine, lod, u, v, fine_scale)
+    f = _mip(fine, tile_side, mip_levels, lod, u, v, fine_scale)
     g = coarse[int(v * coarse_scale) & coarse_mask, int(u * coarse_scale) & coarse_mask]
     # two reads of the speck tile, the second turned and scaled by irrational factors: their sum
     # never repeats, so no place looks like the one a tile (2 m) further on
     ru, rv = (0.6 * u - 0.8 * v) * SPECK_SCALE, (0.8 * u + 0.6 * v) * SPECK_SCALE
-    s = _mip(specks, lod, u, v, fine_scale) + _mip(specks, lod + SPECK_LOD, ru, rv, fine_scale)
+    s = (_mip(specks, tile_side, mip_levels, lod, u, v, fine_scale)
+         + _mip(specks, tile_side, mip_levels, lod + SPECK_LOD, ru, rv, fine_scale))
     factor = ((1 + fine_contrast[m] * (f - 0.5)) * (1 + coarse_contrast[m] * (g - 0.5))
               * (1 + speck_contrast[m] * s))
     a0, a1, a2 = colours[k, 0] * factor, colours[k, 1] * factor, colours[k, 2] * factor
@@ -148,11 +162,11 @@ def _luminance(a0, a1, a2):  # noqa: ANN001, ANN202
 
 @njit(parallel=True, cache=True, fastmath=True)
 def frame_kernel(origin, R, ray_u, ray_v, t, prim, normals, n_tri, tri_labels, materials,  # noqa: ANN001, ANN201
-                 colours, fine, coarse, specks, fine_scale, coarse_scale, fine_contrast, coarse_contrast,
-                 speck_contrast, wet, water_rgb, moss_rgb, has_layout, frame, rows_y, edges, mean, dev,
-                 window, light, sun, shadowed, vignette, colour_noise, colour_offset,
-                 depth_noise, depth_offset, smooth, sy, sx, dropout, oy, ox, mix, sensor, use_noise,
-                 exact, labels, rgb, depth):
+                 colours, fine, coarse, specks, tile_side, mip_levels, fine_scale, coarse_scale,
+                 fine_contrast, coarse_contrast, speck_contrast, wet, water_rgb, moss_rgb, has_layout, frame,
+                 rows_y, edges, mean, dev, window, light, sun, shadowed, vignette, colour_noise,
+                 colour_offset, depth_noise, depth_offset, smooth, sy, sx, dropout, oy, ox, mix, sensor,
+                 use_noise, exact, labels, rgb, depth):
     """Everything after the primary cast, one pixel at a time.
 
     ``t``, ``prim``, ``normals``: Open3D's hit distance, primitive id (``>= n_tri`` = miss) and
@@ -182,8 +196,8 @@ def frame_kernel(origin, R, ray_u, ray_v, t, prim, normals, n_tri, tri_labels, m
         footprint = z0 * inv_f / np.sqrt(max(cos_inc, 0.05))
         lod = np.log2(max(footprint * fine_scale, 1e-6))
         a0, a1, a2, water = _albedo(k, px, py, pz, nz, lod, materials, colours, fine, coarse, specks,
-                                    fine_scale, coarse_scale, fine_contrast, coarse_contrast, speck_contrast,
-                                    wet, water_rgb, moss_rgb)
+                                    tile_side, mip_levels, fine_scale, coarse_scale, fine_contrast,
+                                    coarse_contrast, speck_contrast, wet, water_rgb, moss_rgb)
         label = tri_labels[k]
         if label == PLANT and has_layout:
             label = ground_class(px, py, frame, rows_y, edges, mean, dev, window)

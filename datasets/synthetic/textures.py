@@ -49,16 +49,21 @@ def speck_field(rng: np.random.Generator, size: int, cycles: float, coverage: fl
     return (np.sign(g) * np.clip((np.abs(g) - q) / (0.25 * q), 0, 1)).astype(np.float32)
 
 
-def mip_stack(tile: np.ndarray, levels: int) -> np.ndarray:
-    """``(levels, N, N)``: ``tile`` (``N x N``, N a power of two) averaged over 2^l x 2^l texel blocks
-    at level l, each block's mean repeated over the block, so that every level is read with the
-    texel index of level 0."""
+def mip_pyramid(tile: np.ndarray, levels: int) -> np.ndarray:
+    """``tile`` (``N x N``, N a power of two) and its block means, flat: level l (side N / 2^l, each
+    texel the mean of a 2^l x 2^l block of the tile) starts at ``mip_offset(N, l)``. Small enough
+    (4/3 of the tile) to stay in the cache where a full-size copy per level would not."""
     n = tile.shape[0]
     if levels < 2 or n % (1 << (levels - 1)):
-        raise ValueError(f"mip_stack: {levels} levels need a side divisible by {1 << (levels - 1)}, got {n}")
-    out = np.empty((levels, n, n), np.float32)
-    for level in range(levels):
-        b = 1 << level
-        means = tile.reshape(n // b, b, n // b, b).mean(axis=(1, 3))
-        out[level] = np.repeat(np.repeat(means, b, axis=0), b, axis=1)
-    return out
+        raise ValueError(f"mip_pyramid: {levels} levels need a side divisible by {1 << (levels - 1)}, "
+                         f"got {n}")
+    parts = [tile.astype(np.float32)]
+    for _ in range(1, levels):
+        m = parts[-1].shape[0] // 2
+        parts.append(parts[-1].reshape(m, 2, m, 2).mean(axis=(1, 3)))
+    return np.concatenate([p.ravel() for p in parts]).astype(np.float32)
+
+
+def mip_offset(n: int, level: int) -> int:
+    """Where level ``level`` of an ``n x n`` tile's ``mip_pyramid`` starts."""
+    return sum((n >> k) ** 2 for k in range(level))
