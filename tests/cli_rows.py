@@ -21,7 +21,10 @@ import traceback
 
 
 def run_one(argv: list[str], env: dict[str, str]) -> dict:
-    saved_env, saved_argv = dict(os.environ), sys.argv
+    saved_env, saved_argv, saved_path = dict(os.environ), sys.argv, list(sys.path)
+    # what the interpreter puts first on the path: the script's folder, or for -m the working
+    # folder (the repository: its packages import without the project being installed)
+    sys.path.insert(0, os.getcwd() if argv[0] == "-m" else os.path.dirname(os.path.abspath(argv[0])))
     out, err = io.StringIO(), io.StringIO()
     code = 0
     os.environ.update(env)
@@ -42,6 +45,7 @@ def run_one(argv: list[str], env: dict[str, str]) -> dict:
         code = 1
     finally:
         sys.argv = saved_argv
+        sys.path[:] = saved_path
         os.environ.clear()
         os.environ.update(saved_env)
         if "hydra" in sys.modules:  # the next command's hydra.main starts afresh
