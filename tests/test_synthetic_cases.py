@@ -234,5 +234,11 @@ def test_cases_are_valid_short_surveys_past_a_pole_line(capsys: pytest.CaptureFi
     assert gh["reference"] == GreenhouseConfig(seed=CASE_SURVEY["seed"], hall_width=CASE_SURVEY["hall_width"])
     with pytest.raises(ConfigError, match="unknown case"):
         case_survey("flooded")
-    assert main([]) == 2 and main(["cases", "/nonexistent", "flooded"]) == 2
+    assert main([]) == 2
     assert "usage" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:  # bad input: one line and exit status 2 (core.cli)
+        main(["cases", "/nonexistent", "flooded"])
+    assert stop.value.code == 2
+    assert capsys.readouterr().err.strip() == (
+        "python -m datasets.synthetic.survey: cases: unknown case 'flooded'; one of "
+        f"{tuple(CASES)}")
