@@ -9,6 +9,18 @@ import numpy as np
 
 from core.classes import GREENHOUSE
 
+#: train.py overrides for a run of two iterations at 32 x 32 on the CPU (the CLI tests' tiny run)
+TINY_TRAINING = [
+    "dataset.input_size=[32,32]",
+    "schedule.max_iters=2",
+    "schedule.warmup_iters=1",
+    "val_every=2",
+    "checkpoint_every=2",
+    "batch_size=2",
+    "dataset.num_workers=0",
+    "progress=false",
+]
+
 COLOURS = np.array([[40, 40, 40], [40, 160, 40], [140, 90, 50], [170, 170, 160]], np.uint8)
 
 

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
-from seg_data import write_folder_dataset
+from seg_data import TINY_TRAINING, write_folder_dataset
 
 from core.classes import UNKNOWN
 from core.cli import BAD_INPUT, ArgumentParser, fail, message, one_line_errors
@@ -113,16 +113,6 @@ def test_hydra_errors_of_composition_and_of_the_task_are_one_line(tmp_path) -> N
 
 PY = sys.executable
 PROGRESS = re.compile(r"\d+%\|")  # tqdm's progress lines on stderr, not messages
-TRAIN_SIZE = [
-    "dataset.input_size=[32,32]",
-    "schedule.max_iters=2",
-    "schedule.warmup_iters=1",
-    "val_every=2",
-    "checkpoint_every=2",
-    "batch_size=2",
-    "dataset.num_workers=0",
-    "progress=false",
-]
 
 
 @dataclass(frozen=True)
@@ -157,7 +147,7 @@ def _train(folder: Path, damage: Callable[[Path], object] | None = None, *extra:
         "train.py",
         "dataset=folder",
         f"dataset.root={root}",
-        *TRAIN_SIZE,
+        *TINY_TRAINING,
         f"hydra.run.dir={run}",
         *extra,
     ]
@@ -289,7 +279,7 @@ ROWS = [
             PY,
             "train.py",
             f"dataset.root={f / 'segmentaton'}",
-            *TRAIN_SIZE,
+            *TINY_TRAINING,
             f"hydra.run.dir={_old_run(f / 'run')}",
         ],
         "segmentaton does not exist (the twin's data set is rendered on first use only into "

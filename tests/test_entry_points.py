@@ -12,7 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from seg_data import write_folder_dataset
+from seg_data import TINY_TRAINING, write_folder_dataset
 
 from core.classes import GREENHOUSE, UNKNOWN
 from core.gridmap import SemanticGridMap
@@ -52,14 +52,7 @@ def chain(tmp_path_factory) -> dict[str, Path]:
         "train.py",
         "dataset=folder",
         f"dataset.root={data}",
-        "dataset.input_size=[32,32]",
-        "schedule.max_iters=2",
-        "schedule.warmup_iters=1",
-        "val_every=2",
-        "checkpoint_every=2",
-        "batch_size=2",
-        "dataset.num_workers=0",
-        "progress=false",
+        *TINY_TRAINING,
         f"hydra.run.dir={run}",
     )
     _run(
