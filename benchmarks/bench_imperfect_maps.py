@@ -9,11 +9,12 @@ fitted to any of these maps) works the task's beds:
    SC-A* and the grid A* / RRT baselines; every path is then checked cell by cell against the
    *true* map (``planning.evaluate.evaluate_path``): its violations there are crop crushed.
 
-Reported per planner and per SC-A* variant (lateral shifts off / on, cleanup off / on): the
-share of the bed legs possible on the truth that were completed on the observed map, the share
-of completed bed legs with 0 violations against the truth, the mean violations per completed
-leg, and the search time per leg. The SC-A* variants are the measurement behind
-``search.lateral_shift_cells``.
+Reported per planner and per SC-A* variant (beds worked along their rows or on the lattice,
+lateral shifts, edge cost, which cleanup): the share of the bed legs possible on the truth that
+were completed on the observed map, the share of completed bed legs with 0 violations against
+the truth, the mean violations per completed leg, and the search time per leg. The variants are
+the measurement behind ``search.bed_motion``, ``search.lateral_shift_cells``, ``costs.edge`` and
+the cleanup defaults.
 
     .venv/bin/python -m benchmarks.bench_imperfect_maps            # the 50-map set
     .venv/bin/python -m benchmarks.bench_imperfect_maps --quick    # 10 maps, SC-A* only
@@ -65,36 +66,36 @@ TURN_ZONE = ["paved_path"]
 
 CLEANUPS = {
     "none": None,
-    "seams+breaks": CleanupConfig(remove_path_specks_m2=None),  # without the path-edge specks
-    "default": CleanupConfig(),  # conf/cleanup.yaml: seams, path-edge specks, short breaks
-    "rows": CleanupConfig(fit_furrow_rows_margin_m=0.0),  # plus the furrow-row fit
-    "rows margin": CleanupConfig(fit_furrow_rows_margin_m=0.05),  # the fit, a cell inside at 5 cm
+    "default": CleanupConfig(),  # conf/cleanup.yaml: seams, path-edge specks, the row fit, short breaks
+    "no row fit": CleanupConfig(fit_furrow_rows_margin_m=None),  # the defaults before the row fit
     "no breaks": CleanupConfig(close_furrow_breaks_m=None),  # the defaults less the furrow breaks
 }
 
 
 @dataclass(frozen=True)
 class Variant:
-    """One way of planning on the observed map: a planner, its lateral shifts, the cleanup used."""
+    """One way of planning on the observed map: a planner, how it works a bed, its lateral shifts,
+    its edge cost, the cleanup used."""
 
     name: str
     planner: str = "sc_astar"
+    bed_motion: str = "row"  # conf/plan.yaml search.bed_motion
     shift_cells: int = 0
     cleanup: str = "default"
     edge: float = 1.0  # conf/plan.yaml
 
 
-BUILT_EXTRA = "SC-A*, cleanup without furrow breaks"  # also reported for built maps
+BUILT_EXTRA = "SC-A*, lattice, cleanup without the row fit"  # the defaults before row following
 VARIANTS = (
-    Variant("SC-A* (the defaults: K=0, edge cost 1, cleanup default)"),
-    Variant("SC-A*, edge cost 0 (the paper's costs)", edge=0.0),
-    Variant("SC-A*, edge cost 0, cleanup seams+breaks", edge=0.0, cleanup="seams+breaks"),
-    Variant("SC-A*, no cleanup", cleanup="none"),
-    Variant("SC-A*, K=8", shift_cells=8),
-    Variant("SC-A*, cleanup rows", cleanup="rows"),
-    Variant("SC-A*, cleanup rows, edge cost 0", cleanup="rows", edge=0.0),
-    Variant("SC-A*, K=8, cleanup rows margin", shift_cells=8, cleanup="rows margin"),
-    Variant("SC-A*, cleanup without furrow breaks", cleanup="no breaks"),
+    Variant("SC-A* (the defaults: row following, cleanup default)"),
+    Variant("SC-A*, row following, cleanup without the row fit", cleanup="no row fit"),
+    Variant("SC-A*, row following, no cleanup", cleanup="none"),
+    Variant("SC-A*, row following, cleanup without furrow breaks", cleanup="no breaks"),
+    Variant(BUILT_EXTRA, bed_motion="lattice", cleanup="no row fit"),
+    Variant("SC-A*, lattice, cleanup default", bed_motion="lattice"),
+    Variant("SC-A*, lattice K=8, cleanup default", bed_motion="lattice", shift_cells=8),
+    Variant("SC-A*, lattice, edge cost 0 (the paper's costs), cleanup without the row fit",
+            bed_motion="lattice", cleanup="no row fit", edge=0.0),
     Variant("grid A*", planner="astar"),
     Variant("RRT", planner="rrt"),
 )
@@ -107,7 +108,7 @@ class MapRun:
         self.m = m
         self.robot = robot
         self._grids: dict[str, SemanticGridMap] = {}
-        self._legs: dict[tuple[str, int, float], tuple[SCAStar, list] | None] = {}
+        self._legs: dict[tuple[str, int, float, str], tuple[SCAStar, list] | None] = {}
 
     def grid(self, cleanup: str) -> SemanticGridMap:
         if cleanup not in self._grids:
@@ -115,7 +116,7 @@ class MapRun:
             self._grids[cleanup] = self.m.observed if cfg is None else clean_map(self.m.observed, cfg).grid
         return self._grids[cleanup]
 
-    def legs(self, grid: SemanticGridMap, key: tuple[str, int, float]) -> tuple[SCAStar, list] | None:
+    def legs(self, grid: SemanticGridMap, key: tuple[str, int, float, str]) -> tuple[SCAStar, list] | None:
         """SC-A* for the map and the task's legs (goal states from its tables, so that every
         planner gets the same legs, as in python -m planning); None when none can be placed."""
         if key not in self._legs:
@@ -126,7 +127,7 @@ class MapRun:
                              lateral_shift_cells=key[1])
                 task = parse_task({"goals": [{"bed": b} for b in BEDS], "end": "exit",
                                    "entrance": self.m.scene["entrance"], "exit": self.m.scene["exit"]})
-                self._legs[key] = sc, task_legs(task, sc.tables, grid=grid, layout=layout)
+                self._legs[key] = sc, task_legs(task, sc.tables, grid=grid, layout=layout, bed_motion=key[3])
             except (ValueError, TaskError):
                 pass
         return self._legs[key]
@@ -135,7 +136,7 @@ class MapRun:
         grid = self.m.truth if on_truth else self.grid(variant.cleanup)
         sc_only = variant.planner == "sc_astar"
         key = ("truth" if on_truth else variant.cleanup, variant.shift_cells if sc_only else 0,
-               variant.edge if sc_only else 0.0)
+               variant.edge if sc_only else 0.0, variant.bed_motion)
         built = self.legs(grid, key)
         if built is None:
             return None
@@ -190,9 +191,13 @@ def _bed_legs(outcome: TaskOutcome | None) -> dict[str, tuple[bool, list]]:
 
 
 def reference(run: MapRun) -> dict[str, bool]:
-    """The bed legs the robot can do on the true map (SC-A* with K=8 shifts, which follows the rows)."""
-    outcome = run.plan(Variant("truth", shift_cells=8), on_truth=True)
-    return {name: ok for name, (ok, _) in _bed_legs(outcome).items()}
+    """The bed legs the robot can do on the true map: those SC-A* completes there working the beds
+    along their rows or on the lattice with K=8 lateral shifts (which follows the rows' drift)."""
+    possible: dict[str, bool] = {}
+    for variant in (Variant("truth, rows"), Variant("truth, K=8", bed_motion="lattice", shift_cells=8)):
+        for name, (ok, _) in _bed_legs(run.plan(variant, on_truth=True)).items():
+            possible[name] = possible.get(name, False) or ok
+    return possible
 
 
 def judge(run: MapRun, variant: Variant, possible: dict[str, bool]) -> dict:
@@ -307,7 +312,8 @@ def main() -> None:
              "entrance to exit.",
              "Planned on the observed (degraded) map after the named cleanup; every path judged on the TRUE "
              "map (the twin's layout with slanted rows): its violations there are crop crushed. Legs "
-             "possible = the bed legs the same robot completes on the true map (SC-A*, K=8).",
+             "possible = the bed legs the same robot completes on the true map (SC-A* along the rows or "
+             "with K=8 shifts).",
              f"Pictures ({best['variant']}, {shown.name if shown else 'none'}): "
              "outputs/bench/imperfect_maps_observed.png "
              "and imperfect_maps_truth.png."]

@@ -152,7 +152,7 @@ def main() -> None:
             "exit": scene["exit"],
         }
     )
-    legs = task_legs(task, planner.tables, grid=grid, layout=layout)
+    legs = task_legs(task, planner.tables, grid=grid, layout=layout, bed_motion="lattice")
     print(
         f"greenhouse {grid.shape} cells at {grid.resolution} m, robot {robot}, Theta precompute "
         f"{planner.precompute_s:.2f} s (planner set-up {precompute:.2f} s incl. JIT load)"

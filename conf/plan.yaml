@@ -25,6 +25,7 @@ search:
   time_budget_s: 30.0
   prune_dead_ends: true     # exact: skip moves into runs where the robot can never turn (beds); unused with shifts
   lateral_shift_cells: 0    # shift one cell sideways over this many cells to follow a drifting furrow (0 = off)
+  bed_motion: row           # row: work a bed along its fitted rows at their angle; lattice: on the 8 headings
 
 baselines:
   inflation_m: null         # square inflation of background/unknown; null = the inscribed radius min(L, W) / 2

@@ -5,9 +5,9 @@ errors that block a tracked robot for reasons that are not there in the greenhou
 repairs four kinds of them, each optional, and writes what it changed as a layer beside the
 cleaned map (``cleanup_layer.npy``: 0 = unchanged, ``SEAM_FILLED``, ``SPECK_REMOVED``,
 ``ROW_FITTED``, ``BREAK_CLOSED``), so that the plan's picture and any count of crushed crop can
-tell an edit from a measurement. The two described here, and ``remove_path_specks`` (on by
-default) and ``fit_furrow_rows`` (off), whose docstrings say what they do; docs/planning.md
-("Map cleanup") gives what each is worth on maps the planner was not tuned on.
+tell an edit from a measurement. The two described here, and ``remove_path_specks`` and
+``fit_furrow_rows``, whose docstrings say what they do (all four on by default);
+docs/planning.md ("Map cleanup") gives what each is worth on maps the planner was not tuned on.
 
 Thin unknown seams. A map built by ``infer_rgbd.py`` from a drive along the paved path holds, at
 the mouth of every furrow, a pocket of unknown cells a few cells thick between the path and the
@@ -46,7 +46,7 @@ from core.classes import UNKNOWN
 from core.config import require
 from core.gridmap import SemanticGridMap
 from core.io import atomic_path, save_png, write_json
-from planning.greenhouse import detect_layout, sheared_grid
+from planning.greenhouse import bed_area_frame, detect_layout, furrow_edge_fit
 
 log = logging.getLogger(__name__)
 
@@ -140,46 +140,20 @@ def close_furrow_breaks(grid: SemanticGridMap, max_break_m: float) -> tuple[Sema
     )
 
 
-def robust_line(
-    t: np.ndarray, v: np.ndarray, rounds: int = 3, keep_cells: float = 1.5
-) -> tuple[float, float]:
-    """``(a, b)`` of ``v ~ a + b t`` by least squares, refitted ``rounds`` times on the points within
-    ``keep_cells`` (or twice the median residual, if larger) of the last fit."""
-    keep = np.ones(len(t), bool)
-    a, b = float(np.median(v)), 0.0
-    for _ in range(rounds + 1):
-        if keep.sum() < 2 or np.ptp(t[keep]) == 0:
-            break
-        b, a = (float(c) for c in np.polyfit(t[keep], v[keep], 1))
-        residual = np.abs(v - (a + b * t))
-        keep = residual <= max(keep_cells, 2 * float(np.median(residual)))
-    return a, b
-
-
-def _furrow_edges(band: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rows of ``band`` (furrow mask, rows = depth) holding furrow cells, and their first and last
-    furrow column."""
-    rows = np.nonzero(band.any(1))[0]
-    left = band[rows].argmax(1)
-    right = band.shape[1] - 1 - band[rows][:, ::-1].argmax(1)
-    return rows, left, right
-
-
 def fit_furrow_rows(
     grid: SemanticGridMap, margin_m: float, window_m: float = 0.15
 ) -> tuple[SemanticGridMap, int]:
-    """The map with each furrow's edges fitted as straight lines along the beds, the planting_bed
-    cells between the fitted edges (less ``margin_m`` on each side) relabelled furrow, and the
-    number of cells relabelled.
+    """The map with each furrow made the straight band fitted to it, and the cells changed.
 
     A furrow of a built map has edges that wander by a cell or two from row to row, breaks and a
-    ragged mouth, while the furrow itself is a straight channel, at its own slight angle. In the
-    layout's frame (bed area sheared by the rows' slope, ``planning.greenhouse``), each furrow's
-    first and last furrow cell per row, within ``window_m`` of the strip the layout found, are
-    fitted by ``robust_line`` against the depth into the beds, from the path's edge to the
-    furrow's last observed row. The margin keeps the relabelled band inside the fitted edges, so
-    that a fit off by a cell does not put a track on the bed. Background (poles), paved path and
-    unknown cells are never changed, and nothing becomes planting_bed.
+    ragged mouth, while the furrow itself is a straight channel of one width, at its own slight
+    angle. In the layout's frame (bed area sheared by the rows' slope, ``planning.greenhouse``),
+    each furrow's centre line and width are fitted to its cells within ``window_m`` of the strip
+    the layout found, from the path's edge to the furrow's last observed row
+    (``planning.greenhouse.furrow_edge_fit``). The band, narrowed by ``margin_m`` on both sides,
+    becomes the furrow: planting_bed cells inside it become furrow, furrow cells beside it
+    (within the window) planting_bed. Background (poles), paved path and unknown cells are
+    never changed.
     """
     try:
         layout = detect_layout(grid)
@@ -189,32 +163,31 @@ def fit_furrow_rows(
     furrow, bed = table.id("furrow"), table.id("planting_bed")
     res = grid.resolution
     margin, window = int(round(margin_m / res)), int(round(window_m / res))
-    ny, nx = grid.shape
-    step = layout.beds_towards_y
-    rows = np.arange(layout.edge_row, ny) if step > 0 else np.arange(layout.edge_row, -1, -1)  # by depth
-    frame = sheared_grid(grid, layout).classes[rows]  # rows = depth, strips on fixed columns
-    relabel = np.zeros(frame.shape, bool)
+    nx = grid.shape[1]
+    rows, frame = bed_area_frame(grid, layout)
+    fitted = frame.copy()
     cols = np.arange(nx)
     for strip in layout.furrows:
-        lo, hi = max(0, strip.ix0 - window), min(nx - 1, strip.ix1 + window)
-        depth, left, right = _furrow_edges(frame[:, lo : hi + 1] == furrow)
-        if len(depth) < 3:
+        fit = furrow_edge_fit(frame, strip, furrow, window)
+        if fit is None:
             continue
-        reach = np.arange(int(depth.max()) + 1)
-        (al, bl), (ar, br) = robust_line(depth, lo + left), robust_line(depth, lo + right)
-        first = np.rint(al + bl * reach).astype(int) + margin
-        last = np.rint(ar + br * reach).astype(int) - margin
+        reach = np.arange(fit.reach)
+        first = np.rint(fit.first_column(reach)).astype(int) + margin
+        last = np.rint(fit.last_column(reach)).astype(int) - margin
         inside = (cols[None, :] >= first[:, None]) & (cols[None, :] <= last[:, None])
-        relabel[reach] |= inside & (frame[reach] == bed)
-    if not relabel.any():
+        near = (cols[None, :] >= strip.ix0 - window) & (cols[None, :] <= strip.ix1 + window)
+        fitted[reach] = np.where(inside & (frame[reach] == bed), furrow, fitted[reach])
+        fitted[reach] = np.where(near & ~inside & (frame[reach] == furrow), bed, fitted[reach])
+    changed = fitted != frame
+    if not changed.any():
         return grid, 0
     # back from the layout's frame: frame column c of map row iy is map column c + row_shift(iy)
-    d, c = np.nonzero(relabel)
+    d, c = np.nonzero(changed)
     iy = rows[d]
     ix = c + layout.row_shift(iy)
     ok = (ix >= 0) & (ix < nx)
     classes = grid.classes.copy()
-    classes[iy[ok], ix[ok]] = furrow
+    classes[iy[ok], ix[ok]] = fitted[d[ok], c[ok]]
     return (
         SemanticGridMap(classes, grid.resolution, grid.origin, table, dict(grid.metadata or {})),
         int(ok.sum()),
@@ -259,7 +232,7 @@ class CleanupConfig:
 
     fill_unknown_seams_m: float | None = 0.5
     remove_path_specks_m2: float | None = 0.005
-    fit_furrow_rows_margin_m: float | None = None
+    fit_furrow_rows_margin_m: float | None = 0.0
     close_furrow_breaks_m: float | None = 0.2
 
     def __post_init__(self) -> None:

@@ -8,6 +8,7 @@ from pathlib import Path
 import yaml
 
 from core.config import require, to_typed
+from planning.task import BED_MOTIONS
 
 ROBOT_PROFILES = Path(__file__).resolve().parents[1] / "conf" / "robot"
 
@@ -72,7 +73,8 @@ class CostConfig:
 
 @dataclass
 class SearchConfig:
-    """SC-A* options: turn-sweep check, where turning is allowed, budgets, dead-end pruning."""
+    """SC-A* options: turn-sweep check, where turning is allowed, budgets, dead-end pruning, lateral
+    shifts, and how a bed is worked (``bed_motion``)."""
 
     check_turn_sweep: bool = True
     turn_zone: list[str] | None = field(default_factory=lambda: ["paved_path"])
@@ -80,8 +82,10 @@ class SearchConfig:
     time_budget_s: float = 30.0
     prune_dead_ends: bool = True  # exact: skip moves into runs where the robot can never turn
     lateral_shift_cells: int = 0  # shift one cell sideways over this many (planning/primitives.py); 0 = off
+    bed_motion: str = "row"  # row: along the fitted rows (planning/rows.py); lattice: on the 8 headings
 
     def __post_init__(self) -> None:
+        require(self.bed_motion in BED_MOTIONS, "search.bed_motion", f"must be one of {BED_MOTIONS}")
         require(
             self.lateral_shift_cells == 0 or self.lateral_shift_cells >= 2,
             "search.lateral_shift_cells",

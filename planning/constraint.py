@@ -307,6 +307,27 @@ def violations_of(
     return out
 
 
+def states_ok(
+    grid: SemanticGridMap, robot: Robot, xs: np.ndarray, ys: np.ndarray, theta: float
+) -> np.ndarray:
+    """Theta for many poses at one angle at once (centres snapped to their cells, as
+    ``pose_violations``): ``(n,)`` booleans; cells outside the map read as unknown."""
+    track, body = footprint(robot, grid.resolution, theta)
+    iy, ix = (np.asarray(v, np.int64) for v in grid.world_to_cell(np.asarray(xs), np.asarray(ys)))
+    track_bad, body_bad = forbidden_masks(grid)
+    ny, nx = grid.shape
+
+    def any_bad(offsets: np.ndarray, bad: np.ndarray) -> np.ndarray:
+        y = iy[:, None] + offsets[None, :, 0]
+        x = ix[:, None] + offsets[None, :, 1]
+        inside = (y >= 0) & (y < ny) & (x >= 0) & (x < nx)
+        hit = np.ones(y.shape, bool)  # outside: unknown, forbidden under a track and the body
+        hit[inside] = bad[y[inside], x[inside]]
+        return hit.any(1)
+
+    return ~(any_bad(track, track_bad) | any_bad(difference(body, track), body_bad))
+
+
 def pose_violations(grid: SemanticGridMap, robot: Robot, x: float, y: float, theta: float) -> dict[str, int]:
     """Theta checked cell by cell for a pose at any angle (centre snapped to its cell)."""
     iy, ix = grid.world_to_cell(x, y)

@@ -241,6 +241,68 @@ def sheared_grid(grid: SemanticGridMap, layout: DetectedLayout) -> SemanticGridM
     return _sheared(grid, layout.path_iy0, layout.path_iy1, layout.beds_towards_y, layout.slope)
 
 
+def bed_area_frame(grid: SemanticGridMap, layout: DetectedLayout) -> tuple[np.ndarray, np.ndarray]:
+    """``(rows, frame)``: the map rows of the bed area ordered by depth from the path's edge, and
+    their classes in the layout's frame (``frame[d]`` is row ``rows[d]``, strips on fixed columns)."""
+    ny = grid.shape[0]
+    rows = np.arange(layout.edge_row, ny) if layout.beds_towards_y > 0 else np.arange(layout.edge_row, -1, -1)
+    return rows, sheared_grid(grid, layout).classes[rows]
+
+
+def robust_line(
+    t: np.ndarray, v: np.ndarray, rounds: int = 3, keep_cells: float = 1.5
+) -> tuple[float, float]:
+    """``(a, b)`` of ``v ~ a + b t`` by least squares, refitted ``rounds`` times on the points within
+    ``keep_cells`` (or twice the median residual, if larger) of the last fit."""
+    keep = np.ones(len(t), bool)
+    a, b = float(np.median(v)), 0.0
+    for _ in range(rounds + 1):
+        if keep.sum() < 2 or np.ptp(t[keep]) == 0:
+            break
+        b, a = (float(c) for c in np.polyfit(t[keep], v[keep], 1))
+        residual = np.abs(v - (a + b * t))
+        keep = residual <= max(keep_cells, 2 * float(np.median(residual)))
+    return a, b
+
+
+@dataclass(frozen=True)
+class FurrowEdgeFit:
+    """A furrow's two edges as lines in the layout's frame: its first and last furrow column at
+    depth ``d`` are ``left[0] + left[1] d`` and ``right[0] + right[1] d``, over depths ``0 .. reach - 1``."""
+
+    left: tuple[float, float]
+    right: tuple[float, float]
+    reach: int
+
+    def first_column(self, depth: np.ndarray) -> np.ndarray:
+        return self.left[0] + self.left[1] * depth
+
+    def last_column(self, depth: np.ndarray) -> np.ndarray:
+        return self.right[0] + self.right[1] * depth
+
+
+def furrow_edge_fit(frame: np.ndarray, furrow: Strip, furrow_id: int, window: int) -> FurrowEdgeFit | None:
+    """The straight edges of ``furrow`` fitted to the bed-area ``frame`` (``bed_area_frame``).
+
+    A built map's furrow edges wander by a cell or two from row to row and come with breaks and a
+    ragged mouth, while the furrow is a straight channel of one width at its own slight angle. Per
+    depth, the first and last furrow cell within ``window`` columns of the strip give a centre
+    and a width; the centres are fitted by ``robust_line`` and the width is their median, so the
+    two edges are parallel and each uses the other's rows too. None when fewer than 3 rows hold
+    furrow cells there.
+    """
+    lo, hi = max(0, furrow.ix0 - window), min(frame.shape[1] - 1, furrow.ix1 + window)
+    band = frame[:, lo : hi + 1] == furrow_id
+    depth = np.nonzero(band.any(1))[0]
+    if len(depth) < 3:
+        return None
+    first = lo + band[depth].argmax(1)
+    last = lo + band.shape[1] - 1 - band[depth][:, ::-1].argmax(1)
+    a, b = robust_line(depth, (first + last) / 2)
+    half = (float(np.median(last - first)) if len(depth) else 0.0) / 2
+    return FurrowEdgeFit((a - half, b), (a + half, b), int(depth.max()) + 1)
+
+
 SLIVER_SHARE = 0.5  # a bed strip narrower than this share of the median bed width is not a bed
 
 

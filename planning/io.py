@@ -17,7 +17,7 @@ from core.classes import GREENHOUSE
 from core.gridmap import SemanticGridMap
 from core.io import write_json, write_text
 from planning.runner import TaskOutcome
-from planning.types import GoalRegion, Pose
+from planning.types import GoalRegion, Pose, RowDrive
 
 _FREE, _BLOCKED = "paved_path", "background"
 
@@ -73,10 +73,15 @@ def plan_rows(outcome: TaskOutcome) -> list[str]:
     return lines
 
 
-def _goal_json(goal: Pose | GoalRegion | None) -> list | dict | None:
-    """A goal pose as ``[x, y, theta]``; a goal region as its name, box and representative pose."""
+def _goal_json(goal: Pose | GoalRegion | RowDrive | None) -> list | dict | None:
+    """A goal pose as ``[x, y, theta]``; a goal region as its name, box and representative pose;
+    a drive along a bed's rows as its name, ends and body angle."""
     if goal is None:
         return None
+    if isinstance(goal, RowDrive):
+        return {"row_drive": goal.name, "forward": goal.forward, "entry": list(goal.states[0]),
+                "far_end": list(goal.states[-1]), "theta": goal.theta, "entry_theta": goal.entry_theta,
+                "pose": [goal.pose.x, goal.pose.y, goal.pose.theta]}
     if isinstance(goal, GoalRegion):
         p = goal.pose
         return {"region": goal.name, "rows": [goal.iy0, goal.iy1], "columns": [goal.ix0, goal.ix1],

@@ -167,7 +167,8 @@ def run(cfg: PlanConfig, sources: MapSources | None = None) -> PlanRun:
     sc = make_planner("sc_astar", cfg, grid=grid, robot=robot)
     # Goal states are placed with SC-A*'s tables, so every planner gets the same legs.
     try:
-        legs = task_legs(task, sc.tables, grid=grid, layout=layout, end_tolerance_m=cfg.bed_end_tolerance_m)
+        legs = task_legs(task, sc.tables, grid=grid, layout=layout, end_tolerance_m=cfg.bed_end_tolerance_m,
+                         bed_motion=cfg.search.bed_motion)
     except TaskError as err:
         # the map cannot hold the task at all (no paved path, nowhere to stand): one undone leg
         # carries the reason, so that the outputs are written and the CLI exits 1 with it

@@ -9,13 +9,14 @@ from core.gridmap import SemanticGridMap
 from planning.evaluate import evaluate_path
 from planning.robot import Robot
 from planning.task import Leg
-from planning.types import GOAL_INVALID, OK, GoalRegion, PlanResult, Pose, Waypoint
+from planning.types import GOAL_INVALID, OK, GoalRegion, PlanResult, Pose, RowDrive, Waypoint
 
 VERIFICATION_FAILED = "verification_failed"
 
 
 class Planner(Protocol):
-    """A planner from a start pose to a goal pose (or, where ``accepts_regions``, a goal region)."""
+    """A planner from a start pose to a goal pose (or, where ``accepts_regions``, a goal region or
+    a drive along a bed's rows)."""
 
     name: str
 
@@ -72,8 +73,9 @@ def run_legs(
 
     A leg whose goal could not be placed (``leg.error``) or whose search fails is recorded with
     its reason and the robot stays put. A planner that takes goal points only is given a goal
-    region's representative pose. ``must_satisfy_theta`` (SC-A*) turns any violation the
-    evaluator finds into the status ``verification_failed``.
+    region's representative pose, or where a drive along a bed's rows ends.
+    ``must_satisfy_theta`` (SC-A*) turns any violation the evaluator finds into the status
+    ``verification_failed``.
     """
     outcomes = []
     here = legs[0].start if legs else None
@@ -82,7 +84,7 @@ def run_legs(
         if leg.error or leg.goal is None:
             outcomes.append(LegOutcome(leg, PlanResult(planner.name, GOAL_INVALID, reason=leg.error)))
             continue
-        goal = leg.goal.pose if isinstance(leg.goal, GoalRegion) and not regions else leg.goal
+        goal = leg.goal.pose if isinstance(leg.goal, GoalRegion | RowDrive) and not regions else leg.goal
         result = planner.plan(here, goal)
         metrics = {}
         if result.found:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -10,6 +11,7 @@ from core.gridmap import SemanticGridMap
 from planning.constraint import ConstraintTables, compute_tables, describe, edge_counts, violations_of
 from planning.primitives import ACTION_NAMES, SHIFT_LEFT, Costs, shift_body_angle, shift_offsets
 from planning.robot import N_HEADINGS, Robot, footprint, heading_angle, heading_index
+from planning.rows import drive_cost, drive_waypoints
 from planning.search import FOUND, OUT_OF_EXPANSIONS, OUT_OF_TIME, compile_search, dead_ends, sc_astar_kernel
 from planning.types import (
     BUDGET_EXHAUSTED,
@@ -20,6 +22,7 @@ from planning.types import (
     GoalRegion,
     PlanResult,
     Pose,
+    RowDrive,
     Waypoint,
 )
 
@@ -150,9 +153,11 @@ class SCAStar:
         return np.array([heading, iy, iy, ix, ix], np.int64), np.ones((1, 1), bool), ""
 
     # ------------------------------------------------------------------ planning
-    def plan(self, start: Pose, goal: Pose | GoalRegion) -> PlanResult:
-        """Plan from ``start`` to ``goal`` (a pose or the cheapest state of a region); a start
-        without heading takes its first valid heading."""
+    def plan(self, start: Pose, goal: Pose | GoalRegion | RowDrive) -> PlanResult:
+        """Plan from ``start`` to ``goal`` (a pose, the cheapest state of a region, or a drive along
+        a bed's rows); a start without heading takes its first valid heading."""
+        if isinstance(goal, RowDrive):
+            return self._follow_row(start, goal)
         t0 = time.perf_counter()
         why = self.state_reason(start)
         box, cells, goal_why = self._goal_set(goal)
@@ -199,6 +204,24 @@ class SCAStar:
         return PlanResult(
             self.name, OK, self.waypoints(states, actions), float(cost), int(expansions), elapsed
         )
+
+    def _follow_row(self, start: Pose, drive: RowDrive) -> PlanResult:
+        """Up a bed: SC-A* to the drive's entry, then the drive; back: the drive in reverse, from
+        its far end only (``planning.rows``, whose drives were checked with Theta when built)."""
+        c = self.costs
+        cost = drive_cost(drive, step=c.step, reverse=c.reverse, turn=c.turn)
+        if drive.forward:
+            result = self.plan(start, drive.entry)
+            if result.found:
+                result.waypoints += drive_waypoints(drive)
+                result.cost += cost
+            return result
+        far = drive.states[-1]
+        if math.hypot(start.x - far[0], start.y - far[1]) > 0.5 * self.grid.resolution:
+            return PlanResult(self.name, START_INVALID, reason=(
+                f"start invalid: ({start.x:.2f}, {start.y:.2f}) is not the far end of the drive to "
+                f"{drive.name} at ({far[0]:.2f}, {far[1]:.2f})"))
+        return PlanResult(self.name, OK, drive_waypoints(drive), cost)
 
     def _failure_status(self, status: int) -> str:
         return BUDGET_EXHAUSTED if status in (OUT_OF_EXPANSIONS, OUT_OF_TIME) else UNREACHABLE

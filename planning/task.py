@@ -33,7 +33,10 @@ from core.gridmap import SemanticGridMap
 from planning.constraint import ConstraintTables, describe, violations_of
 from planning.greenhouse import DetectedLayout, Strip
 from planning.robot import N_HEADINGS, footprint, heading_angle
-from planning.types import GoalRegion, Pose
+from planning.rows import RowError, row_drives
+from planning.types import GoalRegion, Pose, RowDrive
+
+BED_MOTIONS = ("lattice", "row")
 
 
 class TaskError(ValueError):
@@ -67,7 +70,7 @@ class Leg:
 
     name: str
     start: Pose
-    goal: Pose | GoalRegion | None
+    goal: Pose | GoalRegion | RowDrive | None
     error: str = ""
 
 
@@ -224,7 +227,7 @@ def bed_goals(
             "so the tracks cannot straddle it"
         )
     step = layout.beds_towards_y
-    hb = 2 if step > 0 else 6
+    hb = bed_heading(layout)
     half = tables.robot.length_m / 2
     bed_end = bed.y_max if step > 0 else bed.y_min
     depth = layout.depth(np.arange(grid.shape[0]))
@@ -237,20 +240,41 @@ def bed_goals(
         raise TaskError(why)
     far = valid & (depth == depth[deepest])[:, None]
     centre = (bed.x_centre, float(y))
-    path = np.zeros(grid.shape, bool)
-    path[layout.path_iy0 : layout.path_iy1 + 1] = True
-    turnable = tables.turn_ok[hb] | tables.turn_ok[(hb - 1) % N_HEADINGS]
-    back = path & _corridor(grid, layout, left.ix0, right.ix1) & tables.state_ok[hb] & turnable
-    if not back.any():
-        raise TaskError(
-            f"bed {bed.index}: nowhere on the paved path in front of it "
-            f"(x {left.x_min:.2f}..{right.x_max:.2f} m) can the robot turn to face it"
-        )
+    back = entry_cells(tables, grid, layout, bed=bed)
     mid = (bed.x_centre, (layout.path_y_min + layout.path_y_max) / 2)
     return (
         _region(f"the far end of bed {bed.index}", hb, far, grid, centre),
         _region(f"the path in front of bed {bed.index}", hb, back, grid, mid),
     )
+
+
+def bed_heading(layout: DetectedLayout) -> int:
+    """The lattice heading that faces into the beds from the paved path."""
+    return 2 if layout.beds_towards_y > 0 else 6
+
+
+def entry_cells(
+    tables: ConstraintTables, grid: SemanticGridMap, layout: DetectedLayout, *, bed: Strip
+) -> np.ndarray:
+    """Full-map mask of the paved path cells in front of ``bed`` and its furrows where a state
+    facing the beds holds Theta and may turn; a ``TaskError`` when there are none."""
+    left, right = layout.furrows_beside(bed)
+    if left is None or right is None:
+        raise TaskError(
+            f"bed {bed.index}: a furrow is missing on its {'low' if left is None else 'high'}-x side, "
+            "so the tracks cannot straddle it"
+        )
+    hb = bed_heading(layout)
+    path = np.zeros(grid.shape, bool)
+    path[layout.path_iy0 : layout.path_iy1 + 1] = True
+    turnable = tables.turn_ok[hb] | tables.turn_ok[(hb - 1) % N_HEADINGS]
+    cells = path & _corridor(grid, layout, left.ix0, right.ix1) & tables.state_ok[hb] & turnable
+    if not cells.any():
+        raise TaskError(
+            f"bed {bed.index}: nowhere on the paved path in front of it "
+            f"(x {left.x_min:.2f}..{right.x_max:.2f} m) can the robot turn to face it"
+        )
+    return cells
 
 
 def _deepest_row(valid: np.ndarray, depth: np.ndarray) -> int:
@@ -320,9 +344,15 @@ def task_legs(
     *,
     grid: SemanticGridMap,
     layout: DetectedLayout | None,
+    bed_motion: str,
     end_tolerance_m: float = 0.5,
 ) -> list[Leg]:
-    """The legs of a task: one per pose goal, two per worked bed, one to the end."""
+    """The legs of a task: one per pose goal, two per worked bed, one to the end.
+
+    ``bed_motion``: ``lattice`` works a bed on SC-A*'s headings (goal regions at its far end and
+    back on the path); ``row`` drives it along its fitted rows (``planning.rows``)."""
+    if bed_motion not in BED_MOTIONS:
+        raise ValueError(f"bed_motion must be one of {BED_MOTIONS}, got {bed_motion!r}")
     _check_poses_inside(task, grid)
     needs_layout = (
         task.start in ("entrance", "exit")
@@ -348,8 +378,13 @@ def task_legs(
             continue
         try:
             bed = layout.bed(goal.bed)  # type: ignore[union-attr]
-            far, entry = bed_goals(tables, grid, layout, bed=bed, end_tolerance_m=end_tolerance_m)
-        except (KeyError, TaskError) as err:
+            if bed_motion == "row" and goal.operate:
+                entries = entry_cells(tables, grid, layout, bed=bed)
+                far, entry = row_drives(tables, grid, layout, bed=bed, entries=entries,
+                                        hb=bed_heading(layout), end_tolerance_m=end_tolerance_m)
+            else:
+                far, entry = bed_goals(tables, grid, layout, bed=bed, end_tolerance_m=end_tolerance_m)
+        except (KeyError, TaskError, RowError) as err:
             # The robot stays where it is and the task goes on with the next goal.
             legs.append(Leg(f"bed {goal.bed}", here, None, error=f"goal invalid: {err.args[0]}"))
             continue

@@ -46,6 +46,31 @@ class GoalRegion:
 
 
 @dataclass(frozen=True)
+class RowDrive:
+    """A bed worked along its rows (``planning.rows``): the robot's centre at ``states`` (x, y),
+    one cell apart from the entry on the paved path to the far end, body at ``theta``; at the
+    entry it turns in place between ``entry_theta`` (a lattice heading) and ``theta``.
+
+    ``forward``: the leg up the bed (SC-A* to the entry, then the drive); else the leg back down
+    in reverse to the entry. ``pose`` is where the leg ends, for planners that take a goal point.
+    """
+
+    states: tuple[tuple[float, float], ...]
+    theta: float
+    entry_theta: float
+    forward: bool
+    name: str
+
+    @property
+    def entry(self) -> Pose:
+        return Pose(*self.states[0], self.entry_theta)
+
+    @property
+    def pose(self) -> Pose:
+        return Pose(*self.states[-1], self.theta) if self.forward else self.entry
+
+
+@dataclass(frozen=True)
 class Waypoint:
     """One state of a path and the action that reached it (``start`` for the first)."""
 

@@ -8,7 +8,8 @@ import pytest
 
 from core.classes import UNKNOWN
 from core.gridmap import SemanticGridMap
-from planning.cleanup import ROW_FITTED, CleanupConfig, clean_map, fit_furrow_rows, robust_line
+from planning.cleanup import ROW_FITTED, CleanupConfig, clean_map, fit_furrow_rows
+from planning.greenhouse import robust_line
 from tests.test_planning import BED, BG, FURROW, PATH
 from tests.test_planning_rows import slanted_map
 
@@ -51,37 +52,50 @@ def test_fitted_rows_repair_furrows_without_touching_true_beds(degrees: float) -
     fitted, n = fit_furrow_rows(damaged, margin_m=0.0)
     changed = fitted.classes != damaged.classes
     assert n == changed.sum() > 0
-    assert (fitted.classes[changed] == FURROW).all() and (damaged.classes[changed] == BED).all()
-    # the break is closed; an edge narrowed by a cell on half the rows fits half a cell inside
-    # and rounds to either side, so about half of that jitter is repaired; what is relabelled
-    # was furrow in the truth, up to one cell at a fitted edge where the truth's sheared rows step
-    assert (fitted.classes[40:43, _second_furrow(truth, 40)[1:-1]] == FURROW).all()
-    repaired = changed & (truth.classes == FURROW)
-    wrong = changed & (truth.classes != FURROW)
+    # only bed and furrow trade places: the band inside the fitted edges becomes furrow, furrow
+    # cells beside it bed
+    assert np.isin(fitted.classes[changed], [BED, FURROW]).all()
+    assert np.isin(damaged.classes[changed], [BED, FURROW]).all()
+    assert (fitted.classes[40:43, _second_furrow(truth, 40)[1:-1]] == FURROW).all()  # the break is closed
+    # an edge narrowed by a cell on half the rows: the fit (a median width) comes out within a
+    # cell of the truth, so the fitted map is nearer the truth than the damaged one (what is
+    # left: a cell where the truth's sheared rows step on other rows than the fitted line rounds)
     damage = (damaged.classes != truth.classes).sum()
-    assert repaired.sum() >= 0.45 * damage
-    assert wrong.sum() <= 0.05 * changed.sum()
+    assert (fitted.classes != truth.classes).sum() <= (0.5 if degrees == 0 else 0.7) * damage
     assert ((fitted.classes == BG) == (damaged.classes == BG)).all()
     assert ((fitted.classes == PATH) == (damaged.classes == PATH)).all()
+
+
+def test_fitted_furrows_are_straight_bands_of_one_width() -> None:
+    truth = slanted_map(0.0, furrow_cells=5)
+    fitted, _ = fit_furrow_rows(_damaged(truth, 3), margin_m=0.0)
+    rows = fitted.classes[14:-1]
+    widths = {int(w) for w in (rows == FURROW).sum(1)}
+    assert len(widths) == 1  # every bed row has the same number of furrow cells
+    columns = {tuple(np.nonzero(r == FURROW)[0]) for r in rows}
+    assert len(columns) == 1  # on the same columns: the rows run straight along the grid here
 
 
 def test_a_margin_keeps_the_relabelled_band_inside_the_fitted_edges() -> None:
     truth = slanted_map(3.0, furrow_cells=5)
     damaged = _damaged(truth, 1)
-    for margin in (0.0, 0.1):
-        fitted, _ = fit_furrow_rows(damaged, margin_m=margin)
-        wrong = (fitted.classes != damaged.classes) & (truth.classes != FURROW)
-        if margin:
-            assert wrong.sum() == 0  # a cell of margin at 0.1 m cells: nothing lands on a true bed
+    narrow, _ = fit_furrow_rows(damaged, margin_m=0.1)
+    wide, _ = fit_furrow_rows(damaged, margin_m=0.0)
+    made_furrow = (narrow.classes == FURROW) & (damaged.classes != FURROW)
+    assert (truth.classes[made_furrow] == FURROW).all()  # a cell of margin: nothing lands on a true bed
+    # the margin narrows each fitted band by a cell on both sides
+    assert (narrow.classes == FURROW).sum() < (wide.classes == FURROW).sum()
 
 
-def test_row_fit_is_off_by_default_and_logged_as_its_own_layer() -> None:
+def test_row_fit_is_on_by_default_and_logged_as_its_own_layer() -> None:
     truth = slanted_map(3.0)
     damaged = _damaged(truth, 2)
-    assert CleanupConfig().fit_furrow_rows_margin_m is None
-    result = clean_map(damaged, CleanupConfig(fit_furrow_rows_margin_m=0.0, close_furrow_breaks_m=None))
+    assert CleanupConfig().fit_furrow_rows_margin_m == 0.0
+    off = clean_map(damaged, CleanupConfig(fit_furrow_rows_margin_m=None))
+    assert off.counts["furrow_row_cells_fitted"] == 0
+    result = clean_map(damaged, CleanupConfig(close_furrow_breaks_m=None))
     assert result.counts["furrow_row_cells_fitted"] == (result.layer == ROW_FITTED).sum() > 0
-    assert (result.grid.classes[result.layer == ROW_FITTED] == FURROW).all()
+    assert np.isin(result.grid.classes[result.layer == ROW_FITTED], [BED, FURROW]).all()
 
 
 def test_no_paved_path_or_unknown_map_is_left_alone() -> None:

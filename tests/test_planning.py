@@ -332,7 +332,7 @@ def test_layout_task_and_bed_work() -> None:
     robot = Robot(0.5, width, 0.2)
     planner = SCAStar(grid, robot, turn_zone=["paved_path"])
     task = parse_task({"goals": [{"bed": 2}, {"bed": 9}], "end": "exit"})
-    legs = task_legs(task, planner.tables, grid=grid, layout=layout)
+    legs = task_legs(task, planner.tables, grid=grid, layout=layout, bed_motion="lattice")
     assert [leg.name for leg in legs] == [
         "bed 2: up to the far end",
         "bed 2: back to the path",
@@ -372,7 +372,7 @@ def test_real_csv_map_multi_bed_task(shared_data) -> None:
     task = parse_task({"goals": [{"bed": 3}, {"bed": 7}, {"bed": 11}], "end": "exit"})
     robot = Robot(0.3, fit_robot_width(grid, layout, beds=[3, 7, 11], track_width_m=0.03), 0.03)
     planner = SCAStar(grid, robot, turn_zone=["paved_path"])
-    legs = task_legs(task, planner.tables, grid=grid, layout=layout)
+    legs = task_legs(task, planner.tables, grid=grid, layout=layout, bed_motion="lattice")
     sc = run_legs(planner, legs, grid=grid, robot=robot, must_satisfy_theta=True).totals()
     astar = run_legs(GridAStar(grid, robot), legs, grid=grid, robot=robot).totals()
     assert sc["status"] == OK and sc["legs_ok"] == 7 and sc["violations"] == 0 and sc["turn_violations"] == 0
@@ -459,7 +459,8 @@ def test_beds_towards_negative_y_are_worked_too() -> None:
     assert layout.beds_towards_y == -1 and [b.index for b in layout.beds] == [1, 2, 3]
     robot = Robot(0.5, fit_robot_width(flipped, layout, beds=[2], track_width_m=0.2), 0.2)
     planner = SCAStar(flipped, robot, turn_zone=["paved_path"])
-    legs = task_legs(parse_task({"goals": [{"bed": 2}]}), planner.tables, grid=flipped, layout=layout)
+    legs = task_legs(parse_task({"goals": [{"bed": 2}]}), planner.tables, grid=flipped, layout=layout,
+                     bed_motion="lattice")
     outcome = run_legs(planner, legs, grid=flipped, robot=robot, must_satisfy_theta=True)
     totals = outcome.totals()
     assert totals["status"] == OK and totals["violations"] == 0

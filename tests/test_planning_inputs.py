@@ -55,7 +55,8 @@ def test_a_seam_blocks_the_bed_until_filled() -> None:
     for g in (grid, fill_unknown_seams(grid, 0.5)[0]):
         planner = SCAStar(g, robot, turn_zone=["paved_path"])
         layout = detect_layout(g)
-        legs = task_legs(task, planner.tables, grid=g, layout=layout, end_tolerance_m=1.0)
+        legs = task_legs(task, planner.tables, grid=g, layout=layout, end_tolerance_m=1.0,
+                         bed_motion="lattice")
         outcome = run_legs(planner, legs, grid=g, robot=robot, must_satisfy_theta=True)
         statuses.append([leg.result.status for leg in outcome.legs])
         if statuses[-1][0] != OK:
@@ -103,7 +104,8 @@ def test_a_furrow_mouth_band_blocks_the_bed_until_closed() -> None:
     statuses = []
     for g in (grid, close_furrow_breaks(grid, 0.2)[0]):
         planner = SCAStar(g, robot, turn_zone=["paved_path"])
-        legs = task_legs(task, planner.tables, grid=g, layout=detect_layout(g), end_tolerance_m=1.0)
+        legs = task_legs(task, planner.tables, grid=g, layout=detect_layout(g), end_tolerance_m=1.0,
+                         bed_motion="lattice")
         outcome = run_legs(planner, legs, grid=g, robot=robot, must_satisfy_theta=True)
         statuses.append([leg.result.status for leg in outcome.legs])
         if statuses[-1][0] != OK:
@@ -134,7 +136,8 @@ def test_task_poses_outside_the_map_and_empty_tasks_are_errors() -> None:
     ):
         outside = rf"t\.yaml: {where}: pose .* lies outside the map \(x 0.00\.\.2\.30"
         with pytest.raises(TaskError, match=outside):
-            task_legs(parse_task(data, "t.yaml"), planner.tables, grid=grid, layout=layout)
+            task_legs(parse_task(data, "t.yaml"), planner.tables, grid=grid, layout=layout,
+                      bed_motion="lattice")
     with pytest.raises(TaskError, match="nothing to plan"):
         parse_task({"goals": [], "end": None}, "t.yaml")
     with pytest.raises(TaskError, match=r"unknown keys \['foo'\] \(a task has start, goals, end"):
@@ -274,8 +277,8 @@ def test_map_header_without_its_class_array_names_what_is_missing(tmp_path) -> N
     [
         ("no_paved_path", r"^the task: goal invalid: .*no greenhouse layout .*\(no paved path found: no row"),
         ("bed_beyond_the_map", r"^bed 9: goal invalid: bed 9 not found; detected: .* 3 beds"),
-        ("wider_than_every_bed", r"^bed 2: goal invalid: bed 2: no valid state over the bed \(the robot's "
-                                 r"track gauge is 0\.90 m, its furrows' centres 0\.70 m apart\)"),
+        ("wider_than_every_bed", r"^bed 2: goal invalid: bed 2 \(rows at \+0\.0 deg, furrows 0\.70-0\.70 "
+                                 r"m apart, track gauge 0\.90 m\): no state along its rows over the bed"),
         ("cannot_turn_anywhere", r"^bed 2: goal invalid: bed 2: nowhere on the paved path in front of it"),
     ],
 )

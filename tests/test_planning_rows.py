@@ -43,7 +43,7 @@ def _work_bed_2(grid: SemanticGridMap, shift_cells: int):
     planner = SCAStar(grid, ROBOT, turn_zone=["paved_path"], lateral_shift_cells=shift_cells)
     layout = detect_layout(grid)
     task = parse_task({"goals": [{"bed": 2}], "end": None})
-    legs = task_legs(task, planner.tables, grid=grid, layout=layout)
+    legs = task_legs(task, planner.tables, grid=grid, layout=layout, bed_motion="lattice")
     return layout, run_legs(planner, legs, grid=grid, robot=ROBOT, must_satisfy_theta=True)
 
 
@@ -109,7 +109,7 @@ def test_edge_cost_keeps_the_tracks_off_the_furrows_edges() -> None:
         planner = SCAStar(grid, robot, Costs(edge=edge), turn_zone=["paved_path"])
         layout = detect_layout(grid)
         task = parse_task({"goals": [{"bed": 2}], "end": None})
-        legs = task_legs(task, planner.tables, grid=grid, layout=layout)
+        legs = task_legs(task, planner.tables, grid=grid, layout=layout, bed_motion="lattice")
         outcome = run_legs(planner, legs, grid=grid, robot=robot, must_satisfy_theta=True)
         assert outcome.totals()["status"] == OK
 

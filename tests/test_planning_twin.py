@@ -29,8 +29,10 @@ def test_layout_matches_the_twin_scene(small_greenhouse) -> None:
     assert layout.path_y_max == pytest.approx(scene["path"]["y_max"], abs=0.06)
 
 
-def test_paper_system_task_on_a_40m_twin_greenhouse() -> None:
-    """Section 3.4: entrance, work bed 5, work bed 15, exit, with zero violations of Theta."""
+@pytest.mark.parametrize("bed_motion", ["row", "lattice"])
+def test_paper_system_task_on_a_40m_twin_greenhouse(bed_motion: str) -> None:
+    """Section 3.4: entrance, work bed 5, work bed 15, exit, with zero violations of Theta,
+    working the beds along their rows (the default) and on the paper's 8 headings."""
     from datasets.synthetic.config import GreenhouseConfig
     from planning.robot import Robot
     from planning.runner import run_legs
@@ -53,7 +55,8 @@ def test_paper_system_task_on_a_40m_twin_greenhouse() -> None:
         }
     )
     outcome = run_legs(
-        planner, task_legs(task, planner.tables, grid=grid, layout=layout), grid=grid, robot=robot,
+        planner, task_legs(task, planner.tables, grid=grid, layout=layout, bed_motion=bed_motion), grid=grid,
+        robot=robot,
         must_satisfy_theta=True,
     )
     totals = outcome.totals()
