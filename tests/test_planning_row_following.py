@@ -115,3 +115,47 @@ def test_planners_that_take_goal_points_get_where_the_drive_ends() -> None:
     run_legs(PointPlanner(), legs, grid=grid, robot=ROBOT)
     up, back = legs[0].goal, legs[1].goal
     assert asked == [Pose(*up.states[-1], up.theta), Pose(*back.states[0], back.entry_theta)]
+
+
+def test_states_ok_agrees_with_the_cell_by_cell_check() -> None:
+    from core.classes import UNKNOWN
+    from core.gridmap import SemanticGridMap
+    from planning.constraint import pose_violations, states_ok
+
+    rng = np.random.default_rng(7)
+    classes = rng.choice(
+        np.array([0, 1, 2, 3, UNKNOWN], np.int64), size=(30, 30), p=[0.05, 0.15, 0.4, 0.35, 0.05]
+    )
+    grid = SemanticGridMap(classes.astype(np.int8), 0.1)
+    for theta in rng.uniform(-math.pi, math.pi, 12):
+        xs, ys = rng.uniform(-0.5, 3.5, 60), rng.uniform(-0.5, 3.5, 60)  # some off the map
+        ok = states_ok(grid, ROBOT, xs, ys, theta)
+        assert ok.tolist() == [not pose_violations(grid, ROBOT, x, y, theta) for x, y in zip(xs, ys)]
+
+
+def test_every_drive_on_imperfect_maps_holds_theta_on_the_map_planned_on() -> None:
+    from benchmarks.imperfect_maps import Degradation, imperfect_map
+    from planning.cleanup import CleanupConfig, clean_map
+    from planning.robot import Robot
+
+    robot = Robot(0.8, 1.35, 0.10)  # conf/robot/paper.yaml
+    drives = 0
+    for severity in (0.5, 1.0):
+        m = imperfect_map(1, Degradation(severity=severity))
+        grid = clean_map(m.observed, CleanupConfig()).grid
+        planner = SCAStar(grid, robot, turn_zone=["paved_path"])
+        task = parse_task(
+            {"goals": [{"bed": b} for b in (3, 8, 13)], "end": None, "entrance": m.scene["entrance"]}
+        )
+        for leg in task_legs(task, planner.tables, grid=grid, layout=detect_layout(grid), bed_motion="row"):
+            drive = leg.goal
+            if not isinstance(drive, RowDrive):
+                assert leg.error.startswith("goal invalid: bed ")  # an undone bed says why
+                continue
+            drives += 1
+            # where the leg starts: at the entry facing the beds, or at the far end
+            start = drive.entry if drive.forward else Pose(*drive.states[-1], drive.theta)
+            path = [Waypoint(start.x, start.y, start.theta, "start"), *drive_waypoints(drive)]
+            judged = evaluate_path(grid, robot, path, check_turn_sweep=True)
+            assert judged["violations"] == 0 and judged["turn_violations"] == 0, leg.name
+    assert drives >= 4
