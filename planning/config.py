@@ -24,7 +24,7 @@ class RobotConfig:
     """
 
     length_m: float = 0.8
-    width_m: float | str = 1.4
+    width_m: float | str = 1.35  # conf/robot/paper.yaml (a test keeps them equal)
     track_width_m: float = 0.10
     fit_on: str | None = None
 
