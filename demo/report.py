@@ -160,8 +160,13 @@ def map_section(layout: DemoFolders, failed: dict[str, str] | None = None) -> li
     if "map_reference" in failed:
         lines += [f"**The reference map on true poses failed**: {failed['map_reference']}", ""]
     errors = metrics["measurements"]["errors"]
-    rows = [[label, str(errors[key]["count"]), _num(100 * errors[key]["mae"], 1),
-             _num(100 * errors[key]["mre"], 2) + " %", PAPER_MRE[key]]
+
+    def percent(error: dict, key: str, digits: int) -> str:
+        # a dimension measured 0 times (no bed or furrow found on the map) has no error
+        return _num(100 * error[key], digits) if error.get("count") else "-"
+
+    rows = [[label, str(errors[key]["count"]), percent(errors[key], "mae", 1),
+             percent(errors[key], "mre", 2) + (" %" if errors[key].get("count") else ""), PAPER_MRE[key]]
             for key, label in MEASURES.items() if key in errors]
     lines += ["Measured on this map, against the twin's `scene.json` (as the paper's Tables 5 and 7):", ""]
     lines += _table(["dimension", "measurements", "MAE (cm)", "MRE", "paper's MRE"], rows)

@@ -279,3 +279,42 @@ def test_python_m_engine_sweep_writes_the_table(tmp_path) -> None:
     table = (tmp_path / "table.md").read_text().splitlines()
     assert "0.6000" in table[2] and "0.4000" in table[3] and "wrote" in done.stdout
     assert (tmp_path / "table.csv").read_text().count("\n") == 3
+
+
+def test_python_m_demo_runs_every_stage_and_reports_them(tmp_path) -> None:
+    """``python -m demo`` on a tiny set-up: a 2-iteration model from 4 rendered images, the survey
+    at 1 frame/s mapped on its true poses (ORB-SLAM3 is the default; its vocabulary is too slow
+    for a test). Such a model maps no furrows, so the planner may leave legs undone: the demo then
+    exits 1 with one line that says which stage and why, after writing the whole report."""
+    train = [*TINY_TRAINING, "+dataset.synthetic.greenhouses=4", "+dataset.synthetic.growth_stages=[21]",
+             "+dataset.synthetic.conditions=[sunny]", "+dataset.synthetic.views_per_condition=1",
+             "+dataset.synthetic.split_ratios=[0.5,0.25,0.25]"]
+    quoted = ",".join(f"'{o}'" for o in train)
+    argv = [PY, "-m", "demo", f"out_dir={tmp_path / 'out'}", f"data_dir={tmp_path / 'data'}", "survey_fps=1",
+            "poses=given", "reference_map=false", f"train_overrides=[{quoted}]",
+            "evaluate_overrides=['profile.repeats=1']", f"hydra.run.dir={tmp_path / 'hydra'}"]
+    done = subprocess.run([str(a) for a in argv], cwd=REPO, capture_output=True, text=True, timeout=600)
+    out = tmp_path / "out"
+    stages = _json(out / "stages.json")
+    assert list(stages["seconds"]) == ["data", "train", "evaluate", "export", "map", "cleanup", "plan",
+                                       "plan_on_truth"]
+    assert set(stages["failed"]) <= {"plan", "plan_on_truth"}  # a tiny model's map; nothing else fails
+    last = done.stderr.strip().splitlines()[-1]
+    if stages["failed"]:
+        assert done.returncode == 1 and last.startswith("python -m demo: report written, but stage 'plan")
+        assert "Traceback" not in done.stderr
+    else:
+        assert done.returncode == 0, done.stderr[-3000:]
+    report = (out / "report.md").read_text()
+    for section in ("## 1. Segmentation", "## 2. Semantic map", "## 3. The paper's task", "## 4. Timings"):
+        assert section in report
+    assert "the survey's TRUE poses" in report  # a figure on ground truth says so
+    for promised in ("train/summary.json", "evaluate/comparison.json", "export/bundle/metadata.json",
+                     "map/demo_survey_given/grid_map.yaml", "cleanup/cleanup.json", "plan/plan.json",
+                     "plan_on_truth/plan.json", "map_vs_truth.png"):
+        assert (out / promised).is_file(), promised
+    # skip_existing: every stage's outputs are there, so nothing runs again and the report is rebuilt
+    again = subprocess.run([*map(str, argv), "skip_existing=true"], cwd=REPO, capture_output=True, text=True,
+                           timeout=120)
+    assert (again.stdout + again.stderr).count("outputs exist, skipped") == len(stages["seconds"])
+    assert (out / "report.md").read_text() == report
