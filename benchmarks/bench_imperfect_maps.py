@@ -66,8 +66,8 @@ TURN_ZONE = ["paved_path"]
 
 CLEANUPS = {
     "none": None,
-    "default": CleanupConfig(),  # conf/cleanup.yaml: seams, path-edge specks, the row fit, short breaks
-    "no row fit": CleanupConfig(fit_furrow_rows_margin_m=None),  # the defaults before the row fit
+    "default": CleanupConfig(),  # conf/cleanup.yaml: seams, path-edge specks, short breaks
+    "row fit": CleanupConfig(fit_furrow_rows_margin_m=0.0),  # plus the straight-band row fit
     "no breaks": CleanupConfig(close_furrow_breaks_m=None),  # the defaults less the furrow breaks
 }
 
@@ -85,17 +85,16 @@ class Variant:
     edge: float = 1.0  # conf/plan.yaml
 
 
-BUILT_EXTRA = "SC-A*, lattice, cleanup without the row fit"  # the defaults before row following
+BUILT_EXTRA = "SC-A*, lattice, cleanup default"  # the defaults before row following
 VARIANTS = (
     Variant("SC-A* (the defaults: row following, cleanup default)"),
-    Variant("SC-A*, row following, cleanup without the row fit", cleanup="no row fit"),
+    Variant("SC-A*, row following, cleanup with the row fit", cleanup="row fit"),
     Variant("SC-A*, row following, no cleanup", cleanup="none"),
     Variant("SC-A*, row following, cleanup without furrow breaks", cleanup="no breaks"),
-    Variant(BUILT_EXTRA, bed_motion="lattice", cleanup="no row fit"),
-    Variant("SC-A*, lattice, cleanup default", bed_motion="lattice"),
-    Variant("SC-A*, lattice K=8, cleanup default", bed_motion="lattice", shift_cells=8),
-    Variant("SC-A*, lattice, edge cost 0 (the paper's costs), cleanup without the row fit",
-            bed_motion="lattice", cleanup="no row fit", edge=0.0),
+    Variant(BUILT_EXTRA, bed_motion="lattice"),
+    Variant("SC-A*, lattice, cleanup with the row fit", bed_motion="lattice", cleanup="row fit"),
+    Variant("SC-A*, lattice K=8", bed_motion="lattice", shift_cells=8),
+    Variant("SC-A*, lattice, edge cost 0 (the paper's costs)", bed_motion="lattice", edge=0.0),
     Variant("grid A*", planner="astar"),
     Variant("RRT", planner="rrt"),
 )

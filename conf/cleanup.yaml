@@ -10,7 +10,7 @@ map: outputs/infer_rgbd/survey_56m_given/grid_map.yaml   # infer_rgbd.py's defau
 output_dir: null              # null = a folder "cleaned" beside the map
 fill_unknown_seams_m: 0.5     # fill enclosed unknown seams up to this thick along the beds (null = off)
 remove_path_specks_m2: 0.005   # background specks up to this area touching the paved path take their neighbours' class (null = off)
-fit_furrow_rows_margin_m: 0.0  # each furrow made the straight band of one width fitted to its cells, narrowed by this on both sides (null = off)
+fit_furrow_rows_margin_m: null  # each furrow made the straight band of one width fitted to its cells, narrowed by this on both sides (null = off)
 close_furrow_breaks_m: 0.2    # planting_bed runs up to this long that break a furrow become furrow (null = off)
 
 hydra:

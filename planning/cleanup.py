@@ -6,7 +6,7 @@ repairs four kinds of them, each optional, and writes what it changed as a layer
 cleaned map (``cleanup_layer.npy``: 0 = unchanged, ``SEAM_FILLED``, ``SPECK_REMOVED``,
 ``ROW_FITTED``, ``BREAK_CLOSED``), so that the plan's picture and any count of crushed crop can
 tell an edit from a measurement. The two described here, and ``remove_path_specks`` and
-``fit_furrow_rows``, whose docstrings say what they do (all four on by default);
+``fit_furrow_rows`` (off by default), whose docstrings say what they do;
 docs/planning.md ("Map cleanup") gives what each is worth on maps the planner was not tuned on.
 
 Thin unknown seams. A map built by ``infer_rgbd.py`` from a drive along the paved path holds, at
@@ -232,7 +232,7 @@ class CleanupConfig:
 
     fill_unknown_seams_m: float | None = 0.5
     remove_path_specks_m2: float | None = 0.005
-    fit_furrow_rows_margin_m: float | None = 0.0
+    fit_furrow_rows_margin_m: float | None = None
     close_furrow_breaks_m: float | None = 0.2
 
     def __post_init__(self) -> None:

@@ -87,13 +87,11 @@ def test_a_margin_keeps_the_relabelled_band_inside_the_fitted_edges() -> None:
     assert (narrow.classes == FURROW).sum() < (wide.classes == FURROW).sum()
 
 
-def test_row_fit_is_on_by_default_and_logged_as_its_own_layer() -> None:
+def test_row_fit_is_off_by_default_and_logged_as_its_own_layer() -> None:
     truth = slanted_map(3.0)
     damaged = _damaged(truth, 2)
-    assert CleanupConfig().fit_furrow_rows_margin_m == 0.0
-    off = clean_map(damaged, CleanupConfig(fit_furrow_rows_margin_m=None))
-    assert off.counts["furrow_row_cells_fitted"] == 0
-    result = clean_map(damaged, CleanupConfig(close_furrow_breaks_m=None))
+    assert clean_map(damaged, CleanupConfig()).counts["furrow_row_cells_fitted"] == 0
+    result = clean_map(damaged, CleanupConfig(fit_furrow_rows_margin_m=0.0, close_furrow_breaks_m=None))
     assert result.counts["furrow_row_cells_fitted"] == (result.layer == ROW_FITTED).sum() > 0
     assert np.isin(result.grid.classes[result.layer == ROW_FITTED], [BED, FURROW]).all()
 
