@@ -182,11 +182,18 @@ def _baseline(name: str, grid: SemanticGridMap, robot: Robot) -> GridAStar | RRT
 
 
 def _bed_legs(outcome: TaskOutcome | None) -> dict[str, tuple[bool, list]]:
-    """Per bed leg name: (completed, waypoints)."""
+    """Per bed leg name: (completed, waypoints). The way back from a bed counts as completed only
+    when the way up it was: a robot that never went up a bed has not worked it, however easily
+    it reaches the path in front of it."""
     if outcome is None:
         return {}
-    return {leg.leg.name: (leg.result.found, leg.result.waypoints)
+    legs = {leg.leg.name: (leg.result.found, leg.result.waypoints)
             for leg in outcome.legs if leg.leg.name.startswith("bed ")}
+    for name, (_, waypoints) in list(legs.items()):
+        up = name.replace(": back to the path", ": up to the far end")
+        if up != name and not legs.get(up, (False, []))[0]:
+            legs[name] = (False, waypoints)
+    return legs
 
 
 def reference(run: MapRun) -> dict[str, bool]:

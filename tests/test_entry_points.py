@@ -98,6 +98,20 @@ def test_train_py_writes_its_checkpoints_and_summary(chain) -> None:
     assert [json.loads(line)["step"] for line in (run / "metrics.jsonl").read_text().splitlines()][-1] == 2
 
 
+def test_torchrun_trains_on_two_processes(chain, tmp_path) -> None:
+    """``torchrun --nproc_per_node 2 train.py``: two CPU processes (gloo), the batch split between
+    them, one run folder written by rank 0 with the same contract as a single process."""
+    run = tmp_path / "run"
+    torchrun = Path(PY).with_name("torchrun")
+    _run(torchrun, "--standalone", "--nproc_per_node", "2", "train.py", "dataset=folder",
+         f"dataset.root={chain['data']}", *TINY_TRAINING, f"hydra.run.dir={run}")
+    summary = _json(run / "summary.json")
+    assert summary["iterations"] == 2 and summary["processes"] == 2
+    meta = _json(run / "checkpoints" / "last" / "greenhouse.json")
+    assert meta["step"] == 2 and meta["input_size"] == [32, 32]
+    assert [json.loads(line)["step"] for line in (run / "metrics.jsonl").read_text().splitlines()][-1] == 2
+
+
 def test_evaluate_py_scores_the_test_split(chain) -> None:
     out = chain["root"] / "evaluate"
     files = {p.name for p in out.iterdir()}
