@@ -86,9 +86,10 @@ class Variant:
 
 
 BUILT_EXTRA = "SC-A*, lattice, cleanup default"  # the defaults before row following
+ROW_FIT = "SC-A*, row following, cleanup with the row fit"  # also reported for built maps
 VARIANTS = (
     Variant("SC-A* (the defaults: row following, cleanup default)"),
-    Variant("SC-A*, row following, cleanup with the row fit", cleanup="row fit"),
+    Variant(ROW_FIT, cleanup="row fit"),
     Variant("SC-A*, row following, no cleanup", cleanup="none"),
     Variant("SC-A*, row following, cleanup without furrow breaks", cleanup="no breaks"),
     Variant(BUILT_EXTRA, bed_motion="lattice"),
@@ -207,24 +208,25 @@ def reference(run: MapRun) -> dict[str, bool]:
 
 
 def judge(run: MapRun, variant: Variant, possible: dict[str, bool]) -> dict:
-    """Plan on the observed map; judge every completed bed leg on the true map."""
+    """Plan on the observed map; judge every completed bed leg on the true map. ``done`` counts
+    the completed legs that are possible on the truth; ``clean`` and ``violations`` cover every
+    completed leg, also one the truth does not allow (the map let the robot onto a bed it cannot
+    work: the crop it crushes there counts)."""
     start = time.perf_counter()
     outcome = run.plan(variant)
     elapsed = time.perf_counter() - start
-    legs = _bed_legs(outcome)
     done, clean, violations = 0, 0, []
-    for name in (name for name, ok in possible.items() if ok):
-        found, waypoints = legs.get(name, (False, []))
+    for name, (found, waypoints) in _bed_legs(outcome).items():
         if not found:
             continue
-        done += 1
+        done += bool(possible.get(name))
         v = evaluate_path(run.m.truth, run.robot, waypoints, check_turn_sweep=True)
         violations.append(v["violations"] + v["turn_violations"])
         clean += violations[-1] == 0
     times = [] if outcome is None else [leg.result.time_s for leg in outcome.legs if leg.result.time_s]
     return {"map": run.m.name, "variant": variant.name, "possible": sum(possible.values()), "done": done,
-            "clean": clean, "violations": violations, "search_ms": [1000 * t for t in times],
-            "wall_s": elapsed}
+            "completed": len(violations), "clean": clean, "violations": violations,
+            "search_ms": [1000 * t for t in times], "wall_s": elapsed}
 
 
 def _seed(name: str) -> int:
@@ -238,9 +240,11 @@ def summarize(rows: list[dict], variant: str) -> dict:
     clean = sum(r["clean"] for r in mine)
     violations = [v for r in mine for v in r["violations"]]
     search = [t for r in mine for t in r["search_ms"]]
+    completed = sum(r["completed"] for r in mine)
     return {"variant": variant, "maps": len(mine), "bed_legs_possible": possible, "bed_legs_done": done,
+            "bed_legs_completed": completed,
             "done_share": done / possible if possible else float("nan"),
-            "clean_share": clean / done if done else float("nan"),
+            "clean_share": clean / completed if completed else float("nan"),
             "mean_violations_per_done_leg": float(np.mean(violations)) if violations else float("nan"),
             "mean_search_ms_per_leg": float(np.mean(search)) if search else float("nan")}
 
@@ -306,7 +310,7 @@ def main() -> None:
     table = [{"measure": f"{r['variant']}: bed legs done / possible on the truth", "ours": r["done_share"],
               "unit": "share", "reference": r["bed_legs_possible"], "reference_name": "legs possible",
               "goal": ">= 0.95 (SC-A*)", "note": by_set("done_share", k)} for k, r in enumerate(summary)]
-    table += [{"measure": f"{r['variant']}: done legs with 0 violations on the truth",
+    table += [{"measure": f"{r['variant']}: completed bed legs with 0 violations on the truth",
                "ours": r["clean_share"], "unit": "share",
                "reference": r["mean_violations_per_done_leg"], "reference_name": "mean violations per leg",
                "goal": ">= 0.95 (SC-A*)",
@@ -319,7 +323,8 @@ def main() -> None:
              "Planned on the observed (degraded) map after the named cleanup; every path judged on the TRUE "
              "map (the twin's layout with slanted rows): its violations there are crop crushed. Legs "
              "possible = the bed legs the same robot completes on the true map (SC-A* along the rows or "
-             "with K=8 shifts).",
+             "with K=8 shifts); a bed's way back counts only after its way up. The clean share covers "
+             "every completed bed leg, also one on a bed the truth does not let the robot work.",
              f"Pictures ({best['variant']}, {shown.name if shown else 'none'}): "
              "outputs/bench/imperfect_maps_observed.png "
              "and imperfect_maps_truth.png."]
@@ -336,9 +341,10 @@ def main() -> None:
         mine = [r for r in built_rows if r["map"] == name]
         table += [{"measure": f"{name}, {r['variant']}: bed legs done / possible; clean",
                    "ours": r["done"] / r["possible"] if r["possible"] else float("nan"), "unit": "share",
-                   "reference": r["clean"] / r["done"] if r["done"] else float("nan"),
-                   "reference_name": "clean share", "note": f"{r['done']}/{r['possible']} legs"}
-                  for r in mine if r["variant"] in (variants[0].name, BUILT_EXTRA, "grid A*", "RRT")]
+                   "reference": r["clean"] / r["completed"] if r["completed"] else float("nan"),
+                   "reference_name": "clean share",
+                   "note": f"{r['done']}/{r['possible']} legs; {r['clean']}/{r['completed']} completed clean"}
+                  for r in mine if r["variant"] in (variants[0].name, ROW_FIT, BUILT_EXTRA, "grid A*", "RRT")]
         meta = SemanticGridMap.load(Path(folder) / "grid_map.yaml").metadata or {}
         labels = f"{meta.get('source', '?')} {meta.get('bundle', '')}".strip()
         made = f"poses {meta.get('poses', '?')}, labels from {labels}"
