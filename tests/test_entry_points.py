@@ -332,3 +332,29 @@ def test_python_m_demo_runs_every_stage_and_reports_them(tmp_path) -> None:
                            timeout=120)
     assert (again.stdout + again.stderr).count("outputs exist, skipped") == len(stages["seconds"])
     assert (out / "report.md").read_text() == report
+
+
+def test_python_m_benchmarks_renders_the_results_page(tmp_path) -> None:
+    """``python -m benchmarks --render-only``: the page from the result files, sections of other
+    machines' runs kept; an unknown benchmark is one line and exit status 2."""
+    from core.machine import machine_info
+
+    results = tmp_path / "bench"
+    results.mkdir()
+    (results / "planning.json").write_text(json.dumps({
+        "part": "planning", "title": "SC-A* planning", "machine": machine_info(),
+        "table": [{"measure": "time per leg", "ours": 0.0123, "reference": 1.5, "reference_name": "literal",
+                   "ratio": 122.0, "unit": "s", "goal": "< 0.05 s"}],
+    }))
+    page = tmp_path / "RESULTS.md"
+    page.write_text("# Benchmark results\n\n## Mapping (run elsewhere)\n\n| kept | row |\n")
+    args = ["--render-only", "--results-dir", results, "--page", page]
+    done = _run(PY, "-m", "benchmarks", *args)
+    text = page.read_text()
+    assert f"wrote {page}" in done.stdout
+    assert "## SC-A* planning" in text and "| time per leg | 0.0123 | s | 1.50 | literal | 122.0 |" in text
+    assert "## Mapping (run elsewhere)" in text and "| kept | row |" in text
+    bad = subprocess.run([PY, "-m", "benchmarks", "nosuch", *map(str, args)], cwd=REPO, capture_output=True,
+                         text=True, timeout=60)
+    assert bad.returncode == 2 and "unknown benchmarks ['nosuch']" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1 and "Traceback" not in bad.stderr
