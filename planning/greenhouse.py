@@ -105,6 +105,14 @@ class DetectedLayout:
             "where furrows are mapped as bed or unknown, neighbouring beds merge"
         )
 
+    def missing_furrow(self, bed: Strip) -> str:
+        """Why the tracks cannot straddle ``bed`` (a furrow missing beside it), or ``""``."""
+        left, right = self.furrows_beside(bed)
+        if left is not None and right is not None:
+            return ""
+        side = "low" if left is None else "high"
+        return f"bed {bed.index}: a furrow is missing on its {side}-x side, so the tracks cannot straddle it"
+
     def furrows_beside(self, bed: Strip) -> tuple[Strip | None, Strip | None]:
         """The furrows touching the bed on its low-x and high-x sides (None where missing)."""
         left = [f for f in self.furrows if f.ix1 < bed.ix0 and bed.ix0 - f.ix1 <= 2]

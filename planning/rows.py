@@ -87,12 +87,9 @@ def bed_axis(grid: SemanticGridMap, layout: DetectedLayout, bed: Strip, robot: R
     """The axis of ``bed`` for ``robot``, fitted to the edges of its two furrows on ``grid``: the
     line through the centres that give its tracks most room at the path's edge and at the
     deepest row both furrows are fitted to."""
+    if why := layout.missing_furrow(bed):
+        raise RowError(why)
     left, right = layout.furrows_beside(bed)
-    if left is None or right is None:
-        raise RowError(
-            f"bed {bed.index}: a furrow is missing on its {'low' if left is None else 'high'}-x side, "
-            "so the tracks cannot straddle it"
-        )
     _, frame = bed_area_frame(grid, layout)
     furrow = grid.class_table.id("furrow")
     window = int(round(FIT_WINDOW_M / grid.resolution))

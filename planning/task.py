@@ -220,12 +220,8 @@ def bed_goals(
     furrows, where the robot can turn. Both follow the rows' slope. A bed without them raises a
     ``TaskError`` that names how far into the bed valid states reach and what stops them.
     """
-    left, right = layout.furrows_beside(bed)
-    if left is None or right is None:
-        raise TaskError(
-            f"bed {bed.index}: a furrow is missing on its {'low' if left is None else 'high'}-x side, "
-            "so the tracks cannot straddle it"
-        )
+    if why := layout.missing_furrow(bed):
+        raise TaskError(why)
     step = layout.beds_towards_y
     hb = bed_heading(layout)
     half = tables.robot.length_m / 2
@@ -258,12 +254,9 @@ def entry_cells(
 ) -> np.ndarray:
     """Full-map mask of the paved path cells in front of ``bed`` and its furrows where a state
     facing the beds holds Theta and may turn; a ``TaskError`` when there are none."""
+    if why := layout.missing_furrow(bed):
+        raise TaskError(why)
     left, right = layout.furrows_beside(bed)
-    if left is None or right is None:
-        raise TaskError(
-            f"bed {bed.index}: a furrow is missing on its {'low' if left is None else 'high'}-x side, "
-            "so the tracks cannot straddle it"
-        )
     hb = bed_heading(layout)
     path = np.zeros(grid.shape, bool)
     path[layout.path_iy0 : layout.path_iy1 + 1] = True
