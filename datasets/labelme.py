@@ -19,7 +19,7 @@ import json
 import os
 import random
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import cv2
@@ -139,14 +139,32 @@ def convert_folder(
     seed: int = 0,
     unlabelled: int = 0,
 ) -> Path:
-    """Convert every LabelMe JSON under ``src`` into the project layout under ``out``."""
+    """Convert every LabelMe JSON under ``src`` into the project layout under ``out``. Every
+    annotation is read and checked before anything is written: a bad one leaves ``out`` as it was."""
     src, out = Path(src), Path(out)
     sources = sorted(src.rglob("*.json"))
     if not sources:
         raise FileNotFoundError(f"{src}: no LabelMe *.json files")
+    for _ in _converted(src, sources, classes, unlabelled):  # the check: decoded, then dropped
+        pass
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "labels").mkdir(exist_ok=True)
     names, groups = [], []
+    for name, group, image, label in _converted(src, sources, classes, unlabelled):
+        cv2.imwrite(str(out / "images" / f"{name}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(out / "labels" / f"{name}.png"), label)
+        names.append(name)
+        groups.append(group)
+    split_of = assign_splits(groups, ratios, seed)
+    rows = [",".join(SPLIT_COLUMNS)] + [f"{n},{split_of[g]},{g}," for n, g in zip(names, groups)]
+    (out / "splits.csv").write_text("\n".join(rows) + "\n")
+    return out
+
+
+def _converted(
+    src: Path, sources: Sequence[Path], classes: ClassTable, unlabelled: int
+) -> Iterator[tuple[str, str, np.ndarray, np.ndarray]]:
+    """Each annotation's output name, group (its folder), RGB image and label image."""
     for source in sources:
         try:
             annotation = json.loads(source.read_text())
@@ -157,15 +175,8 @@ def convert_folder(
         if image.shape[:2] != label.shape:
             raise ValueError(f"{source}: image is {image.shape[:2]} but the annotation says {label.shape}")
         rel = source.relative_to(src)
-        name = "__".join(rel.with_suffix("").parts)
-        cv2.imwrite(str(out / "images" / f"{name}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-        cv2.imwrite(str(out / "labels" / f"{name}.png"), label)
-        names.append(name)
-        groups.append(rel.parent.as_posix() if rel.parent.parts else "unknown")
-    split_of = assign_splits(groups, ratios, seed)
-    rows = [",".join(SPLIT_COLUMNS)] + [f"{n},{split_of[g]},{g}," for n, g in zip(names, groups)]
-    (out / "splits.csv").write_text("\n".join(rows) + "\n")
-    return out
+        group = rel.parent.as_posix() if rel.parent.parts else "unknown"
+        yield "__".join(rel.with_suffix("").parts), group, image, label
 
 
 def main(argv: Sequence[str] | None = None) -> None:
