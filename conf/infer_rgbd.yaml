@@ -20,6 +20,8 @@ poses:
   odometry_loop_closure: false      # odometry: loop closure in a pose graph (docs/experiments/2026-12-16-odometry-loops.md)
   odometry_loop_radius: 1.5         # m between estimated camera centres of a loop candidate
   odometry_loop_max_candidates: 3   # loop registrations tried per keyframe
+  odometry_loop_place_candidates: 2 # loops beyond the radius: earlier keyframes that look alike, tried per keyframe (mapping/places.py)
+  odometry_loop_max_drift: 0.25     # m of drift such a loop may claim per m driven since the place; more is a look-alike place
   vocabulary: null          # orbslam3: DBoW2 text vocabulary; null = $PYORBSLAM3_VOCAB, then the package cache (python -m mapping.vocabulary builds one)
   orbslam_settings: null    # orbslam3: an ORB-SLAM3 1.0 settings file; null = written from the sequence's intrinsics
   loop_closing: true        # orbslam3: ORB-SLAM3's loop closer; off crashed ORB-SLAM3 here, on can join identical beds (docs/experiments/2026-12-16-orbslam3.md)

@@ -53,6 +53,8 @@ class PosesConfig:
     odometry_loop_closure: bool = False
     odometry_loop_radius: float = 1.5  # m between estimated camera centres of a loop candidate
     odometry_loop_max_candidates: int = 3  # loop registrations tried per keyframe
+    odometry_loop_place_candidates: int = 2  # beyond the radius: look-alike keyframes tried (places.py)
+    odometry_loop_max_drift: float = 0.25  # m of drift a loop beyond the radius may claim per m driven
     vocabulary: str | None = None  # DBoW2 text vocabulary; null: $PYORBSLAM3_VOCAB, then the cache
     orbslam_settings: str | None = None  # an ORB-SLAM3 1.0 settings file; null: written from the intrinsics
     # ORB-SLAM3's loop closer, on as ORB-SLAM3 is built to run: off (loopClosing: 0) crashed it
@@ -74,6 +76,10 @@ class PosesConfig:
         require(self.odometry_max_jump_rotation > 0, "poses.odometry_max_jump_rotation", "must be positive")
         require(self.odometry_loop_radius > 0, "poses.odometry_loop_radius", "must be positive")
         require(self.odometry_loop_max_candidates >= 0, "poses.odometry_loop_max_candidates", "must be >= 0")
+        require(
+            self.odometry_loop_place_candidates >= 0, "poses.odometry_loop_place_candidates", "must be >= 0"
+        )
+        require(self.odometry_loop_max_drift > 0, "poses.odometry_loop_max_drift", "must be positive")
 
 
 @dataclass

@@ -43,6 +43,7 @@ import cv2
 import numpy as np
 
 from core.tum import Intrinsics
+from mapping.places import PlaceFeatures, PlaceRecognizer
 from mapping.readers import Frame
 
 log = logging.getLogger(__name__)
@@ -144,6 +145,8 @@ class _Keyframe:
     depth: np.ndarray | None = None  # (h, w) uint16 millimetres at ``loop_scale``
     points: np.ndarray | None = None  # (n, 3) float32 camera-frame sample, for the overlap test
     valid: int = 0  # pixels of ``depth`` inside the depth range
+    place: PlaceFeatures | None = None  # appearance, for loops beyond ``loop_radius``
+    travelled: float = 0.0  # m between the estimated camera centres of the keyframes up to this one
 
 
 # a loop registration's correspondence agrees in grey level within this share of the mean grey
@@ -185,6 +188,8 @@ class RGBDOdometry:
         loop_iterations: tuple[int, ...] = (20, 10),
         loop_preference: float = 1.0,
         loop_prune: float = 0.25,
+        loop_place_candidates: int = 2,
+        loop_max_drift: float = 0.25,
     ) -> None:
         import open3d as o3d
 
@@ -226,6 +231,10 @@ class RGBDOdometry:
             depth_min=min_depth,
             depth_max=max_depth,
         )
+        self.loop_place_candidates, self.loop_max_drift = int(loop_place_candidates), loop_max_drift
+        fx, fy = self.loop_camera.get_focal_length()
+        cx, cy = self.loop_camera.get_principal_point()
+        self.places = PlaceRecognizer(np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]))
         self.keyframes: list[_Keyframe] = []
         self.edges: list[tuple[int, int, np.ndarray, np.ndarray, bool]] = []
         self.loop_candidates = 0
@@ -325,6 +334,9 @@ class RGBDOdometry:
         registration replaced by the guess gets an identity information, next to nothing); loops."""
         node = len(self.keyframes)
         kf = _Keyframe(int(frame.index), pose)
+        if self.keyframes:
+            previous = self.keyframes[-1]
+            kf.travelled = previous.travelled + float(np.linalg.norm(pose[:3, 3] - previous.pose[:3, 3]))
         if self.loop_closure:
             self._store_images(kf, frame)
         self.keyframes.append(kf)
@@ -344,6 +356,8 @@ class RGBDOdometry:
         depth = np.where((depth >= self.min_depth) & (depth <= self.max_depth), depth, 0)
         kf.depth = np.round(depth * 1000).astype(np.uint16)
         kf.valid = int((kf.depth > 0).sum())
+        kf.place = self.places.describe(kf.gray, kf.depth / 1000.0)
+        self.places.add(kf.place)
         v, u = np.nonzero(kf.depth)
         if len(v) == 0:
             kf.points = np.zeros((0, 3), np.float32)
@@ -492,10 +506,49 @@ class RGBDOdometry:
         }
         return accepted, T, info, record
 
+    def place_candidates_of(self, node: int) -> list[int]:
+        """Earlier keyframes (not the last ``loop_min_gap``) whose estimated centres lie beyond
+        ``loop_radius``, where ``loop_candidates_of`` does not look, and that look most like
+        keyframe ``node``: at most ``loop_place_candidates``, most alike first. Besides the
+        places seen again after a loop of the drive, these are often the keyframes a little
+        beyond the radius on the same drive; their edges, where the views still overlap, are
+        longer-range ties that straighten the drive (docs/experiments)."""
+        last = node - self.loop_min_gap
+        if last < 0 or self.loop_place_candidates <= 0:
+            return []
+        kf = self.keyframes[node]
+        centres = np.stack([k.pose[:3, 3] for k in self.keyframes[: last + 1]])
+        far = np.flatnonzero(np.linalg.norm(centres - kf.pose[:3, 3], axis=1) > self.loop_radius)
+        return self.places.similar(kf.place, far, self.loop_place_candidates)
+
+    def _drift(self, node: int, target: int, T: np.ndarray) -> float:
+        """How far keyframe ``node``'s estimated centre lies from where loop ``T`` (node camera ->
+        ``target`` camera) puts it: the drift the loop claims."""
+        claimed = self.keyframes[target].pose @ T
+        return float(np.linalg.norm(claimed[:3, 3] - self.keyframes[node].pose[:3, 3]))
+
     def _close_loops(self, node: int) -> None:
-        for j in self.loop_candidates_of(node):
+        """Register keyframe ``node`` to its loop candidates: the near ones from the estimated
+        relative pose, the far ones from the pose their ORB features give (``PlaceRecognizer``),
+        unless that pose claims more drift than ``loop_max_drift`` per metre driven between the
+        two (a look-alike place elsewhere: a repeated texture, an identical bed); every accepted
+        registration becomes an uncertain loop edge."""
+        tries = [(j, None) for j in self.loop_candidates_of(node)]
+        kf = self.keyframes[node]
+        for j in self.place_candidates_of(node):
+            init, inliers = self.places.relative_pose(kf.place, self.keyframes[j].place)
+            drift = np.inf if init is None else self._drift(node, j, init)
+            driven = kf.travelled - self.keyframes[j].travelled
+            if drift > max(self.loop_radius, self.loop_max_drift * driven):
+                self.loop_log.append(
+                    {"source": node, "target": j, "place_inliers": inliers, "drift_m": round(drift, 3),
+                     "accepted": False}
+                )
+                continue
+            tries.append((j, init))
+        for j, init in tries:
             self.loop_candidates += 1
-            accepted, T, info, record = self.verify_loop(node, j)
+            accepted, T, info, record = self.verify_loop(node, j, init)
             self.loop_log.append(record)
             if accepted:
                 self.edges.append((node, j, T, info, True))
@@ -667,6 +720,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--loop-closure", action="store_true")
     parser.add_argument("--loop-radius", type=float, help="m (default: RGBDOdometry's)")
     parser.add_argument("--loop-max-candidates", type=int, help="per keyframe (default: RGBDOdometry's)")
+    parser.add_argument("--loop-place-candidates", type=int,
+                        help="look-alike keyframes tried per keyframe beyond the radius")
     parser.add_argument("--max-jump-rotation", type=float, help="degrees per frame (default: RGBDOdometry's)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
@@ -674,6 +729,7 @@ def main(argv: list[str] | None = None) -> None:
         "max_jump_rotation": args.max_jump_rotation,
         "loop_radius": args.loop_radius,
         "loop_max_candidates": args.loop_max_candidates,
+        "loop_place_candidates": args.loop_place_candidates,
     }
     options = {k: v for k, v in given.items() if v is not None}
     with one_line_errors(parser.prog):

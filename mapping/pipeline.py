@@ -137,6 +137,8 @@ def make_tracker(seq: RGBDSequence, cfg: InferRGBDConfig, mode: str, work_dir: P
             loop_closure=p.odometry_loop_closure,
             loop_radius=p.odometry_loop_radius,
             loop_max_candidates=p.odometry_loop_max_candidates,
+            loop_place_candidates=p.odometry_loop_place_candidates,
+            loop_max_drift=p.odometry_loop_max_drift,
         )
     if mode == "orbslam3":
         # optional (GPL-3.0): imported only when asked for; in its own process (ORBSLAM3Process)
