@@ -117,10 +117,10 @@ def main() -> None:
     for label, folder in RUNS.items():
         table += _run_rows(label, folder)
     notes = [
-        f"Step timing taken at {load}; this 2-core machine is shared with four other engineers' jobs, "
-        "so absolute times are pessimistic and the ratio is the robust figure.",
-        "Run figures are read from the runs' summary.json (wall time of the training loop, measured "
-        "while the machine was shared; see docs/training.md for the load at the time).",
+        f"Step timing taken at {load}; on a loaded machine absolute times are pessimistic and the "
+        "ratio (same machine, same minute) is the robust figure.",
+        "Run figures are read from the runs' summary.json (wall time of the training loop, on whatever "
+        "load the machine had when each run trained; the runs do not record it).",
     ]
     path = write_result(
         "training", {"title": "Segmentation training (issue 3)", "table": table, "notes": notes}

@@ -1,8 +1,7 @@
 # @package _global_
 # The demo's model (make demo): the cpu settings at 192 x 256 with the paper's class weights
-# (eq. 4) and 1600 iterations, about 14 minutes on the 2-core CPU, written to its own run folder.
-# Measured for mapping (docs/training.md, "The quick config"): the paper's weights and the
-# larger input widen the furrows of the built map (furrow IoU vs truth 0.13 -> 0.70).
+# (eq. 4) and 1600 iterations, written to its own run folder. Why these, and what they cost and
+# give: docs/experiments/2026-12-13-quick-config.md.
 defaults:
   - cpu
   - override /loss: wce_dice
