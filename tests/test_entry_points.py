@@ -331,7 +331,11 @@ def test_python_m_demo_runs_every_stage_and_reports_them(tmp_path) -> None:
     again = subprocess.run([*map(str, argv), "skip_existing=true"], cwd=REPO, capture_output=True, text=True,
                            timeout=120)
     assert (again.stdout + again.stderr).count("outputs exist, skipped") == len(stages["seconds"])
-    assert (out / "report.md").read_text() == report
+
+    def figures(text: str) -> list[str]:  # without the "Run <time> on <machine, load average>" line
+        return [line for line in text.splitlines() if not line.startswith("Run ")]
+
+    assert figures((out / "report.md").read_text()) == figures(report)
 
 
 def test_python_m_benchmarks_renders_the_results_page(tmp_path) -> None:
