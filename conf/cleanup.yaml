@@ -5,6 +5,7 @@ defaults:
   - cleanup_schema
   - _self_
   - override hydra/job_logging: stdout
+  - override hydra/callbacks: no_partial_output   # core/cli.py: a bad input leaves no output
 
 map: outputs/infer_rgbd/survey_56m_given/grid_map.yaml   # infer_rgbd.py's default output
 output_dir: null              # null = a folder "cleaned" beside the map

@@ -8,6 +8,7 @@ defaults:
   - demo_schema
   - _self_
   - override hydra/job_logging: stdout
+  - override hydra/callbacks: no_partial_output   # core/cli.py: a bad input leaves no output
 
 out_dir: outputs/demo
 data_dir: data/demo

@@ -1,4 +1,7 @@
 # evaluate.py: test-split metrics, params / GFLOPs / FPS and one comparison table (Table 4).
+defaults:
+  - _self_
+  - override hydra/callbacks: no_partial_output   # core/cli.py: a bad input leaves no output
 checkpoints: []                   # checkpoint folders; [] = latest (best, else last) of run_dir
 names: []                         # one table label per checkpoint; [] = model names
 run_dir: outputs/train/segformer_b0

@@ -1,4 +1,7 @@
 # export.py: checkpoint -> ONNX (verified with ONNX Runtime) + TorchScript (verified) + robot bundle.
+defaults:
+  - _self_
+  - override hydra/callbacks: no_partial_output   # core/cli.py: a bad input leaves no output
 checkpoint: null                  # a checkpoint folder; null = latest (best, else last) of run_dir
 run_dir: outputs/train/segformer_b0
 output_dir: outputs/export        # export.json and model.torchscript.pt go here

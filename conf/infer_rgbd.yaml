@@ -6,6 +6,7 @@ defaults:
   - _self_                  # first: an rgbd group may set poses.* for its sensor
   - rgbd: synthetic
   - override hydra/job_logging: stdout
+  - override hydra/callbacks: no_partial_output   # core/cli.py: a bad input leaves no output
 
 poses:
   source: auto              # auto = given if the sequence has a trajectory, else odometry; or given | odometry | orbslam3

@@ -7,6 +7,7 @@ defaults:
   - robot: paper
   - _self_
   - override hydra/job_logging: stdout
+  - override hydra/callbacks: no_partial_output   # core/cli.py: a bad input leaves no output
 
 map: twin                   # or a map file: STEM.yaml, the authors' .csv, a MovingAI .map
 map_resolution: 1.0         # cell size of a MovingAI .map

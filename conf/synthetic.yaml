@@ -3,6 +3,7 @@
 defaults:
   - synthetic_schema
   - _self_
+  - override hydra/callbacks: no_partial_output   # core/cli.py: a bad input leaves no output
 
 mode: segmentation          # segmentation | sequence | truth | preview
 out_dir: null               # null: data/synthetic/{segmentation,sequences,truth}, outputs/synthetic/preview.png

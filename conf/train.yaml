@@ -11,6 +11,7 @@ defaults:
   - experiment: cpu
   - sweep: null
   - override hydra/job_logging: stdout
+  - override hydra/callbacks: no_partial_output   # core/cli.py: a bad input leaves no output
 
 batch_size: 8             # global batch, split evenly over torchrun processes
 val_every: 500            # iterations between validations (best/ and last/ written then)

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+import yaml
 from hydra import compose, initialize_config_dir
 from seg_data import TINY_TRAINING, write_folder_dataset
 
@@ -24,6 +25,7 @@ from core.cli import BAD_INPUT, ArgumentParser, fail, message, one_line_errors
 from core.config import ConfigError, to_plain, to_typed
 from core.gridmap import SemanticGridMap
 from engine.config import TrainConfig
+from tests.test_datasets_readers import _labelme
 from tests.test_mapping_pipeline import write_floor_sequence
 from tests.test_planning import greenhouse_map
 
@@ -105,11 +107,88 @@ def test_hydra_errors_of_composition_and_of_the_task_are_one_line(tmp_path) -> N
         assert not run_dir.exists() and not (tmp_path / "out").exists()
 
 
+def test_a_sweep_stops_at_its_first_bad_job_and_keeps_the_jobs_done_before(tmp_path) -> None:
+    """``python -m planning -m map=GOOD,MISSING,GOOD``: job 0 plans, job 1 ends the command in one
+    line with exit status 2, job 2 never starts; job 0's results and the sweep's record stay."""
+    greenhouse_map().save(tmp_path / "map.yaml")
+    _write(tmp_path / "task.yaml", "goals:\n  - {bed: 2}\nend: exit\n")
+    good, sweep = tmp_path / "map.yaml", tmp_path / "sweep"
+    done = subprocess.run(
+        [
+            PY,
+            "-m",
+            "planning",
+            "-m",
+            f"map={good},{tmp_path / 'none.yaml'},{good}",
+            f"task={tmp_path / 'task.yaml'}",
+            "planners=[sc_astar]",
+            "robot.length_m=0.5",
+            "robot.width_m=0.9",
+            "robot.track_width_m=0.2",
+            "output_dir=${hydra:runtime.output_dir}",
+            f"hydra.sweep.dir={sweep}",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 2, done.stderr
+    assert done.stderr == f"python -m planning: {tmp_path / 'none.yaml'}: grid map header not found\n"
+    assert sorted(p.name for p in sweep.iterdir()) == ["0", "multirun.yaml"]
+    assert json.loads((sweep / "0" / "plan.json").read_text())  # the finished job's plan
+
+
+def test_every_hydra_command_lists_the_callback_that_undoes_its_writes() -> None:
+    """Each config a ``hydra_main`` command runs on lists ``core.cli.NoPartialOutput``
+    (conf/hydra/callbacks/no_partial_output.yaml), so that a bad input leaves no run folder, log
+    or ``multirun.yaml`` behind (docs/errors.md)."""
+    found = re.compile(r'hydra_main\(\s*"[^"]+",\s*"(\w+)"')
+    sources = [p for p in REPO.rglob("*.py") if not {".venv", "tests"} & set(p.parts) and p.name != "cli.py"]
+    names = {name for p in sources for name in found.findall(p.read_text())}
+    assert {"train", "evaluate", "export", "infer_rgbd", "plan", "cleanup", "demo", "synthetic"} <= names
+    for name in sorted(names):
+        defaults = yaml.safe_load((REPO / "conf" / f"{name}.yaml").read_text())["defaults"]
+        assert {"override hydra/callbacks": "no_partial_output"} in defaults, name
+    callback = yaml.safe_load((REPO / "conf" / "hydra" / "callbacks" / "no_partial_output.yaml").read_text())
+    assert callback == {"no_partial_output": {"_target_": "core.cli.NoPartialOutput"}}
+
+
+def test_the_snapshot_puts_hydras_files_back_and_removes_only_folders_it_did_not_see(tmp_path) -> None:
+    """``core.cli._Tree``, as ``NoPartialOutput`` uses it: a file that appeared goes, a log that
+    was appended to is cut back (bytes and time), a rewritten kept file gets its old bytes; a
+    folder that appeared goes with its new empty parents, one that was there (even empty) stays."""
+    from core.cli import _Tree
+
+    root = tmp_path / "runs"
+    (root / "empty").mkdir(parents=True)
+    log = _write(root / "job.log", "an earlier run\n")
+    record = _write(root / ".hydra" / "config.yaml", "lr: 0.1\n")
+    os.utime(log, ns=(1, 10**18))
+    before = _Tree.take(root, depth=2, keep=lambda parts: ".hydra" in parts[:-1])
+    with log.open("a") as f:
+        f.write("the failed run\n")
+    record.write_text("lr: -1\n")
+    new = _write(root / "new" / "deeper" / "x.log", "new")
+    for path in (log, record, new, root / "empty" / "none.log"):
+        before.put_back(path)
+    assert log.read_text() == "an earlier run\n" and log.stat().st_mtime_ns == 10**18
+    assert record.read_text() == "lr: 0.1\n" and not new.exists()
+    before.remove_created_folders(new.parent)
+    before.remove_created_folders(root / "empty")
+    assert sorted(p.name for p in root.iterdir()) == [".hydra", "empty", "job.log"]
+    fresh = _Tree.take(tmp_path / "a" / "b", depth=3, keep=lambda parts: False)
+    (tmp_path / "a" / "b" / "0").mkdir(parents=True)
+    fresh.remove_created_folders(tmp_path / "a" / "b" / "0")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["runs"]
+
+
 # ---------------------------------------------------------------------------- the bad-input table
 # Each row: a command given one bad input, the one line it must end with, its exit status. Every
-# row runs in its own folder; the inputs and a previous output are written there first, and the
-# folder must hold exactly the same files with the same bytes afterwards (nothing damaged, no
-# partial output). docs/errors.md lists the same rows (test_the_docs_list_every_row).
+# row runs in its own folder; the inputs and a previous output are written there first (Hydra's
+# run or sweep folder in it too), and the folder must hold exactly the same folders and files
+# with the same bytes afterwards (nothing damaged, no partial output, no Hydra leftovers).
+# docs/errors.md lists the same rows (test_the_docs_list_every_row).
 
 PY = sys.executable
 PROGRESS = re.compile(r"\d+%\|")  # tqdm's progress lines on stderr, not messages
@@ -189,7 +268,7 @@ def _infer(folder: Path, seq: Path | str, *extra: str) -> list[str]:
         "semantics.source=labels",
         "fusion.rho=2",
         f"output.dir={out}",
-        f"hydra.run.dir={folder.parent / (folder.name + '_hydra')}",
+        _hydra(folder),
         *extra,
     ]
 
@@ -219,7 +298,7 @@ def _plan(
         "robot.width_m=0.9",
         "robot.track_width_m=0.2",
         f"output_dir={out}",
-        f"hydra.run.dir={folder.parent / (folder.name + '_hydra')}",
+        _hydra(folder),
         *extra,
     ]
 
@@ -236,7 +315,23 @@ def _write(path: Path, text: str | bytes) -> Path:
 
 
 def _hydra(folder: Path) -> str:
-    return f"hydra.run.dir={folder.parent / (folder.name + '_hydra')}"
+    """Hydra's run folder inside the row's folder, not there before: a failed run must not leave it."""
+    return f"hydra.run.dir={folder / 'hydra'}"
+
+
+def _multirun(argv: list[str], sweep_dir: Path, *sweeps: str, flag: str = "-m") -> list[str]:
+    """``argv`` as a Hydra multirun (``-m`` after the script or module) into ``sweep_dir``."""
+    at = 3 if argv[1] == "-m" else 2
+    return [*argv[:at], flag, *argv[at:], *sweeps, f"hydra.sweep.dir={sweep_dir}"]
+
+
+def _old_sweep(sweep: Path) -> Path:
+    """What an earlier sweep left in ``sweep`` (its record and two finished jobs): must survive."""
+    _write(sweep / "multirun.yaml", "hydra:\n  mode: MULTIRUN\n")
+    for job in ("0", "1"):
+        _old_run(sweep / job)
+        _write(sweep / job / "summary.json", '{"best_miou": 0.5}')
+    return sweep
 
 
 PALETTE_LABEL = np.tile(np.array([0, 127, 0], np.uint8), (32, 32, 1))  # a colour picture, not ids
@@ -448,6 +543,69 @@ ROWS = [
         lambda f: [PY, "-m", "demo", "skip_existing=maybe", _hydra(f)],
         "python -m demo: Error merging override skip_existing=maybe (Value 'maybe' is not a valid bool",
     ),
+    # a multirun (-m, or a sweep config): the first job that meets a bad input stops the sweep
+    Row(
+        "train-multirun-wrong-type",
+        lambda f: _multirun(_train(f), f / "sweeps" / "new", "batch_size=eight,2"),
+        "train.py: batch_size: Value 'eight' of type 'str' could not be converted to Integer",
+    ),
+    Row(
+        "train-multirun-old-sweep",
+        lambda f: _multirun(_train(f), _old_sweep(f / "sweep"), "optimizer.lr=-1,1e-3"),
+        "train.py: optimizer.lr: must be positive, got -1.0",
+    ),
+    Row(
+        "train-multirun-unknown-key",
+        lambda f: _multirun(_train(f), f / "sweep", "optimiser.lr=0.1,0.2"),
+        "train.py: Could not override 'optimiser.lr'. To append to your config use +optimiser.lr=0.1 "
+        "(Key 'optimiser' is not in struct)",
+    ),
+    Row(
+        "train-sweep-config-bad-value",
+        lambda f: [*_train(f, None, "sweep=loss", "optimizer.lr=-1"), f"hydra.sweep.dir={f / 'sweeps'}"],
+        "train.py: optimizer.lr: must be positive, got -1.0",
+    ),
+    Row(
+        "plan-multirun-parallel",
+        lambda f: _multirun(
+            _plan(f, map_name="none.yaml"),
+            f / "multirun" / "x",
+            "hydra/launcher=joblib",
+            "hydra.launcher.n_jobs=2",
+            "robot.width_m=0.9,0.8",
+        ),
+        "none.yaml: grid map header not found",
+    ),
+    Row(
+        "evaluate-multirun-job-log",
+        lambda f: _multirun(
+            [PY, "evaluate.py", f"output_dir={f / 'out'}"],
+            f / "sweep",
+            f"run_dir={f / 'none'},{f / 'none2'}",
+            flag="--multirun",
+        ),
+        "none/checkpoints: no checkpoint (best/ or last/)",
+    ),
+    Row(
+        "export-old-hydra-log",
+        lambda f: [
+            PY,
+            "export.py",
+            f"run_dir={f / 'none'}",
+            f"output_dir={f / 'out'}",
+            f"hydra.run.dir={_write(f / 'runs' / 'export.log', 'an earlier run').parent}",
+        ],
+        "none/checkpoints: no checkpoint (best/ or last/)",
+    ),
+    Row(
+        "synthetic-multirun-bad-growth-stage",
+        lambda f: _multirun(
+            [PY, "-m", "datasets.synthetic", "mode=truth", f"out_dir={f / 'out'}"],
+            f / "multirun",
+            "truth.growth_stage=8,7",
+        ),
+        "truth.growth_stage: must be one of (7, 10, 14, 21, 28) (days)",
+    ),
     Row(
         "labelme-source-missing",
         lambda f: [PY, "-m", "datasets.labelme", str(f / "none"), str(f / "out")],
@@ -459,10 +617,10 @@ ROWS = [
             PY,
             "-m",
             "datasets.labelme",
-            str(_write(f / "src" / "a.json", "{not json").parent),
-            str(f / "out"),
+            str(_labelme_source(f / "src", bad="{not json")),
+            str(_write(f / "out" / "splits.csv", "name,split,greenhouse,growth_stage\n").parent),
         ],
-        "src/a.json: not valid JSON (Expecting property name",
+        "src/b.json: not valid JSON (Expecting property name",
     ),
     Row(
         "colour-masks-folder-missing",
@@ -493,6 +651,15 @@ ROWS = [
 ]
 
 
+def _labelme_source(src: Path, bad: str) -> Path:
+    """A good LabelMe file ``a.json`` (converted first) and ``b.json`` holding ``bad``."""
+    shapes = [{"label": "ridge", "shape_type": "rectangle", "points": [[0, 0], [9, 9]]}]
+    src.mkdir(parents=True)
+    _labelme(src / "a.json", np.full((12, 16, 3), 90, np.uint8), shapes, embed=True)
+    _write(src / "b.json", bad)
+    return src
+
+
 def _nan_pose(seq: Path) -> None:
     lines = (seq / "groundtruth.txt").read_text().splitlines()
     fields = lines[-2].split()
@@ -501,8 +668,10 @@ def _nan_pose(seq: Path) -> None:
     (seq / "groundtruth.txt").write_text("\n".join(lines) + "\n")
 
 
-def _snapshot(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+def _snapshot(folder: Path) -> dict[str, bytes | None]:
+    """The tree under ``folder``: each file's bytes, each folder (``None``), empty ones included."""
+    paths = sorted(folder.rglob("*"))
+    return {str(p.relative_to(folder)): p.read_bytes() if p.is_file() else None for p in paths}
 
 
 def _run_command(rows: list[tuple[str, list[str], dict[str, str]]], work: Path) -> dict[str, dict]:
@@ -575,7 +744,9 @@ def test_bad_input_ends_in_one_line_and_leaves_the_folder_as_it_was(table, row: 
     assert len(lines) == 1 and lines[0].startswith(f"{prog}: "), stderr
     assert row.expected.replace("{f}", str(folder)) in lines[0], lines[0]
     assert "full_key" not in lines[0]  # OmegaConf's indented details are not part of the line
-    assert result["after"].keys() == result["before"].keys(), "files appeared or went"
+    appeared = sorted(result["after"].keys() - result["before"].keys())
+    went = sorted(result["before"].keys() - result["after"].keys())
+    assert not appeared and not went, f"appeared: {appeared}, went: {went}"
     assert all(result["after"][k] == v for k, v in result["before"].items()), "a file was changed"
 
 
