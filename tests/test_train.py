@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import random
 import socket
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 import torch.multiprocessing as mp
@@ -126,6 +129,94 @@ def test_resume_gives_the_same_weights_as_an_uninterrupted_run(data, tmp_path, m
     b = load_file(tmp_path / "interrupted" / "checkpoints" / "last" / "model.safetensors")
     assert a.keys() == b.keys()
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+# A network small enough for many runs (about 0.1 s a step on one thread); the same dropout and
+# drop-path as segformer_b0, augmentation on.
+TINY_NET = {"hidden_sizes": [8, 16, 16, 16], "depths": [1, 1, 1, 1], "num_attention_heads": [1, 1, 1, 1],
+            "decoder_hidden_size": 16}
+KILL_ITERS = 10  # checkpoints/last at steps 2, 3, 4, 6, 8, 9 and 10 (checkpoint_every 2, val_every 3)
+
+
+@contextlib.contextmanager
+def _one_thread():
+    """One intra-op thread: bit-for-bit equality needs the same count in both runs, and on a
+    loaded 2-core machine one thread is ten times faster than two for this network."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _kill_config(data: Path, run_dir: Path) -> TrainConfig:
+    return tiny_config(data, run_dir, model=ModelConfig(options=dict(TINY_NET)),
+                       schedule=ScheduleConfig(max_iters=KILL_ITERS, warmup_iters=1))
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(data, tmp_path_factory) -> Path:
+    run = tmp_path_factory.mktemp("uninterrupted") / "run"
+    with _one_thread(), pytest.MonkeyPatch.context() as patch:
+        patch.setattr(trainer_module, "plot_curves", lambda *args, **kwargs: None)
+        trainer_module.run_training(_kill_config(data, run))
+    return run
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_resume_after_kills_at_random_steps_gives_the_same_weights(data, uninterrupted, tmp_path, monkeypatch,
+                                                                   seed):
+    """One to three kills at random steps (seeded: 0 -> steps 5, 6, 9; 1 -> 6, 9; 2 -> 3, 4, 5), each
+    followed by ``resume=true``, end with the uninterrupted run's weights bit for bit, best and last,
+    and its log. A kill lands anywhere in a step's cycle: after a checkpoint, after a validation,
+    on the first step after a resume (2: 3, 4, 5), on a step that repeats one done before the
+    previous kill. Between a kill and its resume every global generator (torch, numpy, Python) is
+    scrambled, as in a new process, so only what checkpoints/last restores can make the weights
+    match."""
+    rng = np.random.default_rng(seed)
+    kills = sorted(rng.choice(np.arange(3, KILL_ITERS + 1), int(rng.integers(1, 4)), replace=False).tolist())
+    monkeypatch.setattr(trainer_module, "plot_curves", lambda *args, **kwargs: None)
+    real_step = trainer_module.Trainer._train_step
+    pending = list(kills)
+
+    def killed_before_pending_steps(self, batch):
+        if pending and self.step + 1 == pending[0]:  # self.step steps are done; this is the next
+            pending.pop(0)
+            raise KeyboardInterrupt("killed")
+        return real_step(self, batch)
+
+    monkeypatch.setattr(trainer_module.Trainer, "_train_step", killed_before_pending_steps)
+    cfg = _kill_config(data, tmp_path / "run")
+    resumed_at = []
+    with _one_thread():
+        while True:
+            try:
+                summary = trainer_module.run_training(cfg)
+                break
+            except KeyboardInterrupt:
+                killed = kills[len(resumed_at)]
+                saved = max(s for s in range(1, killed) if s % 2 == 0 or s % 3 == 0)
+                assert read_metadata(tmp_path / "run" / "checkpoints" / "last")["step"] == saved
+                resumed_at.append(saved)
+                torch.manual_seed(int(rng.integers(2**31)))
+                np.random.seed(int(rng.integers(2**31)))  # noqa: NPY002 - the legacy global one
+                random.seed(int(rng.integers(2**31)))
+                cfg.resume = True
+    assert len(resumed_at) == len(kills) and not pending and summary["iterations"] == KILL_ITERS
+    for which in ("last", "best"):
+        a = load_file(uninterrupted / "checkpoints" / which / "model.safetensors")
+        b = load_file(tmp_path / "run" / "checkpoints" / which / "model.safetensors")
+        assert a.keys() == b.keys()
+        assert [k for k in a if not torch.equal(a[k], b[k])] == []
+    straight = _json_lines(uninterrupted / "metrics.jsonl")
+    assert _json_lines(tmp_path / "run" / "metrics.jsonl") == straight and len(straight) > KILL_ITERS
+
+
+def _json_lines(path: Path) -> list[dict]:
+    """The log without its clock (``time/*``)."""
+    rows = [json.loads(line) for line in path.read_text().splitlines()]
+    return [{k: v for k, v in row.items() if not k.startswith("time/")} for row in rows]
 
 
 def _ddp_worker(rank: int, world_size: int, port: int, data: str, out: str) -> None:
