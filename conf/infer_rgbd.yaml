@@ -61,6 +61,7 @@ raster:
   furrow_window: 0.6        # m across the beds; must exceed the widest furrow
   stand_height: 0.35        # m; points above it stand out of the ground (poles), crops stay below
   pole_points: 10           # standing points that make a cell a pole
+  free_space: true          # with geometry: unseen cells the rays passed over half a furrow's depth below the beds beside them are furrow
 
 output:
   dir: outputs/infer_rgbd

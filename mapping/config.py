@@ -154,6 +154,9 @@ class RasterConfig:
     furrow_window: float = 0.6  # m across the beds, wider than the widest furrow (pole lines: 0.5)
     stand_height: float = 0.35  # m above the ground plane: higher points stand (poles), crops stay below
     pole_points: int = 10  # standing points that make a cell a pole (background)
+    # with geometry: unobserved cells the rays passed over half a furrow's depth below the beds
+    # beside them are furrow (its floor hidden behind the banks; mapping/terrain.hidden_furrow)
+    free_space: bool = True
 
     def __post_init__(self) -> None:
         require(self.resolution > 0, "raster.resolution", "must be positive")

@@ -308,9 +308,14 @@ def weigh_points(
     if not beds_aligned:
         log.info("raster.weighting=across_beds needs the bed direction; no beds found, every point counts 1")
         return
-    centres = {i: (map_from_input @ P)[:3, 3] for i, P in zip(traj.indices, traj.poses)}
+    centres = camera_centres(traj, map_from_input)
     for c in cloud.chunks:
         c.weights = across_bed_weights(c.points, c.depths, centres[c.keyframe], r.depth_noise, r.noise_floor)
+
+
+def camera_centres(traj: Trajectory, map_from_input: np.ndarray) -> dict[int, np.ndarray]:
+    """Map-frame camera centre of every tracked frame, by frame index."""
+    return {i: (map_from_input @ P)[:3, 3] for i, P in zip(traj.indices, traj.poses)}
 
 
 def alignment(
@@ -379,8 +384,11 @@ def apply_geometry(
     cfg: InferRGBDConfig,
     timer: Timer,
     beds_aligned: bool,
+    cameras: dict[int, np.ndarray],
 ) -> tuple[np.ndarray, np.ndarray, dict]:
-    """raster.geometry: the classes and shares corrected by the ground's shape, and a record."""
+    """raster.geometry: the classes and shares corrected by the ground's shape, and a record.
+    ``cameras``: each keyframe's map-frame camera centre, for the free space its rays crossed
+    (``raster.free_space``; empty: none)."""
     r = cfg.raster
     why = None
     if mean_scores is None or source.score_kind == "none":
@@ -394,7 +402,7 @@ def apply_geometry(
     with timer("geometry"):
         terrain = TerrainGrid(spec, r.h0, r.stand_height)
         for c in cloud.chunks:
-            terrain.add(c.points)
+            terrain.add(c.points, cameras.get(c.keyframe))
         result = fuse_terrain(
             network_log_posterior(mean_scores, source.score_kind == "logits"),
             shares,
@@ -529,9 +537,10 @@ def run(cfg: InferRGBDConfig, *, default_sequence: DefaultSequence | None = None
     geometry = {"applied": False, "reason": "raster.geometry=false"}
     if cfg.raster.geometry:
         beds_aligned = not cfg.align.yaw or align_info.get("yaw_rad") is not None
+        cameras = camera_centres(traj, map_from_input) if cfg.raster.free_space else {}
         classes, shares, geometry = apply_geometry(
             cloud, spec, classes, mean_scores=mean_scores, shares=shares, source=source, cfg=cfg, timer=timer,
-            beds_aligned=beds_aligned,
+            beds_aligned=beds_aligned, cameras=cameras,
         )
     grid = spec.to_map(
         classes,

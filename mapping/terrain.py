@@ -7,8 +7,9 @@ steel tube standing out of the ground. This module turns both into per-cell evid
 combines it with the network's per-cell posterior:
 
 - ``TerrainGrid``: running per-cell sums over the same chunks as the score grid (points in the
-  height band, their summed height, points standing above ``stand_height``). Exact and
-  streaming: three numbers per cell, no points kept.
+  height band, their summed height, points standing above ``stand_height``), and with each
+  chunk's camera centre the lowest height a ray passed at over each cell (the free space the
+  camera looked through). Exact and streaming: four numbers per cell, no points kept.
 - ``depression``: how far a cell lies below the banks on both sides of it across the beds (a
   morphological closing of the height raster along x, minus the height). A bed cell has about
   0, a furrow cell the furrow's depth, whatever the beds' own heights or the floor's slope.
@@ -23,7 +24,12 @@ combines it with the network's per-cell posterior:
   share between bed and furrow by an inverse-variance mix of the network's furrow fraction and
   the depression's (the shares give the measured widths their sub-cell edges); marks cells with
   standing points (poles) as background and gives small background blobs with nothing
-  standing their best other class.
+  standing their best other class;
+- ``hidden_furrow``: an unobserved cell that a ray passed over at least half the furrow depth
+  below the beds beside it has its ground that low, which in a row of beds only a furrow has:
+  the floor of a furrow hidden behind its banks (the shadow of the path's edge at its mouth,
+  the side away from the camera). Its first rows at the path's edge see no ray that low and
+  stay unknown.
 
 Figures: ``benchmarks/RESULTS.md`` (section "Furrows and poles from geometry").
 """
@@ -75,17 +81,78 @@ def _accumulate_terrain(points, x0, y0, res, nx, ny, h0, stand_lo, stand_hi, acc
             acc[cell, 2] += 1.0
 
 
-class TerrainGrid:
-    """Running per-cell ground statistics of a map-frame cloud (ground at z = 0)."""
+@njit(cache=True, nogil=True)
+def _accumulate_ray_floor(points, camera, x0, y0, res, nx, ny, z_top, stop, floor):
+    """Per ray from ``camera`` to each point: the lowest height it passes at over every cell it
+    crosses below ``z_top``, up to ``stop`` metres before the point (the point's own depth
+    noise), sampled every half cell; ``floor[cell]`` keeps the minimum over all rays."""
+    cx, cy, cz = camera[0], camera[1], camera[2]
+    for i in range(points.shape[0]):
+        px, py, pz = np.float64(points[i, 0]), np.float64(points[i, 1]), np.float64(points[i, 2])
+        if pz >= z_top or cz <= pz:
+            continue
+        dx, dy, dz = px - cx, py - cy, pz - cz
+        length = np.sqrt(dx * dx + dy * dy + dz * dz)
+        horizontal = np.sqrt(dx * dx + dy * dy)
+        if length <= stop or horizontal <= 0.0:
+            continue
+        t0 = max(0.0, (z_top - cz) / dz)  # where the ray comes down through z_top
+        t1 = 1.0 - stop / length
+        if t1 <= t0:  # the ray comes down through z_top only within ``stop`` of the point
+            continue
+        steps = int((t1 - t0) * horizontal / (0.5 * res)) + 1
+        for k in range(steps + 1):
+            t = t0 + (t1 - t0) * k / steps
+            ix = int(np.floor((cx + t * dx - x0) / res))
+            iy = int(np.floor((cy + t * dy - y0) / res))
+            if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
+                continue
+            z = cz + t * dz
+            cell = iy * nx + ix
+            if z < floor[cell]:
+                floor[cell] = z
 
-    def __init__(self, spec, h0: float = 0.5, stand_height: float = 0.35, stand_top: float = 2.5) -> None:
+
+class TerrainGrid:
+    """Running per-cell ground statistics of a map-frame cloud (ground at z = 0).
+
+    With the camera centre of each chunk, also the lowest height any ray passed at over each
+    cell (``ray_floor``): free space the camera looked through, which bounds the ground from
+    above even where no point fell (a furrow's floor hidden behind its banks at the mouth).
+    """
+
+    def __init__(
+        self,
+        spec,
+        h0: float = 0.5,
+        stand_height: float = 0.35,
+        stand_top: float = 2.5,
+        ray_top: float = 0.25,
+        ray_stop: float = 0.05,
+    ) -> None:
         self.spec, self.h0 = spec, h0
         self.stand_height, self.stand_top = stand_height, stand_top
+        self.ray_top, self.ray_stop = ray_top, ray_stop
         self.acc = np.zeros((spec.size, 3), np.float64)  # band points, their height sum, standing points
+        self.floor = np.full(spec.size, np.inf)  # lowest ray height over each cell
 
-    def add(self, points: np.ndarray) -> None:
-        """Accumulate one chunk of map-frame points."""
+    def add(self, points: np.ndarray, camera: np.ndarray | None = None) -> None:
+        """Accumulate one chunk of map-frame points, and the rays to them from ``camera`` (its
+        map-frame centre) when given."""
         s = self.spec
+        if camera is not None:
+            _accumulate_ray_floor(
+                np.ascontiguousarray(points, np.float32),
+                np.asarray(camera, np.float64),
+                s.origin[0],
+                s.origin[1],
+                s.resolution,
+                s.shape[1],
+                s.shape[0],
+                self.ray_top,
+                self.ray_stop,
+                self.floor,
+            )
         _accumulate_terrain(
             np.ascontiguousarray(points, np.float32),
             s.origin[0],
@@ -109,6 +176,23 @@ class TerrainGrid:
         """``(ny, nx)`` number of points standing above ``stand_height`` per cell."""
         return self.acc[:, 2].reshape(self.spec.shape)
 
+    def ray_floor(self) -> np.ndarray:
+        """``(ny, nx)`` lowest height a ray passed at over each cell below ``ray_top``; inf where none."""
+        return self.floor.reshape(self.spec.shape)
+
+
+def banks(height: np.ndarray, window_cells: int) -> np.ndarray:
+    """``(ny, nx)`` height of each cell's lower bank across the beds (x): the closing (dilation
+    then erosion) of the height raster along x with a ``window_cells`` line, which fills every
+    dip narrower than the window up to its lower bank; NaN where no bank lies within the window.
+    Unobserved cells take part as the lowest ground, so they never raise a bank."""
+    observed = np.isfinite(height)
+    half = window_cells // 2 + 1  # the grid's outside is unseen too: padded as the lowest ground
+    filled = np.pad(np.where(observed, height, _UNSEEN), ((0, 0), (half, half)), constant_values=_UNSEEN)
+    kernel = np.ones((1, window_cells | 1), np.uint8)
+    closed = cv2.morphologyEx(filled.astype(np.float32), cv2.MORPH_CLOSE, kernel)[:, half:-half]
+    return np.where(closed > _UNSEEN / 2, closed, np.nan)
+
 
 def depression(height: np.ndarray, window_cells: int) -> np.ndarray:
     """``(ny, nx)`` depth of each cell below its banks across the beds (x), 0 where unobserved.
@@ -120,11 +204,7 @@ def depression(height: np.ndarray, window_cells: int) -> np.ndarray:
     seen on one side only gets no depth from the unseen side.
     """
     observed = np.isfinite(height)
-    half = window_cells // 2 + 1  # the grid's outside is unseen too: padded as the lowest ground
-    filled = np.pad(np.where(observed, height, _UNSEEN), ((0, 0), (half, half)), constant_values=_UNSEEN)
-    kernel = np.ones((1, window_cells | 1), np.uint8)
-    closed = cv2.morphologyEx(filled.astype(np.float32), cv2.MORPH_CLOSE, kernel)[:, half:-half]
-    return np.where(observed, closed - height, 0.0).astype(np.float32)
+    return np.where(observed, banks(height, window_cells) - height, 0.0).astype(np.float32)
 
 
 def furrow_log_likelihood_ratio(
@@ -236,6 +316,29 @@ def resplit_soil(
     return shares, net_weight, depth_info
 
 
+def hidden_furrow(
+    height: np.ndarray,
+    ray_floor: np.ndarray,
+    classes: np.ndarray,
+    bed: int,
+    window_cells: int,
+    furrow_depth: float,
+    roughness: float,
+) -> np.ndarray:
+    """Unobserved cells the camera looked through at least half ``furrow_depth`` (and at least
+    the beds' ``roughness``) below the surface of the beds beside them (across x, within
+    ``window_cells``): there the ground lies that deep or deeper, and in a row of beds only a
+    furrow does. This is a furrow's floor hidden behind its banks. None when the furrows are no
+    deeper than twice the beds' roughness (flat-planted beds: no evidence, as in
+    ``depression_fraction``)."""
+    if furrow_depth - 2 * roughness <= 0:
+        return np.zeros(classes.shape, bool)
+    bed_surface = banks(np.where(classes == bed, height, np.nan), window_cells)
+    with np.errstate(invalid="ignore"):
+        clear = bed_surface - ray_floor
+    return (classes == UNKNOWN) & np.isfinite(clear) & (clear >= max(0.5 * furrow_depth, roughness))
+
+
 def mark_poles(
     classes: np.ndarray,
     scores: np.ndarray,
@@ -282,7 +385,7 @@ def fuse_terrain(
     bed, furrow, background = (table.id(n) for n in ("planting_bed", "furrow", "background"))
     height = terrain.height()
     observed = np.isfinite(log_posterior).all(axis=0) & np.isfinite(height)
-    dep = depression(height, int(round(window_m / terrain.spec.resolution)))
+    dep = depression(height, int(round(window_m / terrain.spec.resolution)))  # observed cells
     post = np.exp(np.where(observed, log_posterior, -np.inf))
     llr, per_bin = furrow_log_likelihood_ratio(dep, observed, post[bed], post[furrow])
     fused = np.where(observed, log_posterior, 0.0)
@@ -297,6 +400,12 @@ def fuse_terrain(
     # two classes the depression only re-counts the split the network saw.
     fused[furrow] += (1.0 - net_weight) * llr
     classes = np.where(observed, fused.argmax(axis=0), UNKNOWN).astype(np.int8)
+    window = int(round(window_m / terrain.spec.resolution))
+    depth, rough = depth_info["furrow_depth_m"], depth_info["roughness_m"]
+    hidden = hidden_furrow(height, terrain.ray_floor(), classes, bed, window, depth, rough)
+    classes[hidden] = furrow
+    shares[:, hidden] = 0.0
+    shares[furrow][hidden] = 1.0
     max_cells = int((pole_diameter_m / terrain.spec.resolution) ** 2)
     classes, pole_info = mark_poles(
         classes, fused, terrain.standing(), observed, background, pole_points, max_cells
@@ -309,6 +418,7 @@ def fuse_terrain(
         "evidence_weight": round(1.0 - net_weight, 4),
         "cells_changed_to_furrow": int(((classes == furrow) & (before != furrow)).sum()),
         "cells_changed_from_furrow": int(((classes != furrow) & (before == furrow)).sum()),
+        "hidden_furrow_cells": int(hidden.sum()),
         **pole_info,
     }
     return TerrainResult(classes, shares, info)

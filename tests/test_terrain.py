@@ -197,3 +197,65 @@ def test_unobserved_cells_stay_unknown(observed_columns) -> None:
     height[~mask] = np.nan
     result = fuse_terrain(logp, np.exp(logp), _terrain(height), GREENHOUSE, 0.6, 10)
     assert (result.classes[~mask] == UNKNOWN).all() and (result.classes[mask] != UNKNOWN).all()
+
+
+def test_ray_floor_is_the_lowest_height_a_ray_passed_at() -> None:
+    """One ray from a camera 0.6 m up to a furrow floor point 1 m ahead, 0.15 m down: over each
+    cell it crosses below ``ray_top`` the floor is the ray's height at the cell's far edge
+    (within the half-cell sampling), nothing before it comes down through ``ray_top`` or within
+    ``ray_stop`` of the point."""
+    spec = GridSpec((0.0, 0.0), RES, (20, 30))
+    grid = TerrainGrid(spec, ray_top=0.25, ray_stop=0.05)
+    grid.add(np.array([[1.0, 0.51, -0.15]]), camera=np.array([0.0, 0.51, 0.6]))
+    floor = grid.ray_floor()[10]  # y = 0.51 m: row 10
+    height_at = lambda s: 0.6 - 0.75 * s  # noqa: E731  (horizontal distance s from the camera)
+    first = int(np.ceil((0.6 - 0.25) / 0.75 / RES))  # the ray is below 0.25 m from s = 0.467 m
+    last = int(np.floor(0.96 / RES))  # it stops 0.05 m (of its 1.25 m) short of the point
+    assert np.isinf(floor[: first - 1]).all() and np.isinf(floor[last + 1 :]).all()
+    for ix in range(first, last):
+        assert abs(floor[ix] - height_at((ix + 1) * RES)) < 0.75 * RES / 2 + 1e-6
+    assert np.isinf(np.delete(grid.ray_floor(), 10, axis=0)).all()  # only its own row
+    before = grid.ray_floor().copy()
+    grid.add(np.array([[1.0, 0.51, 0.3]]), camera=np.array([0.0, 0.51, 0.6]))  # never below ray_top
+    np.testing.assert_array_equal(grid.ray_floor(), before)
+
+
+def _with_hidden_mouth(depth: float = 0.15, floor: float | None = None):
+    """The bed profile with the furrow's first rows (the mouth) unobserved, and a terrain grid
+    whose rays passed over those cells at ``floor`` (default: the furrow's floor)."""
+    height, truth = bed_profile(depth=depth)
+    mouth = (truth == FURROW) & (np.arange(truth.shape[0])[:, None] < 4)
+    logp = _posterior(truth, np.zeros(truth.shape, bool))
+    height[mouth], logp[:, mouth] = np.nan, np.nan
+    terrain = _terrain(height)
+    terrain.acc[mouth.ravel(), 0] = 0.0
+    ray = np.full(truth.shape, np.inf)
+    ray[mouth] = -depth if floor is None else floor
+    terrain.floor = ray.ravel()
+    return logp, terrain, truth, mouth
+
+
+def test_a_furrow_mouth_seen_through_becomes_furrow() -> None:
+    """Unobserved cells the rays passed over at the furrow's floor become furrow (share 1);
+    where no ray passed, or rays passed at the beds' height (an unseen bed), they stay unknown;
+    flat-planted beds (no furrow depth) get nothing."""
+    logp, terrain, truth, mouth = _with_hidden_mouth()
+    result = fuse_terrain(logp, np.exp(np.nan_to_num(logp, nan=-np.inf)), terrain, GREENHOUSE, 0.6, 10)
+    np.testing.assert_array_equal(result.classes, truth)
+    assert result.info["hidden_furrow_cells"] == mouth.sum()
+    np.testing.assert_allclose(result.shares[FURROW][mouth], 1.0)
+    for floor in (np.inf, 0.0):
+        logp, terrain, truth, mouth = _with_hidden_mouth(floor=floor)
+        result = fuse_terrain(logp, np.exp(np.nan_to_num(logp, nan=-np.inf)), terrain, GREENHOUSE, 0.6, 10)
+        assert (result.classes[mouth] == UNKNOWN).all() and result.info["hidden_furrow_cells"] == 0
+    logp, terrain, truth, mouth = _with_hidden_mouth(depth=0.0, floor=-0.05)
+    result = fuse_terrain(logp, np.exp(np.nan_to_num(logp, nan=-np.inf)), terrain, GREENHOUSE, 0.6, 10)
+    assert (result.classes[mouth] == UNKNOWN).all()
+
+
+def test_ray_floor_skips_rays_that_come_down_only_near_their_point() -> None:
+    """A point just below ``ray_top`` seen from above: the ray crosses ``ray_top`` within
+    ``ray_stop`` of the point, so it marks nothing (and does not fail)."""
+    grid = TerrainGrid(GridSpec((0.0, 0.0), RES, (10, 10)), ray_top=0.25, ray_stop=0.05)
+    grid.add(np.array([[0.2, 0.2, 0.24], [0.21, 0.2, 0.22]]), camera=np.array([0.2, 0.2, 0.6]))
+    assert np.isinf(grid.ray_floor()).all()
