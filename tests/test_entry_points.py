@@ -5,6 +5,8 @@ only into tmp_path (Hydra's run folder included)."""
 from __future__ import annotations
 
 import json
+import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -14,9 +16,16 @@ import numpy as np
 import pytest
 from seg_data import TINY_TRAINING, write_folder_dataset
 
-from core.classes import GREENHOUSE, UNKNOWN
+from core.classes import GREENHOUSE, IGNORE_LABEL, UNKNOWN
 from core.gridmap import SemanticGridMap
+from core.tum import Intrinsics, read_file_list, read_trajectory, write_file_list
+from datasets.colour_masks import class_table_yaml
+from datasets.folder import read_class_file
+from datasets.synthetic.survey import CASES
+from mapping.vocabulary import check_vocabulary, read_vocabulary
+from tests.test_colour_masks import FIELD, _field_set
 from tests.test_datasets_readers import _labelme
+from tests.test_mapping_pipeline import write_floor_sequence
 from tests.test_planning import greenhouse_map
 
 REPO = Path(__file__).resolve().parents[1]
@@ -362,3 +371,151 @@ def test_python_m_benchmarks_renders_the_results_page(tmp_path) -> None:
                          text=True, timeout=60)
     assert bad.returncode == 2 and "unknown benchmarks ['nosuch']" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1 and "Traceback" not in bad.stderr
+
+
+# ----------------------------------------------------------------------------------------------
+# Commands run from a temporary working folder, the repository on the path by PYTHONPATH (as a
+# clean clone without an install needs): a relative default output lands in tmp_path.
+def _run_in(folder: Path, *argv: str | Path, timeout: int = 300) -> subprocess.CompletedProcess:
+    path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p)
+    done = subprocess.run([str(a) for a in argv], cwd=folder, env={**os.environ, "PYTHONPATH": path},
+                          capture_output=True, text=True, timeout=timeout)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "Traceback" not in done.stderr
+    return done
+
+
+@pytest.fixture(scope="module")
+def floor(tmp_path_factory) -> Path:
+    """The mapping tests' floor sequence (TUM layout, true poses): 10 frames 5 cm apart."""
+    return write_floor_sequence(tmp_path_factory.mktemp("floor") / "floor", np.arange(10) * 0.05)
+
+
+def test_python_m_datasets_colour_masks_converts_a_folder(tmp_path) -> None:
+    """RGB and palette masks of a 3-class table (--classes), suffixes cut, white declared 'not
+    labelled' (--ignore-colour): the labels are the class ids, the images the source files."""
+    images, masks, truth = _field_set(tmp_path / "src")
+    rgb = np.asarray(FIELD.palette, np.uint8)[truth["002"]]
+    rgb[:2, :4] = 255  # 8 white pixels in an RGB mask
+    cv2.imwrite(str(masks / "002_annotation.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    (tmp_path / "field.yaml").write_text(class_table_yaml(FIELD))
+    done = _run_in(tmp_path, PY, "-m", "datasets.colour_masks", images, masks, "out",
+                   "--classes", "field.yaml", "--image-suffix", "_image", "--mask-suffix", "_annotation",
+                   "--ratios", "0.5", "0.34", "0.16", "--ignore-colour", "255,255,255", "--no-progress")
+    out = tmp_path / "out"
+    assert done.stdout.startswith("wrote out: 3 train, 2 val, 1 test images;")
+    assert "8 pixels ignored" in done.stdout
+    assert "train with: python train.py dataset=folder dataset.root=out" in done.stdout
+    truth["002"][:2, :4] = IGNORE_LABEL
+    for name, ids in truth.items():
+        label = cv2.imread(str(out / "labels" / f"{name}.png"), cv2.IMREAD_UNCHANGED)
+        np.testing.assert_array_equal(label, ids, err_msg=name)
+        assert (out / "images" / f"{name}.png").read_bytes() == (images / f"{name}_image.png").read_bytes()
+    rows = (out / "splits.csv").read_text().splitlines()
+    assert rows[0] == "name,split,greenhouse,growth_stage"
+    assert sorted(r.split(",")[0] for r in rows[1:]) == sorted(truth)
+    assert read_class_file(out) == FIELD
+    report = _json(out / "conversion.json")
+    counts = np.bincount(np.concatenate([t.ravel() for t in truth.values()]), minlength=256)
+    assert report["class_pixels"] == dict(zip(FIELD.names, counts[:3].tolist()))
+    assert report["ignored_pixels"] == 8 and report["unknown_colours"] == {}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["field.yaml", "out", "src"]  # no leftovers
+
+
+def _texture(rng: np.random.Generator) -> np.ndarray:
+    """A 320 x 240 blocky random grey picture: ORB corners everywhere (the floor's are too few)."""
+    return cv2.resize(rng.integers(0, 256, (30, 40), np.uint8), (320, 240), interpolation=cv2.INTER_NEAREST)
+
+
+def _textured_sequence(folder: Path, frames: int, rng: np.random.Generator) -> Path:
+    """A TUM folder of ``frames`` textured colour frames over a flat depth of 1 m."""
+    for sub in ("rgb", "depth"):
+        (folder / sub).mkdir(parents=True)
+    names = [f"{k}.png" for k in range(frames)]
+    for name in names:
+        cv2.imwrite(str(folder / "rgb" / name), cv2.cvtColor(_texture(rng), cv2.COLOR_GRAY2BGR))
+        cv2.imwrite(str(folder / "depth" / name), np.full((240, 320), 1000, np.uint16))
+    stamps = np.arange(frames) / 10
+    write_file_list(folder / "rgb.txt", stamps, [f"rgb/{n}" for n in names], "colour")
+    write_file_list(folder / "depth.txt", stamps, [f"depth/{n}" for n in names], "depth")
+    Intrinsics(300.0, 300.0, 160.0, 120.0, 320, 240).save(folder / "intrinsics.json")
+    return folder
+
+
+def test_python_m_mapping_vocabulary_builds_a_dbow2_text_vocabulary(tmp_path) -> None:
+    """From a folder of 3 images and an RGB-D sequence of 4 frames: a k = 4, L = 3 tree in DBoW2's
+    text format (header, parents before children, at most k children each, leaves no deeper than
+    L, IDF weights ln((N + 1) / n_i) on the leaves only), which the run-time check accepts."""
+    rng = np.random.default_rng(0)
+    (tmp_path / "images").mkdir()
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / "images" / f"{i}.png"), _texture(rng))
+    _textured_sequence(tmp_path / "seq", 4, rng)
+    done = _run_in(tmp_path, PY, "-m", "mapping.vocabulary", "images", "seq", "voc.txt", "--k", "4",
+                   "--levels", "3", "--images", "7", "--features", "300")
+    words, nodes, descriptors, images = (int(v) for v in re.match(
+        r"wrote voc\.txt: (\d+) words, (\d+) nodes \(k=4, L=3\) from (\d+) descriptors of (\d+) images",
+        done.stdout).groups())
+    assert images == 7 and 7 * 100 <= descriptors <= 7 * 300
+    text = (tmp_path / "voc.txt").read_text()
+    assert text.split("\n")[0] == "4 3 0 0" and not text.endswith("\n")
+    vocab = read_vocabulary(check_vocabulary(tmp_path / "voc.txt"))
+    assert (vocab.k, vocab.levels, vocab.words, len(vocab.parents)) == (4, 3, words, nodes)
+    assert words <= descriptors
+    ids = np.arange(1, nodes + 1)
+    assert (vocab.parents < ids).all() and np.bincount(vocab.parents).max() <= 4
+    depth = np.zeros(nodes + 1, int)
+    for node, parent in zip(ids, vocab.parents):
+        depth[node] = depth[parent] + 1
+    assert depth[1:][vocab.leaves].max() <= 3 and not set(ids[vocab.leaves]) & set(vocab.parents)
+    assert (vocab.weights[~vocab.leaves] == 0).all()
+    leaf_weights = vocab.weights[vocab.leaves]
+    assert (leaf_weights > 0).all() and leaf_weights.max() <= np.log(images + 1) + 1e-6
+
+
+def test_python_m_mapping_odometry_tracks_the_floor_sequence(tmp_path, floor) -> None:
+    """--frames 6 of the 10: one JSON line with the run's figures, scored against the true poses
+    of the sequence (0.25 m driven)."""
+    done = _run_in(tmp_path, PY, "-m", "mapping.odometry", floor, "--frames", "6")
+    (line,) = done.stdout.strip().splitlines()
+    summary = json.loads(line)
+    assert summary["sequence"] == str(floor) and summary["frames"] == 6 and summary["failures"] == 0
+    assert 1 <= summary["keyframes"] <= 6 and summary["loops_kept"] == 0
+    assert summary["ate_online_m"] < 0.05 and summary["ate_final_m"] < 0.05
+
+
+# The command has no option for a smaller survey: each case is 201 frames at 640 x 480 (15-40 s
+# on this machine). So the child process shortens the case survey (to 13 frames) and the camera
+# before it calls main() as ``python -m`` would; argument parsing, rendering, the contact sheet and
+# the summary are the command's own.
+SHORT_CASES = """
+import functools, sys
+import datasets.synthetic.survey as survey
+survey.CASE_SURVEY.update(end_x=1.5, fps=2.0)
+survey.CameraConfig = functools.partial(survey.CameraConfig, width=64, height=48)
+sys.exit(survey.main())
+"""
+
+
+def test_python_m_datasets_synthetic_survey_renders_the_geometry_cases(tmp_path) -> None:
+    done = _run_in(tmp_path, PY, "-c", SHORT_CASES, "cases", "cases", "flat_beds", "sloped_floor")
+    lines = done.stdout.strip().splitlines()
+    assert [line.split(":")[0].strip() for line in lines] == ["flat_beds", "sloped_floor"]
+    assert all(" 13 frames in " in line for line in lines)
+    assert "below the lower bed 0.000 m (0.000..0.000); floor rise 0.00 m" in lines[0]
+    # 3 degrees over the beds' 30 m
+    assert re.search(r"below the lower bed 0\.1\d\d m .*floor rise 1\.\d\d m$", lines[1])
+    for name in ("flat_beds", "sloped_floor"):
+        seq = tmp_path / "cases" / name
+        generator = _json(seq / "generator.json")
+        assert generator["survey"]["greenhouse"] == CASES[name] and generator["survey"]["hall_width"] == 20
+        for sub in ("rgb", "depth", "labels"):
+            files = sorted((seq / sub).iterdir())
+            assert len(files) == 13
+            assert cv2.imread(str(files[-1]), cv2.IMREAD_UNCHANGED).shape[:2] == (48, 64)
+        assert len(read_file_list(seq / "rgb.txt")[0]) == 13
+        assert len(read_trajectory(seq / "groundtruth.txt")[1]) == 13
+        assert _json(seq / "scene.json")["hall"]["width"] == 20
+        assert SemanticGridMap.load(seq / "gt_map.yaml").shape[1] == round(20 / 0.05)
+    sheet = cv2.imread(str(tmp_path / "cases" / "contact_sheet.jpg"))
+    assert sheet.shape == (2 * 240, 3 * 320, 3)  # a row per case: colour | labels | depth
