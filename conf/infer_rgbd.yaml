@@ -18,7 +18,7 @@ poses:
   odometry_term: hybrid     # hybrid (photometric + geometric) | color (photometric only; rgbd=synthetic)
   odometry_max_jump: 0.1    # m per frame from the constant-velocity guess; a registration beyond it is replaced by the guess
   odometry_max_jump_rotation: 5.0   # degrees per frame, likewise
-  odometry_loop_closure: false      # odometry: loop closure in a pose graph (docs/experiments/2026-12-16-odometry-loops.md)
+  odometry_loop_closure: true       # odometry: loop closure in a pose graph (RESULTS.md 'Built-in odometry: loop closure')
   odometry_loop_radius: 1.5         # m between estimated camera centres of a loop candidate
   odometry_loop_max_candidates: 3   # loop registrations tried per keyframe
   odometry_loop_place_candidates: 2 # loops beyond the radius: earlier keyframes that look alike, tried per keyframe (mapping/places.py)

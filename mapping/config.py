@@ -48,9 +48,9 @@ class PosesConfig:
     odometry_term: str = "hybrid"  # Open3D Jacobian: hybrid (photometric + geometric) or color
     odometry_max_jump: float = 0.1  # m per frame from the constant-velocity guess, else rejected
     odometry_max_jump_rotation: float = 5.0  # degrees per frame, likewise
-    # loop closure of the built-in odometry (pose graph, mapping/odometry.py): off by default,
-    # measured in docs/experiments/2026-12-16-odometry-loops.md
-    odometry_loop_closure: bool = False
+    # loop closure of the built-in odometry (pose graph, mapping/odometry.py); measured in
+    # benchmarks/RESULTS.md ("Built-in odometry: loop closure")
+    odometry_loop_closure: bool = True
     odometry_loop_radius: float = 1.5  # m between estimated camera centres of a loop candidate
     odometry_loop_max_candidates: int = 3  # loop registrations tried per keyframe
     odometry_loop_place_candidates: int = 2  # beyond the radius: look-alike keyframes tried (places.py)

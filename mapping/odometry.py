@@ -22,14 +22,21 @@ centres lie within ``loop_radius`` metres, whose optical axes differ by less tha
 ``loop_max_angle`` degrees and into whose image at least ``loop_min_overlap`` of its points
 project (estimated poses, no occlusion); ``loop_max_candidates`` of them, spread from the oldest
 to the newest, are registered to it by Open3D's RGB-D odometry (the tracking term) on small
-stored images (``loop_scale``), starting from the estimated relative pose. A registration that
-converges, puts at least ``loop_min_fitness`` of the keyframe's pixels on target pixels of the
-same depth and grey level, and moves the estimate by no more than the search bounds becomes an
-uncertain loop edge. ``finish()`` optimizes the graph (Levenberg-Marquardt with Open3D's line
-process, ``loop_preference``: a loop edge the rest of the graph contradicts is pruned) and
-returns the final trajectory, every frame placed on its keyframe's final pose
-(``OdometryTrajectory``). Loops need views that overlap: a place seen again with another
-heading (the twin survey's way back) is not found.
+stored images (``loop_scale``), starting from the estimated relative pose. Drift beyond
+``loop_radius`` hides a place seen again from that search, so each keyframe also tries the
+``loop_place_candidates`` earlier keyframes beyond the radius that look most like it
+(``mapping.places``: thumbnail ranking, then ORB features with depth posed by PnP RANSAC); the
+PnP pose is the registration's start, and a loop claiming more drift than ``loop_max_drift``
+metres per metre driven between the two keyframes is refused as a look-alike place (a repeated
+texture, an identical bed). A registration that converges, puts at least ``loop_min_fitness``
+of the keyframe's pixels on target pixels of the same depth and grey level, and moves its start
+by no more than the search bounds becomes an uncertain loop edge. ``finish()`` optimizes the
+graph (Levenberg-Marquardt with Open3D's line process: a loop edge the rest of the graph
+contradicts is pruned; ``loop_preference`` 5, the value Open3D's reconstruction system uses
+between fragments: at 1 the line process pruned every loop of the twin survey's revisit, which
+corrects 2 m of drift) and returns the final trajectory, every frame placed on its keyframe's
+final pose (``OdometryTrajectory``). Loops need views that overlap: a place seen again with
+another heading (the twin survey's way back) is not found.
 """
 
 from __future__ import annotations
@@ -186,7 +193,7 @@ class RGBDOdometry:
         loop_min_fitness: float = 0.2,
         loop_scale: int = 2,
         loop_iterations: tuple[int, ...] = (20, 10),
-        loop_preference: float = 1.0,
+        loop_preference: float = 5.0,
         loop_prune: float = 0.25,
         loop_place_candidates: int = 2,
         loop_max_drift: float = 0.25,
