@@ -17,6 +17,17 @@ onnx:
 torchscript:
   enabled: true
   tolerance: 1.0e-3               # max |TorchScript - PyTorch|, else the export fails
+int8:                             # model.int8.onnx beside model.onnx: static INT8 (deploy/quantize.py)
+  enabled: true
+  calibration_images: 32          # training-split images, spread over the split, the activation ranges come from
+  parity_split: test              # both models scored on it; the figures go to metadata.json's int8.parity
+  format: qdq                     # qdq | qoperator (ONNX Runtime's QuantFormat)
+  per_channel: true               # one weight scale per output channel
+  calibrate_method: minmax        # minmax | entropy | percentile
+  nodes: no_attention             # no_attention: the attention's activation products stay float | all
+  data:
+    root: null                    # null = the data set the checkpoint was trained on
+    layout: null                  # auto | folder | mmseg; null = the checkpoint's
 
 hydra:
   run:

@@ -6,9 +6,13 @@
 - ``weights.safetensors``: the network's weights as its library's ``save_pretrained`` writes
   them (with ``metadata.json``'s ``model_config`` as ``config.json`` it is a checkpoint again);
 - ``classifier.safetensors``: ``weight`` (K, C) and ``bias`` (K,) of the 1x1 classifier;
+- ``model.int8.onnx`` (optional, ``deploy.quantize``): the same interface, statically quantized
+  to INT8;
 - ``metadata.json``: classes {names, palette}, mean, std, input_size [H, W], feature_dim,
   feature_stride, source_checkpoint, versions, onnx_max_abs_diff, plus model (registry name),
-  model_config, onnx {opset, inputs, outputs, argmax_agreement, tolerance}.
+  model_config, onnx {opset, inputs, outputs, argmax_agreement, tolerance}, files {float32,
+  int8: the network file of each precision} and, with an INT8 model, int8 {file, quantization,
+  calibration, parity}.
 """
 
 from __future__ import annotations
@@ -29,7 +33,8 @@ from safetensors.torch import save_file
 from core.io import atomic_path, write_json
 from deploy.fold import fold_for_export
 from deploy.formats import INPUT_NAME, OUTPUT_NAMES, example_inputs, export_onnx, exportable, verify_onnx
-from deploy.runtime import CLASSIFIER_FILE, METADATA_FILE, ONNX_FILE, WEIGHTS_FILE
+from deploy.quantize import CALIBRATION_SPLIT, ImageCalibrationReader, Int8Plan, parity, quantize_model
+from deploy.runtime import CLASSIFIER_FILE, INT8_FILE, METADATA_FILE, ONNX_FILE, WEIGHTS_FILE
 from models.registry import SegmentationModel
 
 _VERSIONED = ("torch", "transformers", "segmentation-models-pytorch", "onnx", "onnxruntime", "safetensors",
@@ -72,6 +77,21 @@ def _library_files(model: SegmentationModel, folder: Path) -> dict:
         return json.loads((Path(tmp) / "config.json").read_text())
 
 
+def _write_int8(folder: Path, plan: Int8Plan, size: list[int], mean: Sequence[float],
+                std: Sequence[float]) -> dict:
+    """``model.int8.onnx`` beside ``model.onnx`` in ``folder``, and its metadata entry."""
+    reader = ImageCalibrationReader([s.image for s in plan.calibration], size, mean, std)
+    print(f"INT8: calibrating on {len(reader)} {CALIBRATION_SPLIT} images of {plan.root}", flush=True)
+    quantization = quantize_model(folder / ONNX_FILE, folder / INT8_FILE, reader, plan.config)
+    split = plan.config.parity_split
+    print(f"INT8: scoring float32 and INT8 on {len(plan.parity)} {split} images", flush=True)
+    figures = parity(folder / ONNX_FILE, folder / INT8_FILE, plan.parity, plan.classes, size, mean, std)
+    return {"file": INT8_FILE, "quantization": quantization,
+            "calibration": {"dataset": str(plan.root), "split": CALIBRATION_SPLIT,
+                            "images": len(plan.calibration), "names": [s.name for s in plan.calibration]},
+            "parity": {"dataset": str(plan.root), "split": split, "input_size": size, **figures}}
+
+
 def write_bundle(
     model: SegmentationModel,
     checkpoint_metadata: dict,
@@ -82,11 +102,14 @@ def write_bundle(
     exporter: str = "auto",
     tolerance: float = 1e-3,
     fold_decoder: bool = True,
+    int8: Int8Plan | None = None,
 ) -> dict:
     """Export, verify and write the bundle atomically; returns its metadata.
 
     With ``fold_decoder`` a SegFormer is exported in its folded form (deploy.fold), and the
-    ONNX model is verified against the unchanged network.
+    ONNX model is verified against the unchanged network. With ``int8`` (``deploy.quantize.plan_int8``)
+    the bundle also gets ``model.int8.onnx``, calibrated on the plan's training images, and its
+    parity with the float model on the plan's test images.
 
     Raises ``deploy.formats.ExportVerificationError`` (and leaves any previous bundle in place)
     when ONNX Runtime disagrees with PyTorch by more than ``tolerance``.
@@ -120,7 +143,11 @@ def write_bundle(
                      "argmax_agreement": check["argmax_agreement"], "tolerance": tolerance,
                      "verified_batch_sizes": check["batch_sizes"]},
             "model_config": model_config,
+            "files": {"float32": ONNX_FILE},
         }
+        if int8 is not None:
+            metadata["files"]["int8"] = INT8_FILE
+            metadata["int8"] = _write_int8(tmp, int8, size, metadata["mean"], metadata["std"])
         write_json(tmp / METADATA_FILE, metadata)
         for path in tmp.iterdir():
             path.chmod(0o644)  # safetensors writes owner-only files; a bundle is copied to robots

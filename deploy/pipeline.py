@@ -10,8 +10,9 @@ from core.io import write_json
 from deploy.bundle import write_bundle
 from deploy.fold import fold_for_export
 from deploy.formats import EXPORTERS, export_torchscript, verify_torchscript
-from deploy.runtime import ONNX_FILE
-from engine.checkpoint import DEFAULT_RUN_DIR, load_checkpoint, resolve_checkpoint
+from deploy.quantize import Int8Config, plan_int8
+from deploy.runtime import INT8_FILE, ONNX_FILE
+from engine.checkpoint import DEFAULT_RUN_DIR, load_checkpoint, read_metadata, resolve_checkpoint
 
 TORCHSCRIPT_FILE = "model.torchscript.pt"
 REPORT_FILE = "export.json"
@@ -50,6 +51,7 @@ class ExportConfig:
     fold_decoder: bool = True  # SegFormer exported with its decoder folded (deploy.fold): same outputs
     onnx: OnnxConfig = field(default_factory=OnnxConfig)
     torchscript: TorchScriptConfig = field(default_factory=TorchScriptConfig)
+    int8: Int8Config = field(default_factory=Int8Config)  # model.int8.onnx beside model.onnx
 
     def __post_init__(self) -> None:
         if self.input_size is not None:
@@ -60,6 +62,8 @@ class ExportConfig:
 def run_export(cfg: ExportConfig) -> dict:
     """Export the checkpoint, verify every format and write the bundle; returns the report."""
     checkpoint = resolve_checkpoint(cfg.checkpoint, cfg.run_dir)
+    # the INT8 model's data are checked first, before the network is even loaded
+    int8 = plan_int8(cfg.int8, read_metadata(checkpoint), checkpoint) if cfg.int8.enabled else None
     model, metadata = load_checkpoint(checkpoint)
     output_dir = Path(cfg.output_dir)
     bundle_dir = Path(cfg.bundle_dir) if cfg.bundle_dir else output_dir / "bundle"
@@ -67,13 +71,21 @@ def run_export(cfg: ExportConfig) -> dict:
     print(f"exporting {metadata.get('model', model.name)} from {checkpoint} at input size {size}")
     bundle = write_bundle(model, metadata, bundle_dir, checkpoint, size, opset=cfg.onnx.opset,
                           exporter=cfg.onnx.exporter, tolerance=cfg.onnx.tolerance,
-                          fold_decoder=cfg.fold_decoder)
+                          fold_decoder=cfg.fold_decoder, int8=int8)
     diffs = bundle["onnx_max_abs_diff"]
     print(f"ONNX Runtime vs PyTorch: max |diff| logits {diffs['logits']:.2e}, "
           f"features {diffs['features']:.2e} (tolerance {cfg.onnx.tolerance:g}); "
           f"argmax agreement {bundle['onnx']['argmax_agreement']:.5f}")
     report = {"checkpoint": str(checkpoint), "bundle": str(bundle_dir), "onnx": str(bundle_dir / ONNX_FILE),
               "onnx_max_abs_diff": diffs, "config": to_plain(cfg)}
+    if int8 is not None:
+        figures = bundle["int8"]["parity"]
+        print(f"INT8 vs float32 ONNX on {figures['images']} {figures['split']} images: mIoU "
+              f"{100 * figures['int8_miou']:.2f} vs {100 * figures['float32_miou']:.2f} "
+              f"({-figures['miou_drop_points']:+.2f} points), labels agree on "
+              f"{100 * figures['pixel_agreement']:.2f} % of the pixels -> {bundle_dir / INT8_FILE}")
+        report["int8"] = str(bundle_dir / INT8_FILE)
+        report["int8_parity"] = figures
     if cfg.torchscript.enabled:
         exported = fold_for_export(model) if cfg.fold_decoder else model
         path = export_torchscript(exported, output_dir / TORCHSCRIPT_FILE, size)

@@ -4,6 +4,7 @@
 >>> logits, features = seg.predict(rgb)          # rgb: uint8 (H, W, 3) or (B, H, W, 3)
 >>> labels = seg.labels(rgb)                      # uint8 (B, H, W) class ids at input_size
 >>> scores = seg.classify_features(mean_feature)  # (..., C) -> (..., K), the network's own classifier
+>>> fast = BundleSegmenter("outputs/export/bundle", precision="int8")  # the bundle's static INT8 model
 
 Nothing is unpickled: ``metadata.json`` is JSON, the classifier is safetensors, the network ONNX.
 The preprocessing is that of ``core.preprocess.prepare`` (resize to ``input_size`` with area
@@ -24,10 +25,13 @@ import onnxruntime as ort
 from safetensors.numpy import load_file
 
 ONNX_FILE = "model.onnx"
+INT8_FILE = "model.int8.onnx"  # optional: export.py's int8.enabled (deploy.quantize)
 WEIGHTS_FILE = "weights.safetensors"
 CLASSIFIER_FILE = "classifier.safetensors"
 METADATA_FILE = "metadata.json"
 BUNDLE_FILES = (ONNX_FILE, WEIGHTS_FILE, CLASSIFIER_FILE, METADATA_FILE)
+#: the network files a bundle may hold, by ``precision`` (metadata.json's ``files`` says which it has)
+PRECISIONS = ("float32", "int8")
 
 
 def session_options(threads: int | None = None, spinning: bool = False) -> ort.SessionOptions:
@@ -43,6 +47,46 @@ def session_options(threads: int | None = None, spinning: bool = False) -> ort.S
         options.intra_op_num_threads = threads
     options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
     return options
+
+
+def preprocess(rgb: np.ndarray | Sequence[np.ndarray], input_size: Sequence[int], mean: Sequence[float],
+               std: Sequence[float]) -> np.ndarray:
+    """uint8 RGB ``(H, W, 3)``, ``(B, H, W, 3)`` or a list -> float32 ``(B, 3, h, w)`` network input.
+
+    What ``BundleSegmenter.preprocess`` does with the bundle's ``input_size``, mean and std; the
+    INT8 calibration (deploy.quantize) feeds its images through this same function.
+    """
+    images = [rgb] if isinstance(rgb, np.ndarray) and rgb.ndim == 3 else list(rgb)
+    size = (int(input_size[0]), int(input_size[1]))
+    batch = []
+    for image in images:
+        image = np.asarray(image)
+        if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+            raise ValueError(f"expected uint8 RGB images (H, W, 3), got {image.dtype} {image.shape}")
+        batch.append(_resize(image, size))
+    x = np.stack(batch).astype(np.float32) / np.float32(255.0)
+    x = (x - np.asarray(mean, np.float32)) / np.asarray(std, np.float32)
+    return np.ascontiguousarray(x.transpose(0, 3, 1, 2), dtype=np.float32)
+
+
+def _resize(rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    h, w = size
+    if rgb.shape[:2] == (h, w):
+        return rgb
+    shrink = h * w < rgb.shape[0] * rgb.shape[1]
+    return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
+def model_file(metadata: dict, precision: str = "float32") -> str:
+    """The bundle's network file for ``precision`` (``float32`` | ``int8``), from metadata.json's
+    ``files`` (bundles written before it had one hold ``model.onnx`` only)."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision: {precision!r} is not one of {PRECISIONS}")
+    files = metadata.get("files", {"float32": ONNX_FILE})
+    if precision not in files:
+        raise ValueError(f"precision: the bundle has no {precision} model (metadata.json files: {files}); "
+                         "export one with `python export.py int8.enabled=true`")
+    return str(files[precision])
 
 
 def read_bundle_metadata(bundle_dir: str | os.PathLike) -> dict:
@@ -64,11 +108,13 @@ class BundleSegmenter:
 
     Attributes: ``metadata`` (the dict of metadata.json), ``class_names``, ``palette``,
     ``input_size`` (H, W), ``mean``, ``std``, ``feature_dim`` (C), ``feature_stride``,
-    ``classifier_weight`` (K, C) and ``classifier_bias`` (K,) as float32 arrays.
+    ``classifier_weight`` (K, C) and ``classifier_bias`` (K,) as float32 arrays, ``precision``
+    and ``model_file`` (the network file run: ``model.onnx``, or ``model.int8.onnx`` with
+    ``precision="int8"``; its test-split parity with the float model is in ``metadata["int8"]``).
     """
 
     def __init__(self, bundle_dir: str | os.PathLike, providers: Sequence[str] | None = None,
-                 threads: int | None = None, spinning: bool = False) -> None:
+                 threads: int | None = None, spinning: bool = False, precision: str = "float32") -> None:
         self.bundle_dir = Path(bundle_dir)
         self.metadata = read_bundle_metadata(self.bundle_dir)
         meta = self.metadata
@@ -82,8 +128,13 @@ class BundleSegmenter:
         classifier = load_file(str(self.bundle_dir / CLASSIFIER_FILE))
         self.classifier_weight = classifier["weight"].astype(np.float32)
         self.classifier_bias = classifier["bias"].astype(np.float32)
-        self.session = ort.InferenceSession(str(self.bundle_dir / ONNX_FILE),
-                                            session_options(threads, spinning),
+        self.precision = precision
+        self.model_file = model_file(meta, precision)
+        path = self.bundle_dir / self.model_file
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: the bundle's {precision} model is missing "
+                                    "(metadata.json lists it)")
+        self.session = ort.InferenceSession(str(path), session_options(threads, spinning),
                                             providers=list(providers or ["CPUExecutionProvider"]))
 
     @property
@@ -92,23 +143,7 @@ class BundleSegmenter:
 
     def preprocess(self, rgb: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
         """uint8 RGB ``(H, W, 3)``, ``(B, H, W, 3)`` or a list -> float32 ``(B, 3, h, w)`` at input_size."""
-        images = [rgb] if isinstance(rgb, np.ndarray) and rgb.ndim == 3 else list(rgb)
-        batch = []
-        for image in images:
-            image = np.asarray(image)
-            if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
-                raise ValueError(f"expected uint8 RGB images (H, W, 3), got {image.dtype} {image.shape}")
-            batch.append(self._resize(image))
-        x = np.stack(batch).astype(np.float32) / np.float32(255.0)
-        x = (x - self.mean) / self.std
-        return np.ascontiguousarray(x.transpose(0, 3, 1, 2), dtype=np.float32)
-
-    def _resize(self, rgb: np.ndarray) -> np.ndarray:
-        h, w = self.input_size
-        if rgb.shape[:2] == (h, w):
-            return rgb
-        shrink = h * w < rgb.shape[0] * rgb.shape[1]
-        return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+        return preprocess(rgb, self.input_size, self.mean, self.std)
 
     def run(self, pixel_values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Normalised ``(B, 3, H, W)`` float32 -> ``logits`` (B, K, H, W), ``features`` (B, C, H/s, W/s)."""

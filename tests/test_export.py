@@ -7,42 +7,55 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 import onnxruntime as ort
 import pytest
 import torch
 import torch.nn.functional as F
+import yaml
 from safetensors.numpy import load_file
+from seg_data import write_folder_dataset
 
 from core.classes import GREENHOUSE
+from core.config import ConfigError
 from core.preprocess import IMAGENET_MEAN, IMAGENET_STD, prepare
+from datasets.folder import read_samples
 from deploy.bundle import write_bundle
 from deploy.fold import fold_for_export
 from deploy.formats import ExportVerificationError, example_inputs, verify_onnx
-from deploy.pipeline import ExportConfig, run_export
-from deploy.runtime import BUNDLE_FILES, BundleSegmenter
+from deploy.pipeline import ExportConfig, TorchScriptConfig, run_export
+from deploy.quantize import Int8Config, Int8DataConfig
+from deploy.runtime import BUNDLE_FILES, INT8_FILE, BundleSegmenter
 from engine.checkpoint import load_checkpoint, save_checkpoint
 from evaluation.profiling import gflops
+from evaluation.testset import evaluate_split
 from models.registry import build_model
 
 REPO = Path(__file__).resolve().parents[1]
 INPUT_SIZE = [64, 96]
 
 
-def _metadata() -> dict:
-    return {"classes": GREENHOUSE.to_dict(), "mean": list(IMAGENET_MEAN), "std": list(IMAGENET_STD),
+def _metadata(data: Path | None = None) -> dict:
+    meta = {"classes": GREENHOUSE.to_dict(), "mean": list(IMAGENET_MEAN), "std": list(IMAGENET_STD),
             "input_size": INPUT_SIZE, "step": 0}
+    if data is not None:  # what train.py records of its data set (the INT8 calibration's default)
+        meta["config"] = {"dataset": {"root": str(data), "layout": "folder"}}
+    return meta
 
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    """A random SegFormer-B0 checkpoint in a train.py-like run folder, exported with defaults."""
+    """A random SegFormer-B0 checkpoint in a train.py-like run folder, trained (so it records) on a
+    tiny data set, exported with defaults but for the calibration image count."""
     root = tmp_path_factory.mktemp("export")
+    data = write_folder_dataset(root / "data", {"train": 6, "test": 3}, size=tuple(INPUT_SIZE), seed=3)
     torch.manual_seed(0)
     model = build_model("segformer_b0", len(GREENHOUSE))
-    save_checkpoint(root / "run" / "checkpoints" / "best", model, _metadata())
-    report = run_export(ExportConfig(run_dir=str(root / "run"), output_dir=str(root / "out")))
-    return {"root": root, "report": report, "bundle": Path(report["bundle"]),
+    save_checkpoint(root / "run" / "checkpoints" / "best", model, _metadata(data))
+    report = run_export(ExportConfig(run_dir=str(root / "run"), output_dir=str(root / "out"),
+                                     int8=Int8Config(calibration_images=4)))
+    return {"root": root, "report": report, "bundle": Path(report["bundle"]), "data": data,
             "checkpoint": root / "run" / "checkpoints" / "best"}
 
 
@@ -134,7 +147,7 @@ def test_folded_segformer_equals_the_original_with_fewer_flops() -> None:
 
 def test_bundle_has_exactly_the_interface_files(exported: dict) -> None:
     bundle = exported["bundle"]
-    assert sorted(p.name for p in bundle.iterdir()) == sorted(BUNDLE_FILES)
+    assert sorted(p.name for p in bundle.iterdir()) == sorted([*BUNDLE_FILES, INT8_FILE])
     meta = json.loads((bundle / "metadata.json").read_text())
     for key in ("classes", "mean", "std", "input_size", "feature_dim", "feature_stride", "source_checkpoint",
                 "versions", "onnx_max_abs_diff"):
@@ -235,5 +248,145 @@ def test_network_without_features_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="returns no features"):
         write_bundle(model, _metadata(), tmp_path / "bundle", tmp_path)
     assert not (tmp_path / "bundle").exists()
+
+
+# ------------------------------------------------------------------------------ INT8 model
+
+
+def test_int8_model_agrees_with_the_float_model(exported: dict) -> None:
+    """A random network has near-ties everywhere (its median top-2 logit margin is about a third
+    of its logit scale), so a few pixels flip: 97-99 % agreed over three seeds, where broken
+    scales would give chance (25 %). Where the float model is clear (margin above 10x the INT8
+    error) they must agree; the features differ by a few % of their scale (8-bit steps are
+    0.4 % of a tensor's range, compounded over some 20 quantized layers)."""
+    images = [cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB)
+              for p in sorted((exported["data"] / "images").glob("*.png"))]
+    float_logits, float_features = BundleSegmenter(exported["bundle"]).predict(images)
+    int8 = BundleSegmenter(exported["bundle"], precision="int8")
+    assert int8.model_file == INT8_FILE and int8.precision == "int8"
+    logits, features = int8.predict(images)
+    assert logits.shape == float_logits.shape and features.shape == float_features.shape
+    agree = float_logits.argmax(1) == logits.argmax(1)
+    assert agree.mean() > 0.9
+    top2 = np.sort(float_logits, axis=1)[:, -2:]
+    clear = top2[:, 1] - top2[:, 0] > 10 * np.sqrt(np.mean((logits - float_logits) ** 2))
+    assert clear.mean() > 0.2 and agree[clear].all()
+    assert np.sqrt(np.mean((features - float_features) ** 2)) < 0.1 * np.sqrt(np.mean(float_features**2))
+
+
+def test_manifest_records_both_models_and_the_parity(exported: dict) -> None:
+    meta = json.loads((exported["bundle"] / "metadata.json").read_text())
+    assert meta["files"] == {"float32": "model.onnx", "int8": INT8_FILE}
+    entry = meta["int8"]
+    assert entry["file"] == INT8_FILE
+    assert entry["quantization"]["format"] == "qdq" and entry["quantization"]["nodes"] == "no_attention"
+    assert any(name.endswith("/attention/Softmax") for name in entry["quantization"]["float_nodes"])
+    assert entry["calibration"]["split"] == "train" and entry["calibration"]["images"] == 4
+    parity = entry["parity"]
+    assert (parity["split"], parity["images"], parity["input_size"]) == ("test", 3, INPUT_SIZE)
+    assert 0 < parity["int8_miou"] <= 1 and 0.9 < parity["pixel_agreement"] <= 1
+    assert parity["miou_drop_points"] == pytest.approx(100 * (parity["float32_miou"] - parity["int8_miou"]))
+    assert exported["report"]["int8_parity"] == parity
+    # the float figure is evaluate.py's scoring of the checkpoint itself on the same split
+    model, checkpoint_meta = load_checkpoint(exported["checkpoint"])
+    samples = read_samples(exported["data"], "test")
+    reference = evaluate_split(model, samples, GREENHOUSE, input_size=INPUT_SIZE, progress=False,
+                               mean=checkpoint_meta["mean"], std=checkpoint_meta["std"],
+                               device=torch.device("cpu"))
+    assert parity["float32_miou"] == pytest.approx(reference.metrics["miou"], abs=2e-3)
+
+
+def test_calibration_reads_training_images_through_the_runtime_preprocessing(
+    exported: dict, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every image read while ONNX Runtime calibrates is a train-split image, never a test one,
+    and what the calibration feeds the model is BundleSegmenter.preprocess of it."""
+    import deploy.quantize as quantize
+
+    reads: list[Path] = []
+    calibrating = [False]
+    read_rgb, quantize_static = quantize.read_rgb, quantize.quantize_static
+
+    def spy_read(path):
+        if calibrating[0]:
+            reads.append(Path(path))
+        return read_rgb(path)
+
+    def spy_quantize(*args, **kwargs):
+        reader = args[2]
+        first = reader.get_next()["pixel_values"]
+        reader.rewind()
+        expected = BundleSegmenter(exported["bundle"]).preprocess(read_rgb(reader.images[0]))
+        np.testing.assert_array_equal(first, expected)
+        reads.clear()
+        calibrating[0] = True
+        try:
+            return quantize_static(*args, **kwargs)
+        finally:
+            calibrating[0] = False
+
+    monkeypatch.setattr(quantize, "read_rgb", spy_read)
+    monkeypatch.setattr(quantize, "quantize_static", spy_quantize)
+    report = run_export(ExportConfig(checkpoint=str(exported["checkpoint"]), output_dir=str(tmp_path / "out"),
+                                     torchscript=TorchScriptConfig(enabled=False),
+                                     int8=Int8Config(calibration_images=5)))
+    train = {s.image for s in read_samples(exported["data"], "train")}
+    test = {s.image for s in read_samples(exported["data"], "test")}
+    assert len(reads) == 5 and set(reads) <= train and not set(reads) & test
+    names = json.loads((Path(report["bundle"]) / "metadata.json").read_text())["int8"]["calibration"]["names"]
+    assert sorted(names) == sorted(p.stem for p in reads)
+
+
+def test_int8_is_optional_and_the_runtime_names_what_is_missing(exported: dict, tmp_path: Path) -> None:
+    report = run_export(ExportConfig(checkpoint=str(exported["checkpoint"]), output_dir=str(tmp_path / "out"),
+                                     torchscript=TorchScriptConfig(enabled=False),
+                                     int8=Int8Config(enabled=False)))
+    bundle = Path(report["bundle"])
+    assert sorted(p.name for p in bundle.iterdir()) == sorted(BUNDLE_FILES) and "int8" not in report
+    assert json.loads((bundle / "metadata.json").read_text())["files"] == {"float32": "model.onnx"}
+    with pytest.raises(ValueError, match=r"precision: the bundle has no int8 model .* int8.enabled=true"):
+        BundleSegmenter(bundle, precision="int8")
+    with pytest.raises(ValueError, match=r"precision: 'fp16' is not one of \('float32', 'int8'\)"):
+        BundleSegmenter(exported["bundle"], precision="fp16")
+
+
+def _int8_data(root: Path, counts: dict[str, int], classes: dict | None = None,
+               label_value: int | None = None) -> Path:
+    data = write_folder_dataset(root, counts, size=tuple(INPUT_SIZE), seed=4)
+    if classes is not None:
+        (root / "classes.yaml").write_text(yaml.safe_dump(classes))
+    if label_value is not None:
+        cv2.imwrite(str(root / "labels" / "train_000.png"), np.full(INPUT_SIZE, label_value, np.uint8))
+    return data
+
+
+@pytest.mark.parametrize(
+    ("counts", "change", "expected"),
+    [
+        ({"train": 2, "test": 1}, {"classes": {"names": ["soil", "weed"], "palette": [[0, 0, 0], [9, 9, 9]]}},
+         r"int8.data.root: .*classes.yaml has the classes \['soil', 'weed'\] but the checkpoint"),
+        ({"train": 2, "test": 1}, {"label_value": 9}, r"train_000.png: label values \[9\] are outside 0..3"),
+        ({"test": 1}, {}, r"int8.data.root: .*: no train images found \(folder layout\): the INT8 calib"),
+        ({"train": 2}, {}, r"int8.data.root: .*: no test images found \(folder layout\): the parity"),
+    ],
+    ids=["other-class-table", "label-ids-outside", "no-train-split", "no-test-split"],
+)
+def test_bad_int8_data_is_refused_before_anything_is_written(
+    exported: dict, tmp_path: Path, counts: dict, change: dict, expected: str
+) -> None:
+    data = _int8_data(tmp_path / "data", counts, **change)
+    cfg = ExportConfig(checkpoint=str(exported["checkpoint"]), output_dir=str(tmp_path / "out"),
+                       int8=Int8Config(data=Int8DataConfig(root=str(data))))
+    with pytest.raises(ValueError, match=expected):
+        run_export(cfg)
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_empty_calibration_set_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match=r"int8.calibration_images: must be >= 1 \(got 0\)"):
+        Int8Config(calibration_images=0)
+    with pytest.raises(ConfigError, match=r"int8.parity_split: 'train' is not val or test"):
+        Int8Config(parity_split="train")
+
 
 # export.py without a checkpoint: tests/test_cli_errors.py, row export-no-checkpoint
