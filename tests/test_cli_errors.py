@@ -20,7 +20,7 @@ import yaml
 from hydra import compose, initialize_config_dir
 from seg_data import TINY_TRAINING, write_folder_dataset
 
-from core.classes import UNKNOWN
+from core.classes import GREENHOUSE, UNKNOWN
 from core.cli import BAD_INPUT, ArgumentParser, fail, message, one_line_errors
 from core.config import ConfigError, to_plain, to_typed
 from core.gridmap import SemanticGridMap
@@ -334,6 +334,23 @@ def _old_sweep(sweep: Path) -> Path:
     return sweep
 
 
+def _export_int8(folder: Path, counts: dict[str, int], classes: dict | None = None) -> list[str]:
+    """export.py on a checkpoint trained on ``folder/data`` (its greenhouse.json is all the INT8
+    checks read), a tiny data set with ``counts`` images per split and, if given, its classes.yaml."""
+    data = write_folder_dataset(folder / "data", counts, size=(32, 32))
+    if classes is not None:
+        _write(data / "classes.yaml", yaml.safe_dump(classes))
+    meta = {
+        "model": "segformer_b0",
+        "classes": GREENHOUSE.to_dict(),
+        "input_size": [32, 32],
+        "config": {"dataset": {"root": str(data), "layout": "folder"}},
+    }
+    checkpoint = _write(folder / "run" / "checkpoints" / "best" / "greenhouse.json", json.dumps(meta)).parent
+    return [PY, "export.py", f"checkpoint={checkpoint}", f"output_dir={folder / 'out'}", _hydra(folder)]
+
+
+OTHER_CLASSES = {"names": ["soil", "weed"], "palette": [[0, 0, 0], [9, 9, 9]]}
 PALETTE_LABEL = np.tile(np.array([0, 127, 0], np.uint8), (32, 32, 1))  # a colour picture, not ids
 
 ROWS = [
@@ -518,6 +535,21 @@ ROWS = [
         "export-no-checkpoint",
         lambda f: [PY, "export.py", f"run_dir={f / 'none'}", f"output_dir={f / 'out'}", _hydra(f)],
         "none/checkpoints: no checkpoint (best/ or last/)",
+    ),
+    Row(
+        "export-int8-other-classes",
+        lambda f: _export_int8(f, {"train": 1, "test": 1}, OTHER_CLASSES),
+        "int8.data.root: {f}/data/classes.yaml has the classes ['soil', 'weed'] but the checkpoint",
+    ),
+    Row(
+        "export-int8-no-train-split",
+        lambda f: _export_int8(f, {"test": 1}),
+        "int8.data.root: {f}/data: no train images found (folder layout): the INT8 calibration needs",
+    ),
+    Row(
+        "export-int8-no-test-split",
+        lambda f: _export_int8(f, {"train": 1}),
+        "int8.data.root: {f}/data: no test images found (folder layout): the parity figure needs the test",
     ),
     # the smaller commands
     Row(
