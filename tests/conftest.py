@@ -7,6 +7,13 @@ import os
 from pathlib import Path
 
 import pytest
+import torch
+
+# The tests run tiny models, where intra-op threads only contend: on this loaded 2-core machine
+# a one-batch overfit took 164 s with torch's default threads and 7 s with one. Commands the
+# tests start get the same through OMP_NUM_THREADS; a test that needs more threads sets them.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+torch.set_num_threads(1)
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("GREENHOUSE_SHARED", REPO.parent / "shared")) / "data"
