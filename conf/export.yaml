@@ -22,7 +22,7 @@ int8:                             # model.int8.onnx beside model.onnx: static IN
   calibration_images: 32          # training-split images, spread over the split, the activation ranges come from
   parity_split: test              # both models scored on it; the figures go to metadata.json's int8.parity
   format: qdq                     # qdq | qoperator (ONNX Runtime's QuantFormat)
-  per_channel: true               # one weight scale per output channel
+  per_channel: false              # true: one weight scale per output channel (ran slower here, same mIoU)
   calibrate_method: minmax        # minmax | entropy | percentile
   nodes: no_attention             # no_attention: the attention's activation products stay float | all
   data:

@@ -8,7 +8,7 @@ then both scored on the test split (``parity``), and the bundle's metadata.json 
 file is which and the figures.
 
 The settings (``Int8Config``: QDQ format, unsigned 8-bit activations with signed 8-bit weights,
-per-channel weights, MinMax calibration, every operator quantized except the attention's
+one scale per weight tensor, MinMax calibration, every operator quantized except the attention's
 activation-by-activation products) were chosen by measurement on this project's CPU
 (benchmarks/bench_segmentation_int8.py, RESULTS.md).
 """
@@ -73,7 +73,7 @@ class Int8Config:
     calibration_images: int = 32  # training-split images the activation ranges are taken from
     parity_split: str = "test"  # the split both models are scored on
     format: str = "qdq"  # qdq | qoperator
-    per_channel: bool = True  # one weight scale per output channel
+    per_channel: bool = False  # one weight scale per output channel (measured: slower, no more accurate)
     calibrate_method: str = "minmax"  # minmax | entropy | percentile
     nodes: str = "no_attention"  # all | no_attention (NODE_SETS)
     data: Int8DataConfig = field(default_factory=Int8DataConfig)
