@@ -63,6 +63,11 @@ raster:
   pole_points: 10           # standing points that make a cell a pole
   free_space: true          # with geometry: unseen cells the rays passed over half a furrow's depth below the beds beside them are furrow
 
+online:
+  enabled: false            # true: mapping.online.OnlineMapper, running per-cell sums, no cloud kept (docs/mapping.md, "Online mapper")
+  align_distance: 3.0       # m driven before the map frame (ground, bed yaw) is fixed from the keyframes so far
+  max_speed: 5.0            # m/s between fused keyframes; faster is a pose jump, skipped with a warning
+
 output:
   dir: outputs/infer_rgbd
   clouds: true

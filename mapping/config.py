@@ -177,6 +177,23 @@ class RasterConfig:
 
 
 @dataclass
+class OnlineConfig:
+    """``enabled``: fuse through ``mapping.online.OnlineMapper`` (running per-cell sums, no cloud
+    kept, memory bounded by the map's area) instead of keeping every point to the end."""
+
+    enabled: bool = False
+    # m the camera drives before the map frame (ground plane, bed yaw) is fixed from the
+    # keyframes seen so far; until then they are buffered as points
+    align_distance: float = 3.0
+    # m/s between two fused keyframes; a faster pose is a jump (tracking lost), skipped
+    max_speed: float = 5.0
+
+    def __post_init__(self) -> None:
+        require(self.align_distance >= 0, "online.align_distance", "must be >= 0")
+        require(self.max_speed > 0, "online.max_speed", "must be positive")
+
+
+@dataclass
 class OutputConfig:
     dir: str = "outputs/infer_rgbd"  # a folder per sequence name goes below
     clouds: bool = True  # write the PLY clouds
@@ -190,4 +207,10 @@ class InferRGBDConfig:
     fusion: FusionConfig = field(default_factory=FusionConfig)
     align: AlignConfig = field(default_factory=AlignConfig)
     raster: RasterConfig = field(default_factory=RasterConfig)
+    online: OnlineConfig = field(default_factory=OnlineConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+
+    def __post_init__(self) -> None:
+        if self.online.enabled:  # running sums exist for the score form only; voxels need the whole cloud
+            require(self.raster.method == "scores", "online.enabled", "needs raster.method=scores")
+            require(self.fusion.voxel_size == 0, "online.enabled", "needs fusion.voxel_size=0")

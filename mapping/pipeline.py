@@ -15,6 +15,7 @@ from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from tqdm import tqdm
@@ -45,6 +46,9 @@ from mapping.raster import (
 from mapping.readers import RGBDSequence, open_sequence
 from mapping.semantics import SemanticSource, make_source
 from mapping.terrain import TerrainGrid, fuse_terrain, network_log_posterior
+
+if TYPE_CHECKING:  # mapping.online builds on this module
+    from mapping.online import OnlineMapper
 
 log = logging.getLogger(__name__)
 
@@ -165,12 +169,17 @@ def fuse_sequence(
     mode: str,
     with_features: bool,
     work_dir: Path,
+    mapper: OnlineMapper | None = None,
 ) -> tuple[SemanticCloud, Trajectory, dict]:
     """Stream the frames: pose, keyframe decision, semantics, back-projection, fusion; then, for
-    ORB-SLAM3, move every fused keyframe to its final (loop-closed, bundle-adjusted) pose."""
+    ORB-SLAM3, move every fused keyframe to its final (loop-closed, bundle-adjusted) pose.
+    With ``mapper`` the keyframes go into its running sums instead (the cloud stays empty; what
+    it summed keeps the online poses)."""
     tracker = make_tracker(seq, cfg, mode, work_dir)
     try:
-        cloud, traj, skipped = _fuse_frames(seq, source, cfg, timer, tracker, with_features)
+        cloud, traj, skipped = _fuse_frames(seq, source, cfg, timer, tracker, with_features, mapper)
+        if mapper is not None:
+            skipped.update(mapper.skipped)
         info = {"skipped": skipped, "odometry_failures": getattr(tracker, "failures", 0)}
         if hasattr(tracker, "finish"):  # a tracker that optimizes its poses after the run
             with timer("poses"):
@@ -179,7 +188,7 @@ def fuse_sequence(
         if hasattr(tracker, "close"):
             tracker.close()
         raise
-    if not cloud.chunks:
+    if not traj.keyframes:
         raise ValueError(f"{seq.path}: no keyframe produced any point (skipped: {skipped})")
     return cloud, traj, info
 
@@ -191,6 +200,7 @@ def _fuse_frames(
     timer: Timer,
     tracker,
     with_features: bool,
+    mapper: OnlineMapper | None,
 ) -> tuple[SemanticCloud, Trajectory, dict]:
     """The frame loop: a frame without depth or without a pose is never fused."""
     p, f = cfg.poses, cfg.fusion
@@ -225,12 +235,14 @@ def _fuse_frames(
         with timer("semantics"):
             sem = source.predict(frame, with_features)
         with timer("fusion"):
-            bp = backproject(
-                frame.depth, seq.intrinsics, pose, f.stride, f.min_depth, f.max_depth, seq.depth_intrinsics
-            )
-            added = cloud.add_frame(bp, frame.rgb, sem, frame.index, with_features)
+            if mapper is not None:
+                added = mapper.add(frame, pose, sem)  # counts its own skips
+            else:
+                K, depth_K = seq.intrinsics, seq.depth_intrinsics
+                bp = backproject(frame.depth, K, pose, f.stride, f.min_depth, f.max_depth, depth_K)
+                added = cloud.add_frame(bp, frame.rgb, sem, frame.index, with_features)
+                skipped["no_points"] += int(added == 0)
         if added == 0:
-            skipped["no_points"] += 1
             continue
         traj.keyframes.append(frame.index)
     return cloud, traj, skipped
@@ -374,7 +386,7 @@ def rasterize(
 
 
 def apply_geometry(
-    cloud: SemanticCloud,
+    cloud: SemanticCloud | None,
     spec: GridSpec,
     classes: np.ndarray,
     *,
@@ -385,10 +397,12 @@ def apply_geometry(
     timer: Timer,
     beds_aligned: bool,
     cameras: dict[int, np.ndarray],
+    terrain: TerrainGrid | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """raster.geometry: the classes and shares corrected by the ground's shape, and a record.
     ``cameras``: each keyframe's map-frame camera centre, for the free space its rays crossed
-    (``raster.free_space``; empty: none)."""
+    (``raster.free_space``; empty: none). ``terrain``: the ground's sums on ``spec`` when they
+    were kept as the frames came (mapping.online); else they are summed from ``cloud``."""
     r = cfg.raster
     why = None
     if mean_scores is None or source.score_kind == "none":
@@ -400,9 +414,10 @@ def apply_geometry(
         log.info("raster.geometry skipped: %s", why)
         return classes, shares, {"applied": False, "reason": why}
     with timer("geometry"):
-        terrain = TerrainGrid(spec, r.h0, r.stand_height)
-        for c in cloud.chunks:
-            terrain.add(c.points, cameras.get(c.keyframe))
+        if terrain is None:
+            terrain = TerrainGrid(spec, r.h0, r.stand_height)
+            for c in cloud.chunks:
+                terrain.add(c.points, cameras.get(c.keyframe))
         result = fuse_terrain(
             network_log_posterior(mean_scores, source.score_kind == "logits"),
             shares,
@@ -423,6 +438,37 @@ def apply_geometry(
         info["stray_background_cells"],
     )
     return result.classes, result.shares, {"applied": True, **info}
+
+
+def map_cloud(
+    cloud: SemanticCloud,
+    traj: Trajectory,
+    map_from_input: np.ndarray,
+    align_info: dict,
+    *,
+    source: SemanticSource,
+    cfg: InferRGBDConfig,
+    timer: Timer,
+) -> tuple[SemanticCloud, np.ndarray, GridSpec, np.ndarray, dict]:
+    """The input-frame cloud moved to the map frame (weighted, optionally voxelized), and its
+    classes, grid, class shares and geometry record."""
+    cloud = cloud.transformed(map_from_input)
+    weigh_points(cloud, traj, map_from_input, cfg=cfg, beds_aligned=align_info.get("yaw_rad") is not None)
+    if cfg.fusion.voxel_size > 0:
+        with timer("voxels"):
+            cloud = voxel_downsample(cloud, cfg.fusion.voxel_size)
+    classes, spec, mean_scores = rasterize(cloud, source, cfg, timer)
+    with timer("shares"):
+        shares = class_shares(cloud, spec, num_classes=len(source.class_table), h0=cfg.raster.h0)
+    geometry = {"applied": False, "reason": "raster.geometry=false"}
+    if cfg.raster.geometry:
+        beds_aligned = not cfg.align.yaw or align_info.get("yaw_rad") is not None
+        cameras = camera_centres(traj, map_from_input) if cfg.raster.free_space else {}
+        classes, shares, geometry = apply_geometry(
+            cloud, spec, classes, mean_scores=mean_scores, shares=shares, source=source, cfg=cfg, timer=timer,
+            beds_aligned=beds_aligned, cameras=cameras,
+        )
+    return cloud, classes, spec, shares, geometry
 
 
 def class_shares(cloud: SemanticCloud, spec: GridSpec, *, num_classes: int, h0: float) -> np.ndarray:
@@ -520,28 +566,28 @@ def run(cfg: InferRGBDConfig, *, default_sequence: DefaultSequence | None = None
         source.name,
     )
     with_features = cfg.raster.method == "features"
+    mapper = None
+    if cfg.online.enabled:
+        from mapping.online import OnlineMapper  # it builds on this module's steps
+
+        mapper = OnlineMapper(seq.intrinsics, source, cfg, depth_intrinsics=seq.depth_intrinsics, timer=timer)
     cloud, traj, info = fuse_sequence(
-        seq, source, cfg, timer=timer, mode=mode, with_features=with_features, work_dir=out_dir
+        seq, source, cfg, timer=timer, mode=mode, with_features=with_features, work_dir=out_dir, mapper=mapper
     )
-    fused_points = len(cloud)
-    cloud = remove_noise(cloud, cfg, timer)
-    map_from_input, align_info = alignment(cloud, traj, source, cfg=cfg, timer=timer)
-    cloud = cloud.transformed(map_from_input)
-    weigh_points(cloud, traj, map_from_input, cfg=cfg, beds_aligned=align_info.get("yaw_rad") is not None)
-    if cfg.fusion.voxel_size > 0:
-        with timer("voxels"):
-            cloud = voxel_downsample(cloud, cfg.fusion.voxel_size)
-    classes, spec, mean_scores = rasterize(cloud, source, cfg, timer)
-    with timer("shares"):
-        shares = class_shares(cloud, spec, num_classes=len(source.class_table), h0=cfg.raster.h0)
-    geometry = {"applied": False, "reason": "raster.geometry=false"}
-    if cfg.raster.geometry:
-        beds_aligned = not cfg.align.yaw or align_info.get("yaw_rad") is not None
-        cameras = camera_centres(traj, map_from_input) if cfg.raster.free_space else {}
-        classes, shares, geometry = apply_geometry(
-            cloud, spec, classes, mean_scores=mean_scores, shares=shares, source=source, cfg=cfg, timer=timer,
-            beds_aligned=beds_aligned, cameras=cameras,
+    if mapper is not None:
+        online = mapper.render()
+        classes, spec, shares, geometry = online.classes, online.spec, online.shares, online.geometry
+        map_from_input, align_info = online.map_from_input, online.alignment
+        fused_points = kept_points = mapper.points_fused
+        info["online"] = {"frame_fixed_after_m": mapper.fixed_after, "accumulator_bytes": mapper.nbytes}
+    else:
+        fused_points = len(cloud)
+        cloud = remove_noise(cloud, cfg, timer)
+        map_from_input, align_info = alignment(cloud, traj, source, cfg=cfg, timer=timer)
+        cloud, classes, spec, shares, geometry = map_cloud(
+            cloud, traj, map_from_input, align_info, source=source, cfg=cfg, timer=timer
         )
+        kept_points = len(cloud)
     grid = spec.to_map(
         classes,
         source.class_table,
@@ -553,6 +599,7 @@ def run(cfg: InferRGBDConfig, *, default_sequence: DefaultSequence | None = None
             "raster_geometry": bool(geometry["applied"]),
             "h0": cfg.raster.h0,
             "map_from_input": map_from_input.tolist(),
+            "online": cfg.online.enabled,
         },
     )
     with timer("evaluate"):
@@ -562,7 +609,7 @@ def run(cfg: InferRGBDConfig, *, default_sequence: DefaultSequence | None = None
             "frames_tracked": len(traj.poses),
             "keyframes": len(traj.keyframes),
             "points_fused": fused_points,
-            "points_kept": len(cloud),
+            "points_kept": kept_points,
             "geometry": geometry,
             **info,
             "alignment": align_info,
@@ -599,7 +646,9 @@ def write_outputs(
     grid.save(out_dir / "grid_map.yaml")
     grid.save_csv(out_dir / "grid_map.csv")
     save_picture(out_dir / "map.png", grid, traj, map_from_input)
-    if cfg.output.clouds:
+    if cfg.output.clouds and cfg.online.enabled:
+        log.info("output.clouds: the online mapper keeps no cloud, none written")
+    elif cfg.output.clouds:
         write_clouds(out_dir, cloud, source.class_table)
     stamps = np.asarray(traj.timestamps)
     write_trajectory(out_dir / "poses.txt", stamps, np.stack(traj.poses))

@@ -31,17 +31,32 @@ from core.gridmap import SemanticGridMap
 
 @dataclass(frozen=True)
 class GridSpec:
-    """Cells ``(iy, ix)`` of side ``resolution`` from ``origin``; ``shape = (ny, nx)``."""
+    """Cells ``(iy, ix)`` of side ``resolution`` from ``origin``; ``shape = (ny, nx)``.
+
+    The origin is a multiple of the resolution: a point's cell is ``floor(x / resolution)``
+    less ``first_cell``, so it falls in the same cell of every grid (a grid grown while
+    mapping and the batch's grid bin a point on a cell edge alike)."""
 
     origin: tuple[float, float]
     resolution: float
     shape: tuple[int, int]
+
+    def __post_init__(self) -> None:
+        cells = np.asarray(self.origin, np.float64) / self.resolution
+        if np.abs(cells - np.round(cells)).max() > 1e-6:
+            raise ValueError(f"grid origin {self.origin} is not a multiple of resolution {self.resolution}")
+
+    @property
+    def first_cell(self) -> tuple[int, int]:
+        """Integer index ``(x, y)`` of cell (0, 0) in cells of ``resolution`` from the frame's origin."""
+        return round(self.origin[0] / self.resolution), round(self.origin[1] / self.resolution)
 
     @classmethod
     def covering(cls, xy: np.ndarray, resolution: float, margin: int = 1) -> GridSpec:
         """The smallest grid, aligned to multiples of ``resolution``, holding all of ``xy``."""
         if len(xy) == 0:
             raise ValueError("no points inside the height band: nothing to rasterize")
+        xy = np.asarray(xy, np.float64)  # as the cells are found (float64, floor)
         lo = np.floor(xy.min(axis=0) / resolution) - margin
         hi = np.floor(xy.max(axis=0) / resolution) + margin + 1
         shape = (int(hi[1] - lo[1]), int(hi[0] - lo[0]))
@@ -54,8 +69,9 @@ class GridSpec:
     def flat_index(self, points: np.ndarray, h0: float) -> tuple[np.ndarray, np.ndarray]:
         """Flat cell index of each point in the band and inside the grid, and the kept mask."""
         # float64, like the per-point baseline: points on a cell edge land in the same cell.
-        ix = np.floor((points[:, 0].astype(np.float64) - self.origin[0]) / self.resolution).astype(np.int64)
-        iy = np.floor((points[:, 1].astype(np.float64) - self.origin[1]) / self.resolution).astype(np.int64)
+        x0, y0 = self.first_cell
+        ix = np.floor(points[:, 0].astype(np.float64) / self.resolution).astype(np.int64) - x0
+        iy = np.floor(points[:, 1].astype(np.float64) / self.resolution).astype(np.int64) - y0
         keep = (
             (np.abs(points[:, 2]) < h0) & (ix >= 0) & (ix < self.shape[1]) & (iy >= 0) & (iy < self.shape[0])
         )
@@ -95,7 +111,7 @@ def _score_kernel(num_classes: int, weighted: bool):
     (``acc[cell] = [sums..., total]``). The class count and the weighting are compile-time
     constants, so the inner loop unrolls and the unweighted pass has no branch (1.3x faster
     than a generic kernel, measured). The cell index is computed as ``GridSpec.flat_index``
-    does (float64, floor).
+    does (float64, floor, less the grid's ``first_cell``).
     """
     K = num_classes
 
@@ -106,8 +122,8 @@ def _score_kernel(num_classes: int, weighted: bool):
             z = points[i, 2]
             if not (-h0 < z < h0):
                 continue
-            ix = int(np.floor((np.float64(points[i, 0]) - x0) / res))
-            iy = int(np.floor((np.float64(points[i, 1]) - y0) / res))
+            ix = int(np.floor(np.float64(points[i, 0]) / res)) - x0
+            iy = int(np.floor(np.float64(points[i, 1]) / res)) - y0
             if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
                 continue
             cell = iy * nx + ix
@@ -157,8 +173,7 @@ class ScoreGrid:
             np.ascontiguousarray(points, np.float32),
             np.ascontiguousarray(scores, np.float32),
             np.ones(1, np.float32) if weights is None else np.ascontiguousarray(weights, np.float32),
-            spec.origin[0],
-            spec.origin[1],
+            *spec.first_cell,
             spec.resolution,
             spec.shape[1],
             spec.shape[0],
@@ -245,13 +260,13 @@ def rasterize_majority(
     the class with the largest share (ties: the smaller id). Deliberately per point, as the
     baseline the paper timed at over 300 s per greenhouse."""
     stats: dict[tuple[int, int], list[int]] = defaultdict(lambda: [0] * num_classes)
-    res, (x0, y0) = spec.resolution, spec.origin
+    res, (x0, y0) = spec.resolution, spec.first_cell
     ny, nx = spec.shape
     for points, labels in chunks:
         for (x, y, z), label in zip(points.tolist(), labels.tolist()):
             if not -h0 < z < h0:
                 continue
-            ix, iy = math.floor((x - x0) / res), math.floor((y - y0) / res)
+            ix, iy = math.floor(x / res) - x0, math.floor(y / res) - y0
             if 0 <= ix < nx and 0 <= iy < ny:
                 stats[(iy, ix)][label] += 1
     classes = np.full(spec.shape, UNKNOWN, np.int8)

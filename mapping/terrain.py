@@ -69,8 +69,8 @@ def _accumulate_terrain(points, x0, y0, res, nx, ny, h0, stand_lo, stand_hi, acc
         standing = stand_lo < z < stand_hi
         if not (in_band or standing):
             continue
-        ix = int(np.floor((np.float64(points[i, 0]) - x0) / res))
-        iy = int(np.floor((np.float64(points[i, 1]) - y0) / res))
+        ix = int(np.floor(np.float64(points[i, 0]) / res)) - x0
+        iy = int(np.floor(np.float64(points[i, 1]) / res)) - y0
         if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
             continue
         cell = iy * nx + ix
@@ -103,8 +103,8 @@ def _accumulate_ray_floor(points, camera, x0, y0, res, nx, ny, z_top, stop, floo
         steps = int((t1 - t0) * horizontal / (0.5 * res)) + 1
         for k in range(steps + 1):
             t = t0 + (t1 - t0) * k / steps
-            ix = int(np.floor((cx + t * dx - x0) / res))
-            iy = int(np.floor((cy + t * dy - y0) / res))
+            ix = int(np.floor((cx + t * dx) / res)) - x0
+            iy = int(np.floor((cy + t * dy) / res)) - y0
             if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
                 continue
             z = cz + t * dz
@@ -144,8 +144,7 @@ class TerrainGrid:
             _accumulate_ray_floor(
                 np.ascontiguousarray(points, np.float32),
                 np.asarray(camera, np.float64),
-                s.origin[0],
-                s.origin[1],
+                *s.first_cell,
                 s.resolution,
                 s.shape[1],
                 s.shape[0],
@@ -155,8 +154,7 @@ class TerrainGrid:
             )
         _accumulate_terrain(
             np.ascontiguousarray(points, np.float32),
-            s.origin[0],
-            s.origin[1],
+            *s.first_cell,
             s.resolution,
             s.shape[1],
             s.shape[0],

@@ -1,0 +1,143 @@
+"""mapping.online.OnlineMapper: the batch map from running sums, a growing grid, bounded memory,
+bad keyframes skipped with the map kept."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from core.config import ConfigError, to_typed
+from mapping import online
+from mapping.config import InferRGBDConfig
+from mapping.online import OnlineMapper
+from mapping.pipeline import Timer, fuse_sequence, map_cloud, run
+from mapping.readers import open_sequence
+from mapping.semantics import LabelSource
+from tests.test_mapping_pipeline import _config, write_floor_sequence
+
+XS = np.arange(0.0, 2.01, 0.2)  # 11 frames 0.2 m apart: every one a keyframe
+
+
+@pytest.fixture(scope="module")
+def floor(tmp_path_factory):
+    """The hand-made floor with 0.15 m furrows (geometry has depth to find)."""
+    return write_floor_sequence(tmp_path_factory.mktemp("online") / "floor", XS, furrow_depth=0.15)
+
+
+def _mapper(seq, cfg: InferRGBDConfig) -> tuple[OnlineMapper, list]:
+    """A mapper fed every frame of ``seq`` on its own poses, and the frames."""
+    s = open_sequence(seq)
+    mapper = OnlineMapper(s.intrinsics, LabelSource(), cfg)
+    frames = list(s.frames())
+    for f in frames:
+        assert mapper.add(f, f.pose) > 0
+    return mapper, frames
+
+
+@pytest.mark.parametrize("weighting", ["across_beds", "none"])
+def test_infer_rgbd_online_gives_the_batch_map(tmp_path, floor, weighting) -> None:
+    """online.enabled=true: the same classes, grid, class shares and map frame as the batch run
+    (rho=0, the frame fixed on every keyframe as the batch fixes it), geometry applied in both."""
+    over = {"fusion.rho": 0, "raster.weighting": weighting, "output.clouds": False}
+    batch = run(_config(tmp_path / "batch", floor, **over))
+    live = run(
+        _config(tmp_path / "online", floor, **over, **{"online.enabled": True, "online.align_distance": 10.0})
+    )
+    assert live.grid.metadata["online"] and live.metrics["online"]["frame_fixed_after_m"] is None
+    assert batch.metrics["geometry"]["applied"] and live.metrics["geometry"]["applied"]
+    assert (batch.grid.origin, batch.grid.shape) == (live.grid.origin, live.grid.shape)
+    np.testing.assert_array_equal(live.grid.classes, batch.grid.classes)
+    np.testing.assert_array_equal(live.map_from_input, batch.map_from_input)
+    shares = [np.load(r.out_dir / "grid_map_shares.npy") for r in (batch, live)]
+    np.testing.assert_array_equal(*shares)
+    assert live.metrics["points_fused"] == batch.metrics["points_fused"]
+    assert not (live.out_dir / "semantic_cloud.ply").exists()
+
+
+def test_streamed_keyframes_on_a_growing_grid_give_the_batch_map_in_that_frame(tmp_path, floor, monkeypatch):
+    """The frame fixed after 0.4 m (3 keyframes), the other 8 streamed into a grid that grows by
+    2 cells at a time: classes and shares equal the batch rasterization of the whole cloud in
+    that same map frame."""
+    monkeypatch.setattr(online, "GROW_BLOCK", 2)
+    cfg = _config(tmp_path, floor, **{"fusion.rho": 0, "online.align_distance": 0.4})
+    mapper, _ = _mapper(floor, cfg)
+    assert mapper.fixed_after == pytest.approx(0.4) and mapper.keyframes == len(XS)
+    m = mapper.render()
+
+    seq, timer = open_sequence(floor), Timer()
+    cloud, traj, _ = fuse_sequence(
+        seq, mapper.source, cfg, timer=timer, mode="given", with_features=False, work_dir=tmp_path
+    )
+    _, classes, spec, shares, geometry = map_cloud(
+        cloud, traj, m.map_from_input, m.alignment, source=mapper.source, cfg=cfg, timer=timer
+    )
+    assert geometry["applied"] and m.geometry["applied"]
+    assert spec == m.spec
+    np.testing.assert_array_equal(m.classes, classes)
+    np.testing.assert_array_equal(m.shares, shares)
+    grid = mapper.grid({"sequence": "floor"})
+    assert grid.metadata["sequence"] == "floor" and (grid.classes == classes).all()
+
+
+def test_memory_is_flat_when_the_same_ground_is_driven_again(tmp_path, floor) -> None:
+    """Five more passes over the same frames (later timestamps): the sums cover the same cells,
+    so the bytes held stay the same while the points fused grow fivefold."""
+    cfg = _config(tmp_path, floor, **{"online.align_distance": 0.4})
+    mapper, frames = _mapper(floor, cfg)
+    held, fused = mapper.nbytes, mapper.points_fused
+    shape = mapper.grid().shape
+    for lap in range(1, 6):
+        for f in frames:
+            mapper.add(replace(f, timestamp=f.timestamp + 10 * lap), f.pose)
+    assert mapper.points_fused == 6 * fused and sum(mapper.skipped.values()) == 0
+    assert mapper.nbytes == held and mapper.grid().shape == shape
+
+
+def test_bad_keyframes_are_skipped_and_the_map_kept(tmp_path, floor, caplog) -> None:
+    cfg = _config(tmp_path, floor, **{"online.align_distance": 0.4})
+    mapper, frames = _mapper(floor, cfg)
+    before = mapper.grid().classes.copy()
+    last = frames[-1]
+    jump = last.pose.copy()
+    jump[0, 3] += 3.0  # 3 m in 0.1 s
+    sheared = last.pose.copy()
+    sheared[0, 1] = 0.5
+    bad = [
+        ("out_of_order", frames[4], frames[4].pose),
+        ("pose_jump", replace(last, timestamp=last.timestamp + 0.1), jump),
+        ("bad_pose", replace(last, timestamp=last.timestamp + 0.1), sheared),
+        ("bad_size", replace(last, timestamp=last.timestamp + 0.1, depth=last.depth[:-2]), last.pose),
+        ("bad_size", replace(last, timestamp=last.timestamp + 0.1, rgb=last.rgb[:, :-4]), last.pose),
+    ]
+    with caplog.at_level(logging.WARNING, logger="mapping.online"):
+        for _, frame, pose in bad:
+            assert mapper.add(frame, pose) == 0
+    assert mapper.skipped == {"out_of_order": 1, "pose_jump": 1, "bad_pose": 1, "bad_size": 2, "no_points": 0}
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == len(bad) and all("\n" not in line and "skipped" in line for line in lines)
+    assert "not after the last fused" in lines[0] and "online.max_speed" in lines[1]
+    assert "depth image 80x58, intrinsics 80x60" in lines[3]
+    np.testing.assert_array_equal(mapper.grid().classes, before)
+    assert mapper.keyframes == len(XS)
+
+
+def test_a_grid_before_the_frame_is_fixed_leaves_it_open(tmp_path, floor) -> None:
+    """grid() while the first metres are still buffered aligns them for that call only."""
+    cfg = _config(tmp_path, floor, **{"online.align_distance": 100.0})
+    mapper, _ = _mapper(floor, cfg)
+    assert mapper.grid().shape == mapper.grid().shape and mapper.fixed_after is None
+    empty = OnlineMapper(open_sequence(floor).intrinsics, LabelSource(), cfg)
+    with pytest.raises(ValueError, match="no keyframe fused yet"):
+        empty.grid()
+
+
+def test_online_options_are_checked() -> None:
+    with pytest.raises(ConfigError, match="online.enabled: needs raster.method=scores"):
+        to_typed({"online": {"enabled": True}, "raster": {"method": "features"}}, InferRGBDConfig)
+    with pytest.raises(ConfigError, match="online.enabled: needs fusion.voxel_size=0"):
+        to_typed({"online": {"enabled": True}, "fusion": {"voxel_size": 0.05}}, InferRGBDConfig)
+    with pytest.raises(ConfigError, match="online.max_speed"):
+        to_typed({"online": {"max_speed": 0}}, InferRGBDConfig)
