@@ -72,6 +72,15 @@ output:
   dir: outputs/infer_rgbd
   clouds: true
 
+viewer: none                # none | rerun: images, labels, cloud, trajectory, growing map to rerun (docs/mapping.md, "Live view")
+rerun:
+  recording: null           # .rrd file (open: rerun FILE); null = <output folder>/live.rrd unless spawn or connect
+  spawn: false              # start a rerun viewer on this machine and stream to it
+  connect: null             # URL of a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy
+  grid_every: 20            # keyframes between updates of the growing grid map
+  cloud_points: 2000        # points of each keyframe's cloud logged
+  image_scale: 4            # camera images and labels logged at 1/image_scale of the frame size
+
 hydra:
   run:
     dir: outputs/infer_rgbd

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from core.config import require
+from core.viewer import RerunConfig
 
 DEFAULT_SEQUENCE = "data/synthetic/sequences/survey_56m"
 
@@ -209,6 +210,8 @@ class InferRGBDConfig:
     raster: RasterConfig = field(default_factory=RasterConfig)
     online: OnlineConfig = field(default_factory=OnlineConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    viewer: str = "none"  # none | rerun: a live view of the run (core/viewer.py)
+    rerun: RerunConfig = field(default_factory=RerunConfig)
 
     def __post_init__(self) -> None:
         if self.online.enabled:  # running sums exist for the score form only; voxels need the whole cloud

@@ -34,6 +34,7 @@ from mapping.cloud import (
 from mapping.config import DEFAULT_SEQUENCE, InferRGBDConfig
 from mapping.geometry import backproject
 from mapping.ground import bed_yaw, ground_transform, ransac_plane, yaw_matrix
+from mapping.live_view import MapView, open_map_view
 from mapping.measure import map_accuracy, measure_map
 from mapping.odometry import KeyframeSelector, RGBDOdometry, trajectory_errors
 from mapping.raster import (
@@ -170,6 +171,7 @@ def fuse_sequence(
     with_features: bool,
     work_dir: Path,
     mapper: OnlineMapper | None = None,
+    view: MapView | None = None,
 ) -> tuple[SemanticCloud, Trajectory, dict]:
     """Stream the frames: pose, keyframe decision, semantics, back-projection, fusion; then, for
     ORB-SLAM3, move every fused keyframe to its final (loop-closed, bundle-adjusted) pose.
@@ -177,7 +179,7 @@ def fuse_sequence(
     it summed keeps the online poses)."""
     tracker = make_tracker(seq, cfg, mode, work_dir)
     try:
-        cloud, traj, skipped = _fuse_frames(seq, source, cfg, timer, tracker, with_features, mapper)
+        cloud, traj, skipped = _fuse_frames(seq, source, cfg, timer, tracker, with_features, mapper, view)
         if mapper is not None:
             skipped.update(mapper.skipped)
         info = {"skipped": skipped, "odometry_failures": getattr(tracker, "failures", 0)}
@@ -201,6 +203,7 @@ def _fuse_frames(
     tracker,
     with_features: bool,
     mapper: OnlineMapper | None,
+    view: MapView | None = None,
 ) -> tuple[SemanticCloud, Trajectory, dict]:
     """The frame loop: a frame without depth or without a pose is never fused."""
     p, f = cfg.poses, cfg.fusion
@@ -245,6 +248,8 @@ def _fuse_frames(
         if added == 0:
             continue
         traj.keyframes.append(frame.index)
+        if view is not None:
+            view.keyframe(frame, pose, sem, cloud, traj)
     return cloud, traj, skipped
 
 
@@ -565,6 +570,7 @@ def run(cfg: InferRGBDConfig, *, default_sequence: DefaultSequence | None = None
         mode if estimated else "the given trajectory",
         source.name,
     )
+    view = open_map_view(cfg, out_dir, seq, source, timer)  # a bad recording path stops here
     with_features = cfg.raster.method == "features"
     mapper = None
     if cfg.online.enabled:
@@ -572,7 +578,8 @@ def run(cfg: InferRGBDConfig, *, default_sequence: DefaultSequence | None = None
 
         mapper = OnlineMapper(seq.intrinsics, source, cfg, depth_intrinsics=seq.depth_intrinsics, timer=timer)
     cloud, traj, info = fuse_sequence(
-        seq, source, cfg, timer=timer, mode=mode, with_features=with_features, work_dir=out_dir, mapper=mapper
+        seq, source, cfg, timer=timer, mode=mode, with_features=with_features, work_dir=out_dir,
+        mapper=mapper, view=view,
     )
     if mapper is not None:
         online = mapper.render()
@@ -602,6 +609,7 @@ def run(cfg: InferRGBDConfig, *, default_sequence: DefaultSequence | None = None
             "online": cfg.online.enabled,
         },
     )
+    view.finish(grid, cloud, traj, map_from_input)
     with timer("evaluate"):
         metrics = evaluate(seq, traj, grid, map_from_input=map_from_input, estimated=estimated, shares=shares)
     metrics.update(
