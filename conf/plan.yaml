@@ -25,6 +25,7 @@ search:
   max_expansions: 50000000
   time_budget_s: 30.0
   prune_dead_ends: true     # exact: skip moves into runs where the robot can never turn (beds); unused with shifts
+  landmarks: 8              # exact lower bounds from distances to 8 landmarks added to the heuristic (0 = off)
   lateral_shift_cells: 0    # shift one cell sideways over this many cells to follow a drifting furrow (0 = off)
   bed_motion: row           # row: work a bed along its fitted rows at their angle; lattice: on the 8 headings
 
@@ -41,6 +42,8 @@ baselines:
 bed_end_tolerance_m: 0.5    # working a bed must reach this close to its far end
 footprint_every_m: null     # robot drawn every this many metres in plan.png (null = map size / 12)
 output_dir: outputs/plan
+viewer: none                # none | rerun: the map and every planner's path to rerun (docs/planning.md)
+rerun: {recording: null, spawn: false, connect: null}   # null recording = <output_dir>/live.rrd unless spawn or connect (conf/infer_rgbd.yaml)
 
 hydra:
   run:

@@ -8,6 +8,7 @@ from pathlib import Path
 import yaml
 
 from core.config import require, to_typed
+from core.viewer import RerunConfig
 from planning.task import BED_MOTIONS
 
 ROBOT_PROFILES = Path(__file__).resolve().parents[1] / "conf" / "robot"
@@ -73,14 +74,15 @@ class CostConfig:
 
 @dataclass
 class SearchConfig:
-    """SC-A* options: turn-sweep check, where turning is allowed, budgets, dead-end pruning, lateral
-    shifts, and how a bed is worked (``bed_motion``)."""
+    """SC-A* options: turn-sweep check, where turning is allowed, budgets, dead-end pruning, landmarks,
+    lateral shifts, and how a bed is worked (``bed_motion``)."""
 
     check_turn_sweep: bool = True
     turn_zone: list[str] | None = field(default_factory=lambda: ["paved_path"])
     max_expansions: int = 50_000_000
     time_budget_s: float = 30.0
     prune_dead_ends: bool = True  # exact: skip moves into runs where the robot can never turn
+    landmarks: int = 8  # exact landmark lower bounds added to the heuristic (planning/landmarks.py); 0 = off
     lateral_shift_cells: int = 0  # shift one cell sideways over this many (planning/primitives.py); 0 = off
     bed_motion: str = "row"  # row: along the fitted rows (planning/rows.py); lattice: on the 8 headings
 
@@ -92,6 +94,7 @@ class SearchConfig:
             "must be 0 (off) or at least 2",
         )
         require(self.max_expansions > 0, "search.max_expansions", "must be positive")
+        require(self.landmarks >= 0, "search.landmarks", "must be >= 0 (0 = off)")
         require(self.time_budget_s >= 0, "search.time_budget_s", "must be >= 0 (0 = no limit)")
 
 
@@ -144,6 +147,8 @@ class PlanConfig:
     bed_end_tolerance_m: float = 0.5
     footprint_every_m: float | None = None  # null = a twelfth of the map's longer side
     output_dir: str = "outputs/plan"
+    viewer: str = "none"  # none | rerun: the map and the paths to rerun (core/viewer.py)
+    rerun: RerunConfig = field(default_factory=RerunConfig)
 
     def __post_init__(self) -> None:
         require(

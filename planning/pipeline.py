@@ -12,10 +12,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from core.classes import UNKNOWN
 from core.config import to_plain
 from core.gridmap import SemanticGridMap
 from core.io import write_json, write_text
+from core.viewer import Viewer, open_viewer
 from planning.baselines import RRT, GridAStar
 from planning.cleanup import load_layer
 from planning.config import PlanConfig
@@ -104,6 +107,7 @@ def make_planner(
             time_budget_s=s.time_budget_s,
             prune_dead_ends=s.prune_dead_ends,
             lateral_shift_cells=s.lateral_shift_cells,
+            landmarks=s.landmarks,
         )
     if name == "astar":
         return GridAStar(
@@ -150,6 +154,17 @@ def comparison_table(outcomes: list[TaskOutcome]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def show_plans(viewer: Viewer, grid: SemanticGridMap, outcomes: list[TaskOutcome]) -> None:
+    """viewer=rerun: the map planned on with each planner's path over it (``plan/grid/<planner>``)
+    and the paths on the ground of the map frame (``world/plan/<planner>``), as static data."""
+    viewer.time(None)
+    paths = {o.planner: np.array([(w.x, w.y) for _, w in o.waypoints]).reshape(-1, 2) for o in outcomes}
+    viewer.grid("plan/grid", grid.classes, grid.origin, grid.resolution, paths)
+    for name, xy in paths.items():
+        viewer.line(f"world/plan/{name}", np.column_stack([xy, np.zeros(len(xy))]))
+    viewer.close()
+
+
 def run(cfg: PlanConfig, sources: MapSources | None = None) -> PlanRun:
     """Plan the task of ``cfg`` with every planner listed and write the outputs; ``sources``
     are the named maps (``twin``) the entry point offers."""
@@ -158,6 +173,7 @@ def run(cfg: PlanConfig, sources: MapSources | None = None) -> PlanRun:
         raise ValueError(f"map: {cfg.map} has no observed cell ({grid.classes.size} cells, every one "
                          "unknown): nothing to plan on")
     cleanup = None if cfg.map in (sources or {}) else load_layer(grid, cfg.map)
+    viewer = open_viewer(cfg.viewer, cfg.rerun, Path(cfg.output_dir) / "live.rrd", grid.class_table)
     task = load_task(cfg.task)
     if scene:
         task.entrance = task.entrance or tuple(scene["entrance"])
@@ -210,4 +226,5 @@ def run(cfg: PlanConfig, sources: MapSources | None = None) -> PlanRun:
     draw_plans(grid, robot, outcomes[:1], path=out / "plan.png", **drawing)
     if len(outcomes) > 1:
         draw_plans(grid, robot, outcomes, path=out / "comparison.png", **drawing)
+    show_plans(viewer, grid, outcomes)
     return PlanRun(out, outcomes, robot, robot_note)

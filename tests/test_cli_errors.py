@@ -308,6 +308,12 @@ def _npy(folder: Path, array: np.ndarray, header: str | None = None) -> None:
     (folder / "map.yaml").write_text(header or "array: map.npy\nresolution: 0.1\norigin: [0.0, 0.0, 0.0]\n")
 
 
+def _unwritable_recording(folder: Path) -> str:
+    """A ``rerun.recording`` override below a file."""
+    _write(folder / "notes.txt", "x")
+    return f"rerun.recording={folder / 'notes.txt' / 'live.rrd'}"
+
+
 def _write(path: Path, text: str | bytes) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(text if isinstance(text, bytes) else text.encode())
@@ -473,12 +479,23 @@ ROWS = [
         lambda f: _infer(f, _sequence(f, empty=range(4))),
         "seq: no keyframe produced any point (skipped: {'no_pose': 0, 'empty_depth': 4",
     ),
+    Row(
+        "map-viewer-recording-unwritable",
+        lambda f: _infer(f, _sequence(f), "viewer=rerun", _unwritable_recording(f)),
+        "rerun.recording: cannot write {f}/notes.txt/live.rrd (Not a directory)",
+    ),
     # python -m planning
     Row("plan-map-missing", lambda f: _plan(f, map_name="none.yaml"), "none.yaml: grid map header not found"),
     Row(
         "plan-all-unknown-map",
         lambda f: _plan(f, SemanticGridMap(np.full((20, 30), UNKNOWN, np.int8), 0.1)),
         "map.yaml has no observed cell (600 cells, every one unknown): nothing to plan on",
+    ),
+    Row(
+        "plan-viewer-recording-unwritable",
+        lambda f: _plan(f, SemanticGridMap(np.zeros((20, 30), np.int8), 0.1), None, "map.yaml",
+                        "viewer=rerun", _unwritable_recording(f)),
+        "rerun.recording: cannot write {f}/notes.txt/live.rrd (Not a directory)",
     ),
     Row(
         "plan-class-ids-out-of-range",

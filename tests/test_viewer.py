@@ -133,3 +133,38 @@ def test_rerun_is_imported_only_for_viewer_rerun() -> None:
     code = "import sys, mapping.pipeline, planning.pipeline, demo.pipeline; print('rerun' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_a_planning_run_logs_the_map_and_every_planners_path(tmp_path) -> None:
+    from test_planning import greenhouse_map
+
+    from core.config import to_typed
+    from planning.config import PlanConfig
+    from planning.pipeline import run as plan
+
+    grid = greenhouse_map()
+    grid.save(tmp_path / "map.yaml")
+    (tmp_path / "task.yaml").write_text("start: entrance\ngoals:\n  - {bed: 2}\nend: exit\n")
+    cfg = {
+        "map": str(tmp_path / "map.yaml"),
+        "task": str(tmp_path / "task.yaml"),
+        "robot": {"length_m": 0.5, "width_m": 0.9, "track_width_m": 0.2},
+        "output_dir": str(tmp_path / "out"),
+        "planners": ["sc_astar", "astar"],
+        "viewer": "rerun",
+    }
+    result = plan(to_typed(cfg, PlanConfig))
+    rows = read_recording(tmp_path / "out" / "live.rrd")
+    assert [r["frame"] for r in rows["plan/grid"]] == [None]  # static: shown at every time
+    classes = grid.classes.astype(np.int64)
+    np.testing.assert_array_equal(_image(rows["plan/grid"][0]), np.where(classes < 0, UNSEEN, classes)[::-1])
+    for outcome in result.outcomes:
+        xy = np.array([(w.x, w.y) for _, w in outcome.waypoints])
+        assert len(xy) > 20
+        ground = np.array(rows[f"world/plan/{outcome.planner}"][0]["LineStrips3D:strips"][0])
+        np.testing.assert_allclose(ground, np.column_stack([xy, np.zeros(len(xy))]), atol=1e-4)
+        pixels = np.array(rows[f"plan/grid/{outcome.planner}"][0]["LineStrips2D:strips"][0])
+        iy, ix = grid.world_to_cell(xy[:, 0], xy[:, 1])  # each waypoint in its cell's pixel
+        np.testing.assert_array_equal(
+            np.floor(pixels).astype(int), np.column_stack([ix, grid.shape[0] - 1 - iy])
+        )
