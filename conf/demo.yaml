@@ -25,6 +25,7 @@ task: conf/tasks/paper_system_test.yaml
 poses: orbslam3            # of the map: orbslam3 (odometry without pyorbslam3) | odometry | given (the TRUE poses)
 reference_map: true        # also map on the true poses, as a reference row in the report
 skip_existing: false
+live_view: true            # map and plan with viewer=rerun, merged into <out_dir>/live.rrd (open: rerun outputs/demo/live.rrd)
 
 hydra:
   run:

@@ -30,6 +30,8 @@ class DemoConfig:
     poses: str = "orbslam3"
     reference_map: bool = True  # also map on the true poses, shown as a reference row only
     skip_existing: bool = False  # reuse a stage's outputs when they are already there
+    # viewer=rerun for the map and plan stages, their recordings merged into <out_dir>/live.rrd
+    live_view: bool = True
 
     def __post_init__(self) -> None:
         require(self.survey_hall_width >= 24.0, "survey_hall_width",

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from core.io import read_json, write_json
+from core.viewer import merge_recordings
 from demo.config import DemoConfig
 
 log = logging.getLogger(__name__)
@@ -71,6 +72,11 @@ class DemoFolders:
     @property
     def plan_truth(self) -> Path:
         return self.out / "plan_on_truth"
+
+    @property
+    def recording(self) -> Path:
+        """The run's live view: the map stage's recording and the plan stage's, merged."""
+        return self.out / "live.rrd"
 
     @property
     def stages(self) -> Path:
@@ -141,18 +147,20 @@ def stage_commands(cfg: DemoConfig, layout: DemoFolders) -> dict[str, list[str]]
         "export": [py, "export.py", f"run_dir={layout.train}", f"output_dir={layout.export}"],
     }
     pose_args = [f"poses.source={layout.poses}"]
+    view = ["viewer=rerun"] if cfg.live_view else []  # each writes live.rrd into its output folder
     if layout.poses == "orbslam3":
         images = layout.data / "segmentation" / "images"  # other greenhouses than the survey's
         commands["vocabulary"] = [py, "-m", "mapping.vocabulary", str(images), str(layout.vocabulary)]
         pose_args.append(f"poses.vocabulary={layout.vocabulary}")
-    commands["map"] = [*mapping, *pose_args, f"output.dir={layout.map.parent}", *cfg.map_overrides]
+    commands["map"] = [*mapping, *pose_args, f"output.dir={layout.map.parent}", *view, *cfg.map_overrides]
     if cfg.reference_map and layout.poses != "given":
         commands["map_reference"] = [*mapping, "poses.source=given",
                                      f"output.dir={layout.reference_map.parent}", *cfg.map_overrides]
     commands["cleanup"] = [py, "-m", "planning.cleanup", f"map={layout.map / 'grid_map.yaml'}",
                            f"output_dir={layout.cleaned}", *cfg.cleanup_overrides]
     commands["plan"] = [py, "-m", "planning", f"map={layout.cleaned / 'grid_map.yaml'}", *plan_common,
-                        f"output_dir={layout.plan}", f"hydra.run.dir={layout.plan}", *cfg.plan_overrides]
+                        f"output_dir={layout.plan}", f"hydra.run.dir={layout.plan}", *view,
+                        *cfg.plan_overrides]
     commands["plan_on_truth"] = [py, "-m", "planning", f"map={layout.sequence / 'gt_map.yaml'}", *plan_common,
                                  f"output_dir={layout.plan_truth}", f"hydra.run.dir={layout.plan_truth}",
                                  *cfg.plan_overrides]
@@ -205,4 +213,7 @@ def run_demo(cfg: DemoConfig) -> tuple[DemoFolders, dict[str, str]]:
         write_json(layout.stages, record)
         if name in failed and name in CRITICAL:
             break
+    parts = [p for p in (layout.map / "live.rrd", layout.plan / "live.rrd") if p.is_file()]
+    if cfg.live_view and parts:
+        merge_recordings(parts, layout.recording)
     return layout, failed

@@ -281,6 +281,9 @@ def build_report(layout: DemoFolders, failed: dict[str, str] | None = None) -> P
     lines = ["# Demo report: greenhouse semantic mapping and SC-A* planning", "",
              f"Run {time.strftime('%Y-%m-%d %H:%M %Z')} on {machine_line()}. Every figure below is read "
              "from this run's own output files in this folder.", ""]
+    if layout.recording.is_file():
+        lines += [f"Live view of the map and plan stages: `rerun {layout.recording}` "
+                  f"({layout.recording.stat().st_size / 1e6:.1f} MB; docs/mapping.md, \"Live view\").", ""]
     lines += segmentation_section(layout) + map_section(layout, failed)
     lines += planning_section(layout, failed)
     lines += timings_section(layout, failed)

@@ -136,6 +136,9 @@ def test_stage_commands_point_every_stage_into_the_demo_folder(tmp_path):
     truth = DemoFolders(tmp_path / "out", tmp_path / "data", "given")
     given = stage_commands(DemoConfig(poses="given"), truth)
     assert "poses.source=given" in given["map"] and "map_reference" not in given
+    # the live view: the built map and the plan on it, each into its own folder (merged after the run)
+    assert [name for name, command in commands.items() if "viewer=rerun" in command] == ["map", "plan"]
+    assert not any("viewer=rerun" in c for c in stage_commands(DemoConfig(live_view=False), layout).values())
 
 
 def test_orbslam3_poses_come_with_a_vocabulary_from_other_greenhouses(tmp_path):
@@ -217,3 +220,11 @@ def test_the_map_section_names_its_poses_and_geometry() -> None:
     assert "TRUE poses" in given and "`raster.geometry`) on" in given
     estimated = _poses_line({"trajectory": {"ate_rmse_m": 0.1234}}, grid({"poses": "orbslam3"}))
     assert "estimated (orbslam3)" in estimated and "0.123 m" in estimated and ") off" in estimated
+
+
+def test_the_report_points_to_the_live_view_when_there_is_one(tiny_run):
+    assert "rerun " not in build_report(tiny_run).read_text()
+    tiny_run.recording.write_bytes(b"0" * 2_000_000)
+    assert f"Live view of the map and plan stages: `rerun {tiny_run.recording}` (2.0 MB" in (
+        build_report(tiny_run).read_text()
+    )
