@@ -1,23 +1,29 @@
 """SC-A* speed: compiled search on precomputed Theta vs the literal pure-Python Algorithm 2.
 
-    .venv/bin/python -m benchmarks.bench_planning [--quick]
+    .venv/bin/python -m benchmarks.bench_planning [--quick | --campus]
 
 1. The twin's 56 m x 33 m greenhouse at 0.05 m, the paper's robot (80 cm long, 10 cm tracks,
    1.35 m wide: conf/robot/paper.yaml): every leg of the paper's task (entrance, beds 5 and 15, exit)
-   planned by our SC-A* (median of 5) and by benchmarks/literal_sc_astar.py (once); the costs
-   must agree.
-2. A 200 m x 200 m campus of ten such greenhouses joined by paved roads: precompute time,
-   memory and the search time of a leg inside one greenhouse and of a leg across the campus.
+   planned by our SC-A* (the pipeline's search defaults; median of 5) and by
+   benchmarks/literal_sc_astar.py (once); the costs must agree.
+2. A 200 m x 200 m campus of ten such greenhouses joined by paved roads (issue 17), in a process
+   of its own so that its peak memory is its own: precompute time, memory and the search time of
+   a leg inside one greenhouse and of a leg across the campus, for our SC-A* and for the same
+   search with the Euclidean heuristic alone (``landmarks=0``), which must find the same costs.
 
-Writes outputs/bench/planning.json; ``python -m benchmarks --render-only`` renders it into
-benchmarks/RESULTS.md.
+``--quick`` runs part 1 without the literal reference, ``--campus`` only part 2. Writes
+outputs/bench/planning.json and planning_campus.json; ``python -m benchmarks --render-only``
+renders them into benchmarks/RESULTS.md.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import resource
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -27,7 +33,7 @@ from benchmarks.literal_sc_astar import LiteralSCAStar
 from core.classes import GREENHOUSE
 from core.gridmap import SemanticGridMap
 from core.machine import machine_line
-from planning.config import robot_profile
+from planning.config import SearchConfig, robot_profile
 from planning.greenhouse import detect_layout
 from planning.primitives import Costs
 from planning.robot import Robot, heading_index
@@ -37,11 +43,29 @@ from planning.types import GoalRegion, Pose
 
 BEDS = [5, 15]  # the paper's system test (section 3.4)
 TURN_ZONE = ["paved_path"]
+LANDMARKS = SearchConfig().landmarks
+CAMPUS_REPEATS = 3
 
 
 def rss_mib() -> float:
-    """Peak resident memory of this process so far (MiB)."""
+    """Peak resident memory of this process (MiB) since it started or since ``reset_peak_rss``."""
+    try:
+        for line in open("/proc/self/status").read().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def reset_peak_rss() -> None:
+    """Start the peak over from the memory held now (Linux ``/proc/self/clear_refs``; elsewhere the
+    peak stays the process' own)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+    except OSError:
+        pass
 
 
 def twin_map(hall_width: float = 56.0, seed: int = 0) -> tuple[SemanticGridMap, dict]:
@@ -79,6 +103,19 @@ def literal_state(grid: SemanticGridMap, pose) -> tuple[int, int, int]:
     return int(ix), int(iy), heading_index(pose.theta)
 
 
+def pose_legs(planner: SCAStar, legs: list[Leg]) -> list[Leg]:
+    """The legs with each goal region (working a bed) replaced by the state SC-A* reaches in it."""
+    out, here = [], legs[0].start
+    for leg in legs:
+        goal = leg.goal
+        if isinstance(goal, GoalRegion):
+            end = planner.plan(here, goal).waypoints[-1]
+            goal = Pose(end.x, end.y, end.theta)
+        out.append(Leg(leg.name, here, goal))
+        here = goal
+    return out
+
+
 def time_legs(
     planner: SCAStar, plain: SCAStar, legs: list[Leg], literal: LiteralSCAStar | None, repeats: int
 ) -> list[dict]:
@@ -88,12 +125,8 @@ def time_legs(
     planner, the literal Algorithm 2 with its one goal state included, solves the same search.
     """
     rows = []
-    here = legs[0].start
-    for leg in legs:
-        goal = leg.goal
-        if isinstance(goal, GoalRegion):
-            end = planner.plan(here, goal).waypoints[-1]
-            goal = Pose(end.x, end.y, end.theta)
+    for leg in pose_legs(planner, legs):
+        here, goal = leg.start, leg.goal
         unpruned = [plain.plan(here, goal) for _ in range(repeats)]
         times = []
         for _ in range(repeats):
@@ -124,26 +157,19 @@ def time_legs(
             )
             row["speedup"] = row["literal_ms"] / row["sc_astar_ms"]
         rows.append(row)
-        here = goal
         print(
             "  " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items())
         )
     return rows
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="skip the literal reference and the campus")
-    args = parser.parse_args()
-    print(f"machine: {machine_line()}")
+def twin_case() -> tuple[SemanticGridMap, dict, Robot, Costs, list[Leg], object]:
+    """The twin greenhouse, the paper's robot and costs, the task's legs and the layout."""
     grid, scene = twin_map()
     layout = detect_layout(grid)
     profile = robot_profile("paper")  # the paper's robot, not fitted to the map it plans on
     robot = Robot(profile.length_m, float(profile.width_m), profile.track_width_m)
     costs = Costs()
-    start = time.perf_counter()
-    planner = SCAStar(grid, robot, costs, check_turn_sweep=True, turn_zone=TURN_ZONE)
-    precompute = time.perf_counter() - start
     task = parse_task(
         {
             "goals": [{"bed": b} for b in BEDS],
@@ -152,10 +178,30 @@ def main() -> None:
             "exit": scene["exit"],
         }
     )
+    planner = SCAStar(grid, robot, costs, check_turn_sweep=True, turn_zone=TURN_ZONE)
     legs = task_legs(task, planner.tables, grid=grid, layout=layout, bed_motion="lattice")
+    return grid, scene, robot, costs, legs, planner
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="skip the literal reference and the campus")
+    parser.add_argument("--campus", action="store_true", help="only the campus (part 2)")
+    args = parser.parse_args()
+    print(f"machine: {machine_line()}")
+    if args.campus:
+        grid, scene, robot, costs, legs, planner = twin_case()
+        summary = bench_campus(grid, scene, robot, costs, pose_legs(planner, legs))
+        summary.update(campus_report(summary))
+        print(f"wrote {write_result('planning_campus', summary)}")
+        return
+    start = time.perf_counter()
+    grid, scene, robot, costs, legs, _ = twin_case()
+    planner = SCAStar(grid, robot, costs, check_turn_sweep=True, turn_zone=TURN_ZONE, landmarks=LANDMARKS)
+    precompute = time.perf_counter() - start
     print(
-        f"greenhouse {grid.shape} cells at {grid.resolution} m, robot {robot}, Theta precompute "
-        f"{planner.precompute_s:.2f} s (planner set-up {precompute:.2f} s incl. JIT load)"
+        f"greenhouse {grid.shape} cells at {grid.resolution} m, robot {robot}, precompute "
+        f"{planner.precompute_s:.2f} s (set-up {precompute:.2f} s incl. the twin and JIT load)"
     )
     plain = SCAStar(grid, robot, costs, check_turn_sweep=True, turn_zone=TURN_ZONE, prune_dead_ends=False)
     literal = None if args.quick else LiteralSCAStar(grid, robot, costs, check_turn_sweep=True,
@@ -167,6 +213,7 @@ def main() -> None:
         "resolution": grid.resolution,
         "robot": robot.__dict__,
         "beds": BEDS,
+        "landmarks": LANDMARKS,
         "precompute_s": planner.precompute_s,
         "legs": rows,
         "sc_astar_mean_ms_per_leg": float(np.mean(search_ms)),
@@ -184,15 +231,11 @@ def main() -> None:
             f"  search speed-up {summary['speedup_search']:.0f}x, with the precompute "
             f"{summary['speedup_with_precompute']:.1f}x, same cost: {summary['all_same_cost']}"
         )
-    if not args.quick:
-        # the legs as the searches above ran them: one goal pose each
-        poses = [Pose(*r["goal"]) for r in rows]
-        starts = [legs[0].start, *poses]
-        pose_legs = [Leg(leg.name, start, goal) for leg, start, goal in zip(legs, starts, poses)]
-        summary["campus"] = bench_campus(grid, scene, robot, costs, pose_legs)
     summary.update(report(summary, grid))
-    path = write_result("planning", summary)
-    print(f"wrote {path}")
+    print(f"wrote {write_result('planning', summary)}")
+    if not args.quick:
+        del planner, plain, literal
+        subprocess.run([sys.executable, "-m", "benchmarks.bench_planning", "--campus"], check=True)
 
 
 def _load() -> str:
@@ -224,7 +267,9 @@ def report(summary: dict, grid: SemanticGridMap) -> dict:
         )
     table.append(
         {
-            "measure": "Theta precompute, 8 headings + 8 turn sweeps (once per map)",
+            "measure": (
+                f"precompute once per map: Theta, 8 turn sweeps, dead ends, {summary['landmarks']} landmarks"
+            ),
             "ours": summary["precompute_s"] * 1000,
             "unit": "ms",
             "note": f"{grid.shape[1]} x {grid.shape[0]} cells",
@@ -257,7 +302,7 @@ def report(summary: dict, grid: SemanticGridMap) -> dict:
     scaling = [
         {
             "work": f"56 m x 33 m ({grid.shape[1]} x {grid.shape[0]} cells)",
-            "measure": "Theta precompute",
+            "measure": "precompute (Theta, dead ends, landmarks)",
             "value": summary["precompute_s"],
             "unit": "s",
         },
@@ -268,100 +313,148 @@ def report(summary: dict, grid: SemanticGridMap) -> dict:
             "unit": "ms",
         },
     ]
-    campus = summary.get("campus")
-    if campus:
-        n = campus["map_cells"]
-        scaling += [
-            {
-                "work": f"200 m x 200 m, 10 greenhouses ({n[1]} x {n[0]} cells)",
-                "measure": "Theta precompute",
-                "value": campus["precompute_s"],
-                "unit": "s",
-            },
-            {
-                "work": "200 m x 200 m",
-                "measure": "state arrays (tables, g, flags)",
-                "value": campus["state_arrays_mib"],
-                "unit": "MiB",
-            },
-            {
-                "work": "200 m x 200 m",
-                "measure": "peak RSS before -> after",
-                "value": f"{campus['peak_rss_mib_before']:.0f} -> {campus['peak_rss_mib_after']:.0f}",
-                "unit": "MiB",
-            },
-            {
-                "work": "200 m x 200 m",
-                "measure": "same " + _inside_leg_name(summary["beds"]),
-                "value": campus["inside one greenhouse"]["ms"],
-                "unit": "ms",
-            },
-            {
-                "work": "200 m x 200 m",
-                "measure": (
-                    f"leg across the campus ({campus['across the campus']['expansions']:,} expansions)"
-                ),
-                "value": campus["across the campus"]["ms"],
-                "unit": "ms",
-            },
-        ]
     notes = [
         f"Twin greenhouse (seed 0, 56 m), robot {summary['robot']['length_m']} m x "
         f"{summary['robot']['width_m']:.2f} m with {summary['robot']['track_width_m']} m tracks "
-        f"(conf/robot/paper.yaml; beds {summary['beds']}), turn sweep checked, turns only on the paved path.",
+        f"(conf/robot/paper.yaml; beds {summary['beds']}), turn sweep checked, turns only on the paved path; "
+        f"SC-A* with the pipeline's defaults (dead-end pruning, {summary['landmarks']} landmarks).",
         f"SC-A* times are medians of 5 runs, the literal version runs once; load average at the end "
         f"{_load()} (2 shared cores).",
-        "The literal reference shares only the footprint rasterization. Without dead-end pruning our search "
-        "expands exactly the states the literal one expands; with it (the default, exact) fewer, same cost.",
+        "The literal reference shares only the footprint rasterization. Without dead-end pruning and "
+        "landmarks ('no pruning') our search expands exactly the states the literal one expands; with them "
+        "(exact) fewer, same cost. The 200 m campus: section 'SC-A* at campus scale (issue 17)'.",
     ]
     return {"title": "SC-A* planning (issue 6)", "table": table, "scaling": scaling, "notes": notes}
+
+
+def _time_campus_leg(planner: SCAStar, start: Pose, goal: Pose) -> dict:
+    """Median wall and CPU time of ``CAMPUS_REPEATS`` plans of one leg."""
+    wall, cpu, result = [], [], None
+    for _ in range(CAMPUS_REPEATS):
+        t0 = time.process_time()
+        result = planner.plan(start, goal)
+        cpu.append(time.process_time() - t0)
+        wall.append(result.time_s)
+    return {
+        "status": result.status,
+        "reason": result.reason,
+        "expansions": result.expansions,
+        "ms": 1000 * float(np.median(wall)),
+        "cpu_ms": 1000 * float(np.median(cpu)),
+        "cost": result.cost,
+    }
 
 
 def bench_campus(
     house: SemanticGridMap, scene: dict, robot: Robot, costs: Costs, house_legs: list[Leg]
 ) -> dict:
-    before = rss_mib()
+    """Our SC-A* (the pipeline's landmarks), then the Euclidean heuristic alone, on the campus."""
     big, offsets = campus(house, scene)
-    start = time.perf_counter()
-    planner = SCAStar(big, robot, costs, check_turn_sweep=True, turn_zone=TURN_ZONE)
-    setup = time.perf_counter() - start
-    arrays = planner.memory_bytes()
     # the same leg as in the single greenhouse (first house at the origin), and one across the campus
     inside = house_legs[2]
     oy, ox = offsets[-1]
     res = big.resolution
-    far = inside.goal.__class__(inside.goal.x + ox * res, inside.goal.y + oy * res, inside.goal.theta)
-    out = {
-        "map_cells": list(big.shape),
-        "greenhouses": len(offsets),
-        "precompute_s": planner.precompute_s,
-        "setup_s": setup,
-        "state_arrays_mib": arrays / 2**20,
-        "peak_rss_mib_before": before,
-        "peak_rss_mib_after": rss_mib(),
+    far = Pose(inside.goal.x + ox * res, inside.goal.y + oy * res, inside.goal.theta)
+    legs = {
+        "inside one greenhouse": (house_legs[1].goal, inside.goal),
+        "across the campus": (house_legs[0].start, far),
     }
-    for name, leg in (
-        ("inside one greenhouse", Leg(inside.name, house_legs[1].goal, inside.goal)),
-        ("across the campus", Leg("entrance of house 1 to bed of house 10", house_legs[0].start, far)),
-    ):
-        times, result = [], None
-        for _ in range(3):
-            result = planner.plan(leg.start, leg.goal)
-            times.append(result.time_s)
-        out[name] = {
-            "status": result.status,
-            "reason": result.reason,
-            "expansions": result.expansions,
-            "ms": 1000 * float(np.median(times)),
-            "cost": result.cost,
-        }
-        print(f"  campus {name}: {out[name]}")
-    out["peak_rss_mib_after"] = rss_mib()
-    print(
-        f"  campus {big.shape}: precompute {planner.precompute_s:.1f} s, arrays {arrays / 2**20:.0f} MiB, "
-        f"peak RSS {before:.0f} -> {out['peak_rss_mib_after']:.0f} MiB"
+    gc.collect()
+    reset_peak_rss()  # the twin's synthetic scene peaked above what planning holds
+    out: dict = {"map_cells": list(big.shape), "greenhouses": len(offsets), "landmarks": LANDMARKS,
+                 "peak_rss_mib_before": rss_mib()}
+    for name, landmarks in (("ours", LANDMARKS), ("euclidean", 0)):
+        start = time.perf_counter()
+        planner = SCAStar(big, robot, costs, check_turn_sweep=True, turn_zone=TURN_ZONE, landmarks=landmarks)
+        run = {"precompute_s": planner.precompute_s, "setup_s": time.perf_counter() - start}
+        for leg, (a, b) in legs.items():
+            run[leg] = _time_campus_leg(planner, a, b)
+            print(f"  campus {name} {leg}: {run[leg]}")
+        run["state_arrays_mib"] = planner.memory_bytes() / 2**20
+        out[name] = run
+        if name == "ours":  # the reference runs after: the peak so far is ours alone
+            out["peak_rss_mib_after"] = rss_mib()
+        del planner
+        gc.collect()
+        print(f"  campus {name}: precompute {run['precompute_s']:.1f} s, "
+              f"arrays {run['state_arrays_mib']:.0f} MiB")
+    out["same_cost"] = all(
+        abs(out["ours"][leg]["cost"] - out["euclidean"][leg]["cost"]) < 1e-6 for leg in legs
     )
+    print(f"  campus peak RSS {out['peak_rss_mib_before']:.0f} -> {out['peak_rss_mib_after']:.0f} MiB, "
+          f"same cost {out['same_cost']}")
     return out
+
+
+def campus_report(c: dict) -> dict:
+    """Title, table, scaling and notes of the campus section (benchmarks/results.py)."""
+    ours, ref = c["ours"], c["euclidean"]
+    n = c["map_cells"]
+    ref_name = "same search, Euclidean heuristic only"
+    table = []
+    for leg, goal in (("across the campus", "<= 1000 ms"), ("inside one greenhouse", "-")):
+        a, b = ours[leg], ref[leg]
+        table.append({
+            "measure": f"SC-A* search, leg {leg}",
+            "ours": a["ms"],
+            "unit": "ms",
+            "reference": b["ms"],
+            "reference_name": ref_name,
+            "ratio": b["ms"] / a["ms"],
+            "goal": goal,
+            "note": f"{a['expansions']:,} expansions (reference {b['expansions']:,}); CPU "
+            f"{a['cpu_ms']:.0f} ms (reference {b['cpu_ms']:.0f} ms); cost {a['cost']:.3f}, "
+            f"same: {c['same_cost']}",
+        })
+    table += [
+        {
+            "measure": "peak RSS of the campus process (before the planner -> after its searches)",
+            "ours": c["peak_rss_mib_after"],
+            "unit": "MiB",
+            "goal": "<= 2048 MiB",
+            "note": f"before {c['peak_rss_mib_before']:.0f} MiB (interpreter, twin, campus map)",
+        },
+        {
+            "measure": "arrays held for the map (tables, dead ends, landmarks, search tiles)",
+            "ours": ours["state_arrays_mib"],
+            "unit": "MiB",
+            "reference": ref["state_arrays_mib"],
+            "reference_name": ref_name,
+        },
+        {
+            "measure": f"precompute once per map (Theta, turn sweeps, dead ends, {c['landmarks']} landmarks)",
+            "ours": ours["precompute_s"],
+            "unit": "s",
+            "reference": ref["precompute_s"],
+            "reference_name": "without landmarks",
+        },
+    ]
+    work = f"200 m x 200 m, {c['greenhouses']} greenhouses ({n[1]} x {n[0]} cells)"
+    scaling = [
+        {"work": work, "measure": "precompute (Theta, dead ends, landmarks)", "value": ours["precompute_s"],
+         "unit": "s"},
+        {"work": "200 m x 200 m", "measure": "arrays held for the map", "value": ours["state_arrays_mib"],
+         "unit": "MiB"},
+        {"work": "200 m x 200 m", "measure": "peak RSS", "value": c["peak_rss_mib_after"], "unit": "MiB"},
+        {"work": "200 m x 200 m", "measure": "same " + _inside_leg_name(BEDS),
+         "value": ours["inside one greenhouse"]["ms"], "unit": "ms"},
+        {"work": "200 m x 200 m",
+         "measure": f"leg across the campus ({ours['across the campus']['expansions']:,} expansions)",
+         "value": ours["across the campus"]["ms"], "unit": "ms"},
+    ]
+    notes = [
+        "Ten twin greenhouses (seed 0) on a 200 m square at 0.05 m, joined along their paved paths to a "
+        "paved road; the paper's robot and costs, turn sweep checked, turns only on the paved path. "
+        "Across the campus: the first house's entrance to the far end of bed 15 of the tenth.",
+        f"Our SC-A*: the pipeline's defaults ({c['landmarks']} landmarks, dead-end pruning, search records "
+        "in tiles allocated as the search reaches them). Times are medians of "
+        f"{CAMPUS_REPEATS} plans, wall clock (CPU time in the notes); load average at the end {_load()} "
+        "(2 shared cores).",
+        "The campus runs in a process of its own; its peak RSS (VmHWM) is taken from just before our planner "
+        "is built (the process then holds the interpreter, the twin and the campus map) to after its "
+        "searches; the reference planner is built after ours is freed.",
+    ]
+    return {"title": "SC-A* at campus scale (issue 17)", "table": table, "scaling": scaling, "notes": notes}
 
 
 if __name__ == "__main__":

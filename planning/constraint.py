@@ -165,6 +165,8 @@ class ConstraintTables:
     valid when ``check_turn_sweep``, and the centre cell in the turn zone when one is set).
     ``shift_ok[h, k, iy, ix]``: lateral shift ``SHIFTS[k]`` from the state is valid (every rule
     of planning/primitives.py); ``(8, 4, 1, 1)`` and all False when ``shift_cells`` is 0.
+    ``compute_tables`` stores them cell-major (``(iy, ix, h[, k])``, one cell's states side by
+    side) and gives these transposed views of that storage (``cell_major``).
     """
 
     state_ok: np.ndarray
@@ -180,6 +182,15 @@ class ConstraintTables:
     @property
     def shape(self) -> tuple[int, int]:
         return self.state_ok.shape[1:]
+
+    def cell_major(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``state_ok``, ``turn_ok``, ``shift_ok`` laid out ``(iy, ix, h[, k])``, C-contiguous (the
+        storage itself for tables from ``compute_tables``, a copy otherwise)."""
+        return (
+            np.ascontiguousarray(self.state_ok.transpose(1, 2, 0)),
+            np.ascontiguousarray(self.turn_ok.transpose(1, 2, 0)),
+            np.ascontiguousarray(self.shift_ok.transpose(2, 3, 0, 1)),
+        )
 
 
 def _shifted(mask: np.ndarray, dy: int, dx: int) -> np.ndarray:
@@ -236,22 +247,27 @@ def compute_tables(
     pad = _pad_for(robot, res)
     track_bad, body_bad = forbidden_masks(grid)
     prefixes = (_row_prefix(track_bad, pad), _row_prefix(body_bad, pad))
-    state_ok = np.empty((N_HEADINGS, *grid.shape), bool)
+    # stored cell-major (iy, ix, h), the layout the search reads; the tables are views (h, iy, ix)
+    state_ok = np.empty((*grid.shape, N_HEADINGS), bool).transpose(2, 0, 1)
     everywhere = np.ones(grid.shape, bool)
     for h in range(N_HEADINGS):
         state_ok[h] = theta_map(prefixes, *footprint(robot, res, heading_angle(h)), pad, everywhere)
-    turn_ok = state_ok & np.roll(state_ok, -1, axis=0)
+    turn_ok = np.empty((*grid.shape, N_HEADINGS), bool).transpose(2, 0, 1)
+    zone = None
     if turn_zone:
         zone = np.zeros(grid.shape, bool)
         for name in turn_zone:
             zone |= grid.classes == grid.class_table.id(name)
-        turn_ok &= zone[None]
-    if check_turn_sweep:
-        # the sweep only matters where both end states are valid (and in the turn zone)
-        for h in range(N_HEADINGS):
+    for h in range(N_HEADINGS):
+        turn_ok[h] = state_ok[h] & state_ok[(h + 1) % N_HEADINGS]
+        if zone is not None:
+            turn_ok[h] &= zone
+        if check_turn_sweep:
+            # the sweep only matters where both end states are valid (and in the turn zone)
             turn_ok[h] = theta_map(prefixes, *swept_footprint(robot, res, h), pad, turn_ok[h])
     # without shifts the table is never read: keep it one cell large (it would cost 32 bytes a cell)
-    shift_ok = np.zeros((N_HEADINGS, len(SHIFTS), *(grid.shape if shift_cells else (1, 1))), bool)
+    cells = grid.shape if shift_cells else (1, 1)
+    shift_ok = np.zeros((*cells, N_HEADINGS, len(SHIFTS)), bool).transpose(2, 3, 0, 1)
     if shift_cells:
         for h in AXIS_HEADINGS:
             for k, action in enumerate(SHIFTS):

@@ -9,10 +9,19 @@ import numpy as np
 
 from core.gridmap import SemanticGridMap
 from planning.constraint import ConstraintTables, compute_tables, describe, edge_counts, violations_of
+from planning.landmarks import AXIS_UNITS, goal_bounds, landmark_table
 from planning.primitives import ACTION_NAMES, SHIFT_LEFT, Costs, shift_body_angle, shift_offsets
 from planning.robot import N_HEADINGS, Robot, footprint, heading_angle, heading_index
 from planning.rows import drive_cost, drive_waypoints
-from planning.search import FOUND, OUT_OF_EXPANSIONS, OUT_OF_TIME, compile_search, dead_ends, sc_astar_kernel
+from planning.search import (
+    FOUND,
+    OUT_OF_EXPANSIONS,
+    OUT_OF_TIME,
+    SearchState,
+    compile_search,
+    dead_ends,
+    sc_astar_kernel,
+)
 from planning.types import (
     BUDGET_EXHAUSTED,
     GOAL_INVALID,
@@ -41,7 +50,8 @@ class SCAStar:
 
     ``lateral_shift_cells`` (0 = off) adds the lateral shifts of planning/primitives.py. With
     them a path may leave a cul-de-sac on another column than it entered, so dead-end pruning
-    (exact only for straight runs) is not used.
+    (exact only for straight runs) is not used. ``landmarks`` (0 = off, the paper's Euclidean
+    heuristic alone) adds the exact landmark bound of planning/landmarks.py to the heuristic.
     """
 
     name = "sc_astar"
@@ -59,6 +69,7 @@ class SCAStar:
         time_budget_s: float = 30.0,
         prune_dead_ends: bool = True,
         lateral_shift_cells: int = 0,
+        landmarks: int = 0,
     ) -> None:
         self.grid = grid
         self.robot = robot
@@ -73,41 +84,25 @@ class SCAStar:
             grid, robot, check_turn_sweep=check_turn_sweep, turn_zone=turn_zone, shift_cells=self.shift_cells
         )
         # The search reads the tables laid out (iy, ix, h): one cell's 8 states side by side.
-        self._state_ok = np.ascontiguousarray(self.tables.state_ok.transpose(1, 2, 0))
-        self._turn_ok = np.ascontiguousarray(self.tables.turn_ok.transpose(1, 2, 0))
-        self._shift_ok = np.ascontiguousarray(self.tables.shift_ok.transpose(2, 3, 0, 1))
+        self._state_ok, self._turn_ok, self._shift_ok = self.tables.cell_major()
         # read only when the edge cost is on
         self._edge_count = np.zeros((1, 1, 1), np.int32)
         if self.costs.edge > 0:
             counts = edge_counts(grid, robot, self.tables.state_ok)
             self._edge_count = np.ascontiguousarray(counts.transpose(1, 2, 0))
+        self._dead = np.zeros((1, 1, 8), np.uint8)  # (1, 1, 8): no pruning
         if prune_dead_ends and not self.shift_cells:
-            self._dead_fwd, self._dead_bwd = dead_ends(self._state_ok, self._turn_ok)
-        else:
-            self._dead_fwd = self._dead_bwd = np.zeros_like(self._state_ok)
+            self._dead = dead_ends(self._state_ok, self._turn_ok)
+        self._landmarks = landmark_table(self._state_ok, self._shift_ok, self.shift_cells, int(landmarks))
         self.precompute_s = time.perf_counter() - start
-        n = self.tables.state_ok.size
         compile_search()
-        self._g = np.full(n, np.inf)
-        self._closed = np.zeros(n, np.uint8)
-        self._act = np.full(n, -1, np.int8)
+        self._search = SearchState(grid.shape)
 
     def memory_bytes(self) -> int:
-        """Bytes held for this map: Theta and turn tables (both layouts), dead ends, search state."""
-        arrays = (
-            self.tables.state_ok,
-            self.tables.turn_ok,
-            self.tables.shift_ok,
-            self._state_ok,
-            self._turn_ok,
-            self._shift_ok,
-            self._dead_fwd,
-            self._dead_bwd,
-            self._g,
-            self._closed,
-            self._act,
-        )
-        return sum(a.nbytes for a in {id(a): a for a in arrays}.values())
+        """Bytes held for this map: Theta, turn and shift tables, dead ends, landmarks, edge counts,
+        the search's tile index and its pool (as large as the largest search so far needed)."""
+        arrays = (self._state_ok, self._turn_ok, self._shift_ok, self._dead, self._landmarks)
+        return self._edge_count.nbytes + sum(a.nbytes for a in arrays) + self._search.memory_bytes()
 
     # ------------------------------------------------------------------ validation
     def state_reason(self, pose: Pose) -> str:
@@ -169,13 +164,16 @@ class SCAStar:
         s0 = self._start_state(start)
         c = self.costs
         res = self.grid.resolution
-        status, expansions, cost, states, actions = sc_astar_kernel(
+        search = self._search
+        status, expansions, cost, states, actions, search.g, search.record, search.tile_of = sc_astar_kernel(
             self._state_ok,
             self._turn_ok,
             self._shift_ok,
             self._edge_count,
-            self._dead_fwd,
-            self._dead_bwd,
+            self._dead,
+            self._landmarks,
+            self._landmark_bounds(box, cells),
+            c.step * res / AXIS_UNITS,
             s0,
             box,
             cells,
@@ -188,9 +186,11 @@ class SCAStar:
             res,
             self.max_expansions,
             self.time_budget_s,
-            self._g,
-            self._closed,
-            self._act,
+            search.index,
+            search.tiles_x,
+            search.g,
+            search.record,
+            search.tile_of,
         )
         elapsed = time.perf_counter() - t0
         if status != FOUND:
@@ -222,6 +222,11 @@ class SCAStar:
                 f"start invalid: ({start.x:.2f}, {start.y:.2f}) is not the far end of the drive to "
                 f"{drive.name} at ({far[0]:.2f}, {far[1]:.2f})"))
         return PlanResult(self.name, OK, drive_waypoints(drive), cost)
+
+    def _landmark_bounds(self, box: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """Per landmark the goal cells' least and greatest relaxed distance (planning/landmarks.py)."""
+        dy, dx = np.nonzero(cells)
+        return goal_bounds(self._landmarks, box[1] + dy, box[3] + dx)
 
     def _failure_status(self, status: int) -> str:
         return BUDGET_EXHAUSTED if status in (OUT_OF_EXPANSIONS, OUT_OF_TIME) else UNREACHABLE

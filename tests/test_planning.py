@@ -428,16 +428,18 @@ def test_config_errors_name_the_key() -> None:
         to_typed({"costs": {"reverse": 0.5}}, PlanConfig)
     with pytest.raises(ConfigError, match="planners"):
         to_typed({"planners": ["dijkstra"]}, PlanConfig)
+    with pytest.raises(ConfigError, match="search.landmarks"):
+        to_typed({"search": {"landmarks": -1}}, PlanConfig)
 
 
 def test_dead_ends_are_the_runs_without_a_turn() -> None:
-    from planning.search import dead_ends
+    from planning.search import DEAD_BACKWARD, DEAD_FORWARD, dead_ends
 
     grid = greenhouse_map()
     planner = SCAStar(grid, Robot(0.5, 0.9, 0.2), turn_zone=["paved_path"])
-    ok = np.ascontiguousarray(planner.tables.state_ok.transpose(1, 2, 0))
-    turn = np.ascontiguousarray(planner.tables.turn_ok.transpose(1, 2, 0))
-    fwd, bwd = dead_ends(ok, turn)
+    ok, turn, _ = planner.tables.cell_major()
+    dead = dead_ends(ok, turn)
+    fwd, bwd = (dead & DEAD_FORWARD) > 0, (dead & DEAD_BACKWARD) > 0
     # up bed 2 (centre column 11, heading +y): no turn ahead -> dead forward; backward leads to the path
     assert fwd[18, 11, 2] and not bwd[18, 11, 2]
     # facing -y in the bed: forward leads back to the path, reversing goes deeper into the bed

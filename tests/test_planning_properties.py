@@ -368,15 +368,18 @@ def _compare(
     evaluate_per_start: int = 1,
     rule_samples: int | None = 8,
     prune: tuple[bool, ...] = (False, True),
+    landmarks: tuple[int, ...] = (0,),
 ) -> _Stats:
-    """SC-A* (with each pruning setting) against Dijkstra on the graph from the definitions."""
+    """SC-A* (with each pruning setting and number of landmarks) against Dijkstra on the graph
+    from the definitions."""
     graph = _build_graph(grid, robot, costs, check_turn_sweep, turn_zone, k)
     stats = _Stats()
     stats.rule_checks = graph.theta.check_against_cell_by_cell(rng, rule_samples)
     planners = [
         SCAStar(grid, robot, costs, check_turn_sweep=check_turn_sweep, turn_zone=turn_zone,
-                prune_dead_ends=p, lateral_shift_cells=k)
+                prune_dead_ends=p, lateral_shift_cells=k, landmarks=n)
         for p in prune
+        for n in landmarks
     ]
     valid = graph.valid_ids()
     assert len(valid) > 0
@@ -501,7 +504,7 @@ def test_sc_astar_equals_dijkstra_on_small_maps(seed: int) -> None:
     stats = _compare(
         case.grid, case.robot, case.costs, case.check_turn_sweep, case.turn_zone, case.k, rng,
         starts=3, goals=4, rule_samples=None if seed % 50 == 7 else 8,
-        prune=(False, True) if case.k == 0 else (bool(seed % 2),),
+        prune=(False, True) if case.k == 0 else (bool(seed % 2),), landmarks=(0, 1 + seed % 4),
     )
     assert stats.compared >= 4, stats
     assert stats.evaluated >= 1 and stats.rule_checks > 0
@@ -512,7 +515,7 @@ def test_sc_astar_equals_dijkstra_on_large_maps(seed: int) -> None:
     case, rng = _case(seed, (40, 60), structured_every=2)
     stats = _compare(
         case.grid, case.robot, case.costs, case.check_turn_sweep, case.turn_zone, case.k, rng,
-        starts=2, goals=5, prune=(False, True) if case.k == 0 else (False,),
+        starts=2, goals=5, prune=(False, True) if case.k == 0 else (False,), landmarks=(0, 4),
     )
     assert stats.compared >= 8, stats
 

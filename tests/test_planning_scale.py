@@ -1,0 +1,187 @@
+"""The campus-scale data structures of SC-A* (issue 17): the search's tiles, the landmark lower
+bounds, the cell-major tables and the small integer types, against known answers."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+import pytest
+
+from core.classes import GREENHOUSE
+from core.gridmap import SemanticGridMap
+from planning.constraint import compute_tables
+from planning.landmarks import (
+    AXIS_UNITS,
+    DIAGONAL_UNITS,
+    UNREACHED,
+    _shift_moves,
+    landmark_table,
+    max_units,
+    relaxed_distances,
+    shift_units,
+)
+from planning.primitives import MOVE_DX, MOVE_DY, SHIFT_RIGHT_BACK, Costs
+from planning.robot import Robot
+from planning.sc_astar import SCAStar
+from planning.search import _CLOSED, TILE, SearchState, _landmark_bound
+from planning.types import OK, UNREACHABLE, Pose
+
+PATH, BG, FURROW, BED = (GREENHOUSE.id(n) for n in ("paved_path", "background", "furrow", "planting_bed"))
+ROBOT = Robot(0.3, 0.3, 0.1)  # 3 x 3 cells at 0.1 m
+RES = 0.1
+
+
+def _pose(grid: SemanticGridMap, iy: int, ix: int, h: int) -> Pose:
+    x, y = grid.cell_to_world(iy, ix)
+    return Pose(float(x), float(y), h * math.pi / 4)
+
+
+def _reachable(tables, start: tuple[int, int, int]) -> int:
+    """States reachable from ``start`` (h, iy, ix) by moves and turns, counted by breadth-first search."""
+    ok, turn = tables.state_ok, tables.turn_ok
+    _, ny, nx = ok.shape
+    seen = {start}
+    queue = deque([start])
+    while queue:
+        h, y, x = queue.popleft()
+        nxt = [((h + 1) % 8, y, x)] if turn[h, y, x] else []
+        nxt += [((h - 1) % 8, y, x)] if turn[(h - 1) % 8, y, x] else []
+        for sign in (1, -1):
+            yy, xx = y + sign * int(MOVE_DY[h]), x + sign * int(MOVE_DX[h])
+            if 0 <= yy < ny and 0 <= xx < nx and ok[h, yy, xx]:
+                nxt.append((h, yy, xx))
+        for s in nxt:
+            if s not in seen:
+                seen.add(s)
+                queue.append(s)
+    return len(seen)
+
+
+def test_search_tiles_grow_cover_partial_edges_and_reset() -> None:
+    """A 70 x 300 floor (5 x 19 tiles, the last ones partial) with a walled-in pocket: planning
+    into the pocket exhausts every reachable state (so the pool grows past its first 64 tiles),
+    leaves the tile index empty, and the next legs give the known costs, twice alike."""
+    classes = np.full((70, 300), PATH, np.int8)
+    classes[20:40, 200:230] = BG
+    classes[25:35, 205:225] = PATH  # the pocket: valid, but walled in
+    grid = SemanticGridMap(classes, RES)
+    planner = SCAStar(grid, ROBOT, Costs(), prune_dead_ends=False)
+    assert planner.tables.state_ok[0, 30, 215]
+    start = (0, 10, 10)
+    result = planner.plan(_pose(grid, 10, 10, 0), _pose(grid, 30, 215, 0))
+    assert result.status == UNREACHABLE
+    assert result.expansions == _reachable(planner.tables, start)
+    search = planner._search
+    assert (search.index == -1).all()
+    assert search.tile_of.shape[0] >= math.ceil(70 / TILE) * math.ceil(300 / TILE) - 4  # past the first 64
+    for _ in range(2):
+        straight = planner.plan(_pose(grid, 60, 5, 0), _pose(grid, 60, 297, 0))  # into the partial tiles
+        assert straight.status == OK and straight.cost == pytest.approx(292 * RES, abs=1e-9)
+        back = planner.plan(_pose(grid, 60, 297, 0), _pose(grid, 60, 5, 4))  # turn around: 4 turns
+        assert back.status == OK and back.cost == pytest.approx(292 * RES + 4 * Costs().turn, abs=1e-9)
+    assert (search.index == -1).all()
+
+
+def test_relaxed_distances_on_an_open_floor_are_octile() -> None:
+    """On an open floor, where every heading is valid (a rectangle) a cell reaches every other
+    straight: the relaxed distance is the octile distance in units (99 per axis step, 140 per
+    diagonal one); nearer the border, where only the axis headings fit, it is longer."""
+    grid = SemanticGridMap(np.full((20, 30), PATH, np.int8), RES)
+    ok, _, shift = compute_tables(grid, ROBOT).cell_major()
+    dist = np.empty(600, np.uint32)
+    relaxed_distances(ok, shift, _shift_moves(0), 0, 5 * 30 + 7, dist, np.empty(600, np.bool_))
+    iy, ix = np.mgrid[:20, :30]
+    dy, dx = np.abs(iy - 5), np.abs(ix - 7)
+    octile = DIAGONAL_UNITS * np.minimum(dy, dx) + AXIS_UNITS * np.abs(dy - dx)
+    dist = dist.reshape(20, 30)
+    everywhere, valid = ok.all(2), ok.any(2)
+    assert everywhere[5, 7] and everywhere.sum() > 200
+    assert (dist[everywhere] == octile[everywhere]).all()
+    assert (dist[valid] >= octile[valid]).all() and (dist[valid & ~everywhere] > octile[valid & ~everywhere]).any()
+    assert (dist[~valid] == UNREACHED).all()  # the border, where a track leaves the map
+
+
+def _random_map(seed: int) -> SemanticGridMap:
+    rng = np.random.default_rng(seed)
+    classes = rng.choice([BG, BED, FURROW, PATH], size=(24, 28), p=[0.02, 0.08, 0.3, 0.6]).astype(np.int8)
+    classes[:, 12] = BED  # two halves joined only through a gap: long detours
+    classes[20:, 12] = PATH
+    return SemanticGridMap(classes, RES)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_landmark_bound_is_admissible_consistent_and_keeps_costs(seed: int) -> None:
+    grid = _random_map(seed)
+    costs = Costs(reverse=1.3, turn=0.1)
+    plain = SCAStar(grid, ROBOT, costs, check_turn_sweep=False)
+    ours = SCAStar(grid, ROBOT, costs, check_turn_sweep=False, landmarks=3)
+    table = ours._landmarks
+    assert table.shape == (*grid.shape, 3) and table.dtype == np.uint32
+    # consistency: along every relaxed edge a landmark's distance changes by at most the edge's weight
+    ok = ours._state_ok
+    for h in range(4):
+        dy, dx = int(MOVE_DY[h]), int(MOVE_DX[h])
+        a = ok[max(0, -dy) : 24 - max(0, dy), max(0, -dx) : 28 - max(0, dx)]
+        b = ok[max(0, dy) : 24 + min(0, dy), max(0, dx) : 28 + min(0, dx)]
+        joined = (a[..., h] & b[..., h]) | (a[..., h + 4] & b[..., h + 4])
+        da = table[max(0, -dy) : 24 - max(0, dy), max(0, -dx) : 28 - max(0, dx)].astype(np.int64)
+        db = table[max(0, dy) : 24 + min(0, dy), max(0, dx) : 28 + min(0, dx)].astype(np.int64)
+        weight = DIAGONAL_UNITS if h % 2 else AXIS_UNITS
+        assert (np.abs(da - db)[joined] <= weight).all()
+    rng = np.random.default_rng(seed)
+    valid = np.argwhere(ours.tables.state_ok)
+    unit = costs.step * RES / AXIS_UNITS
+    compared, tried = 0, 0
+    while compared < 10 and tried < 300:
+        tried += 1
+        (h0, y0, x0), (h1, y1, x1) = valid[rng.integers(len(valid), size=2)]
+        start, goal = _pose(grid, y0, x0, h0), _pose(grid, y1, x1, h1)
+        exact, fast = plain.plan(start, goal), ours.plan(start, goal)
+        assert fast.status == exact.status
+        if exact.status != OK:
+            continue
+        compared += 1
+        assert fast.cost == pytest.approx(exact.cost, abs=1e-9)
+        box, cells, _ = ours._goal_set(goal)
+        bound = unit * _landmark_bound(table, ours._landmark_bounds(box, cells), y0, x0)
+        assert bound <= exact.cost + 1e-9
+    assert compared >= 10
+
+
+def test_landmarks_are_farthest_first_and_off_by_default() -> None:
+    grid = SemanticGridMap(np.full((12, 40), PATH, np.int8), RES)
+    ok, _, shift = compute_tables(grid, ROBOT).cell_major()
+    table = landmark_table(ok, shift, 0, 2)
+    zero = np.argwhere(table == 0)  # each landmark's own cell
+    assert len(zero) == 2
+    # first valid cell (1, 1): the farthest valid cell is the opposite corner (10, 38), then back at (1, 1)
+    assert {(int(y), int(x), int(k)) for y, x, k in zero} == {(10, 38, 0), (1, 1, 1)}
+    assert SCAStar(grid, ROBOT)._landmarks.shape == (12, 40, 0)
+
+
+def test_cell_major_tables_are_the_storage() -> None:
+    grid = _random_map(0)
+    tables = compute_tables(grid, ROBOT, shift_cells=2)
+    for view, stored in zip((tables.state_ok, tables.turn_ok, tables.shift_ok), tables.cell_major()):
+        assert stored.flags.c_contiguous and np.shares_memory(view, stored)
+    ok, _, shift = tables.cell_major()
+    assert ok.shape == (*grid.shape, 8) and shift.shape == (*grid.shape, 8, 4)
+    assert (ok.transpose(2, 0, 1) == tables.state_ok).all()
+
+
+def test_small_types_hold_on_the_largest_map() -> None:
+    """The 200 m campus at 5 cm (4000 x 4000 cells): relaxed distances fit uint32 (without shifts
+    and with the smallest, K = 2), the heap key of their search int64, a state's record int8
+    and the tile index int32."""
+    cells = 4000 * 4000
+    for k in (0, 2):
+        assert max_units(cells, k) < int(UNREACHED)
+    assert shift_units(2) == math.floor(math.sqrt(5) * AXIS_UNITS)
+    bits = (cells - 1).bit_length()
+    assert max_units(cells, 2) << bits < 2**63
+    assert SHIFT_RIGHT_BACK | _CLOSED <= np.iinfo(np.int8).max
+    state = SearchState((4000, 4000))
+    assert state.index.size == (4000 // TILE) ** 2 <= np.iinfo(np.int32).max
+    assert state.memory_bytes() == state.index.nbytes  # an empty pool until a search runs
