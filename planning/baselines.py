@@ -146,17 +146,17 @@ def grid_astar_kernel(
     g = np.full(n, np.inf)
     parent = np.full(n, -1, np.int64)
     closed = np.zeros(n, np.uint8)
-    hf, hh, hs = heap_new(1024)
+    heap = heap_new(1024)
     size = 0
     s0 = start[0] * nx + start[1]
     sg = goal[0] * nx + goal[1]
     g[s0] = 0.0
     h0 = euclidean(start[0], start[1], goal[0], goal[1], resolution)
-    hf, hh, hs, size = heap_push(hf, hh, hs, size, h0, h0, s0)
+    heap, size = heap_push(heap, size, h0, h0, s0)
     status = 1
     expansions = 0
     while size > 0:
-        s, size = heap_pop(hf, hh, hs, size)
+        s, size = heap_pop(heap, size)
         if closed[s]:
             continue
         if s == sg:
@@ -184,7 +184,7 @@ def grid_astar_kernel(
                 g[sn] = tentative
                 parent[sn] = s
                 hv = euclidean(yy, xx, goal[0], goal[1], resolution)
-                hf, hh, hs, size = heap_push(hf, hh, hs, size, tentative + hv, hv, sn)
+                heap, size = heap_push(heap, size, tentative + hv, hv, sn)
     if status != FOUND:
         return status, expansions, np.inf, np.empty((0, 2), np.int64)
     m = 1

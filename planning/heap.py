@@ -1,8 +1,11 @@
-"""A binary min-heap for the compiled searches: entries ``(f, h, state)`` in parallel arrays.
+"""A 4-ary min-heap for the compiled searches: entries ``(f, h, state)`` as rows of one array.
 
 Order is lexicographic: lower f first, then lower h (the deeper state, which keeps A* from
 widening across plateaus of equal f), then the lower state index, so ties are broken
-deterministically. Stale entries are left in the heap (no decrease-key) and skipped on pop.
+deterministically and the order of pops does not depend on the heap's shape. Stale entries are
+left in the heap (no decrease-key) and skipped on pop. One row holds an entry (the state as a
+float64, exact below 2^53) and four children sit side by side, so a level costs one or two
+cache lines, and a 4-ary heap has half the levels of a binary one.
 """
 
 from __future__ import annotations
@@ -12,58 +15,58 @@ import numpy as np
 
 
 @nb.njit(cache=True, inline="always")
-def _less(fa: float, ha: float, sa: int, fb: float, hb: float, sb: int) -> bool:
-    if fa != fb:
-        return fa < fb
-    if ha != hb:
-        return ha < hb
-    return sa < sb
+def _less(heap: np.ndarray, i: int, f: float, h: float, s: float) -> bool:
+    """Entry ``i`` comes before ``(f, h, s)``."""
+    if heap[i, 0] != f:
+        return heap[i, 0] < f
+    if heap[i, 1] != h:
+        return heap[i, 1] < h
+    return heap[i, 2] < s
 
 
 @nb.njit(cache=True)
-def heap_new(capacity: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    return np.empty(capacity, np.float64), np.empty(capacity, np.float64), np.empty(capacity, np.int64)
+def heap_new(capacity: int) -> np.ndarray:
+    return np.empty((capacity, 3), np.float64)
 
 
 @nb.njit(cache=True, inline="always")
-def heap_push(
-    f: np.ndarray, h: np.ndarray, s: np.ndarray, size: int, fv: float, hv: float, sv: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """Push one entry; returns the (possibly grown) arrays and the new size."""
-    if size == f.shape[0]:
-        nf, nh, ns = heap_new(2 * size + 16)
-        nf[:size] = f[:size]
-        nh[:size] = h[:size]
-        ns[:size] = s[:size]
-        f, h, s = nf, nh, ns
+def heap_push(heap: np.ndarray, size: int, fv: float, hv: float, sv: int) -> tuple[np.ndarray, int]:
+    """Push one entry; returns the (possibly grown) heap and the new size."""
+    if size == heap.shape[0]:
+        grown = heap_new(2 * size + 16)
+        grown[:size] = heap[:size]
+        heap = grown
+    s = float(sv)
     i = size
     while i > 0:
-        p = (i - 1) >> 1
-        if not _less(fv, hv, sv, f[p], h[p], s[p]):
+        p = (i - 1) >> 2
+        if _less(heap, p, fv, hv, s):
             break
-        f[i], h[i], s[i] = f[p], h[p], s[p]
+        heap[i, 0], heap[i, 1], heap[i, 2] = heap[p, 0], heap[p, 1], heap[p, 2]
         i = p
-    f[i], h[i], s[i] = fv, hv, sv
-    return f, h, s, size + 1
+    heap[i, 0], heap[i, 1], heap[i, 2] = fv, hv, s
+    return heap, size + 1
 
 
 @nb.njit(cache=True, inline="always")
-def heap_pop(f: np.ndarray, h: np.ndarray, s: np.ndarray, size: int) -> tuple[int, int]:
+def heap_pop(heap: np.ndarray, size: int) -> tuple[int, int]:
     """Remove the smallest entry; returns its state and the new size (size must be > 0)."""
-    top = s[0]
+    top = int(heap[0, 2])
     size -= 1
-    fv, hv, sv = f[size], h[size], s[size]
+    fv, hv, sv = heap[size, 0], heap[size, 1], heap[size, 2]
     i = 0
     while True:
-        c = 2 * i + 1
+        c = 4 * i + 1
         if c >= size:
             break
-        if c + 1 < size and _less(f[c + 1], h[c + 1], s[c + 1], f[c], h[c], s[c]):
-            c += 1
-        if not _less(f[c], h[c], s[c], fv, hv, sv):
+        best = c
+        for k in range(c + 1, min(c + 4, size)):
+            if _less(heap, k, heap[best, 0], heap[best, 1], heap[best, 2]):
+                best = k
+        if not _less(heap, best, fv, hv, sv):
             break
-        f[i], h[i], s[i] = f[c], h[c], s[c]
-        i = c
+        heap[i, 0], heap[i, 1], heap[i, 2] = heap[best, 0], heap[best, 1], heap[best, 2]
+        i = best
     if size > 0:
-        f[i], h[i], s[i] = fv, hv, sv
+        heap[i, 0], heap[i, 1], heap[i, 2] = fv, hv, sv
     return top, size

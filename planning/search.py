@@ -250,18 +250,18 @@ def sc_astar_kernel(
     n_used = 0
     n_used, g_pool, record, tile_of = _take_tile(index, _tile(start[1], start[2], tiles_x), n_used, g_pool,
                                                  record, tile_of)
-    hf, hh, hs = heap_new(1024)
+    heap = heap_new(1024)
     size = 0
     r0 = _in_tile(start[1], start[2], start[0])
     g_pool[0, r0] = 0.0
     record[0, r0] = START
     h0 = _heuristic(start[1], start[2], goal, resolution, step, lm, lm_bounds, lm_unit)
-    hf, hh, hs, size = heap_push(hf, hh, hs, size, h0, h0, s0)
+    heap, size = heap_push(heap, size, h0, h0, s0)
     status = EXHAUSTED
     expansions = 0
     goal_state = -1
     while size > 0:
-        s, size = heap_pop(hf, hh, hs, size)
+        s, size = heap_pop(heap, size)
         h = s & 7
         cell = s >> 3
         iy = cell // nx
@@ -340,7 +340,7 @@ def sc_astar_kernel(
                 g_pool[sl, rn] = tentative
                 record[sl, rn] = a
                 hv = _heuristic(yy, xx, goal, resolution, step, lm, lm_bounds, lm_unit)
-                hf, hh, hs, size = heap_push(hf, hh, hs, size, tentative + hv, hv, (yy * nx + xx) * 8 + hn)
+                heap, size = heap_push(heap, size, tentative + hv, hv, (yy * nx + xx) * 8 + hn)
     cost = np.inf
     n_path = 0
     if goal_state >= 0:

@@ -99,7 +99,8 @@ def test_relaxed_distances_on_an_open_floor_are_octile() -> None:
     everywhere, valid = ok.all(2), ok.any(2)
     assert everywhere[5, 7] and everywhere.sum() > 200
     assert (dist[everywhere] == octile[everywhere]).all()
-    assert (dist[valid] >= octile[valid]).all() and (dist[valid & ~everywhere] > octile[valid & ~everywhere]).any()
+    border = valid & ~everywhere
+    assert (dist[valid] >= octile[valid]).all() and (dist[border] > octile[border]).any()
     assert (dist[~valid] == UNREACHED).all()  # the border, where a track leaves the map
 
 
