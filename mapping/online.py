@@ -28,6 +28,7 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from core.gridmap import SemanticGridMap
 from core.tum import Intrinsics
@@ -59,6 +60,44 @@ class OnlineMap:
     geometry: dict
 
 
+@njit(cache=True, nogil=True)
+def _extent(points, camera, h0, top, ray_top, rays):
+    """``[x_min, y_min, x_max, y_max]`` of the band points (``|z| < h0``, the batch's grid) and
+    of every place a sum may count: points with ``-h0 < z < top`` and, with ``rays``, both
+    ends of each ray's stretch below ``ray_top`` (``terrain._accumulate_ray_floor``); inf when none."""
+    band = np.array([np.inf, np.inf, -np.inf, -np.inf])
+    cover = band.copy()
+    cx, cy, cz = camera[0], camera[1], camera[2]
+    for i in range(points.shape[0]):
+        x, y, z = np.float64(points[i, 0]), np.float64(points[i, 1]), points[i, 2]
+        if -h0 < z < h0:
+            band[0], band[1] = min(band[0], x), min(band[1], y)
+            band[2], band[3] = max(band[2], x), max(band[3], y)
+        low = rays and z < ray_top and cz > z
+        if (-h0 < z < top) or low:
+            cover[0], cover[1] = min(cover[0], x), min(cover[1], y)
+            cover[2], cover[3] = max(cover[2], x), max(cover[3], y)
+        if low:  # where the ray comes down through ray_top
+            t0 = max(0.0, (ray_top - cz) / (np.float64(z) - cz))
+            ex, ey = cx + t0 * (x - cx), cy + t0 * (y - cy)
+            cover[0], cover[1] = min(cover[0], ex), min(cover[1], ey)
+            cover[2], cover[3] = max(cover[2], ex), max(cover[3], ey)
+    return band, cover
+
+
+@njit(cache=True, nogil=True)
+def _votes(scores):
+    """One-hot rows of each point's class (the first largest score, as ``np.argmax``)."""
+    out = np.zeros(scores.shape, np.float32)
+    for i in range(scores.shape[0]):
+        best = 0
+        for k in range(1, scores.shape[1]):
+            if scores[i, k] > scores[i, best]:
+                best = k
+        out[i, best] = 1.0
+    return out
+
+
 class _MapSums:
     """Per-cell sums in a fixed map frame, on a grid that grows in blocks as points arrive."""
 
@@ -68,7 +107,6 @@ class _MapSums:
         self.T, self.align_info, self.source, self.cfg = map_from_input, align_info, source, cfg
         r = cfg.raster
         self.k = len(source.class_table)
-        self.eye = np.eye(self.k, dtype=np.float32)
         # the batch's rules (pipeline.weigh_points, pipeline.run): weights need the bed yaw;
         # geometry needs beds whenever the yaw was asked for
         found = align_info.get("yaw_rad") is not None
@@ -119,28 +157,17 @@ class _MapSums:
         c = SemanticCloud([chunk]).transformed(self.T).chunks[0]  # the batch's own transform
         pts, r = c.points, self.cfg.raster
         camera = (self.T @ pose)[:3, 3]
-        z = pts[:, 2]
-        band = np.abs(z) < r.h0
-        counted = pts[(z > -r.h0) & (z < self.top), :2]  # every point some sum may count
-        if not len(counted):
+        band, cover = _extent(pts, camera, r.h0, self.top, self.ray_top, self.rays)
+        if not np.isfinite(cover).all():  # no point any sum counts
             return
-        lo, hi = counted.min(axis=0), counted.max(axis=0)
-        if self.rays:  # a ray to a low point is sampled from where it comes down through ray_top
-            below = (z < self.ray_top) & (camera[2] > z)
-            if below.any():
-                d = pts[below].astype(np.float64) - camera
-                t0 = np.maximum(0.0, (self.ray_top - camera[2]) / d[:, 2])
-                ends = np.concatenate([camera[:2] + t0[:, None] * d[:, :2], pts[below, :2]])
-                lo, hi = np.minimum(lo, ends.min(axis=0)), np.maximum(hi, ends.max(axis=0))
-        self._cover(lo, hi)
-        if band.any():
-            b_lo, b_hi = pts[band, :2].min(axis=0), pts[band, :2].max(axis=0)
+        self._cover(cover[:2], cover[2:])
+        if np.isfinite(band).all():
             first = self.band_lo is None
-            self.band_lo = b_lo if first else np.minimum(self.band_lo, b_lo)
-            self.band_hi = b_hi if first else np.maximum(self.band_hi, b_hi)
+            self.band_lo = band[:2] if first else np.minimum(self.band_lo, band[:2])
+            self.band_hi = band[2:] if first else np.maximum(self.band_hi, band[2:])
         w = across_bed_weights(pts, c.depths, camera, r.depth_noise, r.noise_floor) if self.weighted else None
         self.scores.add(pts, c.scores, w)
-        self.shares.add(pts, self.eye[c.scores.argmax(axis=1)], w)
+        self.shares.add(pts, _votes(c.scores), w)
         if self.terrain is not None:
             self.terrain.add(pts, camera if self.rays else None)
 
