@@ -480,6 +480,11 @@ ROWS = [
         "seq: no keyframe produced any point (skipped: {'no_pose': 0, 'empty_depth': 4",
     ),
     Row(
+        "map-online-without-score-sums",
+        lambda f: _infer(f, _sequence(f), "online.enabled=true", "raster.method=features"),
+        "online.enabled: needs raster.method=scores",
+    ),
+    Row(
         "map-viewer-recording-unwritable",
         lambda f: _infer(f, _sequence(f), "viewer=rerun", _unwritable_recording(f)),
         "rerun.recording: cannot write {f}/notes.txt/live.rrd (Not a directory)",
