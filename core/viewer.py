@@ -112,6 +112,7 @@ class RerunViewer(Viewer):
         import rerun as rr
 
         self.rr, self.stream, self.static = rr, stream, False
+        self.cameras: set[str] = set()
         labels = [
             (k, name, tuple(colour))
             for k, (name, colour) in enumerate(zip(class_table.names, class_table.palette))
@@ -131,7 +132,9 @@ class RerunViewer(Viewer):
     def camera(self, entity, rgb, labels, parent_from_camera, K) -> None:
         rr, h, w = self.rr, rgb.shape[0], rgb.shape[1]
         self.transform(entity, parent_from_camera)
-        self._log(entity, rr.Pinhole(image_from_camera=K, resolution=[w, h]))
+        if entity not in self.cameras:  # the intrinsics stay: logged once, shown at every time
+            self.stream.log(entity, rr.Pinhole(image_from_camera=K, resolution=[w, h]), static=True)
+            self.cameras.add(entity)
         self._log(f"{entity}/image", rr.Image(np.ascontiguousarray(rgb)).compress(jpeg_quality=85))
         if labels is not None:
             self._log(f"{entity}/labels", rr.SegmentationImage(_ids(labels)))

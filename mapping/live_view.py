@@ -30,7 +30,7 @@ if TYPE_CHECKING:  # mapping.pipeline imports this module
 log = logging.getLogger(__name__)
 
 #: Points of the cloud sample the provisional map's ground plane and bed yaw are fitted on.
-PROVISIONAL_SAMPLE = 50_000
+PROVISIONAL_SAMPLE = 20_000
 
 
 def label_image(sem: PixelSemantics, scale: int) -> np.ndarray:
@@ -55,7 +55,7 @@ def spread(n: int, m: int) -> np.ndarray:
 
 class MapView:
     """Feeds a ``Viewer`` from the frame loop (``keyframe``) and the end (``finish``) of
-    ``mapping.pipeline.run``; its time goes to the run's ``viewer`` stage."""
+    ``mapping.pipeline.run``; their time goes to the run's ``viewer`` and ``viewer_end`` stages."""
 
     def __init__(
         self, viewer: Viewer, cfg: InferRGBDConfig, source: SemanticSource, K: np.ndarray, timer: Timer
@@ -92,7 +92,8 @@ class MapView:
                 self.sample.chunks.append(chunk)
                 v.points(_cloud_entity(frame.index), chunk.points, chunk.scores.argmax(axis=1))
                 if len(self.sample.chunks) % r.grid_every == 0:
-                    self._provisional_grid(traj)
+                    with self.timer("viewer_grid"):  # part of ``viewer``, timed apart for its cost
+                        self._provisional_grid(traj)
 
     def _provisional_grid(self, traj: Trajectory) -> None:
         # mapping.pipeline imports this module: its steps are imported when first used
@@ -122,7 +123,7 @@ class MapView:
         close the recording."""
         if not self.viewer.enabled:
             return
-        with self.timer("viewer"):
+        with self.timer("viewer_end"):
             v = self.viewer
             v.time(traj.indices[-1])
             v.transform("world/input", map_from_input)

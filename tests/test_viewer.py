@@ -26,19 +26,17 @@ def read_recording(path: Path) -> dict[str, list[dict]]:
     values of its components (``Archetype:field``), in the order they were logged per entity."""
     from rerun.chunk import RrdReader
 
-    rows: dict[str, list[dict]] = defaultdict(list)
+    rows: dict[str, list[tuple]] = defaultdict(list)
     for chunk in RrdReader(path).stream():
         batch = chunk.to_record_batch()
         names = batch.schema.names
         frames = batch.column("frame").to_pylist() if "frame" in names else [None] * batch.num_rows
+        ids = batch.column("rerun.controls.RowId").to_pylist()  # time-ordered: the logging order
         columns = {n: batch.column(n).to_pylist() for n in names if ":" in n}
         for i, frame in enumerate(frames):
-            rows[chunk.entity_path.lstrip("/") or "/"].append(
-                {"frame": frame, **{n: c[i] for n, c in columns.items()}}
-            )
-    for entity in rows:
-        rows[entity].sort(key=lambda r: -1 if r["frame"] is None else r["frame"])
-    return rows
+            row = {"frame": frame, **{n: c[i] for n, c in columns.items()}}
+            rows[chunk.entity_path.lstrip("/") or "/"].append((ids[i], row))
+    return {entity: [row for _, row in sorted(found, key=lambda r: r[0])] for entity, found in rows.items()}
 
 
 def _image(row: dict, archetype: str = "SegmentationImage") -> np.ndarray:
