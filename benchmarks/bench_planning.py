@@ -188,13 +188,15 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="skip the literal reference and the campus")
     parser.add_argument("--campus", action="store_true", help="only the campus (part 2)")
     args = parser.parse_args()
-    print(f"machine: {machine_line()}")
     if args.campus:
         grid, scene, robot, costs, legs, planner = twin_case()
         summary = bench_campus(grid, scene, robot, costs, pose_legs(planner, legs))
         summary.update(campus_report(summary))
+        # only now: the machine's description may import torch (GPU name), which the peak should not hold
+        print(f"machine: {machine_line()}")
         print(f"wrote {write_result('planning_campus', summary)}")
         return
+    print(f"machine: {machine_line()}")
     start = time.perf_counter()
     grid, scene, robot, costs, legs, _ = twin_case()
     planner = SCAStar(grid, robot, costs, check_turn_sweep=True, turn_zone=TURN_ZONE, landmarks=LANDMARKS)
@@ -328,19 +330,17 @@ def report(summary: dict, grid: SemanticGridMap) -> dict:
 
 
 def _time_campus_leg(planner: SCAStar, start: Pose, goal: Pose) -> dict:
-    """Median wall and CPU time of ``CAMPUS_REPEATS`` plans of one leg."""
-    wall, cpu, result = [], [], None
+    """Median time of ``CAMPUS_REPEATS`` plans of one leg."""
+    wall, result = [], None
     for _ in range(CAMPUS_REPEATS):
-        t0 = time.process_time()
         result = planner.plan(start, goal)
-        cpu.append(time.process_time() - t0)
         wall.append(result.time_s)
     return {
         "status": result.status,
         "reason": result.reason,
         "expansions": result.expansions,
         "ms": 1000 * float(np.median(wall)),
-        "cpu_ms": 1000 * float(np.median(cpu)),
+        "min_ms": 1000 * float(min(wall)),
         "cost": result.cost,
     }
 
@@ -402,8 +402,8 @@ def campus_report(c: dict) -> dict:
             "reference_name": ref_name,
             "ratio": b["ms"] / a["ms"],
             "goal": goal,
-            "note": f"{a['expansions']:,} expansions (reference {b['expansions']:,}); CPU "
-            f"{a['cpu_ms']:.0f} ms (reference {b['cpu_ms']:.0f} ms); cost {a['cost']:.3f}, "
+            "note": f"{a['expansions']:,} expansions (reference {b['expansions']:,}); fastest of "
+            f"{CAMPUS_REPEATS} {a['min_ms']:.0f} ms (reference {b['min_ms']:.0f} ms); cost {a['cost']:.3f}, "
             f"same: {c['same_cost']}",
         })
     table += [
@@ -448,8 +448,8 @@ def campus_report(c: dict) -> dict:
         "Across the campus: the first house's entrance to the far end of bed 15 of the tenth.",
         f"Our SC-A*: the pipeline's defaults ({c['landmarks']} landmarks, dead-end pruning, search records "
         "in tiles allocated as the search reaches them). Times are medians of "
-        f"{CAMPUS_REPEATS} plans, wall clock (CPU time in the notes); load average at the end {_load()} "
-        "(2 shared cores).",
+        f"{CAMPUS_REPEATS} plans, wall clock; load average at the end {_load()} (2 shared cores: "
+        "timings grow with the load of other jobs, the expansions do not).",
         "The campus runs in a process of its own; its peak RSS (VmHWM) is taken from just before our planner "
         "is built (the process then holds the interpreter, the twin and the campus map) to after its "
         "searches; the reference planner is built after ours is freed.",
