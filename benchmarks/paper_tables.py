@@ -1,0 +1,393 @@
+"""The paper's Tables 1/2 (losses) and 4 (networks) on the twin, with seeds and spread.
+
+    python -m benchmarks.paper_tables                      # conf/paper_tables.yaml -> docs/results.md
+    python -m benchmarks.paper_tables experiment=paper     # the GPU recipe
+    python -m benchmarks.paper_tables 'seeds=[0]' 'rows=...'   # see the YAML for the row format
+
+Every row x seed is one ``train.py`` job, started as the command the results page prints, in
+``<out_dir>/runs/<row>/seed<k>``. A job with ``summary.json`` is finished and kept; one with a
+``last/`` checkpoint resumes (``resume=true``), so a killed table continues where it stopped.
+Each finished run is then evaluated on the test split (``evaluation.pipeline``; its metrics
+cached in ``test.json`` beside the run), the first seed of a row also for params, GFLOPs and FPS
+at ``profile_input_size``. Per row: mean and sample standard deviation over the seeds. A claim
+compares one row with others on one measure; a difference no larger than the larger of the two
+rows' seed spreads counts as no difference.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import subprocess
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from core.config import require, to_plain
+from core.io import read_json, write_json, write_text
+from core.machine import machine_line
+from evaluation.pipeline import EvaluateConfig, ProfileConfig, run_evaluation
+
+log = logging.getLogger(__name__)
+
+REPO = Path(__file__).resolve().parents[1]
+MEASURES = ("overall_accuracy", "miou", "furrow_iou", "params", "gflops", "fps")
+EXPECT = ("higher", "lower", "same")
+UNITS = {"params": (1e-6, " M"), "gflops": (1.0, " GFLOPs"), "fps": (1.0, " FPS")}  # else IoU/OA points
+MEASURE_NAMES = {
+    "overall_accuracy": "OA",
+    "miou": "mIoU",
+    "furrow_iou": "furrow IoU",
+    "params": "params",
+    "gflops": "GFLOPs",
+    "fps": "FPS",
+}
+
+
+@dataclass
+class RowConfig:
+    """One training configuration: ``overrides`` of ``train.py``, shown in ``tables``."""
+
+    name: str
+    label: str
+    overrides: list[str]
+    tables: list[int] = field(default_factory=lambda: [1])
+
+    def __post_init__(self) -> None:
+        require(
+            bool(re.fullmatch(r"[A-Za-z0-9_.+-]+", self.name)),
+            "rows.name",
+            f"{self.name!r}: letters, digits and _ . + - only (it names the run folder)",
+        )
+        require(all(t in (1, 4) for t in self.tables), "rows.tables", f"{self.name}: tables are 1 or 4")
+
+
+@dataclass
+class ClaimConfig:
+    """``row`` against each of ``versus`` on ``measure``: ``expect`` higher, lower or same."""
+
+    text: str
+    row: str
+    versus: list[str]
+    measure: str
+    expect: str
+    paper: float | None = None
+
+    def __post_init__(self) -> None:
+        require(self.measure in MEASURES, "claims.measure", f"{self.measure!r} is not one of {MEASURES}")
+        require(self.expect in EXPECT, "claims.expect", f"{self.expect!r} is not one of {EXPECT}")
+
+
+@dataclass
+class PaperTablesConfig:
+    """Schema of conf/paper_tables.yaml (the rows and claims are the YAML's)."""
+
+    experiment: str = "table_cpu"
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    train_overrides: list[str] = field(default_factory=list)
+    out_dir: str = "outputs/paper_tables"
+    results: str = "docs/results.md"
+    device: str = "auto"
+    profile_input_size: list[int] = field(default_factory=lambda: [480, 640])
+    rows: list[RowConfig] = field(default_factory=list)
+    claims: list[ClaimConfig] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        require(bool(self.rows), "rows", "no rows to train")
+        require(
+            bool(self.seeds) and len(set(self.seeds)) == len(self.seeds),
+            "seeds",
+            f"must be distinct and not empty, got {self.seeds}",
+        )
+        names = [r.name for r in self.rows]
+        require(len(set(names)) == len(names), "rows.name", f"row names must be unique, got {names}")
+        for claim in self.claims:
+            unknown = [n for n in (claim.row, *claim.versus) if n not in names]
+            require(not unknown, "claims", f"{claim.text!r} names rows {unknown} that are not in rows")
+
+
+@dataclass(frozen=True)
+class Job:
+    row: RowConfig
+    seed: int
+    run_dir: Path
+
+    @property
+    def finished(self) -> bool:
+        return (self.run_dir / "summary.json").is_file()
+
+    @property
+    def resumable(self) -> bool:
+        return (self.run_dir / "checkpoints" / "last").is_dir()
+
+
+def jobs(cfg: PaperTablesConfig) -> list[Job]:
+    """Every row x seed, seeds innermost (a row's runs finish together)."""
+    runs = Path(cfg.out_dir) / "runs"
+    return [Job(row, seed, runs / row.name / f"seed{seed}") for row in cfg.rows for seed in cfg.seeds]
+
+
+def train_command(
+    cfg: PaperTablesConfig, row: RowConfig, seed: int | str, run_dir: Path | str, *, resume: bool = False
+) -> list[str]:
+    """The ``train.py`` command of one run (what the results page prints, ``python`` first)."""
+    command = [
+        "python",
+        "train.py",
+        f"experiment={cfg.experiment}",
+        *row.overrides,
+        *cfg.train_overrides,
+        f"seed={seed}",
+        f"hydra.run.dir={run_dir}",
+        "progress=false",
+    ]
+    return command + ["resume=true"] if resume else command
+
+
+class TrainingFailed(RuntimeError):
+    """A job's ``train.py`` ended without a finished run."""
+
+
+Runner = Callable[[list[str], Path], int]
+
+
+def run_subprocess(command: list[str], log_path: Path) -> int:
+    """Run ``command`` (``python`` = this interpreter) in the repository, its output to ``log_path``."""
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(log_path, "a") as out:
+        return subprocess.call(
+            [sys.executable, *command[1:]],
+            cwd=REPO,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+
+
+def train_all(cfg: PaperTablesConfig, todo: Sequence[Job], runner: Runner = run_subprocess) -> None:
+    """Train every job not finished yet, resuming those with a checkpoint; stop at the first failure."""
+    from tqdm import tqdm
+
+    for job in tqdm(todo, desc="paper tables: training", unit="run"):
+        if job.finished:
+            continue
+        log_path = Path(cfg.out_dir) / "logs" / f"{job.row.name}_seed{job.seed}.log"
+        status = runner(train_command(cfg, job.row, job.seed, job.run_dir, resume=job.resumable), log_path)
+        if status != 0 or not job.finished:
+            raise TrainingFailed(
+                f"{job.row.name} seed {job.seed}: train.py exited with {status} "
+                f"without a summary.json; its output: {log_path}"
+            )
+
+
+def evaluate_run(cfg: PaperTablesConfig, job: Job, *, profile: bool) -> dict:
+    """The run's test-split entry (``evaluation.pipeline``), cached in ``test.json`` beside the run
+    and redone when the run's summary is newer or a profile is asked for and missing."""
+    cache = job.run_dir / "test.json"
+    summary = job.run_dir / "summary.json"
+    if cache.is_file() and cache.stat().st_mtime >= summary.stat().st_mtime:
+        entry = read_json(cache)
+        if entry.get("params") is not None and (entry["speed"] is not None or not profile):
+            return entry
+    evaluation = EvaluateConfig(
+        checkpoints=[str(job.run_dir)],
+        names=[f"{job.row.name} seed {job.seed}"],
+        output_dir=str(job.run_dir / "test"),
+        device=cfg.device,
+        examples=0,
+        progress=False,
+        profile=ProfileConfig(input_size=list(cfg.profile_input_size), flops=profile, fps=profile),
+    )
+    entry = run_evaluation(evaluation)["entries"][0]
+    entry.pop("confusion_matrix", None)
+    write_json(cache, entry)
+    return entry
+
+
+def measures(entry: dict) -> dict[str, float | None]:
+    """The six measures of one evaluated run (None where not profiled)."""
+    m = entry["metrics"]
+    return {
+        "overall_accuracy": m["overall_accuracy"],
+        "miou": m["miou"],
+        "furrow_iou": m.get("furrow_iou"),
+        "params": float(entry["params"]),
+        "gflops": entry.get("gflops"),
+        "fps": (entry.get("speed") or {}).get("fps"),
+        **{f"iou_{name}": per["iou"] for name, per in m["per_class"].items()},
+    }
+
+
+def row_statistics(runs: list[dict[str, float | None]]) -> dict[str, dict]:
+    """Per measure: mean, sample std (0 for one value) and n over the runs that have it."""
+    keys = list(dict.fromkeys(k for run in runs for k in run))
+    out = {}
+    for key in keys:
+        values = np.array([run[key] for run in runs if run.get(key) is not None], float)
+        if len(values):
+            std = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+            out[key] = {"mean": float(values.mean()), "std": std, "n": len(values)}
+    return out
+
+
+def judge_claim(claim: ClaimConfig, stats: dict[str, dict]) -> dict:
+    """Each comparison of the claim (row minus other row), what was seen, and whether it holds."""
+    mine = stats[claim.row][claim.measure]
+    comparisons = []
+    for other_name in claim.versus:
+        other = stats[other_name][claim.measure]
+        diff = mine["mean"] - other["mean"]
+        spread = max(mine["std"], other["std"])
+        seen = "same" if abs(diff) <= spread else ("higher" if diff > 0 else "lower")
+        comparisons.append({"versus": other_name, "difference": diff, "spread": spread, "seen": seen})
+    holds = all(c["seen"] == claim.expect for c in comparisons)
+    return {**to_plain(claim), "comparisons": comparisons, "holds": holds}
+
+
+def _cell(stat: dict | None, measure: str) -> str:
+    if stat is None:
+        return "-"
+    if measure == "params":
+        return f"{stat['mean'] / 1e6:.2f} M"
+    if measure in ("gflops", "fps"):
+        return f"{stat['mean']:.1f}"
+    text = f"{100 * stat['mean']:.1f}"
+    return text + (f" ± {100 * stat['std']:.1f}" if stat["n"] > 1 else "")
+
+
+def _table(cfg: PaperTablesConfig, table: int, stats: dict[str, dict]) -> list[str]:
+    rows = [r for r in cfg.rows if table in r.tables]
+    classes = [k[4:] for k in stats[rows[0].name] if k.startswith("iou_")] if rows else []
+    head = ["row", "OA %", "mIoU %", *(f"{c} IoU %" for c in classes), "params", "GFLOPs", "FPS", "seeds"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in rows:
+        s = stats[row.name]
+        cells = [_cell(s.get(m), m) for m in ("overall_accuracy", "miou")]
+        cells += [_cell(s.get(f"iou_{c}"), "iou") for c in classes]
+        cells += [_cell(s.get(m), m) for m in ("params", "gflops", "fps")]
+        lines.append("| " + " | ".join([row.label, *cells, str(s["miou"]["n"])]) + " |")
+    return lines
+
+
+def _claim_lines(judged: list[dict]) -> list[str]:
+    lines = ["| claim | measure | seen (row minus other, spread) | holds on the twin |", "|---|---|---|---|"]
+    for c in judged:
+        scale, unit = UNITS.get(c["measure"], (100.0, " points"))
+        seen = "; ".join(
+            f"{x['versus']}: {scale * x['difference']:+.2f}{unit} (± {scale * x['spread']:.2f}), "
+            f"{'no difference' if x['seen'] == 'same' else x['seen']}"
+            for x in c["comparisons"]
+        )
+        lines.append(
+            f"| {c['text']} | {MEASURE_NAMES[c['measure']]} | {seen} | {'yes' if c['holds'] else 'no'} |"
+        )
+    return lines
+
+
+def results_page(cfg: PaperTablesConfig, stats: dict[str, dict], judged: list[dict], summaries: dict) -> str:
+    """docs/results.md: both tables, the claims, the command of every row, the cost."""
+    one = jobs(cfg)[0]
+    lines = [
+        "# Results: the paper's Tables 1, 2 and 4 on the twin",
+        "",
+        "Written by `python -m benchmarks.paper_tables` (conf/paper_tables.yaml): every number here comes "
+        "from that one command; change the YAML or the command line, not this page.",
+        "",
+        f"Each row is trained with each seed {list(cfg.seeds)} by `train.py experiment={cfg.experiment}` on "
+        "train.py's data set (the twin's grouped split unless `train_overrides` name another), evaluated on "
+        "its test split against its labels (the twin's true labels). Cells: mean ± sample standard deviation "
+        "over the seeds, in per cent. Params, GFLOPs and FPS: the first seed's network at "
+        f"{cfg.profile_input_size[1]} x {cfg.profile_input_size[0]}, batch 1, on the evaluation device.",
+        "",
+        f"Machine: {machine_line()}.",
+        "",
+        "## Tables 1 and 2: the loss (SegFormer-B0)",
+        "",
+        *_table(cfg, 1, stats),
+        "",
+        "## Table 4: the networks",
+        "",
+        *_table(cfg, 4, stats),
+        "",
+        "## The paper's claims",
+        "",
+        "A difference no larger than the larger seed spread (standard deviation) of its two rows is "
+        "reported as no difference.",
+        "",
+        *_claim_lines(judged),
+        "",
+        "## How each row was made",
+        "",
+        "| row | train.py (per seed) | training wall time per seed (min) |",
+        "|---|---|---|",
+    ]
+    for row in cfg.rows:
+        command = train_command(cfg, row, "K", Path(cfg.out_dir) / "runs" / row.name / "seedK")
+        minutes = [s["wall_time_s"] / 60 for s in summaries[row.name]]
+        lines.append(
+            f"| {row.label} | `{' '.join(command)}` | {np.mean(minutes):.1f} (over {len(minutes)}) |"
+        )
+    lines += [
+        "",
+        f"Test metrics of a run: `python evaluate.py checkpoints=[{one.run_dir}]`; every run's entry is "
+        f"cached in `{Path(cfg.out_dir) / 'runs'}/<row>/seed<k>/test.json`, the whole page's numbers in "
+        f"`{Path(cfg.out_dir) / 'results.json'}`.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def run(cfg: PaperTablesConfig, runner: Runner = run_subprocess) -> dict:
+    """Train what is missing, evaluate every run, write results.json and the results page."""
+    todo = jobs(cfg)
+    train_all(cfg, todo, runner)
+    per_row: dict[str, list] = {r.name: [] for r in cfg.rows}
+    summaries: dict[str, list] = {r.name: [] for r in cfg.rows}
+    for job in todo:
+        first = job.seed == cfg.seeds[0]
+        per_row[job.row.name].append(measures(evaluate_run(cfg, job, profile=first)))
+        summaries[job.row.name].append(read_json(job.run_dir / "summary.json"))
+    stats = {name: row_statistics(runs) for name, runs in per_row.items()}
+    judged = [judge_claim(c, stats) for c in cfg.claims]
+    result = {
+        "config": to_plain(cfg),
+        "machine": machine_line(),
+        "rows": stats,
+        "claims": judged,
+        "runs": {name: runs for name, runs in per_row.items()},
+    }
+    write_json(Path(cfg.out_dir) / "results.json", result)
+    write_text(cfg.results, results_page(cfg, stats, judged, summaries))
+    return result
+
+
+def main() -> None:
+    from omegaconf import DictConfig
+
+    from core.cli import NOT_DONE, fail, hydra_main
+    from core.config import to_typed
+
+    prog = "python -m benchmarks.paper_tables"
+
+    @hydra_main(prog, "paper_tables")
+    def app(cfg: DictConfig) -> None:
+        typed = to_typed(cfg, PaperTablesConfig)
+        try:
+            result = run(typed)
+        except TrainingFailed as err:  # the finished runs are kept; the next call resumes
+            fail(prog, err, NOT_DONE)
+        held = sum(c["holds"] for c in result["claims"])
+        print(
+            f"python -m benchmarks.paper_tables: {held} of {len(result['claims'])} claims hold; "
+            f"wrote {typed.results} and {Path(typed.out_dir) / 'results.json'}"
+        )
+
+    app()
+
+
+if __name__ == "__main__":
+    main()
