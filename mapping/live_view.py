@@ -65,7 +65,6 @@ class MapView:
         self.K = np.diag([1 / s, 1 / s, 1.0]) @ K
         self.sample = SemanticCloud()  # the logged points of each keyframe (input frame)
         self.centres: list[np.ndarray] = []  # camera centres of the tracked frames so far
-        self.keyframes: list[int] = []
 
     def keyframe(
         self, frame: Frame, pose: np.ndarray, sem: PixelSemantics, cloud: SemanticCloud, traj: Trajectory
@@ -86,7 +85,6 @@ class MapView:
             )
             self.centres += [P[:3, 3] for P in traj.poses[len(self.centres) :]]
             v.line("world/input/trajectory", np.array(self.centres))
-            self.keyframes.append(frame.index)
             if cloud.chunks and cloud.chunks[-1].keyframe == frame.index:
                 chunk = cloud.chunks[-1].subset(spread(len(cloud.chunks[-1]), r.cloud_points))
                 self.sample.chunks.append(chunk)
@@ -104,7 +102,7 @@ class MapView:
             T, _ = alignment(self.sample, traj, self.source, cfg=cfg, timer=Timer())
             classes, spec, _ = rasterize(self.sample.transformed(T), self.source, cfg, Timer())
         except ValueError as err:  # e.g. no point in the height band yet: the view waits, mapping goes on
-            log.info("live view: no provisional map at %d keyframes (%s)", len(self.keyframes), err)
+            log.info("live view: no provisional map at %d keyframes (%s)", len(self.sample.chunks), err)
             return
         self.viewer.transform("world/input", T)
         centres = np.array(self.centres) @ T[:3, :3].T + T[:3, 3]
@@ -129,10 +127,10 @@ class MapView:
             v.transform("world/input", map_from_input)
             centres = np.array([P[:3, 3] for P in traj.poses])
             v.line("world/input/trajectory", centres)
-            for k in self.keyframes:
-                v.clear(_cloud_entity(k))
+            for chunk in self.sample.chunks:
+                v.clear(_cloud_entity(chunk.keyframe))
             if len(cloud):
-                points, scores = cloud.sample(self.cfg.rerun.cloud_points * len(self.keyframes))
+                points, scores = cloud.sample(self.cfg.rerun.cloud_points * len(self.sample.chunks))
                 v.points("world/map/cloud", points, scores.argmax(axis=1))
             xy = (centres @ map_from_input[:3, :3].T + map_from_input[:3, 3])[:, :2]
             v.grid("map/grid", grid.classes, grid.origin, grid.resolution, {"trajectory": xy})

@@ -103,6 +103,20 @@ def test_the_recording_holds_every_keyframe_and_the_final_map(mapped) -> None:
     assert {c["id"]: (c["label"], c["color"]) for c in context} == rgba
 
 
+def test_the_online_mapper_logs_cameras_and_trajectory_and_its_map_at_the_end(mapped, tmp_path) -> None:
+    seq, _, _ = mapped
+    cfg = _config(tmp_path, seq, **{"online.enabled": True, "online.align_distance": 0.5})
+    cfg.viewer = "rerun"
+    result = run(cfg)
+    rows = read_recording(result.out_dir / "live.rrd")
+    assert len(rows["world/input/camera/labels"]) == len(result.trajectory.keyframes) == 11
+    assert not [
+        e for e in rows if e.startswith("world/input/cloud") or e == "world/map/cloud"
+    ]  # it keeps no cloud
+    classes = result.grid.classes.astype(np.int64)
+    np.testing.assert_array_equal(_image(rows["map/grid"][-1]), np.where(classes < 0, UNSEEN, classes)[::-1])
+
+
 def test_an_unwritable_recording_is_one_error_naming_the_key(tmp_path) -> None:
     (tmp_path / "file").write_text("")
     cfg = RerunConfig(recording=str(tmp_path / "file" / "live.rrd"))
