@@ -44,7 +44,7 @@ from planning.types import GoalRegion, Pose
 BEDS = [5, 15]  # the paper's system test (section 3.4)
 TURN_ZONE = ["paved_path"]
 LANDMARKS = SearchConfig().landmarks
-CAMPUS_REPEATS = 3
+CAMPUS_REPEATS = 5
 
 
 def rss_mib() -> float:
@@ -329,26 +329,11 @@ def report(summary: dict, grid: SemanticGridMap) -> dict:
     return {"title": "SC-A* planning (issue 6)", "table": table, "scaling": scaling, "notes": notes}
 
 
-def _time_campus_leg(planner: SCAStar, start: Pose, goal: Pose) -> dict:
-    """Median time of ``CAMPUS_REPEATS`` plans of one leg."""
-    wall, result = [], None
-    for _ in range(CAMPUS_REPEATS):
-        result = planner.plan(start, goal)
-        wall.append(result.time_s)
-    return {
-        "status": result.status,
-        "reason": result.reason,
-        "expansions": result.expansions,
-        "ms": 1000 * float(np.median(wall)),
-        "min_ms": 1000 * float(min(wall)),
-        "cost": result.cost,
-    }
-
-
 def bench_campus(
     house: SemanticGridMap, scene: dict, robot: Robot, costs: Costs, house_legs: list[Leg]
 ) -> dict:
-    """Our SC-A* (the pipeline's landmarks), then the Euclidean heuristic alone, on the campus."""
+    """Our SC-A* (the pipeline's landmarks) and the Euclidean heuristic alone on the campus: ours is
+    built and run first (its peak memory), then the reference, then both timed in turns."""
     big, offsets = campus(house, scene)
     # the same leg as in the single greenhouse (first house at the origin), and one across the campus
     inside = house_legs[2]
@@ -363,21 +348,33 @@ def bench_campus(
     reset_peak_rss()  # the twin's synthetic scene peaked above what planning holds
     out: dict = {"map_cells": list(big.shape), "greenhouses": len(offsets), "landmarks": LANDMARKS,
                  "peak_rss_mib_before": rss_mib()}
+    planners, results = {}, {}
     for name, landmarks in (("ours", LANDMARKS), ("euclidean", 0)):
-        start = time.perf_counter()
         planner = SCAStar(big, robot, costs, check_turn_sweep=True, turn_zone=TURN_ZONE, landmarks=landmarks)
-        run = {"precompute_s": planner.precompute_s, "setup_s": time.perf_counter() - start}
-        for leg, (a, b) in legs.items():
-            run[leg] = _time_campus_leg(planner, a, b)
-            print(f"  campus {name} {leg}: {run[leg]}")
-        run["state_arrays_mib"] = planner.memory_bytes() / 2**20
-        out[name] = run
-        if name == "ours":  # the reference runs after: the peak so far is ours alone
+        results[name] = {leg: planner.plan(a, b) for leg, (a, b) in legs.items()}  # grows the search's pool
+        out[name] = {"precompute_s": planner.precompute_s, "state_arrays_mib": planner.memory_bytes() / 2**20}
+        if name == "ours":  # the reference is built after: the peak so far is ours alone
             out["peak_rss_mib_after"] = rss_mib()
-        del planner
-        gc.collect()
-        print(f"  campus {name}: precompute {run['precompute_s']:.1f} s, "
-              f"arrays {run['state_arrays_mib']:.0f} MiB")
+        planners[name] = planner
+        print(f"  campus {name}: precompute {planner.precompute_s:.1f} s, "
+              f"arrays {out[name]['state_arrays_mib']:.0f} MiB")
+    times: dict = {(name, leg): [] for name in planners for leg in legs}
+    for _ in range(CAMPUS_REPEATS):
+        for leg, (a, b) in legs.items():
+            for name, planner in planners.items():
+                times[name, leg].append(planner.plan(a, b).time_s)
+    for name in planners:
+        for leg in legs:
+            result, t = results[name][leg], times[name, leg]
+            out[name][leg] = {
+                "status": result.status,
+                "reason": result.reason,
+                "expansions": result.expansions,
+                "ms": 1000 * float(np.median(t)),
+                "min_ms": 1000 * float(min(t)),
+                "cost": result.cost,
+            }
+            print(f"  campus {name} {leg}: {out[name][leg]}")
     out["same_cost"] = all(
         abs(out["ours"][leg]["cost"] - out["euclidean"][leg]["cost"]) < 1e-6 for leg in legs
     )
@@ -448,11 +445,11 @@ def campus_report(c: dict) -> dict:
         "Across the campus: the first house's entrance to the far end of bed 15 of the tenth.",
         f"Our SC-A*: the pipeline's defaults ({c['landmarks']} landmarks, dead-end pruning, search records "
         "in tiles allocated as the search reaches them). Times are medians of "
-        f"{CAMPUS_REPEATS} plans, wall clock; load average at the end {_load()} (2 shared cores: "
-        "timings grow with the load of other jobs, the expansions do not).",
+        f"{CAMPUS_REPEATS} plans, ours and the reference in turns; load average at the end {_load()} (2 "
+        "shared cores: timings grow with the load of other jobs, the expansions do not).",
         "The campus runs in a process of its own; its peak RSS (VmHWM) is taken from just before our planner "
-        "is built (the process then holds the interpreter, the twin and the campus map) to after its "
-        "searches; the reference planner is built after ours is freed.",
+        "is built (the process then holds the interpreter, the twin and the campus map) to after its first "
+        "searches, before the reference planner is built.",
     ]
     return {"title": "SC-A* at campus scale (issue 17)", "table": table, "scaling": scaling, "notes": notes}
 

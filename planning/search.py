@@ -261,6 +261,7 @@ def sc_astar_kernel(
     expansions = 0
     goal_state = -1
     while size > 0:
+        h_cell = heap[0, 1]  # the heuristic of the popped state's cell, which its turns share
         s, size = heap_pop(heap, size)
         h = s & 7
         cell = s >> 3
@@ -339,7 +340,10 @@ def sc_astar_kernel(
                     n_used, g_pool, record, tile_of = _take_tile(index, tile, n_used, g_pool, record, tile_of)
                 g_pool[sl, rn] = tentative
                 record[sl, rn] = a
-                hv = _heuristic(yy, xx, goal, resolution, step, lm, lm_bounds, lm_unit)
+                if yy == iy and xx == ix:  # a turn
+                    hv = h_cell
+                else:
+                    hv = _heuristic(yy, xx, goal, resolution, step, lm, lm_bounds, lm_unit)
                 heap, size = heap_push(heap, size, tentative + hv, hv, (yy * nx + xx) * 8 + hn)
     cost = np.inf
     n_path = 0
