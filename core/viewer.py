@@ -13,6 +13,8 @@ annotation context on ``/``; unknown cells and pixels without a label are ``UNSE
 
 from __future__ import annotations
 
+import logging
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,6 +22,8 @@ import numpy as np
 
 from core.classes import IGNORE_LABEL, UNKNOWN_COLOUR, ClassTable
 from core.config import require
+
+log = logging.getLogger(__name__)
 
 VIEWERS = ("none", "rerun")
 APPLICATION_ID = "greenhouse"
@@ -164,7 +168,10 @@ class RerunViewer(Viewer):
         self._log(entity, self.rr.Clear(recursive=False))
 
     def close(self) -> None:
-        self.stream.flush()
+        try:
+            self.stream.flush()
+        except RuntimeError as err:  # a viewer gone (closed, or never up): the run's own files still count
+            log.warning("rerun: %s", _reason(err))
         self.stream.disconnect()
 
 
@@ -204,7 +211,13 @@ def open_viewer(kind: str, cfg: RerunConfig, default_recording: Path, class_tabl
             raise ValueError(f"rerun.connect: {_reason(err)}") from None
     stream = rr.RecordingStream(APPLICATION_ID)
     if cfg.spawn:
-        stream.spawn(connect=False)
+        # the viewer comes with rerun-sdk beside this interpreter, on PATH only in an activated venv
+        beside = Path(sys.executable).with_name("rerun")
+        executable = str(beside) if beside.is_file() else None
+        try:
+            rr.spawn(connect=False, executable_path=executable, recording=stream)
+        except RuntimeError as err:
+            raise ValueError(f"rerun.spawn: {_reason(err)}") from None
         sinks.append(rr.GrpcSink())
     stream.set_sinks(*sinks)
     return RerunViewer(stream, class_table)
