@@ -36,13 +36,6 @@ def shift_units(shift_cells: int) -> int:
     return math.floor(math.sqrt(shift_cells * shift_cells + 1.0) * AXIS_UNITS)
 
 
-def max_units(n_cells: int, shift_cells: int) -> int:
-    """Bound on any relaxed distance: a shortest walk visits each cell once, so it has at most
-    ``n_cells - 1`` edges, none heavier than the heaviest weight."""
-    heaviest = max(DIAGONAL_UNITS, shift_units(shift_cells) if shift_cells else 0)
-    return (n_cells - 1) * heaviest
-
-
 @nb.njit(cache=True, inline="always")
 def _heap_push(heap: np.ndarray, size: int, key: int) -> tuple[np.ndarray, int]:
     """Push ``key`` on the binary min-heap ``heap[:size]`` (grown when full)."""
@@ -174,7 +167,8 @@ def landmark_table(state_ok: np.ndarray, shift_ok: np.ndarray, shift_cells: int,
     """``(ny, nx, count)`` uint32 relaxed distances from ``count`` landmarks picked farthest first
     (``UNREACHED`` where a cell cannot be reached); tables laid out ``(iy, ix, h[, k])``.
 
-    Raises ValueError where a distance does not fit uint32 (``max_units`` bounds them a priori).
+    Raises ValueError where a distance does not fit uint32. A shortest walk visits a cell at most
+    once, so without shifts no distance exceeds ``(cells - 1) * DIAGONAL_UNITS`` (3.0e7 cells fit).
     """
     ny, nx, _ = state_ok.shape
     out = np.full((ny, nx, count), UNREACHED, np.uint32)

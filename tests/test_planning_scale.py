@@ -18,7 +18,6 @@ from planning.landmarks import (
     UNREACHED,
     _shift_moves,
     landmark_table,
-    max_units,
     relaxed_distances,
     shift_units,
 )
@@ -177,11 +176,11 @@ def test_small_types_hold_on_the_largest_map() -> None:
     and with the smallest, K = 2), the heap key of their search int64, a state's record int8
     and the tile index int32."""
     cells = 4000 * 4000
-    for k in (0, 2):
-        assert max_units(cells, k) < int(UNREACHED)
+    # a shortest walk visits each cell at most once: at most cells - 1 edges, none heavier than these
+    for heaviest in (DIAGONAL_UNITS, shift_units(2)):
+        assert (cells - 1) * heaviest < int(UNREACHED)
+        assert ((cells - 1) * heaviest) << (cells - 1).bit_length() < 2**63
     assert shift_units(2) == math.floor(math.sqrt(5) * AXIS_UNITS)
-    bits = (cells - 1).bit_length()
-    assert max_units(cells, 2) << bits < 2**63
     assert SHIFT_RIGHT_BACK | _CLOSED <= np.iinfo(np.int8).max
     state = SearchState((4000, 4000))
     assert state.index.size == (4000 // TILE) ** 2 <= np.iinfo(np.int32).max
