@@ -154,7 +154,8 @@ def main() -> None:
     source = LabelSource()
     sems = [source.predict(f) for f in frames]
     cfg = InferRGBDConfig()
-    exact = to_typed({"fusion": {"rho": 0}, "online": {"align_distance": 100.0}}, InferRGBDConfig)
+    online = {"align_distance": 100.0, "align_max_distance": 100.0}  # the frame fixed on every keyframe
+    exact = to_typed({"fusion": {"rho": 0}, "online": online}, InferRGBDConfig)
     online_pass(frames[:2], sems[:2], K, cfg, source).grid()  # compile the kernels outside the timing
     batch = batch_map(frames, sems, K, cfg, source)
     live = online_pass(frames, sems, K, cfg, source).render()

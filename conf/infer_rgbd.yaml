@@ -66,6 +66,7 @@ raster:
 online:
   enabled: false            # true: mapping.online.OnlineMapper, running per-cell sums, no cloud kept (docs/mapping.md, "Online mapper")
   align_distance: 3.0       # m driven before the map frame (ground, bed yaw) is fixed from the keyframes so far
+  align_max_distance: 25.0  # m at most the frame waits for planting beds (tried again every align_distance); then fixed without bed yaw
   max_speed: 5.0            # m/s between fused keyframes; faster is a pose jump, skipped with a warning
 
 output:

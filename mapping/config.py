@@ -186,11 +186,16 @@ class OnlineConfig:
     # m the camera drives before the map frame (ground plane, bed yaw) is fixed from the
     # keyframes seen so far; until then they are buffered as points
     align_distance: float = 3.0
+    # m at most the frame waits for planting beds (align.yaw; tried every align_distance): the
+    # bed yaw gives the across-bed weights and the geometry (the survey sees beds after 17 m)
+    align_max_distance: float = 25.0
     # m/s between two fused keyframes; a faster pose is a jump (tracking lost), skipped
     max_speed: float = 5.0
 
     def __post_init__(self) -> None:
         require(self.align_distance >= 0, "online.align_distance", "must be >= 0")
+        ok = self.align_max_distance >= self.align_distance
+        require(ok, "online.align_max_distance", "must be >= online.align_distance")
         require(self.max_speed > 0, "online.max_speed", "must be positive")
 
 

@@ -2,7 +2,9 @@
 
 ``OnlineMapper`` keeps no cloud. Its first keyframes are buffered as points until the camera has
 driven ``online.align_distance``; then the map frame is fixed by the batch's own
-``alignment`` (RANSAC ground, bed yaw) on them, the buffer is summed and dropped, and every later
+``alignment`` (RANSAC ground, bed yaw) on them (while no beds are seen it waits, trying again
+every ``align_distance``, up to ``online.align_max_distance``), the buffer is summed and
+dropped, and every later
 keyframe goes straight into growable per-cell sums: class scores, one-hot class shares and the
 terrain statistics of ``mapping.terrain.TerrainGrid``. ``grid()`` turns the sums into a
 ``SemanticGridMap`` (argmax, then ``raster.geometry``) whenever it is called, so memory is
@@ -190,9 +192,10 @@ class _MapSums:
             full = flat.reshape(*self.scores.spec.shape, -1)
             return np.ascontiguousarray(full[oy : oy + ny, ox : ox + nx]).reshape(ny * nx, -1)
 
-        scores, shares = ScoreGrid(spec, self.k, r.h0), ScoreGrid(spec, self.k, r.h0)
-        scores.acc, shares.acc = crop(self.scores.acc), crop(self.shares.acc)
-        classes, share = scores.classes(), shares.mean_scores()
+        with timer("raster"):
+            scores, shares = ScoreGrid(spec, self.k, r.h0), ScoreGrid(spec, self.k, r.h0)
+            scores.acc, shares.acc = crop(self.scores.acc), crop(self.shares.acc)
+            classes, share = scores.classes(), shares.mean_scores()
         geometry = {"applied": False, "reason": "raster.geometry=false"}
         if r.geometry:
             terrain = None
@@ -244,6 +247,7 @@ class OnlineMapper:
         self.points_fused = 0
         self.driven = 0.0  # m along the fused keyframes' camera centres
         self.fixed_after: float | None = None  # m driven when the map frame was fixed
+        self._next_try = self.cfg.online.align_distance  # m driven at the next try to fix it
         self._last: tuple[float, np.ndarray] | None = None  # timestamp and centre of the last fused keyframe
         self._buffer: SemanticCloud | None = SemanticCloud()  # until the map frame is fixed
         self._buffer_poses: list[np.ndarray] = []
@@ -310,26 +314,41 @@ class OnlineMapper:
         self._last = (frame.timestamp, pose[:3, 3].copy())
         self.keyframes += 1
         self.points_fused += len(chunk)
-        with self.timer("fusion"):
-            if self._sums is not None:
+        if self._sums is not None:
+            with self.timer("fusion"):
                 self._sums.add(chunk, pose)
-            else:
-                self._buffer.chunks.append(chunk)
-                self._buffer_poses.append(pose)
-                if self.driven >= self.cfg.online.align_distance:
-                    self._sums = self._fixed_sums()
-                    self._buffer, self._buffer_poses = None, []
-                    self.fixed_after = self.driven
-                    log.info("online map frame fixed after %.2f m, %d keyframes", self.driven, self.keyframes)
+        else:
+            self._buffer.chunks.append(chunk)
+            self._buffer_poses.append(pose)
+            if self.driven >= self._next_try - 1e-6:  # a sum of steps may round below its target
+                self._try_to_fix()
         return len(chunk)
 
-    def _fixed_sums(self) -> _MapSums:
-        """The map frame from the buffered keyframes (the batch's ``alignment``), their sums."""
+    def _try_to_fix(self) -> None:
+        """Fix the map frame on the buffer, unless no beds were seen yet (``align.yaw``) and
+        ``online.align_max_distance`` is not reached: then try again ``align_distance`` later."""
+        o = self.cfg.online
+        T, info = self._alignment()
+        if self.cfg.align.yaw and info.get("yaw_rad") is None and self.driven < o.align_max_distance:
+            self._next_try = self.driven + max(o.align_distance, 0.1)  # RANSAC and yaw cost ~1 s each
+            log.info("no planting beds in the first %.1f m: the map frame waits", self.driven)
+            return
+        self._sums = self._summed(T, info)
+        self._buffer, self._buffer_poses = None, []
+        self.fixed_after = self.driven
+        log.info("online map frame fixed after %.2f m, %d keyframes", self.driven, self.keyframes)
+
+    def _alignment(self) -> tuple[np.ndarray, dict]:
+        """``map_from_input`` from the buffered keyframes (the batch's ``alignment``)."""
         traj = Trajectory(poses=self._buffer_poses)
-        T, info = alignment(self._buffer, traj, self.source, cfg=self.cfg, timer=self.timer)
+        return alignment(self._buffer, traj, self.source, cfg=self.cfg, timer=self.timer)
+
+    def _summed(self, T: np.ndarray, info: dict) -> _MapSums:
+        """The buffered keyframes summed in the map frame ``T``."""
         sums = _MapSums(T, info, self.source, self.cfg)
-        for chunk, pose in zip(self._buffer.chunks, self._buffer_poses):
-            sums.add(chunk, pose)
+        with self.timer("fusion"):
+            for chunk, pose in zip(self._buffer.chunks, self._buffer_poses):
+                sums.add(chunk, pose)
         return sums
 
     @property
@@ -344,9 +363,8 @@ class OnlineMapper:
         frame aligned on the buffer for this call)."""
         if self._sums is None and not self._buffer.chunks:
             raise ValueError("no keyframe fused yet: nothing to map")
-        sums = self._sums if self._sums is not None else self._fixed_sums()
-        with self.timer("raster"):
-            return sums.render(self.timer)
+        sums = self._sums if self._sums is not None else self._summed(*self._alignment())
+        return sums.render(self.timer)
 
     def grid(self, metadata: dict | None = None) -> SemanticGridMap:
         """The current semantic grid map (``metadata`` is added to the map's own)."""

@@ -237,14 +237,14 @@ def _fuse_frames(
             continue
         with timer("semantics"):
             sem = source.predict(frame, with_features)
-        with timer("fusion"):
-            if mapper is not None:
-                added = mapper.add(frame, pose, sem)  # counts its own skips
-            else:
+        if mapper is not None:
+            added = mapper.add(frame, pose, sem)  # times its fusion (this timer) and counts its skips
+        else:
+            with timer("fusion"):
                 K, depth_K = seq.intrinsics, seq.depth_intrinsics
                 bp = backproject(frame.depth, K, pose, f.stride, f.min_depth, f.max_depth, depth_K)
                 added = cloud.add_frame(bp, frame.rgb, sem, frame.index, with_features)
-                skipped["no_points"] += int(added == 0)
+            skipped["no_points"] += int(added == 0)
         if added == 0:
             continue
         traj.keyframes.append(frame.index)

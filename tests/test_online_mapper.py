@@ -16,7 +16,7 @@ from mapping.online import OnlineMapper
 from mapping.pipeline import Timer, fuse_sequence, map_cloud, run
 from mapping.readers import open_sequence
 from mapping.semantics import LabelSource
-from tests.test_mapping_pipeline import _config, write_floor_sequence
+from tests.test_mapping_pipeline import PATH, _config, write_floor_sequence
 
 XS = np.arange(0.0, 2.01, 0.2)  # 11 frames 0.2 m apart: every one a keyframe
 
@@ -124,9 +124,31 @@ def test_bad_keyframes_are_skipped_and_the_map_kept(tmp_path, floor, caplog) -> 
     assert mapper.keyframes == len(XS)
 
 
+def test_the_map_frame_waits_for_beds(tmp_path, floor, caplog) -> None:
+    """The first five keyframes see only path (labels all path): no bed yaw at 0.4 m, so the
+    frame waits and is fixed at the next try with beds in view (1.2 m); with
+    online.align_max_distance reached first it is fixed without the yaw (no geometry)."""
+    s = open_sequence(floor)
+    frames = list(s.frames())
+    frames[:5] = [replace(f, labels=np.full_like(f.labels, PATH)) for f in frames[:5]]
+    for most, fixed_after in ((10.0, 1.2), (0.4, 0.4)):
+        over = {"online.align_distance": 0.4, "online.align_max_distance": most}
+        mapper = OnlineMapper(s.intrinsics, LabelSource(), _config(tmp_path, floor, **over))
+        with caplog.at_level(logging.INFO, logger="mapping.online"):
+            for f in frames:
+                mapper.add(f, f.pose)
+        assert mapper.fixed_after == pytest.approx(fixed_after)
+        m = mapper.render()
+        assert (m.alignment["yaw_rad"] is not None) == (most > 1.2)
+        assert m.geometry["applied"] == (most > 1.2)
+    assert "no planting beds in the first 0.4 m: the map frame waits" in caplog.text
+    with pytest.raises(ConfigError, match="online.align_max_distance"):
+        to_typed({"online": {"align_max_distance": 1.0}}, InferRGBDConfig)
+
+
 def test_a_grid_before_the_frame_is_fixed_leaves_it_open(tmp_path, floor) -> None:
     """grid() while the first metres are still buffered aligns them for that call only."""
-    cfg = _config(tmp_path, floor, **{"online.align_distance": 100.0})
+    cfg = _config(tmp_path, floor, **{"online.align_distance": 100.0, "online.align_max_distance": 100.0})
     mapper, _ = _mapper(floor, cfg)
     assert mapper.grid().shape == mapper.grid().shape and mapper.fixed_after is None
     empty = OnlineMapper(open_sequence(floor).intrinsics, LabelSource(), cfg)
