@@ -31,6 +31,9 @@ log = logging.getLogger(__name__)
 
 #: Points of the cloud sample the provisional map's ground plane and bed yaw are fitted on.
 PROVISIONAL_SAMPLE = 20_000
+#: Most logged points kept for the provisional map: beyond it every keyframe's are thinned, so
+#: that the view's memory and the map's cost stay bounded however long the drive.
+SAMPLE_CAP = 400_000
 
 
 def label_image(sem: PixelSemantics, scale: int) -> np.ndarray:
@@ -48,6 +51,13 @@ def label_image(sem: PixelSemantics, scale: int) -> np.ndarray:
     return labels
 
 
+def thin(cloud: SemanticCloud, cap: int) -> SemanticCloud:
+    """``cloud`` with every other point of each chunk dropped until it holds at most ``cap``."""
+    while len(cloud) > cap:
+        cloud = SemanticCloud([c.subset(np.arange(0, len(c), 2)) for c in cloud.chunks])  # copies: frees
+    return cloud
+
+
 def spread(n: int, m: int) -> np.ndarray:
     """``min(n, m)`` indices spread evenly over ``range(n)``."""
     return np.linspace(0, n - 1, min(n, m)).astype(np.int64) if n else np.zeros(0, np.int64)
@@ -63,8 +73,12 @@ class MapView:
         self.viewer, self.cfg, self.source, self.timer = viewer, cfg, source, timer
         s = cfg.rerun.image_scale
         self.K = np.diag([1 / s, 1 / s, 1.0]) @ K
-        self.sample = SemanticCloud()  # the logged points of each keyframe (input frame)
+        self.sample = SemanticCloud()  # the logged points of each keyframe (input frame), thinned
         self.centres: list[np.ndarray] = []  # camera centres of the tracked frames so far
+        self.keyframes = 0
+        # the trajectory is logged in pieces of rerun.grid_every keyframes, each re-logged as it
+        # grows: a recording that grows with the drive, not with its square
+        self.piece_start = 0
 
     def keyframe(
         self, frame: Frame, pose: np.ndarray, sem: PixelSemantics, cloud: SemanticCloud, traj: Trajectory
@@ -84,12 +98,15 @@ class MapView:
                 self.K,
             )
             self.centres += [P[:3, 3] for P in traj.poses[len(self.centres) :]]
-            v.line("world/input/trajectory", np.array(self.centres))
+            v.line(_piece_entity(self.keyframes // r.grid_every), np.array(self.centres[self.piece_start :]))
+            self.keyframes += 1
             if cloud.chunks and cloud.chunks[-1].keyframe == frame.index:
                 chunk = cloud.chunks[-1].subset(spread(len(cloud.chunks[-1]), r.cloud_points))
-                self.sample.chunks.append(chunk)
                 v.points(_cloud_entity(frame.index), chunk.points, chunk.scores.argmax(axis=1))
-                if len(self.sample.chunks) % r.grid_every == 0:
+                self.sample = thin(SemanticCloud([*self.sample.chunks, chunk]), SAMPLE_CAP)
+            if self.keyframes % r.grid_every == 0:
+                self.piece_start = len(self.centres) - 1  # the next piece starts where this one ends
+                if self.sample.chunks:
                     with self.timer("viewer_grid"):  # part of ``viewer``, timed apart for its cost
                         self._provisional_grid(traj)
 
@@ -102,7 +119,7 @@ class MapView:
             T, _ = alignment(self.sample, traj, self.source, cfg=cfg, timer=Timer())
             classes, spec, _ = rasterize(self.sample.transformed(T), self.source, cfg, Timer())
         except ValueError as err:  # e.g. no point in the height band yet: the view waits, mapping goes on
-            log.info("live view: no provisional map at %d keyframes (%s)", len(self.sample.chunks), err)
+            log.info("live view: no provisional map at %d keyframes (%s)", self.keyframes, err)
             return
         self.viewer.transform("world/input", T)
         centres = np.array(self.centres) @ T[:3, :3].T + T[:3, 3]
@@ -126,6 +143,8 @@ class MapView:
             v.time(traj.indices[-1])
             v.transform("world/input", map_from_input)
             centres = np.array([P[:3, 3] for P in traj.poses])
+            for piece in range(-(-self.keyframes // self.cfg.rerun.grid_every)):
+                v.clear(_piece_entity(piece))
             v.line("world/input/trajectory", centres)
             for chunk in self.sample.chunks:
                 v.clear(_cloud_entity(chunk.keyframe))
@@ -139,6 +158,10 @@ class MapView:
 
 def _cloud_entity(keyframe: int) -> str:
     return f"world/input/cloud/{keyframe:06d}"
+
+
+def _piece_entity(piece: int) -> str:
+    return f"world/input/trajectory/{piece:05d}"
 
 
 def open_map_view(

@@ -84,9 +84,19 @@ def test_the_recording_holds_every_keyframe_and_the_final_map(mapped) -> None:
         logged, cleared = rows[f"world/input/cloud/{k:06d}"]
         assert len(logged["Points3D:positions"]) == 300 and set(logged["Points3D:class_ids"]) <= {0, 1, 2, 3}
         assert cleared["Clear:is_recursive"] == [False] and cleared["frame"] == keyframes[-1]
-    # the trajectory grows with the frames and ends as the final poses
-    strips = [r["LineStrips3D:strips"][0] for r in rows["world/input/trajectory"]]
-    assert [len(s) for s in strips[:-1]] == list(range(1, 12)) and len(strips[-1]) == 11
+    # the trajectory grows in pieces of grid_every keyframes, each starting where the last ended,
+    # cleared at the end for the final poses
+    pieces = [rows[f"world/input/trajectory/{p:05d}"] for p in range(3)]
+    assert [[len(r["LineStrips3D:strips"][0]) for r in p[:-1]] for p in pieces] == [
+        [1, 2, 3, 4],
+        [2, 3, 4, 5],
+        [2, 3, 4],
+    ]
+    assert all(p[-1]["Clear:is_recursive"] == [False] for p in pieces)
+    joined = np.concatenate([p[-2]["LineStrips3D:strips"][0][k > 0 :] for k, p in enumerate(pieces)])
+    (final,) = rows["world/input/trajectory"]
+    np.testing.assert_allclose(joined, final["LineStrips3D:strips"][0], atol=1e-6)
+    np.testing.assert_allclose(joined, [P[:3, 3] for P in live.trajectory.poses], atol=1e-5)
     # the growing grid: after keyframes 4 and 8, then the map itself (unknown as UNSEEN, top row = largest y)
     grids = rows["map/grid"]
     assert [r["frame"] for r in grids] == [keyframes[3], keyframes[7], keyframes[-1]]
@@ -115,6 +125,30 @@ def test_the_online_mapper_logs_cameras_and_trajectory_and_its_map_at_the_end(ma
     ]  # it keeps no cloud
     classes = result.grid.classes.astype(np.int64)
     np.testing.assert_array_equal(_image(rows["map/grid"][-1]), np.where(classes < 0, UNSEEN, classes)[::-1])
+
+
+def test_the_views_cloud_sample_is_thinned_to_its_cap() -> None:
+    from mapping.cloud import CloudChunk, SemanticCloud
+    from mapping.live_view import thin
+
+    chunks = [
+        CloudChunk(
+            np.full((n, 3), k, np.float32),
+            np.zeros((n, 3), np.uint8),
+            np.zeros((n, 4), np.float32),
+            keyframe=k,
+        )
+        for k, n in enumerate((100, 300, 40))
+    ]
+    thinned = thin(SemanticCloud(chunks), 200)
+    assert [len(c) for c in thinned.chunks] == [25, 75, 10] and [c.keyframe for c in thinned.chunks] == [
+        0,
+        1,
+        2,
+    ]
+    assert all((c.points == k).all() for k, c in enumerate(thinned.chunks))
+    kept = thin(SemanticCloud(chunks), 440).chunks  # within the cap: as it was
+    assert len(kept) == 3 and all(a is b for a, b in zip(kept, chunks))
 
 
 def test_an_unwritable_recording_is_one_error_naming_the_key(tmp_path) -> None:
