@@ -35,7 +35,6 @@ from mapping.config import DEFAULT_SEQUENCE, InferRGBDConfig
 from mapping.geometry import backproject
 from mapping.ground import bed_yaw, ground_transform, ransac_plane, yaw_matrix
 from mapping.live_view import MapView, open_map_view
-from mapping.measure import map_accuracy, measure_map
 from mapping.odometry import KeyframeSelector, RGBDOdometry, trajectory_errors
 from mapping.raster import (
     GridSpec,
@@ -494,6 +493,10 @@ def evaluate(
     shares: np.ndarray | None = None,
 ) -> dict:
     """Trajectory error (estimated vs the sequence's poses) and map scores vs the twin's truth."""
+    # here, not at the top: the scores import torch (core.metrics), which the online mapper on a
+    # robot (mapping.online builds on this module) must not need
+    from mapping.measure import map_accuracy, measure_map
+
     metrics: dict = {}
     world_from_input = np.eye(4) if not estimated else None
     if estimated and seq.poses is not None:

@@ -4,7 +4,10 @@ bad keyframes skipped with the map kept."""
 from __future__ import annotations
 
 import logging
+import subprocess
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -163,3 +166,18 @@ def test_online_options_are_checked() -> None:
         to_typed({"online": {"enabled": True}, "fusion": {"voxel_size": 0.05}}, InferRGBDConfig)
     with pytest.raises(ConfigError, match="online.max_speed"):
         to_typed({"online": {"max_speed": 0}}, InferRGBDConfig)
+
+
+def test_the_robots_mapper_needs_no_torch(floor) -> None:
+    """The robot runs the bundle (onnxruntime) and this class: mapping a sequence with it, map
+    included, never imports torch."""
+    code = (
+        "import sys; from mapping.online import OnlineMapper; from mapping.readers import open_sequence; "
+        "from mapping.semantics import LabelSource; "
+        f"s = open_sequence({str(floor)!r}); m = OnlineMapper(s.intrinsics, LabelSource()); "
+        "[m.add(f, f.pose) for f in s.frames()]; assert m.grid().classes.max() >= 0; "
+        "assert 'torch' not in sys.modules, 'torch was imported'"
+    )
+    subprocess.run(
+        [sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1], check=True, timeout=300
+    )
