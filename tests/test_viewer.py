@@ -127,6 +127,21 @@ def test_the_online_mapper_logs_cameras_and_trajectory_and_its_map_at_the_end(ma
     np.testing.assert_array_equal(_image(rows["map/grid"][-1]), np.where(classes < 0, UNSEEN, classes)[::-1])
 
 
+def test_label_images_are_the_scores_argmax_at_the_logged_size() -> None:
+    from mapping.live_view import label_image
+    from mapping.semantics import PixelSemantics
+
+    scores = np.zeros((4, 2, 3), np.float32)  # a 1/4 grid of an 8 x 12 frame: class = column
+    for col in range(3):
+        scores[col, :, col] = 1.0
+    valid = np.ones((8, 12), bool)
+    valid[:4, :6] = False
+    labels = label_image(PixelSemantics(scores, None, (8, 12), valid), 2)
+    expected = np.repeat(np.array([[0, 1, 2]]), 2, axis=1).repeat(4, axis=0)  # each grid cell: 2 x 2 logged
+    expected[:2, :3] = UNSEEN
+    np.testing.assert_array_equal(labels, expected)
+
+
 def test_the_views_cloud_sample_is_thinned_to_its_cap() -> None:
     from mapping.cloud import CloudChunk, SemanticCloud
     from mapping.live_view import thin
