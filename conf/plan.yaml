@@ -25,7 +25,7 @@ search:
   max_expansions: 50000000
   time_budget_s: 30.0
   prune_dead_ends: true     # exact: skip moves into runs where the robot can never turn (beds); unused with shifts
-  landmarks: 8              # exact lower bounds from distances to 8 landmarks added to the heuristic (0 = off)
+  landmarks: 2              # exact lower bounds from distances to 2 landmarks added to the heuristic (0 = off)
   lateral_shift_cells: 0    # shift one cell sideways over this many cells to follow a drifting furrow (0 = off)
   bed_motion: row           # row: work a bed along its fitted rows at their angle; lattice: on the 8 headings
 

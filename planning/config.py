@@ -82,7 +82,7 @@ class SearchConfig:
     max_expansions: int = 50_000_000
     time_budget_s: float = 30.0
     prune_dead_ends: bool = True  # exact: skip moves into runs where the robot can never turn
-    landmarks: int = 8  # exact landmark lower bounds added to the heuristic (planning/landmarks.py); 0 = off
+    landmarks: int = 2  # exact landmark lower bounds added to the heuristic (planning/landmarks.py); 0 = off
     lateral_shift_cells: int = 0  # shift one cell sideways over this many (planning/primitives.py); 0 = off
     bed_motion: str = "row"  # row: along the fitted rows (planning/rows.py); lattice: on the 8 headings
 

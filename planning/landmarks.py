@@ -1,20 +1,24 @@
-"""Landmark lower bounds (ALT) for SC-A*: exact distances on a relaxed cell graph, once per map.
+"""Landmark lower bounds (ALT) for SC-A*: exact distances on a relaxed state graph, once per map.
 
-The relaxed graph has a node per cell where some heading satisfies Theta and an edge between
-8-neighbours when one heading is valid at both cells along that direction (a forward or a
-backward move), plus an edge for every lateral shift, both ways. Its weights are integers no
-larger than the cheapest real action between the cells, in units of ``step * resolution /
-AXIS_UNITS``: ``AXIS_UNITS`` for an axis move, ``DIAGONAL_UNITS`` (``< sqrt(2) * AXIS_UNITS``) for
-a diagonal one, ``floor(sqrt(K^2 + 1) * AXIS_UNITS)`` for a shift; turns and the edge cost count
-0. Every path of the robot maps onto a walk of the relaxed graph that costs no more, so the
-relaxed distance ``d`` is a lower bound of the plan's cost, and for a landmark ``L`` the
-triangle inequality gives ``cost(c, goal) >= |d(L, c) - d(L, goal)|``: admissible and, since it
-changes by at most an edge's weight along an edge, consistent. Distances are integers, so the
-bound has no rounding of its own.
+The relaxed graph merges each heading ``h`` with ``h + 4`` (the same line of motion: backing up
+costs at least as much as driving forward) into an axis class ``a = h mod 4``: a node per cell
+and class where one of the two headings satisfies Theta. Edges: a move between 8-neighbours
+along the class' direction when one of its headings is valid at both cells, a turn between
+classes ``a`` and ``a + 1`` of a cell where one of the two turns (``h`` to ``h + 1``, ``h + 4`` to
+``h + 5``) is allowed, and a lateral shift, both ways. Weights are integers no larger than the
+real action's cost, in units of ``step * resolution / AXIS_UNITS``: ``AXIS_UNITS`` for an axis
+move, ``DIAGONAL_UNITS`` (``< sqrt(2) * AXIS_UNITS``) for a diagonal one, ``floor(sqrt(K^2 + 1)
+* AXIS_UNITS)`` for a shift, ``turn_units`` for a turn; the edge cost counts 0. Every path of the
+robot maps onto a walk of the relaxed graph that costs no more, so the relaxed distance ``d`` is
+a lower bound of the plan's cost, and for a landmark ``L`` the triangle inequality gives
+``cost(s, goal) >= |d(L, s) - d(L, goal)|``: admissible and, since it changes by at most an
+edge's weight along an edge, consistent. Distances are integers, so the bound has no rounding of
+its own. Counting the turns matters: without them the bound misses the turns of a long leg, and
+on wide paved paths the search then expands every heading of every cell within that gap.
 
-Landmarks are picked farthest first (each the cell farthest from those picked so far), which
-puts them at the ends of the map's corridors, where the bound is tight for legs that drive away
-from or towards them.
+Landmarks are picked farthest first (each the cell farthest from those picked so far, starting
+from a cell where the robot may turn), which puts them at the ends of the map's corridors, where
+the bound is tight for legs that drive away from or towards them.
 """
 
 from __future__ import annotations
@@ -32,8 +36,16 @@ UNREACHED = np.uint32(0xFFFFFFFF)
 
 
 def shift_units(shift_cells: int) -> int:
-    """Relaxed weight of a lateral shift: its length rounded down (turns count 0)."""
+    """Relaxed weight of a lateral shift: its length rounded down (its small turns count 0)."""
     return math.floor(math.sqrt(shift_cells * shift_cells + 1.0) * AXIS_UNITS)
+
+
+def turn_units(turn: float, unit: float) -> int:
+    """Relaxed weight of a 45-degree turn costing ``turn``: the most units of ``unit`` not above it."""
+    w = math.floor(turn / unit)
+    while w > 0 and w * unit > turn:
+        w -= 1
+    return w
 
 
 @nb.njit(cache=True, inline="always")
@@ -78,54 +90,65 @@ def _heap_pop(heap: np.ndarray, size: int) -> tuple[int, int]:
 @nb.njit(cache=True)
 def relaxed_distances(
     state_ok: np.ndarray,
+    turn_ok: np.ndarray,
     shift_ok: np.ndarray,
     shift_moves: np.ndarray,
     shift_w: int,
+    turn_w: int,
     source: int,
     dist: np.ndarray,
-    done: np.ndarray,
 ) -> bool:
-    """Dijkstra on the relaxed graph from cell ``source`` (``iy * nx + ix``) into ``dist`` (uint32
-    per cell in units, ``UNREACHED`` where unreachable; ``done`` is scratch). ``state_ok`` and
-    ``shift_ok`` are laid out ``(iy, ix, h[, k])``; ``shift_moves[h, k]`` is shift ``k``'s
-    ``(dy, dx)`` from axis heading ``h`` (unused when ``shift_w`` is 0). False when a distance
-    did not fit uint32 (``dist`` is then incomplete)."""
+    """Dijkstra on the relaxed graph from every class of cell ``source`` (``iy * nx + ix``) into
+    ``dist[iy, ix, a]`` (uint32 units, ``UNREACHED`` where unreachable). The tables are laid out
+    ``(iy, ix, h[, k])``; ``shift_moves[h, k]`` is shift ``k``'s ``(dy, dx)`` from axis heading
+    ``h`` (unused when ``shift_w`` is 0). False when a distance did not fit uint32."""
     ny, nx, _ = state_ok.shape
     dist[:] = UNREACHED
-    done[:] = False
-    bits = 1  # heap key = distance << bits | cell
-    while (1 << bits) < ny * nx:
+    bits = 1  # heap key = distance << bits | node, node = cell * 4 + class
+    while (1 << bits) < 4 * ny * nx:
         bits += 1
     mask = (1 << bits) - 1
     heap = np.empty(1024, np.int64)
-    dist[source] = 0
-    heap[0] = source
-    size = 1
+    size = 0
+    sy, sx = source // nx, source % nx
+    for a in range(4):
+        if state_ok[sy, sx, a] or state_ok[sy, sx, a + 4]:
+            dist[sy, sx, a] = 0
+            heap, size = _heap_push(heap, size, source * 4 + a)
     while size > 0:
         key, size = _heap_pop(heap, size)
-        c = key & mask
-        if done[c]:
-            continue
-        done[c] = True
+        node = key & mask
         d = key >> bits
+        c, a = node >> 2, node & 3
         iy = c // nx
         ix = c - iy * nx
-        for m in range(8 + (8 * shift_ok.shape[3] if shift_w else 0)):
-            if m < 8:
-                yy = iy + MOVE_DY[m]
-                xx = ix + MOVE_DX[m]
+        if d > dist[iy, ix, a]:
+            continue  # a stale entry: the node was reached cheaper
+        n_shifts = 4 * shift_ok.shape[3] if shift_w and a % 2 == 0 else 0  # 2 headings, 2 ways
+        for m in range(4 + n_shifts):
+            b = a
+            if m < 2:  # a move along the class' direction, forward or backward
+                sign = 1 - 2 * m
+                yy = iy + sign * MOVE_DY[a]
+                xx = ix + sign * MOVE_DX[a]
                 if yy < 0 or yy >= ny or xx < 0 or xx >= nx:
                     continue
-                back = (m + 4) % 8
-                if not (state_ok[iy, ix, m] and state_ok[yy, xx, m]) and not (
-                    state_ok[iy, ix, back] and state_ok[yy, xx, back]
+                if not (state_ok[iy, ix, a] and state_ok[yy, xx, a]) and not (
+                    state_ok[iy, ix, a + 4] and state_ok[yy, xx, a + 4]
                 ):
                     continue
-                dn = d + (DIAGONAL_UNITS if m % 2 else AXIS_UNITS)
-            else:  # a shift that starts here or one that ends here, on an axis heading h
-                j = m - 8
+                dn = d + (DIAGONAL_UNITS if a % 2 else AXIS_UNITS)
+            elif m < 4:  # a turn to the next class (a + 1) or the previous one (a - 1)
+                b = (a + 1) % 4 if m == 2 else (a + 3) % 4
+                low = a if m == 2 else b  # turn_ok[low] covers low <-> low + 1
+                if not (turn_ok[iy, ix, low] or turn_ok[iy, ix, low + 4]):
+                    continue
+                yy, xx = iy, ix
+                dn = d + turn_w
+            else:  # a shift that starts here or one that ends here, from axis heading a or a + 4
+                j = m - 4
                 way, j = j % 2, j // 2
-                h, k = 2 * (j // shift_ok.shape[3]), j % shift_ok.shape[3]
+                h, k = a + 4 * (j // shift_ok.shape[3]), j % shift_ok.shape[3]
                 sign = 1 if way == 0 else -1
                 yy = iy + sign * shift_moves[h, k, 0]
                 xx = ix + sign * shift_moves[h, k, 1]
@@ -134,12 +157,11 @@ def relaxed_distances(
                 if not (shift_ok[iy, ix, h, k] if way == 0 else shift_ok[yy, xx, h, k]):
                     continue
                 dn = d + shift_w
-            cn = yy * nx + xx
-            if not done[cn] and dn < dist[cn]:
+            if dn < dist[yy, xx, b]:
                 if dn >= UNREACHED:
                     return False
-                dist[cn] = dn
-                heap, size = _heap_push(heap, size, (dn << bits) | cn)
+                dist[yy, xx, b] = dn
+                heap, size = _heap_push(heap, size, (dn << bits) | ((yy * nx + xx) * 4 + b))
     return True
 
 
@@ -154,6 +176,17 @@ def _farthest(nearest: np.ndarray) -> int:
     return at
 
 
+@nb.njit(cache=True)
+def _nearest_update(nearest: np.ndarray, dist: np.ndarray, first: bool) -> None:
+    """``nearest[cell]``: the least distance over the cell's classes and the landmarks so far."""
+    ny, nx, _ = dist.shape
+    for iy in range(ny):
+        for ix in range(nx):
+            v = min(dist[iy, ix, 0], dist[iy, ix, 1], dist[iy, ix, 2], dist[iy, ix, 3])
+            c = iy * nx + ix
+            nearest[c] = v if first else min(nearest[c], v)
+
+
 def _shift_moves(shift_cells: int) -> np.ndarray:
     moves = np.zeros((8, len(SHIFTS), 2), np.int64)
     if shift_cells:
@@ -163,46 +196,50 @@ def _shift_moves(shift_cells: int) -> np.ndarray:
     return moves
 
 
-def landmark_table(state_ok: np.ndarray, shift_ok: np.ndarray, shift_cells: int, count: int) -> np.ndarray:
-    """``(ny, nx, count)`` uint32 relaxed distances from ``count`` landmarks picked farthest first
-    (``UNREACHED`` where a cell cannot be reached); tables laid out ``(iy, ix, h[, k])``.
+def landmark_table(
+    state_ok: np.ndarray, turn_ok: np.ndarray, shift_ok: np.ndarray, shift_cells: int, turn_w: int, count: int
+) -> np.ndarray:
+    """``(ny, nx, count, 4)`` uint32 relaxed distances (per cell and axis class) from ``count``
+    landmarks picked farthest first, ``UNREACHED`` where a node cannot be reached; a turn weighs
+    ``turn_w`` units (``turn_units``). Tables laid out ``(iy, ix, h[, k])``.
 
-    Raises ValueError where a distance does not fit uint32. A shortest walk visits a cell at most
-    once, so without shifts no distance exceeds ``(cells - 1) * DIAGONAL_UNITS`` (3.0e7 cells fit).
+    Raises ValueError where a distance does not fit uint32. A shortest walk visits a node at most
+    once, so without shifts no distance exceeds ``(4 * cells - 1) * max(DIAGONAL_UNITS, turn_w)``.
     """
     ny, nx, _ = state_ok.shape
-    out = np.full((ny, nx, count), UNREACHED, np.uint32)
+    out = np.full((ny, nx, count, 4), UNREACHED, np.uint32)
     valid = np.flatnonzero(state_ok.reshape(ny * nx, -1).any(1)) if count else []
     if len(valid) == 0:
         return out
-    args = (state_ok, shift_ok, _shift_moves(shift_cells), shift_units(shift_cells) if shift_cells else 0)
-    dist = np.empty(ny * nx, np.uint32)
-    done = np.empty(ny * nx, np.bool_)
+    shift_w = shift_units(shift_cells) if shift_cells else 0
+    args = (state_ok, turn_ok, shift_ok, _shift_moves(shift_cells), shift_w, int(turn_w))
     nearest = np.empty(ny * nx, np.uint32)
-    # the first landmark: the cell farthest from the first valid cell (in its part of the map)
-    source = int(valid[0])
+    # the first landmark: the cell farthest from the first cell where the robot may turn (else the
+    # first valid one): all its classes meet there, so its part of the map is the open one, not a
+    # short run it cannot leave; that search writes where the first landmark's will
+    turnable = np.flatnonzero(turn_ok.reshape(ny * nx, -1).any(1))
+    source = int(turnable[0] if len(turnable) else valid[0])
     for k in range(-1, count):
-        if not relaxed_distances(*args, source, dist, done):
+        dist = out[:, :, max(k, 0)]
+        if not relaxed_distances(*args, source, dist):
             raise ValueError(
                 f"search.landmarks: relaxed distances on this {ny} x {nx} map exceed uint32; use landmarks 0"
             )
-        if k == 0:
-            nearest[:] = dist
-        elif k > 0:
-            np.minimum(nearest, dist, out=nearest)
-        if k >= 0:
-            out[..., k] = dist.reshape(ny, nx)
-        source = _farthest(dist if k < 0 else nearest)
+        _nearest_update(nearest, dist, k <= 0)
+        source = _farthest(nearest)
     return out
 
 
-def goal_bounds(table: np.ndarray, iy: np.ndarray, ix: np.ndarray) -> np.ndarray:
+def goal_bounds(table: np.ndarray, iy: np.ndarray, ix: np.ndarray, heading: int) -> np.ndarray:
     """``(count, 2)`` int64: per landmark the least and the greatest distance of the goal cells
-    ``(iy, ix)`` that it reaches; ``(-1, -1)`` where it reaches none (the landmark is not used)."""
-    values = table[iy, ix].astype(np.int64)  # (cells, count)
+    ``(iy, ix)`` (at ``heading``'s class, or any class when ``heading`` is -1) that it reaches;
+    ``(-1, -1)`` where it reaches none (the landmark is not used)."""
+    values = table[iy, ix].astype(np.int64)  # (cells, count, 4)
+    values = values[..., [heading % 4]] if heading >= 0 else values
+    values = values.transpose(1, 0, 2).reshape(table.shape[2], values.shape[0] * values.shape[2])
     reached = values != int(UNREACHED)
-    lo = np.where(reached, values, np.iinfo(np.int64).max).min(0, initial=np.iinfo(np.int64).max)
-    hi = np.where(reached, values, -1).max(0, initial=-1)
-    none = ~reached.any(0)
-    lo[none] = -1
+    big = np.iinfo(np.int64).max
+    lo = np.where(reached, values, big).min(1, initial=big)
+    hi = np.where(reached, values, -1).max(1, initial=-1)
+    lo[~reached.any(1)] = -1
     return np.stack([lo, hi], 1)

@@ -9,7 +9,7 @@ import numpy as np
 
 from core.gridmap import SemanticGridMap
 from planning.constraint import ConstraintTables, compute_tables, describe, edge_counts, violations_of
-from planning.landmarks import AXIS_UNITS, goal_bounds, landmark_table
+from planning.landmarks import AXIS_UNITS, goal_bounds, landmark_table, turn_units
 from planning.primitives import ACTION_NAMES, SHIFT_LEFT, Costs, shift_body_angle, shift_offsets
 from planning.robot import N_HEADINGS, Robot, footprint, heading_angle, heading_index
 from planning.rows import drive_cost, drive_waypoints
@@ -93,7 +93,11 @@ class SCAStar:
         self._dead = np.zeros((1, 1, 8), np.uint8)  # (1, 1, 8): no pruning
         if prune_dead_ends and not self.shift_cells:
             self._dead = dead_ends(self._state_ok, self._turn_ok)
-        self._landmarks = landmark_table(self._state_ok, self._shift_ok, self.shift_cells, int(landmarks))
+        self._landmark_unit = self.costs.step * grid.resolution / AXIS_UNITS
+        self._landmarks = landmark_table(
+            self._state_ok, self._turn_ok, self._shift_ok, self.shift_cells,
+            turn_units(self.costs.turn, self._landmark_unit), int(landmarks),
+        )
         self.precompute_s = time.perf_counter() - start
         compile_search()
         self._search = SearchState(grid.shape)
@@ -173,7 +177,7 @@ class SCAStar:
             self._dead,
             self._landmarks,
             self._landmark_bounds(box, cells),
-            c.step * res / AXIS_UNITS,
+            self._landmark_unit,
             s0,
             box,
             cells,
@@ -224,9 +228,9 @@ class SCAStar:
         return PlanResult(self.name, OK, drive_waypoints(drive), cost)
 
     def _landmark_bounds(self, box: np.ndarray, cells: np.ndarray) -> np.ndarray:
-        """Per landmark the goal cells' least and greatest relaxed distance (planning/landmarks.py)."""
+        """Per landmark the goal states' least and greatest relaxed distance (planning/landmarks.py)."""
         dy, dx = np.nonzero(cells)
-        return goal_bounds(self._landmarks, box[1] + dy, box[3] + dx)
+        return goal_bounds(self._landmarks, box[1] + dy, box[3] + dx, int(box[0]))
 
     def _failure_status(self, status: int) -> str:
         return BUDGET_EXHAUSTED if status in (OUT_OF_EXPANSIONS, OUT_OF_TIME) else UNREACHABLE

@@ -171,14 +171,14 @@ def _take_tile(
 
 
 @nb.njit(cache=True, inline="always")
-def _landmark_bound(lm: np.ndarray, bounds: np.ndarray, iy: int, ix: int) -> int:
-    """Largest landmark lower bound at the cell, in relaxed units (planning/landmarks.py)."""
+def _landmark_bound(lm: np.ndarray, bounds: np.ndarray, iy: int, ix: int, h: int) -> int:
+    """Largest landmark lower bound at the state, in relaxed units (planning/landmarks.py)."""
     best = 0
     for k in range(lm.shape[2]):
         lo = bounds[k, 0]
         if lo < 0:
             continue
-        d = np.int64(lm[iy, ix, k])
+        d = np.int64(lm[iy, ix, k, h & 3])
         if d == 0xFFFFFFFF:
             continue
         v = d - bounds[k, 1] if d > bounds[k, 1] else lo - d
@@ -189,11 +189,12 @@ def _landmark_bound(lm: np.ndarray, bounds: np.ndarray, iy: int, ix: int) -> int
 
 @nb.njit(cache=True, inline="always")
 def _heuristic(
-    iy: int, ix: int, goal: np.ndarray, resolution: float, step: float, lm: np.ndarray, bounds: np.ndarray,
-    unit: float,
+    iy: int, ix: int, h: int, goal: np.ndarray, resolution: float, step: float, lm: np.ndarray,
+    bounds: np.ndarray, unit: float,
 ) -> float:
     """``step`` x the Euclidean distance to the goal's box, or the landmark bound where larger."""
-    return max(step * euclidean_to_box(iy, ix, goal, resolution), unit * _landmark_bound(lm, bounds, iy, ix))
+    euclid = step * euclidean_to_box(iy, ix, goal, resolution)
+    return max(euclid, unit * _landmark_bound(lm, bounds, iy, ix, h))
 
 
 @nb.njit(cache=True)
@@ -233,7 +234,7 @@ def sc_astar_kernel(
     ``dead_ends``, or ``(1, 1, 8)`` for the plain Algorithm 2) lets it skip moves into
     cul-de-sacs. All tables are laid out ``(iy, ix, h)`` so that the states of one cell share a
     cache line; state ``s = (iy * nx + ix) * 8 + h``. The heuristic, the Euclidean distance to
-    the goal's box, is admissible for every cell in it; with landmarks (``lm[iy, ix, k]``, the
+    the goal's box, is admissible for every cell in it; with landmarks (``lm[iy, ix, k, h % 4]``, the
     goal's least and greatest distance ``lm_bounds[k]``, ``lm_unit`` metres per unit:
     planning/landmarks.py) the larger of the two bounds, admissible and consistent too.
     ``index``, ``tiles_x`` and the pool ``g_pool``, ``record``, ``tile_of`` are a
@@ -255,13 +256,12 @@ def sc_astar_kernel(
     r0 = _in_tile(start[1], start[2], start[0])
     g_pool[0, r0] = 0.0
     record[0, r0] = START
-    h0 = _heuristic(start[1], start[2], goal, resolution, step, lm, lm_bounds, lm_unit)
+    h0 = _heuristic(start[1], start[2], start[0], goal, resolution, step, lm, lm_bounds, lm_unit)
     heap, size = heap_push(heap, size, h0, h0, s0)
     status = EXHAUSTED
     expansions = 0
     goal_state = -1
     while size > 0:
-        h_cell = heap[0, 1]  # the heuristic of the popped state's cell, which its turns share
         s, size = heap_pop(heap, size)
         h = s & 7
         cell = s >> 3
@@ -340,10 +340,7 @@ def sc_astar_kernel(
                     n_used, g_pool, record, tile_of = _take_tile(index, tile, n_used, g_pool, record, tile_of)
                 g_pool[sl, rn] = tentative
                 record[sl, rn] = a
-                if yy == iy and xx == ix:  # a turn
-                    hv = h_cell
-                else:
-                    hv = _heuristic(yy, xx, goal, resolution, step, lm, lm_bounds, lm_unit)
+                hv = _heuristic(yy, xx, hn, goal, resolution, step, lm, lm_bounds, lm_unit)
                 heap, size = heap_push(heap, size, tentative + hv, hv, (yy * nx + xx) * 8 + hn)
     cost = np.inf
     n_path = 0
@@ -395,7 +392,7 @@ def compile_search() -> None:
         np.zeros((3, 3, 8, 4), np.bool_),
         np.zeros((3, 3, 8), np.int32),
         np.zeros((1, 1, 8), np.uint8),
-        np.zeros((3, 3, 1), np.uint32),
+        np.zeros((3, 3, 1, 4), np.uint32),
         np.zeros((1, 2), np.int64),
         1.0,
         np.array([0, 1, 1]),

@@ -20,6 +20,7 @@ from planning.landmarks import (
     landmark_table,
     relaxed_distances,
     shift_units,
+    turn_units,
 )
 from planning.primitives import MOVE_DX, MOVE_DY, SHIFT_RIGHT_BACK, Costs
 from planning.robot import Robot
@@ -83,24 +84,34 @@ def test_search_tiles_grow_cover_partial_edges_and_reset() -> None:
     assert (search.index == -1).all()
 
 
-def test_relaxed_distances_on_an_open_floor_are_octile() -> None:
-    """On an open floor, where every heading is valid (a rectangle) a cell reaches every other
-    straight: the relaxed distance is the octile distance in units (99 per axis step, 140 per
-    diagonal one); nearer the border, where only the axis headings fit, it is longer."""
+def test_relaxed_distances_on_an_open_floor_are_octile_plus_a_turn() -> None:
+    """On an open floor, where every heading and turn is valid (a rectangle) a cell reaches every
+    other by one straight run or two: the relaxed distance (the least over the axis classes) is the
+    octile distance in units (99 per axis step, 140 per diagonal one) plus one 45-degree turn where
+    both runs are needed; nearer the border, where fewer headings fit, it is longer."""
     grid = SemanticGridMap(np.full((20, 30), PATH, np.int8), RES)
-    ok, _, shift = compute_tables(grid, ROBOT).cell_major()
-    dist = np.empty(600, np.uint32)
-    relaxed_distances(ok, shift, _shift_moves(0), 0, 5 * 30 + 7, dist, np.empty(600, np.bool_))
+    ok, turn, shift = compute_tables(grid, ROBOT).cell_major()
+    turn_w = turn_units(Costs().turn, RES / AXIS_UNITS)
+    assert turn_w == 198  # 0.2 at 0.1 m / 99 a unit
+    dist = np.empty((20, 30, 4), np.uint32)
+    assert relaxed_distances(ok, turn, shift, _shift_moves(0), 0, turn_w, 5 * 30 + 7, dist)
     iy, ix = np.mgrid[:20, :30]
     dy, dx = np.abs(iy - 5), np.abs(ix - 7)
     octile = DIAGONAL_UNITS * np.minimum(dy, dx) + AXIS_UNITS * np.abs(dy - dx)
-    dist = dist.reshape(20, 30)
-    everywhere, valid = ok.all(2), ok.any(2)
-    assert everywhere[5, 7] and everywhere.sum() > 200
-    assert (dist[everywhere] == octile[everywhere]).all()
+    expected = octile + turn_w * ((dy != dx) & (dy > 0) & (dx > 0))
+    least = dist.min(2)
+    everywhere, valid = ok.all(2) & turn.all(2), ok.any(2)
+    assert everywhere[5, 7] and everywhere.sum() > 150
+    assert (least[everywhere] == expected[everywhere]).all()
     border = valid & ~everywhere
-    assert (dist[valid] >= octile[valid]).all() and (dist[border] > octile[border]).any()
-    assert (dist[~valid] == UNREACHED).all()  # the border, where a track leaves the map
+    assert (least[valid] >= octile[valid]).all() and (least[border] > expected[border]).any()
+    assert (least[~valid] == UNREACHED).all()  # the border, where a track leaves the map
+    # the class that arrives: along the run's direction, so a straight run east is class 0 only
+    assert dist[5, 20, 0] == 13 * AXIS_UNITS and dist[5, 20, 1] == 13 * AXIS_UNITS + turn_w
+
+
+def ours_turn_w(costs: Costs) -> int:
+    return turn_units(costs.turn, costs.step * RES / AXIS_UNITS)
 
 
 def _random_map(seed: int) -> SemanticGridMap:
@@ -118,18 +129,19 @@ def test_landmark_bound_is_admissible_consistent_and_keeps_costs(seed: int) -> N
     plain = SCAStar(grid, ROBOT, costs, check_turn_sweep=False)
     ours = SCAStar(grid, ROBOT, costs, check_turn_sweep=False, landmarks=3)
     table = ours._landmarks
-    assert table.shape == (*grid.shape, 3) and table.dtype == np.uint32
+    assert table.shape == (*grid.shape, 3, 4) and table.dtype == np.uint32
     # consistency: along every relaxed edge a landmark's distance changes by at most the edge's weight
-    ok = ours._state_ok
-    for h in range(4):
-        dy, dx = int(MOVE_DY[h]), int(MOVE_DX[h])
-        a = ok[max(0, -dy) : 24 - max(0, dy), max(0, -dx) : 28 - max(0, dx)]
-        b = ok[max(0, dy) : 24 + min(0, dy), max(0, dx) : 28 + min(0, dx)]
-        joined = (a[..., h] & b[..., h]) | (a[..., h + 4] & b[..., h + 4])
-        da = table[max(0, -dy) : 24 - max(0, dy), max(0, -dx) : 28 - max(0, dx)].astype(np.int64)
-        db = table[max(0, dy) : 24 + min(0, dy), max(0, dx) : 28 + min(0, dx)].astype(np.int64)
-        weight = DIAGONAL_UNITS if h % 2 else AXIS_UNITS
-        assert (np.abs(da - db)[joined] <= weight).all()
+    ok, turn, _ = ours.tables.cell_major()
+    lm = table.astype(np.int64)
+    for a in range(4):
+        dy, dx = int(MOVE_DY[a]), int(MOVE_DX[a])
+        here = (slice(max(0, -dy), 24 - max(0, dy)), slice(max(0, -dx), 28 - max(0, dx)))
+        there = (slice(max(0, dy), 24 + min(0, dy)), slice(max(0, dx), 28 + min(0, dx)))
+        joined = (ok[here][..., a] & ok[there][..., a]) | (ok[here][..., a + 4] & ok[there][..., a + 4])
+        weight = DIAGONAL_UNITS if a % 2 else AXIS_UNITS
+        assert (np.abs(lm[here][..., a] - lm[there][..., a])[joined] <= weight).all()
+        turnable = turn[..., a] | turn[..., a + 4]  # classes a <-> a + 1
+        assert (np.abs(lm[..., a] - lm[..., (a + 1) % 4])[turnable] <= ours_turn_w(costs)).all()
     rng = np.random.default_rng(seed)
     valid = np.argwhere(ours.tables.state_ok)
     unit = costs.step * RES / AXIS_UNITS
@@ -145,20 +157,27 @@ def test_landmark_bound_is_admissible_consistent_and_keeps_costs(seed: int) -> N
         compared += 1
         assert fast.cost == pytest.approx(exact.cost, abs=1e-9)
         box, cells, _ = ours._goal_set(goal)
-        bound = unit * _landmark_bound(table, ours._landmark_bounds(box, cells), y0, x0)
+        bound = unit * _landmark_bound(table, ours._landmark_bounds(box, cells), y0, x0, h0)
         assert bound <= exact.cost + 1e-9
     assert compared >= 10
 
 
 def test_landmarks_are_farthest_first_and_off_by_default() -> None:
     grid = SemanticGridMap(np.full((12, 40), PATH, np.int8), RES)
-    ok, _, shift = compute_tables(grid, ROBOT).cell_major()
-    table = landmark_table(ok, shift, 0, 2)
-    zero = np.argwhere(table == 0)  # each landmark's own cell
-    assert len(zero) == 2
-    # first valid cell (1, 1): the farthest valid cell is the opposite corner (10, 38), then back at (1, 1)
-    assert {(int(y), int(x), int(k)) for y, x, k in zero} == {(10, 38, 0), (1, 1, 1)}
-    assert SCAStar(grid, ROBOT)._landmarks.shape == (12, 40, 0)
+    ok, turn, shift = compute_tables(grid, ROBOT).cell_major()
+    table = landmark_table(ok, turn, shift, 0, 198, 2)
+    sources = sorted({(int(k), int(y), int(x)) for y, x, k, _ in np.argwhere(table == 0)})  # landmark cells
+    assert [k for k, _, _ in sources] == [0, 1]
+    (_, y0, x0), (_, y1, x1) = sources
+    # the first: the cell farthest from the first cell where the robot may turn; the second: farthest
+    # from the first
+    seed = np.empty((12, 40, 4), np.uint32)
+    relaxed_distances(ok, turn, shift, _shift_moves(0), 0, 198, int(np.flatnonzero(turn.any(2))[0]), seed)
+    for dist, (y, x) in ((seed, (y0, x0)), (table[:, :, 0], (y1, x1))):
+        least = dist.min(2).astype(np.int64)
+        assert least[y, x] == least[least != int(UNREACHED)].max()
+    assert abs(x1 - x0) >= 35  # at the two ends of the 40-cell floor
+    assert SCAStar(grid, ROBOT)._landmarks.shape == (12, 40, 0, 4)
 
 
 def test_cell_major_tables_are_the_storage() -> None:
