@@ -9,9 +9,10 @@ across-bed weights, geometry with free space):
 1. ``OnlineMapper.add`` per keyframe once the map frame is fixed: back-projection and the
    score and class-share sums (the goal's scope: ``raster.geometry=false``, ``fusion.rho=0``);
    with the terrain sums and free-space rays (``rho=0``); with the defaults (the keyframe's
-   noise filter too). References: the batch's fusion of the same frames into a
-   ``SemanticCloud`` (back-projection and the cloud's chunk, nothing summed), and the batch's
-   whole work per keyframe (fusion, then noise filter, alignment, raster, shares, geometry).
+   noise filter too); the three and the reference in turns, keyframe by keyframe. References:
+   the batch's fusion of the same keyframe into a ``SemanticCloud`` (back-projection and the
+   cloud's chunk, nothing summed), and the batch's whole work per keyframe on the 40 (fusion,
+   then noise filter, alignment, raster, shares, geometry).
 2. Memory after 1 000 and 10 000 keyframes (defaults) driving the same 4 m back and forth: the
    mapper's sums and the process's resident memory, against the batch cloud's bytes per keyframe.
 3. The map of one pass: mIoU against the twin's true raster, online (rho per keyframe) and batch
@@ -40,7 +41,7 @@ from mapping.semantics import LabelSource
 
 FRAMES = 40
 LONG = (1000, 10000)
-SHORT = 400  # keyframes timed per configuration besides the long drive
+SHORT = 1000  # keyframes of the three configurations in turns
 
 
 def return_leg(n: int):
@@ -115,37 +116,58 @@ def miou(classes: np.ndarray, spec, T: np.ndarray, truth, table) -> float:
     return map_accuracy(grid, truth, np.linalg.inv(T))["miou"]
 
 
-def drive(frames, sems, K, cfg: InferRGBDConfig, source, keyframes: int, marks=()) -> dict:
-    """``keyframes`` keyframes over the frames back and forth (a later timestamp each): per-add
+def drive(frames, sems, K, cfgs: dict[str, InferRGBDConfig], source, keyframes: int, marks=()) -> dict:
+    """``keyframes`` keyframes over the frames back and forth (a later timestamp each), into one
+    mapper per config in turns, and the batch's fusion of each into a cloud of its own (the
+    reference) in the same turns, so that the load of the machine falls on all alike: per-add
     wall and CPU time once the frame is fixed, bytes held after each of ``marks`` keyframes."""
-    mapper = OnlineMapper(K, source, cfg)
+    mappers = {name: OnlineMapper(K, source, cfg) for name, cfg in cfgs.items()}
+    f = next(iter(cfgs.values())).fusion
     order = list(range(len(frames))) + list(range(len(frames) - 2, 0, -1))
-    wall, cpu, memory = [], [], {}
+    wall = {name: [] for name in [*cfgs, "batch"]}
+    cpu = {name: [] for name in wall}
+    memory = {name: {} for name in cfgs}
+
+    def batch_fusion(frame: Frame, sem) -> None:
+        bp = backproject(frame.depth, K, frame.pose, f.stride, f.min_depth, f.max_depth)
+        SemanticCloud().add_frame(bp, frame.rgb, sem, frame.index)
+
+    def timed(name: str, fn, *args) -> None:
+        t0, c0 = time.perf_counter(), time.process_time()
+        fn(*args)
+        wall[name].append(time.perf_counter() - t0)
+        cpu[name].append(time.process_time() - c0)
+
     for n in range(keyframes):
         k = order[n % len(order)]
         frame = replace(frames[k], index=n, timestamp=0.1 * n)
-        fixed = mapper.fixed_after is not None
-        t0, c0 = time.perf_counter(), time.process_time()
-        mapper.add(frame, frame.pose, sems[k])
-        if fixed:
-            wall.append(time.perf_counter() - t0)
-            cpu.append(time.process_time() - c0)
-        if n + 1 in marks:
-            memory[n + 1] = {"sums_bytes": mapper.nbytes, "rss_bytes": rss_bytes()}
-    start = time.perf_counter()
-    grid = mapper.grid()
-    grid_ms = 1000 * (time.perf_counter() - start)
-    return {
-        "ms_median": 1000 * float(np.median(wall)),
-        "ms_mean": 1000 * float(np.mean(wall)),
-        "cpu_ms_median": 1000 * float(np.median(cpu)),
-        "timed": len(wall),
-        "skipped": sum(mapper.skipped.values()),
-        "memory": memory,
-        "grid_ms": grid_ms,
-        "cells": int(grid.classes.size),
-        "fixed_after_m": mapper.fixed_after,
-    }
+        for name, mapper in mappers.items():
+            if mapper.fixed_after is None:  # the keyframes before and the one fixing the frame
+                mapper.add(frame, frame.pose, sems[k])
+            else:
+                timed(name, mapper.add, frame, frame.pose, sems[k])
+            if n + 1 in marks:
+                memory[name][n + 1] = {"sums_bytes": mapper.nbytes, "rss_bytes": rss_bytes()}
+        timed("batch", batch_fusion, frame, sems[k])
+    out = {}
+    for name in wall:
+        out[name] = {
+            "ms_median": 1000 * float(np.median(wall[name])),
+            "ms_mean": 1000 * float(np.mean(wall[name])),
+            "cpu_ms_median": 1000 * float(np.median(cpu[name])),
+            "timed": len(wall[name]),
+        }
+    for name, mapper in mappers.items():
+        start = time.perf_counter()
+        grid = mapper.grid()
+        out[name].update(
+            grid_ms=1000 * (time.perf_counter() - start),
+            cells=int(grid.classes.size),
+            skipped=sum(mapper.skipped.values()),
+            memory=memory[name],
+            fixed_after_m=mapper.fixed_after,
+        )
+    return out
 
 
 def main() -> None:
@@ -170,18 +192,17 @@ def main() -> None:
     miou_batch = miou(batch["classes"], batch["spec"], batch["T"], truth, table_)
     miou_live = miou(live.classes, live.spec, live.map_from_input, truth, table_)
     configs = {
-        "sums": {"fusion": {"rho": 0}, "raster": {"geometry": False}},
-        "terrain": {"fusion": {"rho": 0}},
+        "sums": to_typed({"fusion": {"rho": 0}, "raster": {"geometry": False}}, InferRGBDConfig),
+        "terrain": to_typed({"fusion": {"rho": 0}}, InferRGBDConfig),
+        "defaults": cfg,
     }
-    short = {
-        k: drive(frames, sems, K, to_typed(v, InferRGBDConfig), source, SHORT) for k, v in configs.items()
-    }
-    long = drive(frames, sems, K, cfg, source, LONG[-1], LONG)
+    turns = drive(frames, sems, K, configs, source, SHORT)
+    long = drive(frames, sems, K, {"defaults": cfg}, source, LONG[-1], LONG)["defaults"]
     per_keyframe = batch["bytes"] / len(frames)
     m1, m2 = (long["memory"][n] for n in LONG)
     ref = {
-        "reference": batch["fusion_ms"],
-        "reference_name": "batch fusion: back-projection + SemanticCloud chunk",
+        "reference": turns["batch"]["ms_median"],
+        "reference_name": "batch fusion: back-projection + SemanticCloud chunk, in the same turns",
     }
     whole = f"; the batch's whole work: {batch['total_ms']:.1f} ms per keyframe (fusion, end-of-run steps)"
 
@@ -200,21 +221,21 @@ def main() -> None:
     table = [
         timing(
             "online: fusion + score and class-share sums per 640x480 keyframe",
-            short["sums"],
+            turns["sums"],
             "<= 10 ms",
             "raster.geometry=false, fusion.rho=0",
         ),
         timing(
             "online: the same + terrain sums and free-space rays",
-            short["terrain"],
+            turns["terrain"],
             "-",
             "fusion.rho=0; the rays (raster.free_space) are most of the difference",
         ),
         timing(
             "online: infer_rgbd.py defaults (+ the keyframe's noise filter, rho 4)",
-            long,
+            turns["defaults"],
             "-",
-            f"the {LONG[-1]:,}-keyframe drive below",
+            f"{long['ms_median']:.1f} ms over the {LONG[-1]:,}-keyframe drive below",
         ),
         {
             "measure": f"online: per-cell sums after {LONG[1]:,} / {LONG[0]:,} keyframes of the same 4 m",
@@ -284,7 +305,7 @@ def main() -> None:
                     "unit": "x bytes",
                 }
             ],
-            "drives": {**short, "defaults": long},
+            "drives": {"turns": turns, "long": long},
             "batch": {k: batch[k] for k in ("fusion_ms", "total_ms", "bytes")},
             "miou": {"online": miou_live, "batch": miou_batch},
             "equal_at_rho0": bool(equal),
