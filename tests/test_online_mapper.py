@@ -14,9 +14,11 @@ import pytest
 
 from core.config import ConfigError, to_typed
 from mapping import online
+from mapping.cloud import SemanticCloud
 from mapping.config import InferRGBDConfig
+from mapping.geometry import backproject
 from mapping.online import OnlineMapper
-from mapping.pipeline import Timer, fuse_sequence, map_cloud, run
+from mapping.pipeline import Timer, Trajectory, map_cloud, run
 from mapping.readers import open_sequence
 from mapping.semantics import LabelSource
 from tests.test_mapping_pipeline import PATH, _config, write_floor_sequence
@@ -60,22 +62,34 @@ def test_infer_rgbd_online_gives_the_batch_map(tmp_path, floor, weighting) -> No
     assert not (live.out_dir / "semantic_cloud.ply").exists()
 
 
-def test_streamed_keyframes_on_a_growing_grid_give_the_batch_map_in_that_frame(tmp_path, floor, monkeypatch):
+@pytest.mark.parametrize("backwards", [False, True], ids=["along_x", "back_along_x"])
+def test_streamed_keyframes_on_a_growing_grid_give_the_batch_map_in_that_frame(
+    tmp_path, floor, monkeypatch, backwards
+) -> None:
     """The frame fixed after 0.4 m (3 keyframes), the other 8 streamed into a grid that grows by
-    2 cells at a time: classes and shares equal the batch rasterization of the whole cloud in
-    that same map frame."""
+    2 cells at a time (driving back along x it grows at its origin): classes and shares equal the
+    batch rasterization of the same keyframes' cloud in that same map frame."""
     monkeypatch.setattr(online, "GROW_BLOCK", 2)
     cfg = _config(tmp_path, floor, **{"fusion.rho": 0, "online.align_distance": 0.4})
-    mapper, _ = _mapper(floor, cfg)
+    s = open_sequence(floor)
+    frames = list(s.frames())
+    if backwards:
+        frames = [replace(f, timestamp=t) for f, t in zip(frames[::-1], sorted(f.timestamp for f in frames))]
+    mapper = OnlineMapper(s.intrinsics, LabelSource(), cfg)
+    cloud, f, first = SemanticCloud(), cfg.fusion, None
+    for frame in frames:
+        assert mapper.add(frame, frame.pose) > 0
+        if first is None and mapper.fixed_after is not None:  # the grid's first cell then
+            first = mapper._sums.lo.copy()
+        bp = backproject(frame.depth, s.intrinsics, frame.pose, f.stride, f.min_depth, f.max_depth)
+        cloud.add_frame(bp, frame.rgb, LabelSource().predict(frame), frame.index)
     assert mapper.fixed_after == pytest.approx(0.4) and mapper.keyframes == len(XS)
+    assert (mapper._sums.lo[0] < first[0]) == backwards  # grown at its origin, or at the far end
     m = mapper.render()
-
-    seq, timer = open_sequence(floor), Timer()
-    cloud, traj, _ = fuse_sequence(
-        seq, mapper.source, cfg, timer=timer, mode="given", with_features=False, work_dir=tmp_path
-    )
+    ids = [fr.index for fr in frames]
+    traj = Trajectory(ids, [fr.timestamp for fr in frames], [fr.pose for fr in frames], ids)
     _, classes, spec, shares, geometry = map_cloud(
-        cloud, traj, m.map_from_input, m.alignment, source=mapper.source, cfg=cfg, timer=timer
+        cloud, traj, m.map_from_input, m.alignment, source=mapper.source, cfg=cfg, timer=Timer()
     )
     assert geometry["applied"] and m.geometry["applied"]
     assert spec == m.spec
