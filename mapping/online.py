@@ -1,12 +1,11 @@
 """Online mapping: keyframes in as they come, the semantic grid map out at any moment.
 
 ``OnlineMapper`` keeps no cloud. Its first keyframes are buffered as points until the camera has
-driven ``online.align_distance``; then the map frame is fixed by the batch's own
-``alignment`` (RANSAC ground, bed yaw) on them (while no beds are seen it waits, trying again
-every ``align_distance``, up to ``online.align_max_distance``), the buffer is summed and
-dropped, and every later
-keyframe goes straight into growable per-cell sums: class scores, one-hot class shares and the
-terrain statistics of ``mapping.terrain.TerrainGrid``. ``grid()`` turns the sums into a
+driven ``online.align_distance``; then the map frame is fixed by the batch's own ``alignment``
+(RANSAC ground, bed yaw) on them (while no beds are seen it waits, trying again every
+``align_distance``, up to ``online.align_max_distance``), the buffer is summed and dropped, and
+every later keyframe goes straight into growable per-cell sums: class scores, one-hot class
+shares and the terrain statistics of ``mapping.terrain.TerrainGrid``. ``grid()`` turns the sums into a
 ``SemanticGridMap`` (argmax, then ``raster.geometry``) whenever it is called, so memory is
 bounded by the map's area, not by the number of frames. Fed the same keyframes with the same
 map frame and ``fusion.rho=0`` it gives the batch map cell for cell (tests/test_online_mapper.py).
@@ -20,8 +19,8 @@ The robot's loop (docs/mapping.md, "Online mapper")::
         grid = mapper.grid()                   # whenever a map is wanted
 
 Differences from the batch run: the noise filter (``fusion.rho``) sees one keyframe's points,
-not the whole cloud; the map frame is fixed from the first metres and not refined later; poses
-a tracker corrects afterwards (ORB-SLAM3's loop closure) do not move what was summed.
+not the whole cloud; the map frame is fixed from the buffered metres and not refined later;
+poses a tracker corrects afterwards (ORB-SLAM3's loop closure) do not move what was summed.
 """
 
 from __future__ import annotations
@@ -118,7 +117,7 @@ class _MapSums:
         self.rays = self.terrain_on and r.free_space
         self.lo = np.zeros(2, np.int64)  # integer cell index of the grid's first cell (x, y)
         self.scores = self.shares = self.terrain = None
-        self.band_lo = self.band_hi = None  # float32 (x, y) bounds of the band points, as the batch's
+        self.band_lo = self.band_hi = None  # (x, y) bounds of the band points: the batch's grid
         probe = TerrainGrid(GridSpec((0.0, 0.0), r.resolution, (0, 0)), r.h0, r.stand_height)
         self.top, self.ray_top = max(r.h0, probe.stand_top), probe.ray_top
 
