@@ -589,7 +589,7 @@ def run(cfg: InferRGBDConfig, *, default_sequence: DefaultSequence | None = None
         classes, spec, shares, geometry = online.classes, online.spec, online.shares, online.geometry
         map_from_input, align_info = online.map_from_input, online.alignment
         fused_points = kept_points = mapper.points_fused
-        info["online"] = {"frame_fixed_after_m": mapper.fixed_after, "accumulator_bytes": mapper.nbytes}
+        info["online"] = {"frame_fixed_after_m": mapper.fixed_after, "bytes_held": mapper.nbytes}
     else:
         fused_points = len(cloud)
         cloud = remove_noise(cloud, cfg, timer)
