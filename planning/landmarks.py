@@ -28,6 +28,7 @@ import math
 import numba as nb
 import numpy as np
 
+from planning.heap import heap_new, heap_pop, heap_push
 from planning.primitives import AXIS_HEADINGS, MOVE_DX, MOVE_DY, SHIFTS, shift_offsets
 
 AXIS_UNITS = 99
@@ -48,45 +49,6 @@ def turn_units(turn: float, unit: float) -> int:
     return w
 
 
-@nb.njit(cache=True, inline="always")
-def _heap_push(heap: np.ndarray, size: int, key: int) -> tuple[np.ndarray, int]:
-    """Push ``key`` on the binary min-heap ``heap[:size]`` (grown when full)."""
-    if size == heap.shape[0]:
-        grown = np.empty(2 * size, np.int64)
-        grown[:size] = heap
-        heap = grown
-    i = size
-    while i > 0:
-        p = (i - 1) >> 1
-        if heap[p] <= key:
-            break
-        heap[i] = heap[p]
-        i = p
-    heap[i] = key
-    return heap, size + 1
-
-
-@nb.njit(cache=True, inline="always")
-def _heap_pop(heap: np.ndarray, size: int) -> tuple[int, int]:
-    top = heap[0]
-    size -= 1
-    key = heap[size]
-    i = 0
-    while True:
-        c = 2 * i + 1
-        if c >= size:
-            break
-        if c + 1 < size and heap[c + 1] < heap[c]:
-            c += 1
-        if heap[c] >= key:
-            break
-        heap[i] = heap[c]
-        i = c
-    if size > 0:
-        heap[i] = key
-    return top, size
-
-
 @nb.njit(cache=True)
 def relaxed_distances(
     state_ok: np.ndarray,
@@ -104,21 +66,16 @@ def relaxed_distances(
     ``h`` (unused when ``shift_w`` is 0). False when a distance did not fit uint32."""
     ny, nx, _ = state_ok.shape
     dist[:] = UNREACHED
-    bits = 1  # heap key = distance << bits | node, node = cell * 4 + class
-    while (1 << bits) < 4 * ny * nx:
-        bits += 1
-    mask = (1 << bits) - 1
-    heap = np.empty(1024, np.int64)
+    heap = heap_new(1024)  # entries (distance, 0, node), node = cell * 4 + class
     size = 0
     sy, sx = source // nx, source % nx
     for a in range(4):
         if state_ok[sy, sx, a] or state_ok[sy, sx, a + 4]:
             dist[sy, sx, a] = 0
-            heap, size = _heap_push(heap, size, source * 4 + a)
+            heap, size = heap_push(heap, size, 0.0, 0.0, source * 4 + a)
     while size > 0:
-        key, size = _heap_pop(heap, size)
-        node = key & mask
-        d = key >> bits
+        d = np.int64(heap[0, 0])  # integers below 2^32: exact as float64
+        node, size = heap_pop(heap, size)
         c, a = node >> 2, node & 3
         iy = c // nx
         ix = c - iy * nx
@@ -161,7 +118,7 @@ def relaxed_distances(
                 if dn >= UNREACHED:
                     return False
                 dist[yy, xx, b] = dn
-                heap, size = _heap_push(heap, size, (dn << bits) | ((yy * nx + xx) * 4 + b))
+                heap, size = heap_push(heap, size, float(dn), 0.0, (yy * nx + xx) * 4 + b)
     return True
 
 
