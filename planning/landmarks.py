@@ -114,9 +114,9 @@ def relaxed_distances(
                 if not (shift_ok[iy, ix, h, k] if way == 0 else shift_ok[yy, xx, h, k]):
                     continue
                 dn = d + shift_w
+            if dn >= UNREACHED:  # before comparing: a sum past uint32 must not pass as unreachable
+                return False
             if dn < dist[yy, xx, b]:
-                if dn >= UNREACHED:
-                    return False
                 dist[yy, xx, b] = dn
                 heap, size = heap_push(heap, size, float(dn), 0.0, (yy * nx + xx) * 4 + b)
     return True

@@ -191,16 +191,16 @@ def test_cell_major_tables_are_the_storage() -> None:
 
 
 def test_small_types_hold_on_the_largest_map() -> None:
-    """The 200 m campus at 5 cm (4000 x 4000 cells): relaxed distances fit uint32 (without shifts
-    and with the smallest, K = 2), the heap key of their search int64, a state's record int8
-    and the tile index int32."""
-    cells = 4000 * 4000
-    # a shortest walk visits each cell at most once: at most cells - 1 edges, none heavier than these
-    for heaviest in (DIAGONAL_UNITS, shift_units(2)):
-        assert (cells - 1) * heaviest < int(UNREACHED)
-        assert ((cells - 1) * heaviest) << (cells - 1).bit_length() < 2**63
-    assert shift_units(2) == math.floor(math.sqrt(5) * AXIS_UNITS)
+    """The 200 m campus at 5 cm (4000 x 4000 cells): a state's record fits int8, the tile index
+    int32; relaxed distances are checked against uint32 as they are found (one line naming the
+    key when one does not fit: forced here by a turn weighing half of what uint32 holds)."""
     assert SHIFT_RIGHT_BACK | _CLOSED <= np.iinfo(np.int8).max
     state = SearchState((4000, 4000))
     assert state.index.size == (4000 // TILE) ** 2 <= np.iinfo(np.int32).max
     assert state.memory_bytes() == state.index.nbytes  # an empty pool until a search runs
+    # the moves alone: a shortest walk has at most cells - 1 of them, so their sum fits
+    assert (4000 * 4000 - 1) * max(DIAGONAL_UNITS, shift_units(2)) < int(UNREACHED)
+    grid = SemanticGridMap(np.full((12, 40), PATH, np.int8), RES)
+    ok, turn, shift = compute_tables(grid, ROBOT).cell_major()
+    with pytest.raises(ValueError, match=r"^search.landmarks: relaxed distances on this 12 x 40 map exceed"):
+        landmark_table(ok, turn, shift, 0, 2**31, 1)  # a cell two turns from the landmark's classes
