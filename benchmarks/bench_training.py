@@ -10,6 +10,12 @@ Read from disk, when present: the summaries of the default run (``python train.p
 outputs/train/segformer_b0) and the quick run (``experiment=quick``), i.e. best validation
 mIoU, per-class IoU, iterations and wall time as measured when those runs were made.
 
+In its own section (``training_tables``), the cost of ``python -m benchmarks.paper_tables``
+here: one training step of each network its rows train, at the experiment's input size and
+batch (``conf/paper_tables.yaml``, ``experiment=table_cpu``), and from them the table's
+training time (steps x iterations x seeds; validations, evaluation and start-up not included,
+so a lower bound).
+
 Run: ``python -m benchmarks.bench_training``; writes outputs/bench/training.json.
 """
 
@@ -19,11 +25,14 @@ import json
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 from transformers import SegformerForSemanticSegmentation
 
 from benchmarks.common import write_result
 from core.classes import GREENHOUSE
+from core.config import CONF_DIR, to_typed
 from core.machine import time_call
+from engine.config import TrainConfig
 from losses import SegmentationLoss
 from models import build_model
 
@@ -67,6 +76,60 @@ def _step_times() -> tuple[float, float]:
         opt_ref.step()
 
     return time_call(step_ours, repeats=3)["median_s"], time_call(step_reference, repeats=3)["median_s"]
+
+
+def _table_configs() -> tuple[dict, list[tuple[str, TrainConfig]]]:
+    """conf/paper_tables.yaml and, per row, the training config its jobs run."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(CONF_DIR, version_base="1.3"):
+        table = OmegaConf.to_container(compose("paper_tables"))
+        rows = [(row["name"], to_typed(compose("train", overrides=[f"experiment={table['experiment']}",
+                                                                   *row["overrides"], "run_dir=unused"]),
+                                       TrainConfig))
+                for row in table["rows"]]
+    return table, rows
+
+
+def _train_step_s(cfg: TrainConfig) -> float:
+    """Median seconds of one training step of ``cfg``'s network at its input size and batch."""
+    torch.manual_seed(0)
+    k = len(GREENHOUSE)
+    model = build_model(cfg.model.name, k, **cfg.model.options)
+    images = torch.randn(cfg.batch_size, 3, *cfg.dataset.input_size)
+    labels = torch.randint(0, k, (cfg.batch_size, *cfg.dataset.input_size))
+    loss_fn = SegmentationLoss(alpha=cfg.loss.alpha, class_weights=torch.ones(k))
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+
+    def step() -> None:
+        loss = loss_fn(model(images).logits, labels)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    return time_call(step, repeats=3)["median_s"]
+
+
+def _table_rows() -> list[dict]:
+    """One training step per network of the paper tables, and the table's training time from them."""
+    table, rows = _table_configs()
+    steps: dict[str, float] = {}
+    for _, cfg in rows:
+        if cfg.model.name not in steps:
+            steps[cfg.model.name] = _train_step_s(cfg)
+    seeds, first = len(table["seeds"]), rows[0][1]
+    tag = f"paper tables (experiment={table['experiment']})"
+    where = f"batch {first.batch_size} at {first.dataset.input_size[0]}x{first.dataset.input_size[1]}"
+    base = steps[first.model.name]
+    out = [{"measure": f"{tag}: {name} train step, {where}", "ours": 1000 * t, "unit": "ms",
+            "reference": 1000 * base, "reference_name": f"{first.model.name}, same run", "ratio": base / t}
+           for name, t in steps.items()]
+    minutes = sum(steps[cfg.model.name] * cfg.schedule.max_iters for _, cfg in rows) * seeds / 60
+    out.append({"measure": f"{tag}: training time of the whole table", "ours": minutes, "unit": "min",
+                "goal": "<= 120",
+                "note": f"{len(rows)} rows x {seeds} seeds x {first.schedule.max_iters} iterations at these "
+                        "step times; validations, evaluation and start-up not included (a lower bound)"})
+    return out
 
 
 def _run_rows(label: str, folder: Path) -> list[dict]:
@@ -125,9 +188,15 @@ def main() -> None:
     path = write_result(
         "training", {"title": "Segmentation training (issue 3)", "table": table, "notes": notes}
     )
-    for row in table:
+    tables = _table_rows()
+    tables_path = write_result("training_tables", {
+        "title": "Paper tables: what their training costs here (issue 16)", "table": tables,
+        "notes": [f"Step timing taken at {load}; each network's step at the experiment's input size and "
+                  "batch, median of 3 after one warm-up, random weights and images; the rows and seeds are "
+                  "conf/paper_tables.yaml's."]})
+    for row in table + tables:
         print(f"{row['measure']}: {row['ours']:.4g} {row['unit']}")
-    print(f"wrote {path}")
+    print(f"wrote {path} and {tables_path}")
 
 
 if __name__ == "__main__":

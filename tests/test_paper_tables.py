@@ -87,7 +87,7 @@ def test_the_yaml_composes_and_every_row_is_a_valid_training_config(tmp_path: Pa
             if row.name == "WCE+Dice":
                 assert (typed.loss.alpha, typed.loss.class_weights) == (0.7, "inverse_frequency")
             if experiment == "table_cpu":
-                assert typed.schedule.max_iters == 400 and typed.dataset.input_size == [128, 192]
+                assert typed.schedule.max_iters == 200 and typed.dataset.input_size == [128, 192]
 
 
 def test_bad_rows_and_claims_name_the_key() -> None:
