@@ -93,11 +93,13 @@ class PaperTablesConfig:
     results: str = "docs/results.md"
     device: str = "auto"
     profile_input_size: list[int] = field(default_factory=lambda: [480, 640])
+    tables: list[int] = field(default_factory=lambda: [1, 4])
     rows: list[RowConfig] = field(default_factory=list)
     claims: list[ClaimConfig] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         require(bool(self.rows), "rows", "no rows to train")
+        require(bool(self.tables) and set(self.tables) <= {1, 4}, "tables", f"1 and/or 4, got {self.tables}")
         require(
             bool(self.seeds) and len(set(self.seeds)) == len(self.seeds),
             "seeds",
@@ -108,6 +110,17 @@ class PaperTablesConfig:
         for claim in self.claims:
             unknown = [n for n in (claim.row, *claim.versus) if n not in names]
             require(not unknown, "claims", f"{claim.text!r} names rows {unknown} that are not in rows")
+
+    @property
+    def made_rows(self) -> list[RowConfig]:
+        """The rows of the tables asked for (``tables``)."""
+        return [r for r in self.rows if set(r.tables) & set(self.tables)]
+
+    @property
+    def made_claims(self) -> list[ClaimConfig]:
+        """The claims whose rows are all made."""
+        made = {r.name for r in self.made_rows}
+        return [c for c in self.claims if {c.row, *c.versus} <= made]
 
 
 @dataclass(frozen=True)
@@ -128,7 +141,7 @@ class Job:
 def jobs(cfg: PaperTablesConfig) -> list[Job]:
     """Every row x seed, seeds innermost (a row's runs finish together)."""
     runs = Path(cfg.out_dir) / "runs"
-    return [Job(row, seed, runs / row.name / f"seed{seed}") for row in cfg.rows for seed in cfg.seeds]
+    return [Job(row, seed, runs / row.name / f"seed{seed}") for row in cfg.made_rows for seed in cfg.seeds]
 
 
 def train_command(
@@ -260,7 +273,9 @@ def _cell(stat: dict | None, measure: str) -> str:
 
 
 def _table(cfg: PaperTablesConfig, table: int, stats: dict[str, dict]) -> list[str]:
-    rows = [r for r in cfg.rows if table in r.tables]
+    if table not in cfg.tables:
+        return [f"Not made by this run (`tables={list(cfg.tables)}`)."]
+    rows = [r for r in cfg.made_rows if table in r.tables]
     classes = [k[4:] for k in stats[rows[0].name] if k.startswith("iou_")] if rows else []
     head = ["row", "OA %", "mIoU %", *(f"{c} IoU %" for c in classes), "params", "GFLOPs", "FPS", "seeds"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -319,13 +334,18 @@ def results_page(cfg: PaperTablesConfig, stats: dict[str, dict], judged: list[di
         "reported as no difference.",
         "",
         *_claim_lines(judged),
+        *[
+            f"- Not judged (its rows are not made by `tables={list(cfg.tables)}`): {c.text}."
+            for c in cfg.claims
+            if c not in cfg.made_claims
+        ],
         "",
         "## How each row was made",
         "",
         "| row | train.py (per seed) | training wall time per seed (min) |",
         "|---|---|---|",
     ]
-    for row in cfg.rows:
+    for row in cfg.made_rows:
         command = train_command(cfg, row, "K", Path(cfg.out_dir) / "runs" / row.name / "seedK")
         minutes = [s["wall_time_s"] / 60 for s in summaries[row.name]]
         lines.append(
@@ -333,8 +353,8 @@ def results_page(cfg: PaperTablesConfig, stats: dict[str, dict], judged: list[di
         )
     lines += [
         "",
-        f"Test metrics of a run: `python evaluate.py checkpoints=[{one.run_dir}]`; every run's entry is "
-        f"cached in `{Path(cfg.out_dir) / 'runs'}/<row>/seed<k>/test.json`, the whole page's numbers in "
+        f"A run's test metrics alone: `python evaluate.py checkpoints=[{one.run_dir}]`. Every run's entry "
+        f"is cached in `{Path(cfg.out_dir) / 'runs'}/<row>/seed<k>/test.json`, the page's numbers in "
         f"`{Path(cfg.out_dir) / 'results.json'}`.",
         "",
     ]
@@ -345,14 +365,14 @@ def run(cfg: PaperTablesConfig, runner: Runner = run_subprocess) -> dict:
     """Train what is missing, evaluate every run, write results.json and the results page."""
     todo = jobs(cfg)
     train_all(cfg, todo, runner)
-    per_row: dict[str, list] = {r.name: [] for r in cfg.rows}
-    summaries: dict[str, list] = {r.name: [] for r in cfg.rows}
+    per_row: dict[str, list] = {r.name: [] for r in cfg.made_rows}
+    summaries: dict[str, list] = {r.name: [] for r in cfg.made_rows}
     for job in todo:
         first = job.seed == cfg.seeds[0]
         per_row[job.row.name].append(measures(evaluate_run(cfg, job, profile=first)))
         summaries[job.row.name].append(read_json(job.run_dir / "summary.json"))
     stats = {name: row_statistics(runs) for name, runs in per_row.items()}
-    judged = [judge_claim(c, stats) for c in cfg.claims]
+    judged = [judge_claim(c, stats) for c in cfg.made_claims]
     result = {
         "config": to_plain(cfg),
         "machine": machine_line(),

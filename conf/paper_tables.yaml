@@ -15,6 +15,7 @@ out_dir: outputs/paper_tables
 results: docs/results.md
 device: auto                # evaluation device (training follows train.py's device=auto)
 profile_input_size: [480, 640]   # params, GFLOPs and FPS at the paper's 640 x 480 (first seed only)
+tables: [1, 4]              # the tables made: [1] = the loss rows only (Tables 1 and 2), [4] = the networks
 
 # One training configuration per row; a row appears in each table it lists. The baselines use
 # plain cross-entropy like the "original" SegFormer; every row uses the experiment's optimizer

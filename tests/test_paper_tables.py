@@ -90,6 +90,19 @@ def test_the_yaml_composes_and_every_row_is_a_valid_training_config(tmp_path: Pa
                 assert typed.schedule.max_iters == 200 and typed.dataset.input_size == [128, 192]
 
 
+def test_tables_pick_the_rows_trained_and_the_claims_judged() -> None:
+    cfg = _config(tables="[1]")
+    assert {j.row.name for j in jobs(cfg)} == {"CE", "Dice", "WCE+Dice", "sqrtWCE+Dice"}
+    assert [c.versus for c in cfg.made_claims] == [["CE"], ["Dice"]]  # the loss claims only
+    assert {r.name for r in _config(tables="[4]").made_rows} == {
+        "CE",
+        "WCE+Dice",
+        "PSPNet",
+        "DeepLabV3+",
+        "Swin-T",
+    }
+
+
 def test_bad_rows_and_claims_name_the_key() -> None:
     row = RowConfig("a", "A", [])
     with pytest.raises(ConfigError, match="^rows.name:"):
@@ -100,6 +113,8 @@ def test_bad_rows_and_claims_name_the_key() -> None:
         ClaimConfig("x", "a", ["a"], "speed", "same")
     with pytest.raises(ConfigError, match="^seeds:"):
         PaperTablesConfig(rows=[row], seeds=[1, 1])
+    with pytest.raises(ConfigError, match="^tables:"):
+        PaperTablesConfig(rows=[row], tables=[2])
 
 
 TINY_NET = [
