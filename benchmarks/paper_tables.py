@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import os
 import re
+import shlex
 import subprocess
 import sys
 from collections.abc import Callable, Sequence
@@ -35,6 +36,7 @@ from evaluation.pipeline import EvaluateConfig, ProfileConfig, run_evaluation
 log = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[1]
+PROG = "python -m benchmarks.paper_tables"
 MEASURES = ("overall_accuracy", "miou", "furrow_iou", "params", "gflops", "fps")
 EXPECT = ("higher", "lower", "same")
 UNITS = {"params": (1e-6, " M"), "gflops": (1.0, " GFLOPs"), "fps": (1.0, " FPS")}  # else IoU/OA points
@@ -303,14 +305,17 @@ def _claim_lines(judged: list[dict]) -> list[str]:
     return lines
 
 
-def results_page(cfg: PaperTablesConfig, stats: dict[str, dict], judged: list[dict], summaries: dict) -> str:
+def results_page(
+    cfg: PaperTablesConfig, stats: dict[str, dict], judged: list[dict], summaries: dict, command: str
+) -> str:
     """docs/results.md: both tables, the claims, the command of every row, the cost."""
     one = jobs(cfg)[0]
     lines = [
         "# Results: the paper's Tables 1, 2 and 4 on the twin",
         "",
         "Written by `python -m benchmarks.paper_tables` (conf/paper_tables.yaml): every number here comes "
-        "from that one command; change the YAML or the command line, not this page.",
+        "from that one command; change the YAML or the command line, not this page. This page: "
+        f"`{command}`.",
         "",
         f"Each row is trained with each seed {list(cfg.seeds)} by `train.py experiment={cfg.experiment}` on "
         "train.py's data set (the twin's grouped split unless `train_overrides` name another), evaluated on "
@@ -334,6 +339,7 @@ def results_page(cfg: PaperTablesConfig, stats: dict[str, dict], judged: list[di
         "reported as no difference.",
         "",
         *_claim_lines(judged),
+        "",
         *[
             f"- Not judged (its rows are not made by `tables={list(cfg.tables)}`): {c.text}."
             for c in cfg.claims
@@ -342,14 +348,16 @@ def results_page(cfg: PaperTablesConfig, stats: dict[str, dict], judged: list[di
         "",
         "## How each row was made",
         "",
-        "| row | train.py (per seed) | training wall time per seed (min) |",
-        "|---|---|---|",
+        "| row | train.py (per seed) | iterations | training wall time per seed (min) |",
+        "|---|---|---|---|",
     ]
     for row in cfg.made_rows:
         command = train_command(cfg, row, "K", Path(cfg.out_dir) / "runs" / row.name / "seedK")
         minutes = [s["wall_time_s"] / 60 for s in summaries[row.name]]
+        iterations = sorted({s["iterations"] for s in summaries[row.name]})
         lines.append(
-            f"| {row.label} | `{' '.join(command)}` | {np.mean(minutes):.1f} (over {len(minutes)}) |"
+            f"| {row.label} | `{' '.join(command)}` | {', '.join(map(str, iterations))} | "
+            f"{np.mean(minutes):.1f} (over {len(minutes)}) |"
         )
     lines += [
         "",
@@ -361,7 +369,7 @@ def results_page(cfg: PaperTablesConfig, stats: dict[str, dict], judged: list[di
     return "\n".join(lines)
 
 
-def run(cfg: PaperTablesConfig, runner: Runner = run_subprocess) -> dict:
+def run(cfg: PaperTablesConfig, runner: Runner = run_subprocess, *, command: str = PROG) -> dict:
     """Train what is missing, evaluate every run, write results.json and the results page."""
     todo = jobs(cfg)
     train_all(cfg, todo, runner)
@@ -381,7 +389,7 @@ def run(cfg: PaperTablesConfig, runner: Runner = run_subprocess) -> dict:
         "runs": {name: runs for name, runs in per_row.items()},
     }
     write_json(Path(cfg.out_dir) / "results.json", result)
-    write_text(cfg.results, results_page(cfg, stats, judged, summaries))
+    write_text(cfg.results, results_page(cfg, stats, judged, summaries, command))
     return result
 
 
@@ -391,15 +399,13 @@ def main() -> None:
     from core.cli import NOT_DONE, fail, hydra_main
     from core.config import to_typed
 
-    prog = "python -m benchmarks.paper_tables"
-
-    @hydra_main(prog, "paper_tables")
+    @hydra_main(PROG, "paper_tables")
     def app(cfg: DictConfig) -> None:
         typed = to_typed(cfg, PaperTablesConfig)
         try:
-            result = run(typed)
+            result = run(typed, command=" ".join([PROG, *map(shlex.quote, sys.argv[1:])]))
         except TrainingFailed as err:  # the finished runs are kept; the next call resumes
-            fail(prog, err, NOT_DONE)
+            fail(PROG, err, NOT_DONE)
         held = sum(c["holds"] for c in result["claims"])
         print(
             f"python -m benchmarks.paper_tables: {held} of {len(result['claims'])} claims hold; "
