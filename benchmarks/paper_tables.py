@@ -171,12 +171,12 @@ Runner = Callable[[list[str], Path], int]
 
 
 def run_subprocess(command: list[str], log_path: Path) -> int:
-    """Run ``command`` (``python`` = this interpreter) in the repository, its output to ``log_path``."""
+    """Run ``command`` (``python`` = this interpreter, ``train.py`` the repository's) in the current
+    folder, so that the run folders land where the table looks for them; its output to ``log_path``."""
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with open(log_path, "a") as out:
         return subprocess.call(
-            [sys.executable, *command[1:]],
-            cwd=REPO,
+            [sys.executable, str(REPO / command[1]), *command[2:]],
             stdout=out,
             stderr=subprocess.STDOUT,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
