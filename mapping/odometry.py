@@ -45,6 +45,7 @@ import logging
 from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -102,6 +103,34 @@ class OdometryResult:
     poses: np.ndarray  # (N, 4, 4)
     keyframes: np.ndarray  # positions in ``indices`` that were tracking keyframes
     failures: int
+
+
+class PoseTracker(Protocol):
+    """What ``track_frames`` runs: ``RGBDOdometry`` or ``ORBSLAM3Tracker``."""
+
+    failures: int
+
+    def step(self, frame: Frame) -> tuple[np.ndarray, bool] | None: ...
+
+
+def track_frames(tracker: PoseTracker, frames: Iterable[Frame]) -> OdometryResult | None:
+    """``tracker``'s online poses over ``frames`` (``step`` gives (pose, is keyframe), or None for a
+    frame it skips) and its keyframes and failures; None when no frame was tracked."""
+    indices, stamps, poses, keyframes = [], [], [], []
+    for frame in frames:
+        tracked = tracker.step(frame)
+        if tracked is None:
+            continue
+        if tracked[1]:
+            keyframes.append(len(poses))
+        indices.append(frame.index)
+        stamps.append(frame.timestamp)
+        poses.append(tracked[0])
+    if not poses:
+        return None
+    return OdometryResult(
+        np.asarray(indices), np.asarray(stamps), np.stack(poses), np.asarray(keyframes), tracker.failures
+    )
 
 
 @dataclass
@@ -317,21 +346,10 @@ class RGBDOdometry:
 
     def run(self, frames: Iterable[Frame]) -> OdometryResult:
         """Track a whole sequence (online poses; ``finish`` gives the loop-closed ones)."""
-        indices, stamps, poses, keyframes = [], [], [], []
-        for frame in frames:
-            tracked = self.step(frame)
-            if tracked is None:
-                continue
-            if tracked[1]:
-                keyframes.append(len(poses))
-            indices.append(frame.index)
-            stamps.append(frame.timestamp)
-            poses.append(tracked[0])
-        if not poses:
+        result = track_frames(self, frames)
+        if result is None:
             raise ValueError("odometry: no frame with valid depth")
-        return OdometryResult(
-            np.asarray(indices), np.asarray(stamps), np.stack(poses), np.asarray(keyframes), self.failures
-        )
+        return result
 
     # ----------------------------------------------------------------------- pose graph
     def _add_keyframe(

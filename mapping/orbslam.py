@@ -40,7 +40,14 @@ import numpy as np
 
 from core.io import atomic_path
 from core.tum import Intrinsics, read_trajectory
-from mapping.odometry import KeyframeSelector, OdometryResult, frame_points, motion_exceeds, umeyama
+from mapping.odometry import (
+    KeyframeSelector,
+    OdometryResult,
+    frame_points,
+    motion_exceeds,
+    track_frames,
+    umeyama,
+)
 from mapping.readers import DEPTH_INVALID_U16, Frame, RGBDSequence
 from mapping.vocabulary import check_vocabulary, find_vocabulary
 
@@ -489,21 +496,10 @@ class ORBSLAM3Tracker:
 
     def run(self, frames: Iterable[Frame]) -> OdometryResult:
         """Track a whole sequence, as ``RGBDOdometry.run`` (online poses; then call ``finish``)."""
-        indices, stamps, poses, keyframes = [], [], [], []
-        for frame in frames:
-            tracked = self.step(frame)
-            if tracked is None:
-                continue
-            if tracked[1]:
-                keyframes.append(len(poses))
-            indices.append(frame.index)
-            stamps.append(frame.timestamp)
-            poses.append(tracked[0])
-        if not poses:
+        result = track_frames(self, frames)
+        if result is None:
             raise ValueError(self._never_initialized())
-        return OdometryResult(
-            np.asarray(indices), np.asarray(stamps), np.stack(poses), np.asarray(keyframes), self.failures
-        )
+        return result
 
     def _never_initialized(self) -> str:
         counts = ", ".join(f"{k} {v}" for k, v in sorted(self.state_counts.items()))
