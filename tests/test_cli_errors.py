@@ -805,9 +805,17 @@ def test_bad_input_ends_in_one_line_and_leaves_the_folder_as_it_was(table, row: 
 
 
 def test_the_docs_list_every_row() -> None:
-    """docs/errors.md holds each row with its line (paths relative to the row's folder) and status."""
+    """docs/errors.md holds each row with its line (paths relative to the row's folder) and status.
+
+    Rows ending with the same line share one table line, their ids listed in its first cell.
+    """
     page = (REPO / "docs" / "errors.md").read_text()
-    documented = {line.split("`")[1]: line for line in page.splitlines() if line.startswith("| `")}
+    documented = {
+        row_id: line
+        for line in page.splitlines()
+        if line.startswith("| `")
+        for row_id in re.findall(r"`([^`]+)`", line.split("|")[1])
+    }
     assert set(documented) == {row.id for row in ROWS}
     for row in ROWS:
         line = documented[row.id]
