@@ -1,4 +1,5 @@
-"""Tiny labelled datasets on disk for the training tests (project and mmseg layouts)."""
+"""Tiny labelled datasets on disk for the training tests (project and mmseg layouts), and the
+training config that trains on one in seconds."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import cv2
 import numpy as np
 
 from core.classes import GREENHOUSE
+from engine.config import DatasetConfig, LossConfig, ModelConfig, TrainConfig
+from engine.schedule import OptimizerConfig, ScheduleConfig
 
 #: train.py overrides for a run of two iterations at 32 x 32 on the CPU (the CLI tests' tiny run)
 TINY_TRAINING = [
@@ -56,3 +59,26 @@ def write_folder_dataset(
             rows.append(f"{name},{split},gh_{split},7")
     (root / "splits.csv").write_text("\n".join(rows) + "\n")
     return root
+
+
+def tiny_train_config(data: Path, run_dir: Path, **overrides) -> TrainConfig:
+    """SegFormer-B0 on ``data`` (folder layout, 32 x 32, CPU) for 6 iterations; ``overrides`` set
+    top-level fields of the config."""
+    cfg = TrainConfig(
+        model=ModelConfig(options={}),
+        dataset=DatasetConfig(root=str(data), layout="folder", input_size=[32, 32], num_workers=0),
+        loss=LossConfig(),
+        optimizer=OptimizerConfig(lr=1e-3),
+        schedule=ScheduleConfig(max_iters=6, warmup_iters=1),
+        batch_size=2,
+        val_every=3,
+        checkpoint_every=2,
+        overlays=1,
+        log_every=1,
+        device="cpu",
+        run_dir=str(run_dir),
+        progress=False,
+    )
+    for key, value in overrides.items():
+        setattr(cfg, key, value)
+    return cfg

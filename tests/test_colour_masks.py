@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 from PIL import Image
+from seg_data import tiny_train_config
 
 from core.classes import IGNORE_LABEL, ClassTable
 from core.config import ConfigError
@@ -19,8 +20,8 @@ from datasets.folder import read_class_file, read_samples
 from datasets.segmentation import SegmentationDataset
 from engine import trainer as trainer_module
 from engine.checkpoint import read_metadata
-from engine.config import ClassesConfig, DatasetConfig, LossConfig, ModelConfig, TrainConfig
-from engine.schedule import OptimizerConfig, ScheduleConfig
+from engine.config import ClassesConfig, LossConfig, TrainConfig
+from engine.schedule import ScheduleConfig
 from evaluation.pipeline import EvaluateConfig, ProfileConfig, run_evaluation
 
 REPO = Path(__file__).resolve().parents[1]
@@ -199,28 +200,16 @@ def test_class_table_files(tmp_path):
 
 
 def _three_class_config(data: Path, run_dir: Path, classes: ClassesConfig) -> TrainConfig:
-    return TrainConfig(
-        model=ModelConfig(options={}),
-        dataset=DatasetConfig(
-            root=str(data),
-            layout="folder",
-            input_size=[32, 32],
-            num_workers=0,
-            classes=classes,
-            generate_synthetic=False,
-        ),
+    cfg = tiny_train_config(
+        data,
+        run_dir,
         loss=LossConfig(class_weights="sqrt_inverse_frequency"),
-        optimizer=OptimizerConfig(lr=1e-3),
         schedule=ScheduleConfig(max_iters=2, warmup_iters=1),
-        batch_size=2,
         val_every=2,
-        checkpoint_every=2,
-        overlays=1,
-        log_every=1,
-        device="cpu",
-        run_dir=str(run_dir),
-        progress=False,
     )
+    cfg.dataset.classes = classes
+    cfg.dataset.generate_synthetic = False
+    return cfg
 
 
 def test_three_class_table_trains_evaluates_without_furrow(tmp_path):

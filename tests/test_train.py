@@ -15,7 +15,7 @@ import torch
 import torch.multiprocessing as mp
 from hydra import compose, initialize_config_dir
 from safetensors.torch import load_file
-from seg_data import write_folder_dataset
+from seg_data import tiny_train_config, write_folder_dataset
 
 from core.classes import GREENHOUSE
 from core.config import ConfigError, to_typed
@@ -25,10 +25,10 @@ from datasets.folder import read_samples
 from datasets.segmentation import SegmentationDataset
 from engine import trainer as trainer_module
 from engine.checkpoint import read_metadata
-from engine.config import DatasetConfig, LossConfig, ModelConfig, TrainConfig
+from engine.config import DatasetConfig, ModelConfig, TrainConfig
 from engine.distributed import init_world
 from engine.sampler import StepSampler
-from engine.schedule import OptimizerConfig, ScheduleConfig
+from engine.schedule import ScheduleConfig
 from engine.sweep import sweep_rows, to_markdown
 from losses import SegmentationLoss
 from models import build_model
@@ -43,27 +43,6 @@ def data(tmp_path_factory) -> Path:
     return write_folder_dataset(
         tmp_path_factory.mktemp("seg") / "data", {"train": 6, "val": 2, "test": 1}, size=(40, 40)
     )
-
-
-def tiny_config(data: Path, run_dir: Path, **overrides) -> TrainConfig:
-    cfg = TrainConfig(
-        model=ModelConfig(options={}),
-        dataset=DatasetConfig(root=str(data), layout="folder", input_size=SIZE, num_workers=0),
-        loss=LossConfig(),
-        optimizer=OptimizerConfig(lr=1e-3),
-        schedule=ScheduleConfig(max_iters=6, warmup_iters=1),
-        batch_size=2,
-        val_every=3,
-        checkpoint_every=2,
-        overlays=1,
-        log_every=1,
-        device="cpu",
-        run_dir=str(run_dir),
-        progress=False,
-    )
-    for key, value in overrides.items():
-        setattr(cfg, key, value)
-    return cfg
 
 
 def test_loss_decreases_when_overfitting_one_batch(data):
@@ -85,7 +64,7 @@ def test_loss_decreases_when_overfitting_one_batch(data):
 
 
 def test_training_writes_checkpoints_logs_and_summary(data, tmp_path):
-    summary = trainer_module.run_training(tiny_config(data, tmp_path / "run"))
+    summary = trainer_module.run_training(tiny_train_config(data, tmp_path / "run"))
     run = tmp_path / "run"
     assert summary["iterations"] == 6 and 0 <= summary["best_miou"] <= 1
     meta = read_metadata(run / "checkpoints" / "best")
@@ -103,7 +82,7 @@ def test_training_writes_checkpoints_logs_and_summary(data, tmp_path):
 def test_resume_gives_the_same_weights_as_an_uninterrupted_run(data, tmp_path, monkeypatch):
     # Augmentation, dropout and drop-path all on: the sampler, the RNG state and the optimizer
     # state must all be restored for the weights to match bit for bit.
-    straight = tiny_config(data, tmp_path / "straight")
+    straight = tiny_train_config(data, tmp_path / "straight")
     trainer_module.run_training(straight)
 
     real_step = trainer_module.Trainer._train_step
@@ -116,7 +95,7 @@ def test_resume_gives_the_same_weights_as_an_uninterrupted_run(data, tmp_path, m
         return real_step(self, batch)
 
     monkeypatch.setattr(trainer_module.Trainer, "_train_step", killed_at_step_5)
-    interrupted = tiny_config(data, tmp_path / "interrupted")
+    interrupted = tiny_train_config(data, tmp_path / "interrupted")
     with pytest.raises(KeyboardInterrupt):
         trainer_module.run_training(interrupted)
     assert read_metadata(tmp_path / "interrupted" / "checkpoints" / "last")["step"] == 4
@@ -151,8 +130,12 @@ def _one_thread():
 
 
 def _kill_config(data: Path, run_dir: Path) -> TrainConfig:
-    return tiny_config(data, run_dir, model=ModelConfig(options=dict(TINY_NET)),
-                       schedule=ScheduleConfig(max_iters=KILL_ITERS, warmup_iters=1))
+    return tiny_train_config(
+        data,
+        run_dir,
+        model=ModelConfig(options=dict(TINY_NET)),
+        schedule=ScheduleConfig(max_iters=KILL_ITERS, warmup_iters=1),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -291,7 +274,7 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(data, tmp_path, monke
     with pytest.raises(
         trainer_module.TrainingDiverged, match=r"step 3: the loss is not finite.*last good checkpoint"
     ):
-        trainer_module.run_training(tiny_config(data, run))
+        trainer_module.run_training(tiny_train_config(data, run))
     assert read_metadata(run / "checkpoints" / "last")["step"] == 2
 
 
