@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import write_result
+from benchmarks.common import print_goal_rows, write_result
 from core.io import read_json
 from core.machine import time_call
 from mapping.cloud import SemanticCloud
@@ -356,11 +356,7 @@ def main() -> None:
             "odometry": odometry,
         },
     )
-    for row in table:
-        print(
-            f"{row['measure']}: {row['ours']} {row['unit']} (ref {row.get('reference')}) goal {row['goal']}"
-        )
-    print(f"wrote {path}")
+    print_goal_rows(table, path)
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from benchmarks.common import write_result
+from benchmarks.common import print_goal_rows, write_result
 from core.config import to_typed
 from mapping.cloud import SemanticCloud
 from mapping.config import InferRGBDConfig
@@ -311,11 +311,7 @@ def main() -> None:
             "equal_at_rho0": bool(equal),
         },
     )
-    for row in table:
-        print(
-            f"{row['measure']}: {row['ours']} {row['unit']} (ref {row.get('reference')}) goal {row['goal']}"
-        )
-    print(f"wrote {path}")
+    print_goal_rows(table, path)
 
 
 if __name__ == "__main__":

@@ -17,5 +17,14 @@ def write_result(part: str, data: dict) -> Path:
     return path
 
 
+def print_goal_rows(table: list[dict], path: Path) -> None:
+    """A line per row of a table with goals (measure, ours, unit, reference, goal), then ``path``."""
+    for row in table:
+        print(
+            f"{row['measure']}: {row['ours']} {row['unit']} (ref {row.get('reference')}) goal {row['goal']}"
+        )
+    print(f"wrote {path}")
+
+
 def read_result(part: str) -> dict:
     return read_json(RESULTS_DIR / f"{part}.json")
