@@ -233,18 +233,13 @@ class RGBDOdometry:
         self.scale = scale
         # Tracking on images shrunk by ``scale`` is about scale^2 times faster (see docs/mapping.md).
         self.camera = self._pinhole(intrinsics, scale)
-        self.option = o3d.pipelines.odometry.OdometryOption(
-            iteration_number_per_pyramid_level=o3d.utility.IntVector(list(iterations)),
-            depth_diff_max=depth_diff_max,
-            depth_min=min_depth,
-            depth_max=max_depth,
-        )
+        self.min_depth, self.max_depth, self.depth_diff_max = min_depth, max_depth, depth_diff_max
+        self.option = self._option(iterations)
         if term not in JACOBIANS:
             raise ValueError(f"odometry term must be one of {sorted(JACOBIANS)}, got {term!r}")
         self.jacobian = getattr(o3d.pipelines.odometry, JACOBIANS[term])()
         self.kf_t, self.kf_r = keyframe_translation, keyframe_rotation
         self.max_jump, self.max_jump_rotation = max_jump, max_jump_rotation
-        self.min_depth, self.max_depth, self.depth_diff_max = min_depth, max_depth, depth_diff_max
         self.failures = 0
         self._kf_image = self._kf_pose = None
         self._rel = np.eye(4)  # last frame relative to the keyframe
@@ -261,12 +256,7 @@ class RGBDOdometry:
         self.loop_camera = self._pinhole(intrinsics, loop_scale)
         # two pyramid levels: on the twin's images a third (40x30 px at loop_scale 4, 80x60 at 2)
         # sends registrations of keyframes 0.5-1.5 m apart astray (docs/experiments)
-        self.loop_option = o3d.pipelines.odometry.OdometryOption(
-            iteration_number_per_pyramid_level=o3d.utility.IntVector(list(loop_iterations)),
-            depth_diff_max=depth_diff_max,
-            depth_min=min_depth,
-            depth_max=max_depth,
-        )
+        self.loop_option = self._option(loop_iterations)
         self.loop_place_candidates, self.loop_max_drift = int(loop_place_candidates), loop_max_drift
         fx, fy = self.loop_camera.get_focal_length()
         cx, cy = self.loop_camera.get_principal_point()
@@ -276,6 +266,15 @@ class RGBDOdometry:
         self.loop_candidates = 0
         self.loop_log: deque[dict] = deque(maxlen=1000)  # the last loop registrations tried
         self._tracked: list[tuple[int, float, np.ndarray, int]] = []
+
+    def _option(self, iterations: tuple[int, ...]):
+        """Open3D's registration options: ``iterations`` per pyramid level, this tracker's depths."""
+        return self.o3d.pipelines.odometry.OdometryOption(
+            iteration_number_per_pyramid_level=self.o3d.utility.IntVector(list(iterations)),
+            depth_diff_max=self.depth_diff_max,
+            depth_min=self.min_depth,
+            depth_max=self.max_depth,
+        )
 
     def _pinhole(self, intrinsics: Intrinsics, scale: int):
         s = 1.0 / scale
