@@ -85,6 +85,20 @@ class ClaimConfig:
 
 
 @dataclass
+class ScheduleCheckConfig:
+    """What the short schedule costs: ``row`` trained again ``iterations`` long with ``seeds``
+    (a subset of the table's, so both schedules are compared seed for seed). The schema's
+    default is no check; conf/paper_tables.yaml names the row."""
+
+    row: str = ""
+    iterations: int = 1280
+    seeds: list[int] = field(default_factory=lambda: [0])
+
+    def __post_init__(self) -> None:
+        require(self.iterations > 0, "schedule_check.iterations", f"must be > 0, got {self.iterations}")
+
+
+@dataclass
 class PaperTablesConfig:
     """Schema of conf/paper_tables.yaml (the rows and claims are the YAML's)."""
 
@@ -98,6 +112,7 @@ class PaperTablesConfig:
     tables: list[int] = field(default_factory=lambda: [1, 4])
     rows: list[RowConfig] = field(default_factory=list)
     claims: list[ClaimConfig] = field(default_factory=list)
+    schedule_check: ScheduleCheckConfig = field(default_factory=ScheduleCheckConfig)
 
     def __post_init__(self) -> None:
         require(bool(self.rows), "rows", "no rows to train")
@@ -112,6 +127,17 @@ class PaperTablesConfig:
         for claim in self.claims:
             unknown = [n for n in (claim.row, *claim.versus) if n not in names]
             require(not unknown, "claims", f"{claim.text!r} names rows {unknown} that are not in rows")
+        check = self.schedule_check
+        require(
+            check.row in ("", *names),
+            "schedule_check.row",
+            f"{check.row!r} is not one of the rows {names}",
+        )
+        require(
+            set(check.seeds) <= set(self.seeds),
+            "schedule_check.seeds",
+            f"{check.seeds} must be among the table's seeds {self.seeds}",
+        )
 
     @property
     def made_rows(self) -> list[RowConfig]:
@@ -124,12 +150,20 @@ class PaperTablesConfig:
         made = {r.name for r in self.made_rows}
         return [c for c in self.claims if {c.row, *c.versus} <= made]
 
+    @property
+    def checked_row(self) -> RowConfig | None:
+        """The made row the schedule check trains again longer (None: no check)."""
+        return next((r for r in self.made_rows if r.name == self.schedule_check.row), None)
+
 
 @dataclass(frozen=True)
 class Job:
+    """One ``train.py`` run: a row with a seed, at the experiment's schedule or ``iterations``."""
+
     row: RowConfig
     seed: int
     run_dir: Path
+    iterations: int | None = None
 
     @property
     def finished(self) -> bool:
@@ -146,16 +180,33 @@ def jobs(cfg: PaperTablesConfig) -> list[Job]:
     return [Job(row, seed, runs / row.name / f"seed{seed}") for row in cfg.made_rows for seed in cfg.seeds]
 
 
+def check_jobs(cfg: PaperTablesConfig) -> list[Job]:
+    """The schedule check's runs, in ``<row>.<iterations>it`` beside the row's own (none without one)."""
+    row, check = cfg.checked_row, cfg.schedule_check
+    if row is None:
+        return []
+    folder = Path(cfg.out_dir) / "runs" / f"{row.name}.{check.iterations}it"
+    return [Job(row, seed, folder / f"seed{seed}", check.iterations) for seed in check.seeds]
+
+
 def train_command(
-    cfg: PaperTablesConfig, row: RowConfig, seed: int | str, run_dir: Path | str, *, resume: bool = False
+    cfg: PaperTablesConfig,
+    row: RowConfig,
+    seed: int | str,
+    run_dir: Path | str,
+    *,
+    resume: bool = False,
+    iterations: int | None = None,
 ) -> list[str]:
-    """The ``train.py`` command of one run (what the results page prints, ``python`` first)."""
+    """The ``train.py`` command of one run (what the results page prints, ``python`` first);
+    ``iterations`` replaces the experiment's schedule length, after every other override."""
     command = [
         "python",
         "train.py",
         f"experiment={cfg.experiment}",
         *row.overrides,
         *cfg.train_overrides,
+        *([f"schedule.max_iters={iterations}"] if iterations else []),
         f"seed={seed}",
         f"hydra.run.dir={run_dir}",
         "progress=false",
@@ -190,11 +241,14 @@ def train_all(cfg: PaperTablesConfig, todo: Sequence[Job], runner: Runner = run_
     for job in tqdm(todo, desc="paper tables: training", unit="run"):
         if job.finished:
             continue
-        log_path = Path(cfg.out_dir) / "logs" / f"{job.row.name}_seed{job.seed}.log"
-        status = runner(train_command(cfg, job.row, job.seed, job.run_dir, resume=job.resumable), log_path)
+        log_path = Path(cfg.out_dir) / "logs" / f"{job.run_dir.parent.name}_seed{job.seed}.log"
+        command = train_command(
+            cfg, job.row, job.seed, job.run_dir, resume=job.resumable, iterations=job.iterations
+        )
+        status = runner(command, log_path)
         if status != 0 or not job.finished:
             raise TrainingFailed(
-                f"{job.row.name} seed {job.seed}: train.py exited with {status} "
+                f"{job.run_dir.parent.name} seed {job.seed}: train.py exited with {status} "
                 f"without a summary.json; its output: {log_path}"
             )
 
@@ -210,7 +264,7 @@ def evaluate_run(cfg: PaperTablesConfig, job: Job, *, profile: bool) -> dict:
             return entry
     evaluation = EvaluateConfig(
         checkpoints=[str(job.run_dir)],
-        names=[f"{job.row.name} seed {job.seed}"],
+        names=[f"{job.run_dir.parent.name} seed {job.seed}"],
         output_dir=str(job.run_dir / "test"),
         device=cfg.device,
         examples=0,
@@ -305,8 +359,65 @@ def _claim_lines(judged: list[dict]) -> list[str]:
     return lines
 
 
+def schedule_check(
+    cfg: PaperTablesConfig, per_seed: dict[int, dict], checked: dict[int, dict]
+) -> dict | None:
+    """The checked row at both schedules over the check's seeds: each measure's mean, and the
+    longer schedule minus the table's (None without a check)."""
+    if not checked:
+        return None
+    seeds = list(cfg.schedule_check.seeds)
+    short = row_statistics([per_seed[k] for k in seeds])
+    long = row_statistics([checked[k] for k in seeds])
+    keys = ("overall_accuracy", "miou", "furrow_iou")
+    return {
+        "row": cfg.schedule_check.row,
+        "seeds": seeds,
+        "iterations": cfg.schedule_check.iterations,
+        "table": {k: short[k]["mean"] for k in keys if k in short},
+        "longer": {k: long[k]["mean"] for k in keys if k in long},
+        "gain": {k: long[k]["mean"] - short[k]["mean"] for k in keys if k in short and k in long},
+    }
+
+
+def _check_lines(cfg: PaperTablesConfig, check: dict | None, summaries: dict) -> list[str]:
+    if check is None:
+        return ["No check made (`schedule_check.row` names no row of this run's tables)."]
+    row = cfg.checked_row
+    minutes = {name: np.mean([s["wall_time_s"] for s in summaries[name]]) / 60 for name in summaries}
+    iterations = {name: sorted({s["iterations"] for s in summaries[name]}) for name in summaries}
+    long_name = f"{row.name}.{check['iterations']}it"
+    lines = [
+        f"{row.label}, trained again {check['iterations']} iterations with seeds {check['seeds']}, against "
+        "the same seeds' runs of the table (mean over those seeds, per cent):",
+        "",
+        "| schedule | iterations | OA % | mIoU % | furrow IoU % | training wall time per seed (min) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for label, name, values in (
+        ("the table's", row.name, check["table"]),
+        ("longer", long_name, check["longer"]),
+    ):
+        cells = [
+            f"{100 * values[k]:.1f}" if k in values else "-"
+            for k in ("overall_accuracy", "miou", "furrow_iou")
+        ]
+        its = ", ".join(map(str, iterations[name]))
+        lines.append(f"| {label} | {its} | {' | '.join(cells)} | {minutes[name]:.1f} |")
+    gain = "; ".join(f"{MEASURE_NAMES[k]} {100 * v:+.1f} points" for k, v in check["gain"].items())
+    command = train_command(
+        cfg, row, "K", Path(cfg.out_dir) / "runs" / long_name / "seedK", iterations=check["iterations"]
+    )
+    return [*lines, "", f"What the table's schedule gives up: {gain}. Made by `{' '.join(command)}`."]
+
+
 def results_page(
-    cfg: PaperTablesConfig, stats: dict[str, dict], judged: list[dict], summaries: dict, command: str
+    cfg: PaperTablesConfig,
+    stats: dict[str, dict],
+    judged: list[dict],
+    summaries: dict,
+    command: str,
+    check: dict | None = None,
 ) -> str:
     """docs/results.md: both tables, the claims, the command of every row, the cost."""
     one = jobs(cfg)[0]
@@ -346,6 +457,10 @@ def results_page(
             if c not in cfg.made_claims
         ],
         "",
+        "## What the CPU schedule costs",
+        "",
+        *_check_lines(cfg, check, summaries),
+        "",
         "## How each row was made",
         "",
         "| row | train.py (per seed) | iterations | training wall time per seed (min) |",
@@ -371,25 +486,29 @@ def results_page(
 
 def run(cfg: PaperTablesConfig, runner: Runner = run_subprocess, *, command: str = PROG) -> dict:
     """Train what is missing, evaluate every run, write results.json and the results page."""
-    todo = jobs(cfg)
-    train_all(cfg, todo, runner)
-    per_row: dict[str, list] = {r.name: [] for r in cfg.made_rows}
-    summaries: dict[str, list] = {r.name: [] for r in cfg.made_rows}
+    todo, longer = jobs(cfg), check_jobs(cfg)
+    train_all(cfg, [*todo, *longer], runner)
+    per_row: dict[str, dict[int, dict]] = {r.name: {} for r in cfg.made_rows}
+    summaries: dict[str, list] = {}
     for job in todo:
         first = job.seed == cfg.seeds[0]
-        per_row[job.row.name].append(measures(evaluate_run(cfg, job, profile=first)))
-        summaries[job.row.name].append(read_json(job.run_dir / "summary.json"))
-    stats = {name: row_statistics(runs) for name, runs in per_row.items()}
+        per_row[job.row.name][job.seed] = measures(evaluate_run(cfg, job, profile=first))
+    checked = {job.seed: measures(evaluate_run(cfg, job, profile=False)) for job in longer}
+    for job in [*todo, *longer]:
+        summaries.setdefault(job.run_dir.parent.name, []).append(read_json(job.run_dir / "summary.json"))
+    stats = {name: row_statistics(list(runs.values())) for name, runs in per_row.items()}
     judged = [judge_claim(c, stats) for c in cfg.made_claims]
+    check = schedule_check(cfg, per_row[cfg.checked_row.name], checked) if longer else None
     result = {
         "config": to_plain(cfg),
         "machine": machine_line(),
         "rows": stats,
         "claims": judged,
-        "runs": {name: runs for name, runs in per_row.items()},
+        "schedule_check": check,
+        "runs": {name: list(runs.values()) for name, runs in per_row.items()},
     }
     write_json(Path(cfg.out_dir) / "results.json", result)
-    write_text(cfg.results, results_page(cfg, stats, judged, summaries, command))
+    write_text(cfg.results, results_page(cfg, stats, judged, summaries, command, check))
     return result
 
 

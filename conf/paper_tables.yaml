@@ -38,6 +38,13 @@ claims:
   - {text: "SegFormer-B0 has far fewer parameters than the baselines", row: WCE+Dice, versus: [PSPNet, DeepLabV3+, Swin-T], measure: params, expect: lower}
   - {text: "SegFormer-B0 runs at a higher frame rate than the baselines", row: WCE+Dice, versus: [PSPNet, DeepLabV3+, Swin-T], measure: fps, expect: higher}
 
+# What the short schedule costs (issue: say it against a longer one on one row): this row
+# trained again `iterations` long (the cpu experiment's 1280) with `seeds` (among `seeds` above).
+schedule_check:
+  row: WCE+Dice
+  iterations: 1280
+  seeds: [0]
+
 hydra:
   run:
     dir: .

@@ -15,7 +15,9 @@ from benchmarks.paper_tables import (
     ClaimConfig,
     PaperTablesConfig,
     RowConfig,
+    ScheduleCheckConfig,
     TrainingFailed,
+    check_jobs,
     jobs,
     judge_claim,
     row_statistics,
@@ -74,6 +76,7 @@ def test_the_yaml_composes_and_every_row_is_a_valid_training_config(tmp_path: Pa
         assert values[key] == getattr(PaperTablesConfig(rows=cfg.rows), key), key  # one value in both places
     assert {r.name for r in cfg.rows if 4 in r.tables} >= {"CE", "WCE+Dice", "PSPNet", "DeepLabV3+", "Swin-T"}
     assert len(jobs(cfg)) == 3 * len(cfg.rows)
+    assert [(j.row.name, j.seed, j.iterations) for j in check_jobs(cfg)] == [("WCE+Dice", 0, 1280)]
     for experiment in ("table_cpu", "paper"):
         cfg.experiment = experiment
         for row in cfg.rows:
@@ -115,6 +118,12 @@ def test_bad_rows_and_claims_name_the_key() -> None:
         PaperTablesConfig(rows=[row], seeds=[1, 1])
     with pytest.raises(ConfigError, match="^tables:"):
         PaperTablesConfig(rows=[row], tables=[2])
+    with pytest.raises(ConfigError, match="^schedule_check.row:"):
+        PaperTablesConfig(rows=[row], schedule_check=ScheduleCheckConfig(row="b"))
+    with pytest.raises(ConfigError, match="^schedule_check.seeds:"):
+        PaperTablesConfig(rows=[row], schedule_check=ScheduleCheckConfig(row="a", seeds=[5]))
+    with pytest.raises(ConfigError, match="^schedule_check.iterations:"):
+        ScheduleCheckConfig(row="a", iterations=0)
 
 
 TINY_NET = [
@@ -155,6 +164,7 @@ def tiny_table(tmp_path_factory) -> PaperTablesConfig:
             RowConfig("Dice", "tiny, Dice", ["loss=dice"], [1]),
         ],
         claims=[ClaimConfig("CE matches Dice", "CE", ["Dice"], "miou", "same")],
+        schedule_check=ScheduleCheckConfig(row="Dice", iterations=3, seeds=[1]),
     )
 
 
@@ -168,10 +178,24 @@ def test_a_tiny_table_trains_evaluates_and_resumes_only_what_is_missing(
         return run_subprocess(command, log)
 
     result = run(tiny_table, runner)
-    assert len(commands) == 4 and not any("resume=true" in c for c in commands)
+    assert len(commands) == 5 and not any("resume=true" in c for c in commands)
+    # the schedule check: Dice seed 1 again, 3 iterations after the table's own 2, seed for seed
+    assert commands[-1][-4:-1] == [
+        "schedule.max_iters=3",
+        "seed=1",
+        f"hydra.run.dir={check_jobs(tiny_table)[0].run_dir}",
+    ]
+    longer = read_json(check_jobs(tiny_table)[0].run_dir / "summary.json")
+    assert longer["iterations"] == 3
+    short = read_json(jobs(tiny_table)[3].run_dir / "test.json")["metrics"]
+    check = result["schedule_check"]
+    assert check["table"]["miou"] == pytest.approx(short["miou"])  # seed 1 only, not the row's mean
+    long_miou = read_json(check_jobs(tiny_table)[0].run_dir / "test.json")["metrics"]["miou"]
+    assert check["gain"]["miou"] == pytest.approx(long_miou - short["miou"])
     page = Path(tiny_table.results).read_text()
     assert "tiny, CE" in page and "tiny, Dice" in page and "CE matches Dice" in page
     assert "python train.py experiment=cpu loss=ce" in page
+    assert "## What the CPU schedule costs" in page and "tiny, Dice, trained again 3 iterations" in page
     for row in tiny_table.rows:  # the statistics are those of the runs' cached test metrics
         entries = [read_json(j.run_dir / "test.json") for j in jobs(tiny_table) if j.row is row]
         mious = [e["metrics"]["miou"] for e in entries]
