@@ -13,15 +13,21 @@ from core.classes import IGNORE_LABEL
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 
+def _decode(path: Path, flags: int, kind: str) -> np.ndarray:
+    """``cv2.imread(path, flags)``; an error naming ``path`` and ``kind`` (image or label) when
+    the file is missing or cannot be decoded."""
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: {kind} file not found")
+    image = cv2.imread(str(path), flags)
+    if image is None:
+        what = "image" if kind == "image" else f"{kind} image"
+        raise ValueError(f"{path}: cannot decode the {what} (corrupt or not an image file)")
+    return image
+
+
 def read_rgb(path: str | os.PathLike) -> np.ndarray:
     """An RGB uint8 ``(H, W, 3)`` image; ``ValueError`` naming ``path`` if missing or corrupt."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: image file not found")
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise ValueError(f"{path}: cannot decode the image (corrupt or not an image file)")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return cv2.cvtColor(_decode(Path(path), cv2.IMREAD_COLOR, "image"), cv2.COLOR_BGR2RGB)
 
 
 def read_label(path: str | os.PathLike, num_classes: int) -> np.ndarray:
@@ -31,11 +37,7 @@ def read_label(path: str | os.PathLike, num_classes: int) -> np.ndarray:
     holds ids outside the class table.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: label file not found")
-    label = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if label is None:
-        raise ValueError(f"{path}: cannot decode the label image (corrupt or not an image file)")
+    label = _decode(path, cv2.IMREAD_UNCHANGED, "label")
     if label.ndim == 3:
         if not (label == label[..., :1]).all():
             raise ValueError(
