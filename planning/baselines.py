@@ -100,7 +100,10 @@ class _CentrePointPlanner:
         self.free = centre_free_mask(grid, self.inflation_m, centre_classes)
         compile_baselines()
 
-    def _check(self, start: Pose, goal: Pose, t0: float) -> PlanResult | None:
+    def _endpoint_cells(self, start: Pose, goal: Pose, t0: float) -> np.ndarray | PlanResult:
+        """The start and goal cells (``(2, 2)`` int64 rows iy, ix), or the result naming the one
+        that is off the map or not free."""
+        cells = []
         for which, pose, status in (("start", start, START_INVALID), ("goal", goal, GOAL_INVALID)):
             cell = pose_cell(self.grid, pose)
             if cell is None:
@@ -110,17 +113,17 @@ class _CentrePointPlanner:
                 cls = "unknown" if name == UNKNOWN else self.grid.class_table.names[name]
                 why = f"centre cell is {cls} or within {self.inflation_m:.3f} m of background/unknown"
             else:
+                cells.append(cell)
                 continue
             return PlanResult(
                 self.name, status, reason=f"{which} invalid: {why}", time_s=time.perf_counter() - t0
             )
-        return None
+        return np.array(cells, np.int64)
 
     def _result(
-        self, cells: np.ndarray, start: Pose, goal: Pose, cost: float, expansions: int, t0: float
+        self, points: np.ndarray, start: Pose, goal: Pose, cost: float, expansions: int, t0: float
     ) -> PlanResult:
-        x, y = self.grid.cell_to_world(cells[:, 0], cells[:, 1])
-        points = np.stack([x, y], 1)
+        """The plan through the world ``points`` ``(n, 2)``, turning in place where needed."""
         return PlanResult(
             self.name,
             OK,
@@ -229,13 +232,11 @@ class GridAStar(_CentrePointPlanner):
 
     def plan(self, start: Pose, goal: Pose) -> PlanResult:
         t0 = time.perf_counter()
-        bad = self._check(start, goal, t0)
-        if bad is not None:
-            return bad
-        s = np.array(pose_cell(self.grid, start), np.int64)
-        gl = np.array(pose_cell(self.grid, goal), np.int64)
+        ends = self._endpoint_cells(start, goal, t0)
+        if isinstance(ends, PlanResult):
+            return ends
         status, expansions, cost, cells = grid_astar_kernel(
-            self.free, s, gl, self.grid.resolution, self.corner_cutting, self.max_expansions
+            self.free, ends[0], ends[1], self.grid.resolution, self.corner_cutting, self.max_expansions
         )
         if status != FOUND:
             budget = status == OUT_OF_EXPANSIONS
@@ -250,7 +251,8 @@ class GridAStar(_CentrePointPlanner):
                     else f"unreachable: {expansions} free cells reachable, none is the goal"
                 ),
             )
-        return self._result(cells, start, goal, cost, expansions, t0)
+        x, y = self.grid.cell_to_world(cells[:, 0], cells[:, 1])
+        return self._result(np.stack([x, y], 1), start, goal, cost, expansions, t0)
 
 
 @nb.njit(cache=True)
@@ -365,16 +367,15 @@ class RRT(_CentrePointPlanner):
 
     def plan(self, start: Pose, goal: Pose) -> PlanResult:
         t0 = time.perf_counter()
-        bad = self._check(start, goal, t0)
-        if bad is not None:
-            return bad
+        ends = self._endpoint_cells(start, goal, t0)
+        if isinstance(ends, PlanResult):
+            return ends
         res = self.grid.resolution
-        s = np.array(pose_cell(self.grid, start), np.float64) + 0.5
-        gl = np.array(pose_cell(self.grid, goal), np.float64) + 0.5
+        centres = ends + 0.5
         status, iterations, path = rrt_kernel(
             self.free,
-            s,
-            gl,
+            centres[0],
+            centres[1],
             self.step_m / res,
             self.goal_bias,
             self.goal_tolerance_m / res,
@@ -392,11 +393,4 @@ class RRT(_CentrePointPlanner):
         x0, _, y0, _ = self.grid.extent
         points = np.stack([x0 + path[:, 1] * res, y0 + path[:, 0] * res], 1)
         cost = float(np.hypot(*np.diff(points, axis=0).T).sum())
-        return PlanResult(
-            self.name,
-            OK,
-            motion_waypoints(points, goal.theta, start.theta),
-            cost,
-            int(iterations),
-            time.perf_counter() - t0,
-        )
+        return self._result(points, start, goal, cost, iterations, t0)
