@@ -109,20 +109,15 @@ def make_planner(
             lateral_shift_cells=s.lateral_shift_cells,
             landmarks=s.landmarks,
         )
+    centre = {"inflation_m": b.inflation_m, "centre_classes": b.centre_classes}
     if name == "astar":
         return GridAStar(
-            grid,
-            robot,
-            inflation_m=b.inflation_m,
-            centre_classes=b.centre_classes,
-            corner_cutting=b.corner_cutting,
-            max_expansions=cfg.search.max_expansions,
+            grid, robot, **centre, corner_cutting=b.corner_cutting, max_expansions=cfg.search.max_expansions
         )
     return RRT(
         grid,
         robot,
-        inflation_m=b.inflation_m,
-        centre_classes=b.centre_classes,
+        **centre,
         seed=b.rrt_seed,
         step_m=b.rrt_step_m,
         goal_bias=b.rrt_goal_bias,
