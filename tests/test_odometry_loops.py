@@ -12,6 +12,7 @@ from core.tum import Intrinsics
 from mapping.odometry import RGBDOdometry, _Keyframe, trajectory_errors
 from mapping.pipeline import Trajectory, replace_with_final_poses
 from mapping.readers import Frame
+from tests.test_places import pose_at
 
 W, H = 96, 72
 CAMERA = Intrinsics(48.0, 48.0, 47.5, 35.5, W, H)  # 90 x 74 degrees
@@ -71,14 +72,6 @@ def room_frames() -> tuple[np.ndarray, list[Frame]]:
     return truth, frames
 
 
-def _turn_y(degrees: float, shift: float = 0.0) -> np.ndarray:
-    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
-    T = np.eye(4)
-    T[[0, 0, 2, 2], [0, 2, 0, 2]] = [c, s, -s, c]
-    T[0, 3] = shift
-    return T
-
-
 # what Open3D's registration of two such frames gives: about 5000 correspondences 2-3 m away
 INFORMATION = np.diag([3e4, 3e4, 3e4, 5e3, 5e3, 5e3])
 
@@ -90,7 +83,7 @@ class _DriftingOdometry(RGBDOdometry):
 
     def __init__(self, bias: float, shift: float = 0.01, **options) -> None:
         super().__init__(CAMERA, scale=1, loop_scale=1, term="color", **options)
-        self.bias = _turn_y(bias, shift)
+        self.bias = pose_at(shift, bias)
 
     def _rgbd(self, frame: Frame) -> np.ndarray:
         return frame.pose  # the "image" a registration sees: the true pose
@@ -140,7 +133,7 @@ def test_unrelated_frames_are_rejected_and_a_wrong_loop_is_pruned(room_frames) -
     last = len(odo.keyframes) - 1
     accepted, T, information, record = odo.verify_loop(last, 0)
     assert accepted and record["fitness"] > 0.5
-    wrong = np.linalg.inv(odo.keyframes[1].pose) @ odo.keyframes[last].pose @ _turn_y(0.0, 0.5)
+    wrong = np.linalg.inv(odo.keyframes[1].pose) @ odo.keyframes[last].pose @ pose_at(0.5)
     odo.edges += [(last, 0, T, information, True), (last, 1, wrong, information, True)]
     final = odo.finish()
     assert final.loops_verified == 2 and final.loops_pruned == 1 and final.loop_events == 1

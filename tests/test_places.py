@@ -40,6 +40,7 @@ def render(pose: np.ndarray, texture: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def pose_at(x: float, yaw_deg: float = 0.0) -> np.ndarray:
+    """A camera at ``x`` m along its x axis, turned ``yaw_deg`` about its y axis (the vertical)."""
     c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
     T = np.eye(4)
     T[[0, 0, 2, 2], [0, 2, 0, 2]] = [c, s, -s, c]
