@@ -202,21 +202,32 @@ class _Graph:
         return np.flatnonzero(self.state_ok.ravel())
 
 
-def _build_graph(
-    grid: SemanticGridMap,
-    robot: Robot,
-    costs: Costs,
-    check_turn_sweep: bool,
-    turn_zone: tuple[str, ...] | None,
-    k: int,
-) -> _Graph:
+@dataclass(frozen=True)
+class _Case:
+    """A map and the SC-A* settings planned on it (``k``: lateral shift cells, 0 = off)."""
+
+    grid: SemanticGridMap
+    robot: Robot
+    costs: Costs
+    check_turn_sweep: bool
+    turn_zone: tuple[str, ...] | None
+    k: int
+
+    def planner(self, **options) -> SCAStar:
+        """SC-A* with the case's settings and ``options``."""
+        return SCAStar(self.grid, self.robot, self.costs, check_turn_sweep=self.check_turn_sweep,
+                       turn_zone=self.turn_zone, lateral_shift_cells=self.k, **options)
+
+
+def _build_graph(case: _Case) -> _Graph:
+    grid, robot, costs, check_turn_sweep, k = case.grid, case.robot, case.costs, case.check_turn_sweep, case.k
     res = grid.resolution
     ny, nx = grid.shape
     theta = _Theta(grid, robot)
     ok = np.stack([theta.pose(heading_angle(h)) for h in range(8)])
     zone = np.ones(grid.shape, bool)
-    if turn_zone:
-        zone = np.isin(grid.classes, [grid.class_table.id(n) for n in turn_zone])
+    if case.turn_zone:
+        zone = np.isin(grid.classes, [grid.class_table.id(n) for n in case.turn_zone])
     graph = _Graph((ny, nx), ok, [{} for _ in range(ok.size)], theta)
 
     def add(mask: np.ndarray, h0: int, h1: int, dy: int, dx: int, cost: float, action: str) -> None:
@@ -356,12 +367,7 @@ def _check_plan(
 
 
 def _compare(
-    grid: SemanticGridMap,
-    robot: Robot,
-    costs: Costs,
-    check_turn_sweep: bool,
-    turn_zone: tuple[str, ...] | None,
-    k: int,
+    case: _Case,
     rng: np.random.Generator,
     starts: int,
     goals: int,
@@ -372,15 +378,11 @@ def _compare(
 ) -> _Stats:
     """SC-A* (with each pruning setting and number of landmarks) against Dijkstra on the graph
     from the definitions."""
-    graph = _build_graph(grid, robot, costs, check_turn_sweep, turn_zone, k)
+    grid = case.grid
+    graph = _build_graph(case)
     stats = _Stats()
     stats.rule_checks = graph.theta.check_against_cell_by_cell(rng, rule_samples)
-    planners = [
-        SCAStar(grid, robot, costs, check_turn_sweep=check_turn_sweep, turn_zone=turn_zone,
-                prune_dead_ends=p, lateral_shift_cells=k, landmarks=n)
-        for p in prune
-        for n in landmarks
-    ]
+    planners = [case.planner(prune_dead_ends=p, landmarks=n) for p in prune for n in landmarks]
     valid = graph.valid_ids()
     assert len(valid) > 0
     tried = 0
@@ -461,16 +463,6 @@ def _furrow_map(rng: np.random.Generator, ny: int, nx: int, robot: Robot) -> np.
     return classes.T.copy() if transpose else classes
 
 
-@dataclass(frozen=True)
-class _Case:
-    grid: SemanticGridMap
-    robot: Robot
-    costs: Costs
-    check_turn_sweep: bool
-    turn_zone: tuple[str, ...] | None
-    k: int
-
-
 def _case(seed: int, sizes: tuple[int, int], structured_every: int = 3) -> tuple[_Case, np.random.Generator]:
     """Map and settings of one seed: robot, K and sweep cycle through all 32 combinations."""
     rng = np.random.default_rng(seed)
@@ -502,8 +494,7 @@ N_SMALL = 200
 def test_sc_astar_equals_dijkstra_on_small_maps(seed: int) -> None:
     case, rng = _case(seed, (10, 24))
     stats = _compare(
-        case.grid, case.robot, case.costs, case.check_turn_sweep, case.turn_zone, case.k, rng,
-        starts=3, goals=4, rule_samples=None if seed % 50 == 7 else 8,
+        case, rng, starts=3, goals=4, rule_samples=None if seed % 50 == 7 else 8,
         prune=(False, True) if case.k == 0 else (bool(seed % 2),), landmarks=(0, 1 + seed % 4),
     )
     assert stats.compared >= 4, stats
@@ -514,8 +505,7 @@ def test_sc_astar_equals_dijkstra_on_small_maps(seed: int) -> None:
 def test_sc_astar_equals_dijkstra_on_large_maps(seed: int) -> None:
     case, rng = _case(seed, (40, 60), structured_every=2)
     stats = _compare(
-        case.grid, case.robot, case.costs, case.check_turn_sweep, case.turn_zone, case.k, rng,
-        starts=2, goals=5, prune=(False, True) if case.k == 0 else (False,), landmarks=(0, 4),
+        case, rng, starts=2, goals=5, prune=(False, True) if case.k == 0 else (False,), landmarks=(0, 4),
     )
     assert stats.compared >= 8, stats
 
@@ -528,8 +518,8 @@ def test_shifts_are_used_where_the_furrows_drift() -> None:
         robot = ROBOTS[seed % 4]
         k = SHIFT_CELLS[1 + seed % 3]
         grid = SemanticGridMap(_open_drift_map(k, robot), RES)
-        stats = _compare(grid, robot, Costs(reverse=1.5, turn=0.3), bool(seed % 2), ("paved_path",), k, rng,
-                         starts=3, goals=5, prune=(False,))
+        case = _Case(grid, robot, Costs(reverse=1.5, turn=0.3), bool(seed % 2), ("paved_path",), k)
+        stats = _compare(case, rng, starts=3, goals=5, prune=(False,))
         shift_paths += stats.shift_paths
         compared += stats.compared
     assert compared >= 60
@@ -563,8 +553,8 @@ def test_dead_end_pruning_is_exact_in_cul_de_sacs(seed: int) -> None:
     pocket = np.full((classes.shape[0], 7), PATH)
     pocket[:, 0] = BG
     grid = SemanticGridMap(np.concatenate([classes, pocket], 1).astype(np.int8), RES)
-    stats = _compare(grid, robot, Costs(reverse=float(rng.uniform(1, 2)), turn=float(rng.uniform(0.05, 0.5))),
-                     bool(seed % 2), ("paved_path",), 0, rng, starts=3, goals=6)
+    costs = Costs(reverse=float(rng.uniform(1, 2)), turn=float(rng.uniform(0.05, 0.5)))
+    stats = _compare(_Case(grid, robot, costs, bool(seed % 2), ("paved_path",), 0), rng, starts=3, goals=6)
     assert stats.compared >= 30 and stats.unreachable >= 2
 
 
@@ -703,9 +693,8 @@ def _random_pose(rng: np.random.Generator, grid: SemanticGridMap) -> Pose:
 def test_random_poses_never_raise(seed: int) -> None:
     case, rng = _case(3000 + seed, (10, 18))
     grid, robot = case.grid, case.robot
-    planner = SCAStar(grid, robot, case.costs, check_turn_sweep=case.check_turn_sweep,
-                      turn_zone=case.turn_zone, lateral_shift_cells=case.k)
-    graph = _build_graph(grid, robot, case.costs, case.check_turn_sweep, case.turn_zone, case.k)
+    planner = case.planner()
+    graph = _build_graph(case)
     baselines = (GridAStar(grid, robot), RRT(grid, robot, seed=seed, max_iterations=500))
     seen: dict[str, int] = {}
     for _ in range(60):
