@@ -83,6 +83,17 @@ class GridSpec:
         )
 
 
+@njit(cache=True, nogil=True, inline="always")
+def grid_cell(x: float, y: float, x0: int, y0: int, res: float, nx: int, ny: int) -> int:
+    """Flat index of the cell holding map point (x, y), as ``GridSpec.flat_index`` finds it
+    (float64, floor, less the grid's ``first_cell`` (x0, y0)); -1 outside the grid. For kernels."""
+    ix = int(np.floor(np.float64(x) / res)) - x0
+    iy = int(np.floor(np.float64(y) / res)) - y0
+    if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
+        return -1
+    return iy * nx + ix
+
+
 def across_bed_weights(
     points: np.ndarray, depths: np.ndarray, camera: np.ndarray, depth_noise: float, floor: float
 ) -> np.ndarray:
@@ -142,11 +153,9 @@ def _score_kernel(num_classes: int, weighted: bool):
             z = points[i, 2]
             if not (-h0 < z < h0):
                 continue
-            ix = int(np.floor(np.float64(points[i, 0]) / res)) - x0
-            iy = int(np.floor(np.float64(points[i, 1]) / res)) - y0
-            if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
+            cell = grid_cell(points[i, 0], points[i, 1], x0, y0, res, nx, ny)
+            if cell < 0:
                 continue
-            cell = iy * nx + ix
             w = weights[i] if weighted else np.float32(1.0)
             for k in range(K):
                 acc[cell, k] += w * scores[i, k]

@@ -45,6 +45,7 @@ from numba import njit
 from scipy import ndimage
 
 from core.classes import UNKNOWN, ClassTable
+from mapping.raster import grid_cell
 
 log = logging.getLogger(__name__)
 
@@ -69,11 +70,9 @@ def _accumulate_terrain(points, x0, y0, res, nx, ny, h0, stand_lo, stand_hi, acc
         standing = stand_lo < z < stand_hi
         if not (in_band or standing):
             continue
-        ix = int(np.floor(np.float64(points[i, 0]) / res)) - x0
-        iy = int(np.floor(np.float64(points[i, 1]) / res)) - y0
-        if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
+        cell = grid_cell(points[i, 0], points[i, 1], x0, y0, res, nx, ny)
+        if cell < 0:
             continue
-        cell = iy * nx + ix
         if in_band:
             acc[cell, 0] += 1.0
             acc[cell, 1] += z
@@ -103,12 +102,10 @@ def _accumulate_ray_floor(points, camera, x0, y0, res, nx, ny, z_top, stop, floo
         steps = int((t1 - t0) * horizontal / (0.5 * res)) + 1
         for k in range(steps + 1):
             t = t0 + (t1 - t0) * k / steps
-            ix = int(np.floor((cx + t * dx) / res)) - x0
-            iy = int(np.floor((cy + t * dy) / res)) - y0
-            if ix < 0 or ix >= nx or iy < 0 or iy >= ny:
+            cell = grid_cell(cx + t * dx, cy + t * dy, x0, y0, res, nx, ny)
+            if cell < 0:
                 continue
             z = cz + t * dz
-            cell = iy * nx + ix
             if z < floor[cell]:
                 floor[cell] = z
 
