@@ -52,12 +52,14 @@ MEASURE_NAMES = {
 
 @dataclass
 class RowConfig:
-    """One training configuration: ``overrides`` of ``train.py``, shown in ``tables``."""
+    """One training configuration: ``overrides`` of ``train.py``, shown in ``tables``; a row of
+    ``real_rows`` trains on the data folder ``root`` instead (given last, after ``train_overrides``)."""
 
     name: str
     label: str
     overrides: list[str]
     tables: list[int] = field(default_factory=lambda: [1])
+    root: str | None = None
 
     def __post_init__(self) -> None:
         require(
@@ -113,6 +115,7 @@ class PaperTablesConfig:
     rows: list[RowConfig] = field(default_factory=list)
     claims: list[ClaimConfig] = field(default_factory=list)
     schedule_check: ScheduleCheckConfig = field(default_factory=ScheduleCheckConfig)
+    real_rows: list[RowConfig] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         require(bool(self.rows), "rows", "no rows to train")
@@ -123,7 +126,10 @@ class PaperTablesConfig:
             f"must be distinct and not empty, got {self.seeds}",
         )
         names = [r.name for r in self.rows]
-        require(len(set(names)) == len(names), "rows.name", f"row names must be unique, got {names}")
+        every = names + [r.name for r in self.real_rows]
+        require(len(set(every)) == len(every), "rows.name", f"row names must be unique, got {every}")
+        for row in self.real_rows:
+            require(bool(row.root), "real_rows.root", f"{row.name}: the data folder it trains on")
         for claim in self.claims:
             unknown = [n for n in (claim.row, *claim.versus) if n not in names]
             require(not unknown, "claims", f"{claim.text!r} names rows {unknown} that are not in rows")
@@ -151,6 +157,11 @@ class PaperTablesConfig:
         return [c for c in self.claims if {c.row, *c.versus} <= made]
 
     @property
+    def made_real_rows(self) -> list[RowConfig]:
+        """The real-image rows whose data folder exists (the others are listed as not made)."""
+        return [r for r in self.real_rows if Path(r.root).is_dir()]
+
+    @property
     def checked_row(self) -> RowConfig | None:
         """The made row the schedule check trains again longer (None: no check)."""
         return next((r for r in self.made_rows if r.name == self.schedule_check.row), None)
@@ -174,10 +185,11 @@ class Job:
         return (self.run_dir / "checkpoints" / "last").is_dir()
 
 
-def jobs(cfg: PaperTablesConfig) -> list[Job]:
-    """Every row x seed, seeds innermost (a row's runs finish together)."""
+def jobs(cfg: PaperTablesConfig, rows: Sequence[RowConfig] | None = None) -> list[Job]:
+    """Every row (default: of the tables made) x seed, seeds innermost (a row's runs finish together)."""
     runs = Path(cfg.out_dir) / "runs"
-    return [Job(row, seed, runs / row.name / f"seed{seed}") for row in cfg.made_rows for seed in cfg.seeds]
+    rows = cfg.made_rows if rows is None else rows
+    return [Job(row, seed, runs / row.name / f"seed{seed}") for row in rows for seed in cfg.seeds]
 
 
 def check_jobs(cfg: PaperTablesConfig) -> list[Job]:
@@ -206,6 +218,7 @@ def train_command(
         f"experiment={cfg.experiment}",
         *row.overrides,
         *cfg.train_overrides,
+        *([f"dataset.root={row.root}"] if row.root else []),
         *([f"schedule.max_iters={iterations}"] if iterations else []),
         f"seed={seed}",
         f"hydra.run.dir={run_dir}",
@@ -331,7 +344,23 @@ def _cell(stat: dict | None, measure: str) -> str:
 def _table(cfg: PaperTablesConfig, table: int, stats: dict[str, dict]) -> list[str]:
     if table not in cfg.tables:
         return [f"Not made by this run (`tables={list(cfg.tables)}`)."]
-    rows = [r for r in cfg.made_rows if table in r.tables]
+    return _row_lines([r for r in cfg.made_rows if table in r.tables], stats)
+
+
+def _real_lines(cfg: PaperTablesConfig, stats: dict[str, dict]) -> list[str]:
+    """One table per real-image row (each has its own classes), and the rows not made."""
+    lines = []
+    for row in cfg.made_real_rows:
+        lines += [*_row_lines([row], stats), ""]
+    for row in cfg.real_rows:
+        if row not in cfg.made_real_rows:
+            lines.append(
+                f"- Not made: {row.label}: its data folder `{row.root}` is absent (docs/training.md)."
+            )
+    return lines or ["No real-image rows (`real_rows`)."]
+
+
+def _row_lines(rows: list[RowConfig], stats: dict[str, dict]) -> list[str]:
     classes = [k[4:] for k in stats[rows[0].name] if k.startswith("iou_")] if rows else []
     head = ["row", "OA %", "mIoU %", *(f"{c} IoU %" for c in classes), "params", "GFLOPs", "FPS", "seeds"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -457,6 +486,13 @@ def results_page(
             if c not in cfg.made_claims
         ],
         "",
+        "## Real images",
+        "",
+        "Rows trained and evaluated in the same way on real data sets with their own class tables, "
+        "against their own test labels.",
+        "",
+        *_real_lines(cfg, stats),
+        "",
         "## What the CPU schedule costs",
         "",
         *_check_lines(cfg, check, summaries),
@@ -466,7 +502,7 @@ def results_page(
         "| row | train.py (per seed) | iterations | training wall time per seed (min) |",
         "|---|---|---|---|",
     ]
-    for row in cfg.made_rows:
+    for row in [*cfg.made_rows, *cfg.made_real_rows]:
         command = train_command(cfg, row, "K", Path(cfg.out_dir) / "runs" / row.name / "seedK")
         minutes = [s["wall_time_s"] / 60 for s in summaries[row.name]]
         iterations = sorted({s["iterations"] for s in summaries[row.name]})
@@ -486,9 +522,10 @@ def results_page(
 
 def run(cfg: PaperTablesConfig, runner: Runner = run_subprocess, *, command: str = PROG) -> dict:
     """Train what is missing, evaluate every run, write results.json and the results page."""
-    todo, longer = jobs(cfg), check_jobs(cfg)
+    todo = jobs(cfg) + jobs(cfg, cfg.made_real_rows)
+    longer = check_jobs(cfg)
     train_all(cfg, [*todo, *longer], runner)
-    per_row: dict[str, dict[int, dict]] = {r.name: {} for r in cfg.made_rows}
+    per_row: dict[str, dict[int, dict]] = {r.name: {} for r in [*cfg.made_rows, *cfg.made_real_rows]}
     summaries: dict[str, list] = {}
     for job in todo:
         first = job.seed == cfg.seeds[0]

@@ -38,6 +38,12 @@ claims:
   - {text: "SegFormer-B0 has far fewer parameters than the baselines", row: WCE+Dice, versus: [PSPNet, DeepLabV3+, Swin-T], measure: params, expect: lower}
   - {text: "SegFormer-B0 runs at a higher frame rate than the baselines", row: WCE+Dice, versus: [PSPNet, DeepLabV3+, Swin-T], measure: fps, expect: higher}
 
+# Real images: rows trained and evaluated the same way on real data sets with their own class
+# tables (root: the converted folder; a row whose folder is absent is listed as not made).
+# CWFID: converted by the command in docs/training.md, "Real images with colour masks (CWFID)".
+real_rows:
+  - {name: CWFID, label: "SegFormer-B0 on CWFID (real field images: soil / crop / weed)", root: data/cwfid, overrides: [dataset=cwfid, "dataset.input_size=[192,256]"]}
+
 # What the short schedule costs (issue: say it against a longer one on one row): this row
 # trained again `iterations` long (the cpu experiment's 1280) with `seeds` (among `seeds` above).
 schedule_check:

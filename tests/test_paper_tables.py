@@ -79,7 +79,7 @@ def test_the_yaml_composes_and_every_row_is_a_valid_training_config(tmp_path: Pa
     assert [(j.row.name, j.seed, j.iterations) for j in check_jobs(cfg)] == [("WCE+Dice", 0, 1280)]
     for experiment in ("table_cpu", "paper"):
         cfg.experiment = experiment
-        for row in cfg.rows:
+        for row in [*cfg.rows, *cfg.real_rows]:
             command = train_command(cfg, row, 0, tmp_path / "run")
             assert command[:2] == ["python", "train.py"] and command[-1] == "progress=false"
             overrides = [o for o in command[2:] if not o.startswith("hydra.")]
@@ -89,7 +89,10 @@ def test_the_yaml_composes_and_every_row_is_a_valid_training_config(tmp_path: Pa
                 assert (typed.loss.alpha, typed.loss.class_weights) == (1.0, "none")
             if row.name == "WCE+Dice":
                 assert (typed.loss.alpha, typed.loss.class_weights) == (0.7, "inverse_frequency")
-            if experiment == "table_cpu":
+            if row.name == "CWFID":  # its own class table and folder, whatever train_overrides say
+                assert typed.dataset.classes.names == ["soil", "crop", "weed"]
+                assert typed.dataset.root == "data/cwfid"
+            elif experiment == "table_cpu":
                 assert typed.schedule.max_iters == 200 and typed.dataset.input_size == [128, 192]
 
 
@@ -124,6 +127,10 @@ def test_bad_rows_and_claims_name_the_key() -> None:
         PaperTablesConfig(rows=[row], schedule_check=ScheduleCheckConfig(row="a", seeds=[5]))
     with pytest.raises(ConfigError, match="^schedule_check.iterations:"):
         ScheduleCheckConfig(row="a", iterations=0)
+    with pytest.raises(ConfigError, match="^real_rows.root:"):
+        PaperTablesConfig(rows=[row], real_rows=[RowConfig("r", "R", [])])
+    with pytest.raises(ConfigError, match="^rows.name:"):
+        PaperTablesConfig(rows=[row], real_rows=[RowConfig("a", "A again", [], root="x")])
 
 
 TINY_NET = [
@@ -165,6 +172,10 @@ def tiny_table(tmp_path_factory) -> PaperTablesConfig:
         ],
         claims=[ClaimConfig("CE matches Dice", "CE", ["Dice"], "miou", "same")],
         schedule_check=ScheduleCheckConfig(row="Dice", iterations=3, seeds=[1]),
+        real_rows=[  # the same tiny set as a "real" one, and one whose folder is absent
+            RowConfig("Real", "tiny, real", [], root=str(data)),
+            RowConfig("Absent", "tiny, absent", [], root=str(tmp / "absent")),
+        ],
     )
 
 
@@ -178,7 +189,12 @@ def test_a_tiny_table_trains_evaluates_and_resumes_only_what_is_missing(
         return run_subprocess(command, log)
 
     result = run(tiny_table, runner)
-    assert len(commands) == 5 and not any("resume=true" in c for c in commands)
+    assert len(commands) == 7 and not any("resume=true" in c for c in commands)
+    real = [c for c in commands if "hydra.run.dir" in c[-2] and "/Real/" in c[-2]]
+    assert (
+        len(real) == 2 and real[0][-4] == f"dataset.root={tiny_table.real_rows[0].root}"
+    )  # after train_overrides
+    assert "Absent" not in " ".join(" ".join(c) for c in commands)
     # the schedule check: Dice seed 1 again, 3 iterations after the table's own 2, seed for seed
     assert commands[-1][-4:-1] == [
         "schedule.max_iters=3",
@@ -196,6 +212,9 @@ def test_a_tiny_table_trains_evaluates_and_resumes_only_what_is_missing(
     assert "tiny, CE" in page and "tiny, Dice" in page and "CE matches Dice" in page
     assert "python train.py experiment=cpu loss=ce" in page
     assert "## What the CPU schedule costs" in page and "tiny, Dice, trained again 3 iterations" in page
+    real_section = page.split("## Real images")[1].split("## What the CPU")[0]
+    assert "| tiny, real |" in real_section and "Not made: tiny, absent" in real_section
+    assert result["rows"]["Real"]["miou"]["n"] == 2
     for row in tiny_table.rows:  # the statistics are those of the runs' cached test metrics
         entries = [read_json(j.run_dir / "test.json") for j in jobs(tiny_table) if j.row is row]
         mious = [e["metrics"]["miou"] for e in entries]
