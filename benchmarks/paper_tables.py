@@ -11,7 +11,9 @@ Each finished run is then evaluated on the test split (``evaluation.pipeline``; 
 cached in ``test.json`` beside the run), the first seed of a row also for params, GFLOPs and FPS
 at ``profile_input_size``. Per row: mean and sample standard deviation over the seeds. A claim
 compares one row with others on one measure; a difference no larger than the larger of the two
-rows' seed spreads counts as no difference.
+rows' seed spreads counts as no difference. ``schedule_check`` trains one row again longer
+(``<row>.<iterations>it``), compared seed for seed; ``real_rows`` train on real data folders with
+their own class tables (skipped, and listed, while a folder is absent).
 """
 
 from __future__ import annotations
