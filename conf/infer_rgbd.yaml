@@ -10,11 +10,11 @@ defaults:
 
 poses:
   source: auto              # auto = given if the sequence has a trajectory, else odometry; or given | odometry | orbslam3
-  keyframe_translation: 0.10
-  keyframe_rotation: 10.0
-  odometry_scale: 2
-  odometry_max_depth: 4.0
-  odometry_depth_diff: 0.07
+  keyframe_translation: 0.10       # m of camera motion that makes a keyframe (every pose source)
+  keyframe_rotation: 10.0          # degrees of camera rotation that make a keyframe
+  odometry_scale: 2                # odometry: images shrunk by this factor before registration
+  odometry_max_depth: 4.0          # odometry: m, farther depth not used
+  odometry_depth_diff: 0.07        # odometry: m, Open3D's bound on the depth difference of a correspondence
   odometry_term: hybrid     # hybrid (photometric + geometric) | color (photometric only; rgbd=synthetic)
   odometry_max_jump: 0.1    # m per frame from the constant-velocity guess; a registration beyond it is replaced by the guess
   odometry_max_jump_rotation: 5.0   # degrees per frame, likewise
@@ -31,23 +31,23 @@ semantics:
   source: auto              # auto | labels | checkpoint | bundle | none
   checkpoint: null          # a train.py checkpoint folder (default: the latest of run_dir)
   bundle: null              # an export.py robot bundle folder (onnxruntime only)
-  run_dir: outputs/train/segformer_b0
-  device: cpu
+  run_dir: outputs/train/segformer_b0   # training run whose checkpoint auto and checkpoint use
+  device: cpu               # torch device of the checkpoint source
 
 fusion:
   stride: 2                 # pixel stride of the back-projection
-  min_depth: 0.3
-  max_depth: 8.0
-  outlier_radius: 0.05
+  min_depth: 0.3            # m; pixels nearer are not back-projected
+  max_depth: 8.0            # m; pixels farther are not back-projected
+  outlier_radius: 0.05      # m, the noise filter's neighbourhood
   rho: 4                    # noise filter: keep points with >= rho neighbours within outlier_radius
-  outlier_method: voxel     # voxel | open3d
-  voxel_size: 0.0
+  outlier_method: voxel     # voxel (3x3x3 voxels of outlier_radius) | open3d (KD-tree, slower)
+  voxel_size: 0.0           # m; > 0: points merged into weighted voxel means (0 = off)
 
 align:
   ground: true              # RANSAC ground plane -> z = 0 (eq. 9-10)
   yaw: true                 # beds along y, paved path at small y
-  ransac_threshold: 0.03
-  ransac_iterations: 500
+  ransac_threshold: 0.03    # m from the plane that counts as an inlier
+  ransac_iterations: 500    # RANSAC draws of the ground plane
   sample_points: 1000000     # random points for the plane and the yaw fits
 
 raster:
@@ -70,8 +70,8 @@ online:
   max_speed: 5.0            # m/s between fused keyframes; faster is a pose jump, skipped with a warning
 
 output:
-  dir: outputs/infer_rgbd
-  clouds: true
+  dir: outputs/infer_rgbd   # output root; each run writes <dir>/<sequence>_<pose source>/
+  clouds: true              # false: no PLY point clouds
 
 viewer: none                # none | rerun: images, labels, cloud, trajectory, growing map to rerun (docs/mapping.md, "Live view")
 rerun:

@@ -1,10 +1,10 @@
 # @package _global_
 # The default synthetic survey drive (datasets/synthetic/survey.py), rendered by the digital twin on first use.
 input:
-  sequence: ""
-  trajectory: null
-  max_dt: 0.02
-  first: 0
+  sequence: ""              # sequence folder or bag; "" = the default survey (rendered on first use)
+  trajectory: null          # a TUM trajectory file used as given poses; null = the sequence's own
+  max_dt: 0.02              # s; colour, depth and poses paired within this
+  first: 0                  # frames used: first .. last (-1 = to the end), every step-th
   last: -1
   step: 1
 poses:
