@@ -16,14 +16,14 @@ defaults:
 batch_size: 8             # global batch, split evenly over torchrun processes
 val_every: 500            # iterations between validations (best/ and last/ written then)
 checkpoint_every: 500     # iterations between last/ checkpoints (resume granularity)
-log_every: 10
+log_every: 10             # iterations between logged losses and learning rate
 overlays: 4               # validation images drawn into TensorBoard
-seed: 0
+seed: 0                   # model init, sampling and augmentation
 device: auto              # auto = this rank's GPU if CUDA is present, else CPU
 amp: true                 # mixed precision on CUDA (ignored on CPU)
 resume: false             # true: continue from <run_dir>/checkpoints/last
-run_dir: ${hydra:runtime.output_dir}
-progress: true
+run_dir: ${hydra:runtime.output_dir}   # the run folder (hydra.run.dir): checkpoints/, tensorboard/, summary.json
+progress: true            # progress bar on the terminal
 
 hydra:
   run:
