@@ -2,5 +2,5 @@
 name: deeplabv3plus
 pretrained: null          # null = random init; or an smp checkpoint folder / hub id
 options:
-  encoder: resnet50       # any smp encoder, e.g. resnet18 / resnet34 for a lighter network
+  encoder: resnet50       # any smp encoder, e.g. resnet18 / resnet34 for a lighter network (output stride 16)
   encoder_weights: null   # "imagenet" downloads smp's ImageNet encoder weights (needs network)

@@ -6,4 +6,4 @@ options:
   encoder_weights: null   # "imagenet" downloads smp's ImageNet encoder weights (needs network)
   encoder_depth: 5        # all five stages (smp's own default 3 leaves stages 4-5 unused)
   output_stride: 8        # dilated last stages: the pyramid pools a 1/8 map, as Zhao et al.
-  upsampling: 8
+  upsampling: 8           # logits upsampled by this factor back to the input size
