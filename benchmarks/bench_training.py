@@ -7,8 +7,10 @@ with its built-in plain cross-entropy (``labels=``). The ratio is reference / ou
 our loss costs that much more).
 
 Read from disk, when present: the summaries of the default run (``python train.py``,
-outputs/train/segformer_b0) and the quick run (``experiment=quick``), i.e. best validation
-mIoU, per-class IoU, iterations and wall time as measured when those runs were made.
+outputs/train/segformer_b0), the same default on a second twin (other seeds, the check that a
+default tuned on one data set holds on another) and the quick run (``experiment=quick``, as
+``make demo`` trains it into outputs/demo/train), i.e. best validation mIoU, per-class IoU,
+iterations and wall time as measured when those runs were made.
 
 In its own section (``training_tables``), the cost of ``python -m benchmarks.paper_tables``
 here: one training step of each network its rows train, at the experiment's input size and
@@ -38,7 +40,10 @@ from models import build_model
 
 RUNS = {
     "default (python train.py)": Path("outputs/train/segformer_b0"),
-    "quick (experiment=quick)": Path("outputs/train/segformer_b0_quick"),
+    # python -m datasets.synthetic dataset.seed=1 out_dir=data/twin_seed1, then python train.py
+    # dataset.root=data/twin_seed1 hydra.run.dir=outputs/train/segformer_b0_twin_seed1
+    "default, second twin (dataset.seed=1)": Path("outputs/train/segformer_b0_twin_seed1"),
+    "quick (experiment=quick, make demo's training)": Path("outputs/demo/train"),
 }
 BATCH, SIZE = 2, (128, 192)
 
@@ -138,6 +143,7 @@ def _run_rows(label: str, folder: Path) -> list[dict]:
         return []
     s = json.loads(path.read_text())
     cfg = s["config"]
+    default = label.startswith("default")
     setting = (
         f"{s['iterations']} it, batch {cfg['batch_size']}, input {cfg['dataset']['input_size']}, "
         f"lr {cfg['optimizer']['lr']:g}, {s['device']}"
@@ -147,19 +153,20 @@ def _run_rows(label: str, folder: Path) -> list[dict]:
             "measure": f"{label}: best val mIoU",
             "ours": s["best_miou"],
             "unit": "",
-            "goal": ">= 0.80",
+            "goal": ">= 0.85" if default else ">= 0.80",
             "note": f"at iteration {s['best_step']}; {setting}",
         },
         {
             "measure": f"{label}: training wall time",
             "ours": s["wall_time_s"] / 60,
             "unit": "min",
-            "goal": "<= 20" if label.startswith("default") else "the whole demo in about 20",
+            "goal": "<= 20" if default else "the whole demo in about 20",
             "note": "data generation not included",
         },
     ]
     for name, per in s.get("best_metrics", {}).get("per_class", {}).items():
-        rows.append({"measure": f"{label}: val IoU {name}", "ours": per["iou"], "unit": ""})
+        goal = ">= 0.65" if default and name == "furrow" else None
+        rows.append({"measure": f"{label}: val IoU {name}", "ours": per["iou"], "unit": "", "goal": goal})
     return rows
 
 

@@ -45,7 +45,8 @@ real_rows:
   - {name: CWFID, label: "SegFormer-B0 on CWFID (real field images: soil / crop / weed)", root: data/cwfid, overrides: [dataset=cwfid, "dataset.input_size=[192,256]"]}
 
 # What the short schedule costs (issue: say it against a longer one on one row): this row
-# trained again `iterations` long (the cpu experiment's 1280) with `seeds` (among `seeds` above).
+# trained again `iterations` long (1280: the cpu experiment's schedule until 2026-12-23) with `seeds`
+# (among `seeds` above).
 schedule_check:
   row: WCE+Dice
   iterations: 1280

@@ -12,8 +12,8 @@ dataset:
 optimizer:
   lr: 1.0e-3
 schedule:
-  max_iters: 1280
+  max_iters: 2400         # fills about 16 of the 20 minutes here: docs/experiments/2026-12-23-cpu-schedule.md
   warmup_iters: 20
 batch_size: 4
-val_every: 40
-checkpoint_every: 40
+val_every: 200
+checkpoint_every: 200
