@@ -7,9 +7,10 @@ steel tube standing out of the ground. This module turns both into per-cell evid
 combines it with the network's per-cell posterior:
 
 - ``TerrainGrid``: running per-cell sums over the same chunks as the score grid (points in the
-  height band, their summed height, points standing above ``stand_height``), and with each
-  chunk's camera centre the lowest height a ray passed at over each cell (the free space the
-  camera looked through). Exact and streaming: four numbers per cell, no points kept.
+  height band, their summed height, points standing above ``stand_height``, points on the floor
+  plane), and with each chunk's camera centre the lowest height a ray passed at over each cell
+  (the free space the camera looked through). Exact and streaming: five numbers per cell, no
+  points kept.
 - ``depression``: how far a cell lies below the banks on both sides of it across the beds (a
   morphological closing of the height raster along x, minus the height). A bed cell has about
   0, a furrow cell the furrow's depth, whatever the beds' own heights or the floor's slope.
@@ -22,7 +23,9 @@ combines it with the network's per-cell posterior:
   share in the mix below (about 1 for a network that errs at every furrow edge, near 0 for
   true labels, whose split cells the depression only re-counts); re-splits each cell's soil
   share between bed and furrow by an inverse-variance mix of the network's furrow fraction and
-  the depression's (the shares give the measured widths their sub-cell edges); marks cells with
+  the depression's (the shares give the measured widths their sub-cell edges); gives background
+  cells most of whose points lie on the floor plane (an obstacle's foot, painted background by
+  the network's coarse output and the face's depth noise) their best other class; marks cells with
   standing points (poles) as background and gives small background blobs with nothing
   standing their best other class;
 - ``hidden_furrow``: an unobserved cell that a ray passed over at least half the furrow depth
@@ -58,12 +61,17 @@ _UNSEEN = -1e3
 _PRIOR_MASS = 0.01
 #: Floor of a one-hot vote share before its log is taken (ground-truth labels as the source).
 VOTE_FLOOR = 1e-3
+#: Points this close to the ground plane (m) are the floor itself: the plane fit's own spread on
+#: a paved path (its points lie within 0.05 m at 5 m range) and less than a bed's or a kerb's
+#: height. A cell most of whose points are floor has nothing standing on most of it.
+FLOOR_BAND_M = 0.05
 
 
 @njit(cache=True, nogil=True)
-def _accumulate_terrain(points, x0, y0, res, nx, ny, h0, stand_lo, stand_hi, acc):
+def _accumulate_terrain(points, x0, y0, res, nx, ny, h0, stand_lo, stand_hi, floor_band, acc):
     """Per point in the grid: band points add 1 and their height to ``acc[cell, 0:2]``, points
-    between ``stand_lo`` and ``stand_hi`` add 1 to ``acc[cell, 2]``."""
+    between ``stand_lo`` and ``stand_hi`` add 1 to ``acc[cell, 2]``, points within
+    ``floor_band`` of the ground plane add 1 to ``acc[cell, 3]``."""
     for i in range(points.shape[0]):
         z = points[i, 2]
         in_band = -h0 < z < h0
@@ -76,6 +84,8 @@ def _accumulate_terrain(points, x0, y0, res, nx, ny, h0, stand_lo, stand_hi, acc
         if in_band:
             acc[cell, 0] += 1.0
             acc[cell, 1] += z
+            if abs(z) < floor_band:
+                acc[cell, 3] += 1.0
         if standing:
             acc[cell, 2] += 1.0
 
@@ -130,7 +140,8 @@ class TerrainGrid:
         self.spec, self.h0 = spec, h0
         self.stand_height, self.stand_top = stand_height, stand_top
         self.ray_top, self.ray_stop = ray_top, ray_stop
-        self.acc = np.zeros((spec.size, 3), np.float64)  # band points, their height sum, standing points
+        # band points, their height sum, standing points, floor points
+        self.acc = np.zeros((spec.size, 4), np.float64)
         self.floor = np.full(spec.size, np.inf)  # lowest ray height over each cell
 
     def add(self, points: np.ndarray, camera: np.ndarray | None = None) -> None:
@@ -158,6 +169,7 @@ class TerrainGrid:
             self.h0,
             self.stand_height,
             self.stand_top,
+            FLOOR_BAND_M,
             self.acc,
         )
 
@@ -170,6 +182,13 @@ class TerrainGrid:
     def standing(self) -> np.ndarray:
         """``(ny, nx)`` number of points standing above ``stand_height`` per cell."""
         return self.acc[:, 2].reshape(self.spec.shape)
+
+    def floor_share(self) -> np.ndarray:
+        """``(ny, nx)`` share of each cell's band points within ``FLOOR_BAND_M`` of the ground
+        plane, NaN where none fell."""
+        n, floor = self.acc[:, 0], self.acc[:, 3]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(n > 0, floor / n, np.nan).reshape(self.spec.shape)
 
     def ray_floor(self) -> np.ndarray:
         """``(ny, nx)`` lowest height a ray passed at over each cell below ``ray_top``; inf where none."""
@@ -334,6 +353,28 @@ def hidden_furrow(
     return (classes == UNKNOWN) & np.isfinite(clear) & (clear >= max(0.5 * furrow_depth, roughness))
 
 
+def bare_floor(classes: np.ndarray, background: int, floor_share: np.ndarray) -> np.ndarray:
+    """Background cells most of whose points lie on the floor plane: the camera saw the floor
+    over most of the cell, so no obstacle covers it. These are the floor at an obstacle's foot
+    (a kerb, a wall), which the network's coarse output and the obstacle face's depth noise
+    paint background, a cell's width beyond the face."""
+    with np.errstate(invalid="ignore"):
+        return (classes == background) & (floor_share > 0.5)
+
+
+def _best_other(classes: np.ndarray, scores: np.ndarray, observed: np.ndarray, cells: np.ndarray,
+                background: int) -> np.ndarray:
+    """``classes`` with ``cells`` given their best class of ``scores`` ``(K, ny, nx)`` other than
+    background."""
+    if not cells.any():
+        return classes
+    other = np.where(observed, scores, -np.inf)
+    other[background] = -np.inf
+    classes = classes.copy()
+    classes[cells] = other.argmax(axis=0)[cells]
+    return classes
+
+
 def mark_poles(
     classes: np.ndarray,
     scores: np.ndarray,
@@ -349,10 +390,7 @@ def mark_poles(
     poles = pole_cells(standing, pole_points) & observed
     classes[poles] = background
     stray = unsupported_blobs(classes, background, standing, max_cells) & observed
-    if stray.any():
-        other = np.where(observed, scores, -np.inf)
-        other[background] = -np.inf
-        classes[stray] = other.argmax(axis=0)[stray]
+    classes = _best_other(classes, scores, observed, stray, background)
     return classes, {"pole_cells": int(poles.sum()), "stray_background_cells": int(stray.sum())}
 
 
@@ -401,6 +439,8 @@ def fuse_terrain(
     classes[hidden] = furrow
     shares[:, hidden] = 0.0
     shares[furrow][hidden] = 1.0
+    floor = bare_floor(classes, background, terrain.floor_share()) & observed
+    classes = _best_other(classes, fused, observed, floor, background)
     max_cells = int((pole_diameter_m / terrain.spec.resolution) ** 2)
     classes, pole_info = mark_poles(
         classes, fused, terrain.standing(), observed, background, pole_points, max_cells
@@ -414,6 +454,7 @@ def fuse_terrain(
         "cells_changed_to_furrow": int(((classes == furrow) & (before != furrow)).sum()),
         "cells_changed_from_furrow": int(((classes != furrow) & (before == furrow)).sum()),
         "hidden_furrow_cells": int(hidden.sum()),
+        "bare_floor_cells": int(floor.sum()),
         **pole_info,
     }
     return TerrainResult(classes, shares, info)

@@ -80,6 +80,9 @@ def test_terrain_grid_agrees_with_numpy() -> None:
     expected = np.where(n > 0, total / np.maximum(n, 1), np.nan).reshape(10, 12)
     np.testing.assert_allclose(grid.height(), expected, rtol=1e-5)
     np.testing.assert_array_equal(grid.standing(), np.bincount(cell[stand], minlength=120).reshape(10, 12))
+    floor = np.bincount(cell[band & (np.abs(points[:, 2]) < 0.05)], minlength=120)
+    expected_share = np.where(n > 0, floor / np.maximum(n, 1), np.nan).reshape(10, 12)
+    np.testing.assert_allclose(grid.floor_share(), expected_share, rtol=1e-12)
 
 
 def test_log_likelihood_ratio_favours_furrow_at_furrow_depth_and_is_flat_without_dips() -> None:
@@ -155,6 +158,35 @@ def test_standing_points_make_a_pole_and_a_bare_background_blob_is_relabelled() 
     assert result.classes[10, 40] == BG
     assert (result.classes[stray] == BED).all()
     assert result.info["pole_cells"] == 1 and result.info["stray_background_cells"] == 4
+
+
+def test_the_floor_at_an_obstacles_foot_is_not_background_but_the_obstacle_is() -> None:
+    # a paved path (z = 0) along a kerb: rows 0-3 kerb (its points 0.1-0.3 m up), row 4 the
+    # path at the kerb's foot, which colour and the kerb face's depth noise call background
+    ny, nx = 12, 20
+    height = np.zeros((ny, nx))
+    logp = np.full((4, ny, nx), np.log(0.02))
+    logp[PATH] = np.log(0.94)
+    logp[BG, :5] = np.log(0.94)
+    logp[PATH, :5] = np.log(0.02)
+    logp[PATH, 4] = np.log(0.3)  # the foot: background first, path second
+    terrain = _terrain(height)
+    n = 30.0
+    terrain.acc[:, 0] = n
+    share = np.ones((ny, nx))
+    share[:4] = 0.0  # the kerb: nothing on the floor plane
+    share[4] = 2 / 3  # the foot: two thirds floor, a third the kerb face's noisy points
+    share[8, 10] = 0.9  # a pole on the path: floor all round it in its cell, and standing points
+    standing = np.zeros((ny, nx))
+    standing[8, 10] = 40
+    logp[BG, 8, 10], logp[PATH, 8, 10] = np.log(0.94), np.log(0.02)
+    terrain.acc[:, 3] = (share * n).ravel()
+    terrain.acc[:, 2] = standing.ravel()
+    result = fuse_terrain(logp, np.exp(logp), terrain, GREENHOUSE, 0.6, pole_points=10)
+    assert (result.classes[:4] == BG).all()
+    assert (result.classes[4] == PATH).all()
+    assert result.classes[8, 10] == BG
+    assert result.info["bare_floor_cells"] == nx + 1  # the foot and the pole; the pole stands
 
 
 def test_unsupported_blobs_spare_large_regions_and_standing_blobs() -> None:
