@@ -71,7 +71,8 @@ FLOOR_BAND_M = 0.05
 def _accumulate_terrain(points, x0, y0, res, nx, ny, h0, stand_lo, stand_hi, floor_band, acc):
     """Per point in the grid: band points add 1 and their height to ``acc[cell, 0:2]``, points
     between ``stand_lo`` and ``stand_hi`` add 1 to ``acc[cell, 2]``, points within
-    ``floor_band`` of the ground plane add 1 to ``acc[cell, 3]``."""
+    ``floor_band`` of the ground plane add 1 to ``acc[cell, 3]`` and their offset from the
+    cell's centre (in cells) to ``acc[cell, 4:6]``."""
     for i in range(points.shape[0]):
         z = points[i, 2]
         in_band = -h0 < z < h0
@@ -86,6 +87,10 @@ def _accumulate_terrain(points, x0, y0, res, nx, ny, h0, stand_lo, stand_hi, flo
             acc[cell, 1] += z
             if abs(z) < floor_band:
                 acc[cell, 3] += 1.0
+                u = np.float64(points[i, 0]) / res
+                v = np.float64(points[i, 1]) / res
+                acc[cell, 4] += u - np.floor(u) - 0.5
+                acc[cell, 5] += v - np.floor(v) - 0.5
         if standing:
             acc[cell, 2] += 1.0
 
@@ -140,8 +145,8 @@ class TerrainGrid:
         self.spec, self.h0 = spec, h0
         self.stand_height, self.stand_top = stand_height, stand_top
         self.ray_top, self.ray_stop = ray_top, ray_stop
-        # band points, their height sum, standing points, floor points
-        self.acc = np.zeros((spec.size, 4), np.float64)
+        # band points, their height sum, standing points, floor points, their x and y offsets
+        self.acc = np.zeros((spec.size, 6), np.float64)
         self.floor = np.full(spec.size, np.inf)  # lowest ray height over each cell
 
     def add(self, points: np.ndarray, camera: np.ndarray | None = None) -> None:
@@ -189,6 +194,13 @@ class TerrainGrid:
         n, floor = self.acc[:, 0], self.acc[:, 3]
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(n > 0, floor / n, np.nan).reshape(self.spec.shape)
+
+    def floor_centroid(self) -> np.ndarray:
+        """``(ny, nx)`` distance (in cells) of each cell's floor points' centroid from its centre,
+        NaN where no floor point fell."""
+        n, du, dv = self.acc[:, 3], self.acc[:, 4], self.acc[:, 5]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(n > 0, np.hypot(du, dv) / n, np.nan).reshape(self.spec.shape)
 
     def ray_floor(self) -> np.ndarray:
         """``(ny, nx)`` lowest height a ray passed at over each cell below ``ray_top``; inf where none."""
@@ -353,13 +365,18 @@ def hidden_furrow(
     return (classes == UNKNOWN) & np.isfinite(clear) & (clear >= max(0.5 * furrow_depth, roughness))
 
 
-def bare_floor(classes: np.ndarray, background: int, floor_share: np.ndarray) -> np.ndarray:
-    """Background cells most of whose points lie on the floor plane: the camera saw the floor
-    over most of the cell, so no obstacle covers it. These are the floor at an obstacle's foot
-    (a kerb, a wall), which the network's coarse output and the obstacle face's depth noise
-    paint background, a cell's width beyond the face."""
+def bare_floor(
+    classes: np.ndarray, background: int, floor_share: np.ndarray, floor_centroid: np.ndarray
+) -> np.ndarray:
+    """Background cells whose centre lies on the floor: most of their points lie on the floor
+    plane, and those points' centroid lies within a quarter cell of the cell's centre. These are
+    the floor at an obstacle's foot (a kerb, a wall), which the network's coarse output and the
+    face's depth noise paint background. A cell the face cuts is judged, as the true raster is,
+    at its centre: floor covering a share ``f`` of it from one side puts the floor points'
+    centroid ``(1 - f) / 2`` from the centre, within a quarter cell only when ``f > 1/2``. Counted
+    points alone cannot tell, since the face and the obstacle's top add their own."""
     with np.errstate(invalid="ignore"):
-        return (classes == background) & (floor_share > 0.5)
+        return (classes == background) & (floor_share > 0.5) & (floor_centroid < 0.25)
 
 
 def _best_other(classes: np.ndarray, scores: np.ndarray, observed: np.ndarray, cells: np.ndarray,
@@ -439,7 +456,7 @@ def fuse_terrain(
     classes[hidden] = furrow
     shares[:, hidden] = 0.0
     shares[furrow][hidden] = 1.0
-    floor = bare_floor(classes, background, terrain.floor_share()) & observed
+    floor = bare_floor(classes, background, terrain.floor_share(), terrain.floor_centroid()) & observed
     classes = _best_other(classes, fused, observed, floor, background)
     max_cells = int((pole_diameter_m / terrain.spec.resolution) ** 2)
     classes, pole_info = mark_poles(

@@ -80,9 +80,16 @@ def test_terrain_grid_agrees_with_numpy() -> None:
     expected = np.where(n > 0, total / np.maximum(n, 1), np.nan).reshape(10, 12)
     np.testing.assert_allclose(grid.height(), expected, rtol=1e-5)
     np.testing.assert_array_equal(grid.standing(), np.bincount(cell[stand], minlength=120).reshape(10, 12))
-    floor = np.bincount(cell[band & (np.abs(points[:, 2]) < 0.05)], minlength=120)
+    on_floor = band & (np.abs(points[:, 2]) < 0.05)
+    floor = np.bincount(cell[on_floor], minlength=120)
     expected_share = np.where(n > 0, floor / np.maximum(n, 1), np.nan).reshape(10, 12)
     np.testing.assert_allclose(grid.floor_share(), expected_share, rtol=1e-12)
+    # the floor points' centroid, from the cell's centre, in cells
+    offsets = points[on_floor, :2] / RES - np.floor(points[on_floor, :2] / RES) - 0.5
+    sums = [np.bincount(cell[on_floor], weights=offsets[:, k], minlength=120) for k in (0, 1)]
+    with np.errstate(invalid="ignore"):
+        centroid = (np.hypot(*sums) / floor).reshape(10, 12)
+    np.testing.assert_allclose(grid.floor_centroid(), centroid, atol=1e-6)  # float32 points
 
 
 def test_log_likelihood_ratio_favours_furrow_at_furrow_depth_and_is_flat_without_dips() -> None:
@@ -161,8 +168,8 @@ def test_standing_points_make_a_pole_and_a_bare_background_blob_is_relabelled() 
 
 
 def test_the_floor_at_an_obstacles_foot_is_not_background_but_the_obstacle_is() -> None:
-    # a paved path (z = 0) along a kerb: rows 0-3 kerb (its points 0.1-0.3 m up), row 4 the
-    # path at the kerb's foot, which colour and the kerb face's depth noise call background
+    # a paved path (z = 0) along a kerb: rows 0-3 kerb (its points 0.1-0.3 m up), row 4 cut by
+    # the kerb's face, which colour and the face's depth noise call background
     ny, nx = 12, 20
     height = np.zeros((ny, nx))
     logp = np.full((4, ny, nx), np.log(0.02))
@@ -182,11 +189,17 @@ def test_the_floor_at_an_obstacles_foot_is_not_background_but_the_obstacle_is() 
     logp[BG, 8, 10], logp[PATH, 8, 10] = np.log(0.94), np.log(0.02)
     terrain.acc[:, 3] = (share * n).ravel()
     terrain.acc[:, 2] = standing.ravel()
+    # where the face cuts row 4: floor over 80 % of the cell from its path side (the floor
+    # points' centroid 0.1 cell from the centre) in columns 0-9, over 40 % (0.3 cell) in 10-19
+    offset = np.zeros((ny, nx))
+    offset[4, :10], offset[4, 10:] = 0.1, 0.3
+    terrain.acc[:, 5] = (offset * share * n).ravel()
     result = fuse_terrain(logp, np.exp(logp), terrain, GREENHOUSE, 0.6, pole_points=10)
     assert (result.classes[:4] == BG).all()
-    assert (result.classes[4] == PATH).all()
+    assert (result.classes[4, :10] == PATH).all()  # the cell's centre is on the floor
+    assert (result.classes[4, 10:] == BG).all()  # the cell's centre is under the kerb
     assert result.classes[8, 10] == BG
-    assert result.info["bare_floor_cells"] == nx + 1  # the foot and the pole; the pole stands
+    assert result.info["bare_floor_cells"] == 10 + 1  # the foot and the pole; the pole stands
 
 
 def test_unsupported_blobs_spare_large_regions_and_standing_blobs() -> None:
