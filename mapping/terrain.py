@@ -9,7 +9,7 @@ combines it with the network's per-cell posterior:
 - ``TerrainGrid``: running per-cell sums over the same chunks as the score grid (points in the
   height band, their summed height, points standing above ``stand_height``, points on the floor
   plane), and with each chunk's camera centre the lowest height a ray passed at over each cell
-  (the free space the camera looked through). Exact and streaming: five numbers per cell, no
+  (the free space the camera looked through). Exact and streaming: seven numbers per cell, no
   points kept.
 - ``depression``: how far a cell lies below the banks on both sides of it across the beds (a
   morphological closing of the height raster along x, minus the height). A bed cell has about
@@ -24,8 +24,9 @@ combines it with the network's per-cell posterior:
   true labels, whose split cells the depression only re-counts); re-splits each cell's soil
   share between bed and furrow by an inverse-variance mix of the network's furrow fraction and
   the depression's (the shares give the measured widths their sub-cell edges); gives background
-  cells most of whose points lie on the floor plane (an obstacle's foot, painted background by
-  the network's coarse output and the face's depth noise) their best other class; marks cells with
+  cells whose centre lies on the floor plane (``bare_floor``: an obstacle's foot, painted
+  background by the network's coarse output and the face's depth noise) their best other class;
+  marks cells with
   standing points (poles) as background and gives small background blobs with nothing
   standing their best other class;
 - ``hidden_furrow``: an unobserved cell that a ray passed over at least half the furrow depth
@@ -145,7 +146,8 @@ class TerrainGrid:
         self.spec, self.h0 = spec, h0
         self.stand_height, self.stand_top = stand_height, stand_top
         self.ray_top, self.ray_stop = ray_top, ray_stop
-        # band points, their height sum, standing points, floor points, their x and y offsets
+        # band points, their height sum, standing points, floor points, the floor points' x and
+        # y offsets from the cell's centre (cells)
         self.acc = np.zeros((spec.size, 6), np.float64)
         self.floor = np.full(spec.size, np.inf)  # lowest ray height over each cell
 
