@@ -103,6 +103,7 @@ def summarize(out_dir: Path) -> dict:
         "furrow_mre": mre("furrow_width"),
         "pole_mre": mre("pole_spacing"),
         "geometry_s": timings.get("geometry"),
+        "terrain_sums_s": timings.get("terrain_sums"),
         "geometry": metrics.get("geometry", {}),
     }
 
@@ -113,6 +114,15 @@ def _ratio(on: float | None, off: float | None) -> float | None:
     if on is None or off is None or on < 1e-9:
         return None
     return off / on
+
+
+def _time_note(on: dict) -> str | None:
+    """The geometry's conversion time, and the batch job's summing of the cloud into the ground's
+    sums (the online mapper sums them as the frames come)."""
+    if not on.get("geometry_s"):
+        return None
+    sums = f", summing the cloud {on['terrain_sums_s']:.2f} s" if on.get("terrain_sums_s") else ""
+    return f"conversion {on['geometry_s']:.2f} s{sums}"
 
 
 def table_rows(name: str, semantics: str, on: dict, off: dict) -> list[dict]:
@@ -146,9 +156,7 @@ def table_rows(name: str, semantics: str, on: dict, off: dict) -> list[dict]:
                 "reference_name": "geometry off",
                 "ratio": ratio,
                 "goal": goals.get(key),
-                "note": f"geometry {on['geometry_s']:.2f} s"
-                if key == "miou" and on.get("geometry_s")
-                else None,
+                "note": _time_note(on) if key == "miou" else None,
             }
         )
     return rows

@@ -417,11 +417,12 @@ def apply_geometry(
     if why is not None:
         log.info("raster.geometry skipped: %s", why)
         return classes, shares, {"applied": False, "reason": why}
-    with timer("geometry"):
-        if terrain is None:
+    if terrain is None:  # the batch job sums the kept cloud here; the online mapper as frames came
+        with timer("terrain_sums"):
             terrain = TerrainGrid(spec, r.h0, r.stand_height)
             for c in cloud.chunks:
                 terrain.add(c.points, cameras.get(c.keyframe))
+    with timer("geometry"):
         result = fuse_terrain(
             network_log_posterior(mean_scores, source.score_kind == "logits"),
             shares,

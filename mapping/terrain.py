@@ -22,8 +22,10 @@ combines it with the network's per-cell posterior:
   background are flat ground to the depression, as a bed is), weighted by the depression's
   share in the mix below (about 1 for a network that errs at every furrow edge, near 0 for
   true labels, whose split cells the depression only re-counts); re-splits each cell's soil
-  share between bed and furrow by an inverse-variance mix of the network's furrow fraction and
-  the depression's (the shares give the measured widths their sub-cell edges); gives background
+  share between bed and furrow (the shares give the measured widths their sub-cell edges): 0 or
+  1 inside beds and furrows, and at their edges an inverse-variance mix of the depression's
+  linear reading of the furrow fraction and the network's, the latter less its bias at the edges
+  against the former (``mix_furrow_shares``); gives background
   cells whose centre lies on the floor plane (``bare_floor``: an obstacle's foot, painted
   background by the network's coarse output and the face's depth noise) their best other class;
   marks cells with
@@ -256,40 +258,121 @@ def furrow_log_likelihood_ratio(
     return np.where(observed, per_bin[index], 0.0), per_bin
 
 
-def depression_fraction(dep: np.ndarray, bed: np.ndarray, furrow: np.ndarray) -> tuple[np.ndarray, dict]:
-    """Each cell's furrow fraction read from its depression: 0 up to the beds' own roughness
-    (90th percentile of the bed cells' depression), 1 from the furrows' depth (median of the
-    furrow cells') less that roughness, linear between, so a cell on a side slope's middle, the
-    class boundary, reads one half."""
-    rough = float(np.percentile(dep[bed], 90)) if bed.any() else 0.0
-    depth = float(np.median(dep[furrow])) if furrow.any() else 0.0
-    span = depth - 2 * rough
-    if span <= 0:
-        return np.zeros_like(dep), {"roughness_m": rough, "furrow_depth_m": depth}
-    return np.clip((dep - rough) / span, 0.0, 1.0), {"roughness_m": rough, "furrow_depth_m": depth}
+@dataclass
+class SoilRegions:
+    """The soil cells of the reference classes, and those whose fraction is known: bed and
+    furrow cells whose neighbours across x (the beds) have the same class read 0 and 1."""
+
+    bed: np.ndarray
+    furrow: np.ndarray
+    bed_inside: np.ndarray
+    furrow_inside: np.ndarray
+
+    @property
+    def edge(self) -> np.ndarray:
+        """Soil cells at a bed-furrow boundary: the only ones whose fraction is in question."""
+        return (self.bed | self.furrow) & ~self.bed_inside & ~self.furrow_inside
 
 
-def _interior_error(fraction: np.ndarray, bed_inside: np.ndarray, furrow_inside: np.ndarray) -> float:
+def soil_regions(reference: np.ndarray, observed: np.ndarray, bed: int, furrow: int) -> SoilRegions:
+    """The ``SoilRegions`` of the observed cells of ``reference``."""
+    across = np.ones((1, 3), bool)
+    is_bed, is_furrow = observed & (reference == bed), observed & (reference == furrow)
+    return SoilRegions(
+        is_bed, is_furrow, ndimage.binary_erosion(is_bed, across), ndimage.binary_erosion(is_furrow, across)
+    )
+
+
+def furrow_depths(dep: np.ndarray, regions: SoilRegions, default: float) -> np.ndarray:
+    """``(ny, nx)`` the depth of the furrow each cell belongs to or borders: the median depression
+    of that furrow's interior cells (8-connected furrow cells), spread two cells across x to its
+    edges; ``default`` away from furrows and for furrows of 3 interior cells or fewer."""
+    labels, n = ndimage.label(regions.furrow, np.ones((3, 3)))
+    if n == 0:
+        return np.full(dep.shape, default)
+    index = np.arange(1, n + 1)
+    inside = np.where(regions.furrow_inside, labels, 0)
+    count = ndimage.sum_labels(np.ones(dep.shape), inside, index)
+    median = np.asarray(ndimage.median(dep, inside, index), float)  # undefined where count is 0
+    per_label = np.concatenate([[default], np.where(count > 3, median, default)])
+    return per_label[ndimage.grey_dilation(labels, footprint=np.ones((1, 5)))]
+
+
+@dataclass
+class DepressionReading:
+    """Two readings of each cell's furrow fraction from its depression, both clipped to 0..1.
+
+    ``linear``: between the beds' mean level (the bed interiors' mean depression, which the
+    closing lifts a little above 0) and the cell's own furrow's depth (``furrow_depths``). A
+    cell's mean depression is linear in its furrow fraction, because a bed's side slope is
+    symmetric about the class boundary at its middle, so this reading is unbiased at the edges,
+    where it sets the widths. Each furrow has its own depth (on the twin +/- 2 cm of 0.15 m).
+    ``separating``: 0 up to the beds' roughness, 1 from the furrows' depth less that roughness:
+    how well the depression tells beds from furrows, with the beds' own unevenness (plants,
+    clods) read as bed."""
+
+    linear: np.ndarray
+    separating: np.ndarray
+
+
+def depression_fraction(dep: np.ndarray, regions: SoilRegions) -> tuple[DepressionReading | None, dict]:
+    """The ``DepressionReading`` of ``dep`` on ``regions``, and the furrow depth (median of the
+    furrow cells' depression) and bed roughness (90th percentile of the bed cells'). None when
+    the furrows are no deeper than twice that roughness: flat-planted beds give no evidence."""
+    rough = float(np.percentile(dep[regions.bed], 90)) if regions.bed.any() else 0.0
+    depth = float(np.median(dep[regions.furrow])) if regions.furrow.any() else 0.0
+    info = {"roughness_m": rough, "furrow_depth_m": depth}
+    if depth - 2 * rough <= 0 or not regions.bed_inside.any() or not regions.furrow_inside.any():
+        return None, info
+    level = float(dep[regions.bed_inside].mean())
+    inner = float(np.median(dep[regions.furrow_inside]))
+    span = np.maximum(furrow_depths(dep, regions, inner) - level, rough)
+    reading = DepressionReading(
+        linear=np.clip((dep - level) / span, 0.0, 1.0),
+        separating=np.clip((dep - rough) / (depth - 2 * rough), 0.0, 1.0),
+    )
+    return reading, {**info, "bed_level_m": level}
+
+
+def _interior_error(fraction: np.ndarray, regions: SoilRegions) -> float:
     """Mean squared error of a furrow fraction where the answer is known to be 0 or 1."""
-    errors = np.concatenate([fraction[bed_inside] ** 2, (1.0 - fraction[furrow_inside]) ** 2])
+    errors = np.concatenate([fraction[regions.bed_inside] ** 2, (1.0 - fraction[regions.furrow_inside]) ** 2])
     return float(errors.mean()) if len(errors) else float("nan")
 
 
+def edge_bias(net_fraction: np.ndarray, geo_fraction: np.ndarray) -> float:
+    """The shift ``b`` for which the network's fractions, less ``b`` and clipped to 0..1, have the
+    depression's mean (bisection: the clipped mean falls as ``b`` grows). A plain difference of
+    means would fall short, since the clipping at 0 and 1 undoes part of the shift."""
+    if len(net_fraction) == 0:
+        return 0.0
+    target, lo, hi = float(geo_fraction.mean()), -1.0, 1.0
+    for _ in range(30):  # 2 / 2**30: far below a share's resolution
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if np.clip(net_fraction - mid, 0.0, 1.0).mean() > target else (lo, mid)
+    return (lo + hi) / 2
+
+
 def mix_furrow_shares(
-    net_fraction: np.ndarray, geo_fraction: np.ndarray, classes: np.ndarray, bed: int, furrow: int
-) -> tuple[np.ndarray, float]:
-    """Inverse-variance mix of two estimates of each cell's furrow fraction, and the network's
-    weight. Each estimate's variance is its error inside beds and furrows (cells whose
-    neighbours across x have the same class), where the true fraction is 0 or 1: ground-truth
-    labels thus keep almost all the weight, a weak network gives most of it to the depression."""
-    bed_inside = ndimage.binary_erosion(classes == bed, np.ones((1, 5)))
-    furrow_inside = ndimage.binary_erosion(classes == furrow, np.ones((1, 3)))
-    var_net = _interior_error(net_fraction, bed_inside, furrow_inside)
-    var_geo = _interior_error(geo_fraction, bed_inside, furrow_inside)
-    if not np.isfinite(var_net) or not np.isfinite(var_geo):
-        return net_fraction, 1.0
+    net_fraction: np.ndarray, reading: DepressionReading, regions: SoilRegions
+) -> tuple[np.ndarray, float, float]:
+    """Each cell's furrow fraction from the network's and the depression's, the network's weight
+    and its edge bias.
+
+    Interior cells read 0 or 1. An edge cell takes the inverse-variance mix of the network's
+    fraction, less its excess over the depression's linear reading at the edges (``edge_bias``:
+    a network that paints the furrows too wide reads high at every edge), and that reading.
+    Each estimate's variance is its error in the interiors (the depression's: its separating
+    reading): ground-truth labels thus keep almost all the weight, a weak network gives much of
+    it to the depression."""
+    edge = regions.edge
+    bias = edge_bias(net_fraction[edge], reading.linear[edge])
+    var_net = _interior_error(net_fraction, regions)
+    var_geo = _interior_error(reading.separating, regions)
     w = (1 / max(var_net, 1e-6)) / (1 / max(var_net, 1e-6) + 1 / max(var_geo, 1e-6))
-    return w * net_fraction + (1 - w) * geo_fraction, float(w)
+    at_edge = w * np.clip(net_fraction - bias, 0.0, 1.0) + (1 - w) * reading.linear
+    fraction = np.where(regions.furrow_inside, 1.0, np.where(regions.bed_inside, 0.0, at_edge))
+    return fraction, float(w), bias
 
 
 def pole_cells(standing: np.ndarray, min_points: int) -> np.ndarray:
@@ -328,20 +411,22 @@ def resplit_soil(
     shares: np.ndarray, dep: np.ndarray, reference: np.ndarray, observed: np.ndarray, bed: int, furrow: int
 ) -> tuple[np.ndarray, float, dict]:
     """``shares`` with each observed cell's soil share (bed + furrow) re-split by the mix of the
-    network's furrow fraction and the depression's; the network's weight in that mix; and the
-    furrow depth and bed roughness read from the depression. ``reference``: the classes the
-    two fractions are judged against."""
+    network's furrow fraction and the depression's (``mix_furrow_shares``); the network's weight
+    in that mix (1 where the depression gives no evidence: shares unchanged); and the furrow
+    depth, bed roughness and the network's edge bias. ``reference``: the classes the two
+    fractions are judged against."""
+    regions = soil_regions(reference, observed, bed, furrow)
+    reading, info = depression_fraction(dep, regions)
+    if reading is None:
+        return shares, 1.0, info
     shares = shares.copy()
     soil = shares[bed] + shares[furrow]
     with np.errstate(invalid="ignore", divide="ignore"):
         net_fraction = np.where(soil > 0, shares[furrow] / soil, 0.0)
-    geo_fraction, depth_info = depression_fraction(
-        dep, observed & (reference == bed), observed & (reference == furrow)
-    )
-    fraction, net_weight = mix_furrow_shares(net_fraction, geo_fraction, reference, bed, furrow)
+    fraction, net_weight, bias = mix_furrow_shares(net_fraction, reading, regions)
     shares[furrow] = np.where(observed, soil * fraction, shares[furrow])
     shares[bed] = np.where(observed, soil * (1 - fraction), shares[bed])
-    return shares, net_weight, depth_info
+    return shares, net_weight, {**info, "network_edge_bias": bias}
 
 
 def hidden_furrow(

@@ -8,13 +8,17 @@ import pytest
 from core.classes import GREENHOUSE, UNKNOWN
 from mapping.raster import GridSpec
 from mapping.terrain import (
+    DepressionReading,
     TerrainGrid,
     depression,
     depression_fraction,
+    edge_bias,
+    furrow_depths,
     furrow_log_likelihood_ratio,
     fuse_terrain,
     mix_furrow_shares,
     network_log_posterior,
+    soil_regions,
     unsupported_blobs,
 )
 
@@ -213,23 +217,55 @@ def test_unsupported_blobs_spare_large_regions_and_standing_blobs() -> None:
     assert bare.sum() == 4 and bare[2:4, 14:16].all()
 
 
-def test_share_mix_trusts_the_more_accurate_estimate() -> None:
-    _, truth = bed_profile()
-    exact = (truth == FURROW).astype(float)
-    noisy = np.clip(exact + np.random.default_rng(0).normal(0, 0.3, exact.shape), 0, 1)
-    mixed, w = mix_furrow_shares(exact, noisy, truth, BED, FURROW)
-    assert w > 0.99 and np.abs(mixed - exact).max() < 0.01
-    _, w_swapped = mix_furrow_shares(noisy, exact, truth, BED, FURROW)
+def _two_furrows(ny: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Depressions of a row of beds (level 0.01 m, the closing's lift) with a 0.12 m and a
+    0.18 m deep furrow, each with a half-depth cell at each edge; the reference classes; the true
+    furrow fractions."""
+    row = np.full(30, 0.01)
+    frac = np.zeros(30)
+    for start, depth in ((5, 0.12), (18, 0.18)):
+        row[start : start + 5] = 0.01 + depth
+        row[[start - 1, start + 5]] = 0.01 + depth / 2
+        frac[start : start + 5], frac[[start - 1, start + 5]] = 1.0, 0.5
+    classes = np.where(frac >= 0.5, FURROW, BED)
+    return np.tile(row, (ny, 1)), np.tile(classes, (ny, 1)), np.tile(frac, (ny, 1))
+
+
+def test_depression_fraction_reads_each_furrow_against_its_own_depth() -> None:
+    dep, classes, truth = _two_furrows()
+    regions = soil_regions(classes, np.ones(dep.shape, bool), BED, FURROW)
+    np.testing.assert_allclose(furrow_depths(dep, regions, 0.0)[0, [4, 10, 17, 23]], [0.13, 0.13, 0.19, 0.19])
+    reading, info = depression_fraction(dep, regions)
+    np.testing.assert_allclose(reading.linear, truth, atol=1e-6)  # one global depth would misread both edges
+    assert info["bed_level_m"] == pytest.approx(0.01) and info["roughness_m"] == pytest.approx(0.01)
+    # separating: 0 at the beds' roughness, 1 from the median furrow depth (0.13) less it
+    np.testing.assert_allclose(reading.separating[truth == 0], 0.0)
+    np.testing.assert_allclose(reading.separating[0, 18:23], 1.0)
+    flat, _ = depression_fraction(np.full(dep.shape, 0.01), regions)
+    assert flat is None  # flat-planted beds: no evidence
+
+
+def test_edge_bias_shifts_the_clipped_mean_onto_the_depression() -> None:
+    net, geo = np.array([0.0, 0.7, 1.0]), np.array([0.0, 0.5, 1.0])
+    # clip(net - b) has mean 0.5 where 0.7 - b + 1 - b = 1.5: b = 0.1, not the 0.067 of the means
+    assert edge_bias(net, geo) == pytest.approx(0.1, abs=1e-6)
+    assert edge_bias(geo, geo) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_share_mix_trusts_the_more_accurate_estimate_and_removes_the_networks_edge_bias() -> None:
+    dep, classes, truth = _two_furrows()
+    regions = soil_regions(classes, np.ones(dep.shape, bool), BED, FURROW)
+    noisy = np.clip(truth + np.random.default_rng(0).normal(0, 0.3, truth.shape), 0, 1)
+    wide = np.clip(truth + np.where(regions.edge, 0.2, 0.0), 0, 1)  # paints every edge too wide
+    mixed, w, _ = mix_furrow_shares(wide, DepressionReading(noisy, noisy), regions)
+    assert w > 0.99  # right inside the beds and furrows: trusted
+    np.testing.assert_array_equal(mixed[regions.furrow_inside], 1.0)
+    np.testing.assert_array_equal(mixed[regions.bed_inside], 0.0)
+    mixed, w, bias = mix_furrow_shares(wide, DepressionReading(truth, truth), regions)  # an exact depression
+    assert bias == pytest.approx(0.2, abs=1e-6)
+    np.testing.assert_allclose(mixed, truth, atol=1e-6)
+    _, w_swapped, _ = mix_furrow_shares(noisy, DepressionReading(truth, truth), regions)
     assert w_swapped < 0.01
-
-
-def test_depression_fraction_reads_half_at_half_depth() -> None:
-    dep = np.array([[0.0, 0.075, 0.15, 0.15, 0.3]])
-    bed = np.array([[True, False, False, False, False]])
-    furrow = np.array([[False, False, True, True, False]])
-    fraction, info = depression_fraction(dep, bed, furrow)
-    np.testing.assert_allclose(fraction, [[0.0, 0.5, 1.0, 1.0, 1.0]], atol=0.01)
-    assert info["roughness_m"] == 0.0
 
 
 @pytest.mark.parametrize("observed_columns", [slice(0, 60), slice(0, 30)])
