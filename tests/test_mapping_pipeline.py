@@ -142,8 +142,8 @@ def test_geometry_is_recorded_and_leaves_true_labels_as_they_are(tmp_path) -> No
         assert not off.metrics["geometry"]["applied"] and not off.grid.metadata["raster_geometry"]
         changed = on.grid.classes != off.grid.classes
         assert changed.mean() < 0.05 and (changed.any() or depth == 0.0)
-        # issue 14's tolerance for the cases where geometry must not mislead: 0.01 (8 of the
-        # floor's ~800 cells; its point labels are not exact at the furrow walls)
+        # 0.01, issue 14's map-mIoU tolerance where geometry must not mislead (8 of the floor's
+        # ~800 cells): this floor's point labels are not exact at the furrow walls
         assert _accuracy_vs_pattern(on.grid) >= _accuracy_vs_pattern(off.grid) - 0.01
         assert abs(on.metrics["geometry"]["furrow_depth_m"] - depth) < 0.02
     majority = run(
