@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from numba import njit
-from scipy import ndimage
+from scipy import ndimage, optimize
 
 from core.classes import UNKNOWN, ClassTable
 from mapping.raster import grid_cell
@@ -342,15 +342,14 @@ def _interior_error(fraction: np.ndarray, regions: SoilRegions) -> float:
 
 def edge_bias(net_fraction: np.ndarray, geo_fraction: np.ndarray) -> float:
     """The shift ``b`` for which the network's fractions, less ``b`` and clipped to 0..1, have the
-    depression's mean (bisection: the clipped mean falls as ``b`` grows). A plain difference of
-    means would fall short, since the clipping at 0 and 1 undoes part of the shift."""
+    depression's mean: the root in -1..1 of a clipped mean that falls as ``b`` grows (1 at -1, 0
+    at 1). A plain difference of means would fall short, since the clipping at 0 and 1 undoes
+    part of the shift."""
     if len(net_fraction) == 0:
         return 0.0
-    target, lo, hi = float(geo_fraction.mean()), -1.0, 1.0
-    for _ in range(30):  # 2 / 2**30: far below a share's resolution
-        mid = (lo + hi) / 2
-        lo, hi = (mid, hi) if np.clip(net_fraction - mid, 0.0, 1.0).mean() > target else (lo, mid)
-    return (lo + hi) / 2
+    target = float(geo_fraction.mean())
+    return float(optimize.brentq(lambda b: np.clip(net_fraction - b, 0.0, 1.0).mean() - target, -1.0, 1.0,
+                                 xtol=1e-9))
 
 
 def mix_furrow_shares(
