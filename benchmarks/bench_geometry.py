@@ -26,16 +26,14 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from benchmarks.common import RESULTS_DIR, write_result
+from benchmarks.common import DEMO_SURVEY, QUICK_BUNDLE, RESULTS_DIR, write_result
 from core.io import read_json
 from mapping.config import InferRGBDConfig
 from mapping.pipeline import run as map_sequence
 from mapping.semantics import default_checkpoint
 
-DEMO_SURVEY = Path("data/demo/sequences/demo_survey")
 SURVEY_56M = Path("data/synthetic/sequences/survey_56m")
 CASES = Path("data/synthetic/sequences/cases")
-QUICK_BUNDLE = Path("outputs/demo/export/bundle")
 OUT = RESULTS_DIR / "geometry"
 
 

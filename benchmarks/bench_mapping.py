@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import print_goal_rows, write_result
+from benchmarks.common import SHARED, print_goal_rows, write_result
 from core.io import read_json
 from core.machine import time_call
 from mapping.cloud import SemanticCloud
@@ -31,8 +31,6 @@ from mapping.odometry import RGBDOdometry, trajectory_errors
 from mapping.raster import GridSpec, rasterize_features, rasterize_majority, rasterize_scores
 from mapping.readers import Frame, open_sequence
 from mapping.semantics import LabelSource
-
-SHARED = Path(os.environ.get("GREENHOUSE_SHARED", Path(__file__).resolve().parents[2] / "shared")) / "data"
 
 
 def survey_frames(n: int) -> tuple[list[Frame], object]:

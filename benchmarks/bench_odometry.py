@@ -16,10 +16,9 @@ import os
 import time
 from pathlib import Path
 
-from benchmarks.common import write_result
+from benchmarks.common import DEMO_SURVEY, SHARED, write_result
 from mapping.odometry import track_sequence
 
-SHARED = Path(os.environ.get("GREENHOUSE_SHARED", Path(__file__).resolve().parents[2] / "shared")) / "data"
 SURVEY = Path("data/synthetic/sequences/survey_56m")
 VARIANTS = (
     ("no loop closure", {"loop_closure": False}),
@@ -33,7 +32,7 @@ def sequences() -> list[tuple[str, Path, dict]]:
     from datasets.synthetic.survey import ensure_default_sequence
 
     found = [("twin survey_56m", ensure_default_sequence(SURVEY), {"term": "color"})]
-    demo = Path("data/demo/sequences/demo_survey")
+    demo = DEMO_SURVEY
     if demo.is_dir():
         found.append(("twin demo survey", demo, {"term": "color"}))
     kitchen = SHARED / "sevenscenes_redkitchen"

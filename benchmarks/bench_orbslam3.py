@@ -25,15 +25,12 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from benchmarks.common import print_goal_rows, write_result
+from benchmarks.common import DEMO_SURVEY, QUICK_BUNDLE, SHARED, print_goal_rows, write_result
 from core.cli import ArgumentParser
 from mapping.config import InferRGBDConfig
 from mapping.pipeline import run as map_sequence
 
-SHARED = Path(os.environ.get("GREENHOUSE_SHARED", Path(__file__).resolve().parents[2] / "shared")) / "data"
-DEMO_SURVEY = Path("data/demo/sequences/demo_survey")
 VOCABULARY = Path("data/demo/orb_vocabulary.txt")
-QUICK_BUNDLE = Path("outputs/demo/export/bundle")
 
 
 @dataclass(frozen=True)

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from core.io import read_json, write_json
 from core.machine import machine_info
 
 RESULTS_DIR = Path("outputs/bench")
+#: The real data recorded by others (``../shared/data`` beside the repository, or
+#: ``$GREENHOUSE_SHARED/data``); absent in a clone outside the project's workplace.
+SHARED = Path(os.environ.get("GREENHOUSE_SHARED", Path(__file__).resolve().parents[2] / "shared")) / "data"
+#: What ``make demo`` writes and several benchmarks reuse: its survey and its quick model.
+DEMO_SURVEY = Path("data/demo/sequences/demo_survey")
+QUICK_BUNDLE = Path("outputs/demo/export/bundle")
 
 
 def write_result(part: str, data: dict) -> Path:
