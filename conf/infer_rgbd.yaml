@@ -62,6 +62,7 @@ raster:
   stand_height: 0.35        # m; points above it stand out of the ground (poles), crops stay below
   pole_points: 10           # standing points that make a cell a pole
   free_space: true          # with geometry: unseen cells the rays passed over half a furrow's depth below the beds beside them are furrow
+  glimpse_share: 0.02       # with geometry: cells with fewer points than this share of the best-seen cell beside them count as unseen (0 = off)
 
 online:
   enabled: false            # true: mapping.online.OnlineMapper, running per-cell sums, no cloud kept (docs/mapping.md, "Online mapper")

@@ -158,9 +158,14 @@ class RasterConfig:
     # with geometry: unobserved cells the rays passed over half a furrow's depth below the beds
     # beside them are furrow (its floor hidden behind the banks; mapping/terrain.hidden_furrow)
     free_space: bool = True
+    # with geometry: cells with fewer points than this share of the best-seen cell within half
+    # furrow_window across the beds were only grazed (a furrow's rim at the path, a leaf's tip)
+    # and count as unobserved (mapping/terrain.glimpsed; 0 = off)
+    glimpse_share: float = 0.02
 
     def __post_init__(self) -> None:
         require(self.resolution > 0, "raster.resolution", "must be positive")
+        require(0 <= self.glimpse_share < 1, "raster.glimpse_share", "must be in [0, 1)")
         require(
             self.furrow_window >= 3 * self.resolution, "raster.furrow_window", "must span at least 3 cells"
         )

@@ -430,6 +430,7 @@ def apply_geometry(
             source.class_table,
             r.furrow_window,
             r.pole_points,
+            glimpse_share=r.glimpse_share,
         )
     info = result.info
     log.info(

@@ -31,6 +31,9 @@ combines it with the network's per-cell posterior:
   marks cells with
   standing points (poles) as background and gives small background blobs with nothing
   standing their best other class;
+- ``glimpsed``: a cell that got only a sliver of the points its neighbours across the beds got
+  was grazed, not seen (a furrow's rim at the path's edge, a leaf's tip over a shadowed furrow,
+  a flying pixel); its few points say nothing of its surface, so it counts as unobserved.
 - ``hidden_furrow``: an unobserved cell that a ray passed over at least half the furrow depth
   below the beds beside it has its ground that low, which in a row of beds only a furrow has:
   the floor of a furrow hidden behind its banks (the shadow of the path's edge at its mouth,
@@ -428,6 +431,16 @@ def resplit_soil(
     return shares, net_weight, {**info, "network_edge_bias": bias}
 
 
+def glimpsed(counts: np.ndarray, window_cells: int, share: float) -> np.ndarray:
+    """``(ny, nx)`` cells holding points, but fewer than ``share`` of the points of the best-seen
+    cell within half ``window_cells`` on either side across the beds (x). Neighbours across the
+    beds lie at about the same range from a camera driving the path, so a cell far below them was
+    only grazed by the rays: the rim of a furrow whose floor the path's edge hides, or the tip of
+    a leaf over it. The network's label of those few points is not the cell's."""
+    best = ndimage.maximum_filter(counts, size=(1, window_cells | 1), mode="constant", cval=0.0)
+    return (counts > 0) & (counts < share * best)
+
+
 def hidden_furrow(
     height: np.ndarray,
     ray_floor: np.ndarray,
@@ -512,16 +525,21 @@ def fuse_terrain(
     window_m: float,
     pole_points: int,
     pole_diameter_m: float = 0.25,
+    glimpse_share: float = 0.0,
 ) -> TerrainResult:
     """The map's classes and class shares with the ground's shape taken into account.
 
     ``log_posterior`` ``(K, ny, nx)``: the network's per-cell log-posterior (NaN unobserved);
-    ``shares`` ``(K, ny, nx)``: each cell's fraction of points per class.
+    ``shares`` ``(K, ny, nx)``: each cell's fraction of points per class; ``glimpse_share``:
+    cells with fewer points than this share of the best-seen cell beside them count as
+    unobserved (``glimpsed``; 0: none).
     """
     bed, furrow, background = (table.id(n) for n in ("planting_bed", "furrow", "background"))
     height = terrain.height()
-    observed = np.isfinite(log_posterior).all(axis=0) & np.isfinite(height)
-    dep = depression(height, int(round(window_m / terrain.spec.resolution)))  # observed cells
+    window = int(round(window_m / terrain.spec.resolution))
+    grazed = glimpsed(terrain.acc[:, 0].reshape(terrain.spec.shape), window, glimpse_share)
+    observed = np.isfinite(log_posterior).all(axis=0) & np.isfinite(height) & ~grazed
+    dep = depression(height, window)  # observed cells
     post = np.exp(np.where(observed, log_posterior, -np.inf))
     llr, per_bin = furrow_log_likelihood_ratio(dep, observed, post[bed], post[furrow])
     fused = np.where(observed, log_posterior, 0.0)
@@ -536,7 +554,6 @@ def fuse_terrain(
     # two classes the depression only re-counts the split the network saw.
     fused[furrow] += (1.0 - net_weight) * llr
     classes = np.where(observed, fused.argmax(axis=0), UNKNOWN).astype(np.int8)
-    window = int(round(window_m / terrain.spec.resolution))
     depth, rough = depth_info["furrow_depth_m"], depth_info["roughness_m"]
     hidden = hidden_furrow(height, terrain.ray_floor(), classes, bed, window, depth, rough)
     classes[hidden] = furrow
@@ -556,6 +573,7 @@ def fuse_terrain(
         "evidence_weight": round(1.0 - net_weight, 4),
         "cells_changed_to_furrow": int(((classes == furrow) & (before != furrow)).sum()),
         "cells_changed_from_furrow": int(((classes != furrow) & (before == furrow)).sum()),
+        "glimpsed_cells": int(grazed.sum()),
         "hidden_furrow_cells": int(hidden.sum()),
         "bare_floor_cells": int(floor.sum()),
         **pole_info,

@@ -16,6 +16,7 @@ from mapping.terrain import (
     furrow_depths,
     furrow_log_likelihood_ratio,
     fuse_terrain,
+    glimpsed,
     mix_furrow_shares,
     network_log_posterior,
     soil_regions,
@@ -332,6 +333,38 @@ def test_a_furrow_mouth_seen_through_becomes_furrow() -> None:
     logp, terrain, truth, mouth = _with_hidden_mouth(depth=0.0, floor=-0.05)
     result = fuse_terrain(logp, np.exp(np.nan_to_num(logp, nan=-np.inf)), terrain, GREENHOUSE, 0.6, 10)
     assert (result.classes[mouth] == UNKNOWN).all()
+
+
+def test_glimpsed_cells_have_a_sliver_of_the_points_of_the_best_seen_cell_beside_them() -> None:
+    """Known answer along one row, window 5 (two cells each side), share 0.02: 1 point beside
+    100 is a glimpse; 2 points (exactly the share) and cells without points are not; a row seen
+    thinly everywhere has no glimpse, and 8 cells away the 100 no longer count."""
+    counts = np.array([[100.0, 100, 1, 100, 0, 2, 100, 1, 1, 1, 1, 1, 1, 1, 1]])
+    expected = np.zeros(counts.shape, bool)
+    expected[0, 2] = True
+    expected[0, 7:9] = True  # within two cells of the 100 at index 6
+    np.testing.assert_array_equal(glimpsed(counts, 5, 0.02), expected)
+    assert not glimpsed(counts, 5, 0.0).any()
+    assert not glimpsed(np.ones((3, 8)), 5, 0.02).any()
+
+
+def test_a_furrow_mouth_grazed_at_its_rim_becomes_furrow_when_glimpses_count_as_unseen() -> None:
+    """The mouth's first rows hold one point each at the banks' height (its rim, which the
+    network calls bed) while the beds beside got 100: as observed cells they are bed; as
+    glimpses they are unobserved, and the rays that passed over them at the furrow's floor make
+    them furrow."""
+    logp, terrain, truth, mouth = _with_hidden_mouth()
+    terrain.acc[:, 0] = 100.0
+    terrain.acc[:, 1] *= 100.0
+    terrain.acc[mouth.ravel(), 0] = 1.0
+    terrain.acc[mouth.ravel(), 1] = 0.0  # the rim, at the lower bank's height
+    logp[:, mouth] = np.log(np.array([0.05, 0.8, 0.1, 0.05]))[:, None]
+    shares = np.exp(logp)
+    seen = fuse_terrain(logp, shares, terrain, GREENHOUSE, 0.6, 10)
+    assert (seen.classes[mouth] == BED).all() and seen.info["glimpsed_cells"] == 0
+    grazed = fuse_terrain(logp, shares, terrain, GREENHOUSE, 0.6, 10, glimpse_share=0.02)
+    np.testing.assert_array_equal(grazed.classes, truth)
+    assert grazed.info["glimpsed_cells"] == mouth.sum() == grazed.info["hidden_furrow_cells"]
 
 
 def test_ray_floor_skips_rays_that_come_down_only_near_their_point() -> None:
