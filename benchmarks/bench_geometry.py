@@ -96,6 +96,7 @@ def summarize(out_dir: Path) -> dict:
 
     return {
         "miou": metrics["map"]["miou"],
+        "observed_m2": metrics["map"].get("observed_area_m2"),
         "furrow_iou": metrics["map"]["per_class"]["furrow"]["iou"],
         "bed_mre": mre("bed_width"),
         "furrow_mre": mre("furrow_width"),
@@ -114,13 +115,16 @@ def _ratio(on: float | None, off: float | None) -> float | None:
     return off / on
 
 
-def _time_note(on: dict) -> str | None:
-    """The geometry's conversion time, and the batch job's summing of the cloud into the ground's
-    sums (the online mapper sums them as the frames come)."""
-    if not on.get("geometry_s"):
-        return None
-    sums = f", summing the cloud {on['terrain_sums_s']:.2f} s" if on.get("terrain_sums_s") else ""
-    return f"conversion {on['geometry_s']:.2f} s{sums}"
+def _miou_note(on: dict, off: dict) -> str | None:
+    """The geometry's conversion time, the batch job's summing of the cloud into the ground's
+    sums (the online mapper sums them as the frames come), and the area each map observes."""
+    parts = []
+    if on.get("geometry_s"):
+        sums = f", summing the cloud {on['terrain_sums_s']:.2f} s" if on.get("terrain_sums_s") else ""
+        parts.append(f"conversion {on['geometry_s']:.2f} s{sums}")
+    if on.get("observed_m2") and off.get("observed_m2"):
+        parts.append(f"observed {on['observed_m2']:.1f} m^2 (off: {off['observed_m2']:.1f} m^2)")
+    return "; ".join(parts) or None
 
 
 def table_rows(name: str, semantics: str, on: dict, off: dict) -> list[dict]:
@@ -154,7 +158,7 @@ def table_rows(name: str, semantics: str, on: dict, off: dict) -> list[dict]:
                 "reference_name": "geometry off",
                 "ratio": ratio,
                 "goal": goals.get(key),
-                "note": _time_note(on) if key == "miou" else None,
+                "note": _miou_note(on, off) if key == "miou" else None,
             }
         )
     return rows
@@ -191,6 +195,9 @@ def main(argv: list[str] | None = None) -> None:
         "Semantics: the demo's quick model (outputs/demo/export/bundle), the default model when "
         "trained, and the twin's true labels (a reference no user has).",
         "ratio: error with geometry off / error with it on (1 - IoU for the IoUs); above 1, geometry helps.",
+        "The IoUs count observed cells only. With geometry, cells only grazed by the rays count as "
+        "unseen (raster.glimpse_share) and hidden furrow floors as furrow (raster.free_space), so the "
+        "two maps observe different areas: the mIoU rows' notes give both.",
         *missing,
     ]
     title = "Furrows and poles from geometry (raster.geometry, issue 14)"
