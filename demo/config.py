@@ -22,7 +22,8 @@ class DemoConfig:
     train_overrides: list[str] = field(default_factory=lambda: ["experiment=quick"])
     evaluate_overrides: list[str] = field(default_factory=lambda: ["profile.repeats=5"])
     map_overrides: list[str] = field(default_factory=lambda: ["fusion.max_depth=5.0"])
-    cleanup_overrides: list[str] = field(default_factory=list)
+    # no break closing: the map alone leads the tracks into the furrows' mouths
+    cleanup_overrides: list[str] = field(default_factory=lambda: ["close_furrow_breaks_m=null"])
     plan_overrides: list[str] = field(default_factory=list)
     task: str = "conf/tasks/paper_system_test.yaml"
     # The poses the map is built on, as a user without true poses would: orbslam3 (the paper's
