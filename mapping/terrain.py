@@ -434,9 +434,10 @@ def resplit_soil(
 def glimpsed(counts: np.ndarray, window_cells: int, share: float) -> np.ndarray:
     """``(ny, nx)`` cells holding points, but fewer than ``share`` of the points of the best-seen
     cell within half ``window_cells`` on either side across the beds (x). Neighbours across the
-    beds lie at about the same range from a camera driving the path, so a cell far below them was
-    only grazed by the rays: the rim of a furrow whose floor the path's edge hides, or the tip of
-    a leaf over it. The network's label of those few points is not the cell's."""
+    beds lie at about the same range from a camera driving the path, so a cell with far fewer
+    points than they have was only grazed by the rays: the rim of a furrow whose floor the
+    path's edge hides, or the tip of a leaf over it. The network's label of those few points is
+    not the cell's."""
     best = ndimage.maximum_filter(counts, size=(1, window_cells | 1), mode="constant", cval=0.0)
     return (counts > 0) & (counts < share * best)
 
