@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from core.classes import GREENHOUSE, UNKNOWN
+from core.config import ConfigError
+from mapping.config import RasterConfig
 from mapping.raster import GridSpec
 from mapping.terrain import (
     DepressionReading,
@@ -346,6 +348,12 @@ def test_glimpsed_cells_have_a_sliver_of_the_points_of_the_best_seen_cell_beside
     np.testing.assert_array_equal(glimpsed(counts, 5, 0.02), expected)
     assert not glimpsed(counts, 5, 0.0).any()
     assert not glimpsed(np.ones((3, 8)), 5, 0.02).any()
+
+
+@pytest.mark.parametrize("share", [-0.01, 1.0])
+def test_a_glimpse_share_outside_zero_to_one_is_refused_naming_the_key(share: float) -> None:
+    with pytest.raises(ConfigError, match=r"^raster.glimpse_share: must be in \[0, 1\)$"):
+        RasterConfig(glimpse_share=share)
 
 
 def test_a_furrow_mouth_grazed_at_its_rim_becomes_furrow_when_glimpses_count_as_unseen() -> None:
