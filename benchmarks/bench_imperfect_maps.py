@@ -23,7 +23,9 @@ the cleanup defaults.
 from __future__ import annotations
 
 import argparse
+import re
 import time
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -197,6 +199,39 @@ def _bed_legs(outcome: TaskOutcome | None) -> dict[str, tuple[bool, list]]:
     return legs
 
 
+def undone_cause(reason: str) -> str:
+    """The kind of a planner's reason for a bed leg it did not do, for counting: what the first
+    state it could not take stands on ("track on planting_bed"), or the search's own verdict."""
+    blocked = re.search(r"next, centred at [^:]*: (track on \w+|body on \w+|[^;(]+)", reason)
+    if blocked:
+        return blocked.group(1).strip()
+    for kind in ("unreachable", "no state along its rows", "start invalid", "goal invalid"):
+        if kind in reason:
+            return kind
+    return "other"
+
+
+def _undone(outcome: TaskOutcome | None, possible: dict[str, bool]) -> list[dict]:
+    """The bed legs possible on the truth that the plan did not do, each with its reason. A bed
+    whose goals could not be placed is one leg named after the bed, with the error as reason."""
+    legs = {} if outcome is None else {leg.leg.name: leg for leg in outcome.legs}
+    done = _bed_legs(outcome)
+    undone = []
+    for name, ok in possible.items():
+        if not ok or done.get(name, (False,))[0]:
+            continue
+        leg = legs.get(name) or legs.get(name.split(":")[0])
+        if leg is None:
+            reason, cause = None, "no legs (no layout or task on the map)"
+        elif leg.result.found:  # a way back from a bed the robot never went up
+            reason, cause = None, "its way up was not done"
+        else:
+            reason = getattr(leg.leg, "error", "") or leg.result.reason or ""
+            cause = undone_cause(reason)
+        undone.append({"leg": name, "reason": reason, "cause": cause})
+    return undone
+
+
 def reference(run: MapRun) -> dict[str, bool]:
     """The bed legs the robot can do on the true map: those SC-A* completes there working the beds
     along their rows or on the lattice with K=8 lateral shifts (which follows the rows' drift)."""
@@ -226,7 +261,7 @@ def judge(run: MapRun, variant: Variant, possible: dict[str, bool]) -> dict:
     times = [] if outcome is None else [leg.result.time_s for leg in outcome.legs if leg.result.time_s]
     return {"map": run.m.name, "variant": variant.name, "possible": sum(possible.values()), "done": done,
             "completed": len(violations), "clean": clean, "violations": violations,
-            "search_ms": [1000 * t for t in times], "wall_s": elapsed}
+            "search_ms": [1000 * t for t in times], "wall_s": elapsed, "undone": _undone(outcome, possible)}
 
 
 def _seed(name: str) -> int:
@@ -246,7 +281,8 @@ def summarize(rows: list[dict], variant: str) -> dict:
             "done_share": done / possible if possible else float("nan"),
             "clean_share": clean / completed if completed else float("nan"),
             "mean_violations_per_done_leg": float(np.mean(violations)) if violations else float("nan"),
-            "mean_search_ms_per_leg": float(np.mean(search)) if search else float("nan")}
+            "mean_search_ms_per_leg": float(np.mean(search)) if search else float("nan"),
+            "undone_causes": dict(Counter(u["cause"] for r in mine for u in r["undone"]).most_common())}
 
 
 def _picture(run: MapRun, variant: Variant, stem: str = "imperfect_maps") -> None:
@@ -330,6 +366,9 @@ def main() -> None:
              "and imperfect_maps_truth.png."]
     notes += [f"{best['variant']} at severity {k}: {v['done_share']:.3f} done, "
               f"{v['clean_share']:.3f} clean" for k, v in by_severity.items()]
+    causes = ", ".join(f"{cause} {n}" for cause, n in best["undone_causes"].items()) or "none"
+    notes.append(f"{best['variant']}: why the legs possible on the truth were not done (legs, by the "
+                 f"planner's reason; each leg's reason in the JSON's rows): {causes}")
     if not maps:  # built maps only
         table, notes = [], [f"Robot {robot.length_m} x {robot.width_m} m, {robot.track_width_m} m tracks "
                                   f"(the paper's profile); beds {list(BEDS)}, entrance to exit."]
