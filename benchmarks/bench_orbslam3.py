@@ -152,8 +152,8 @@ def main(argv: list[str] | None = None) -> None:
             table += sequence_rows(seq, runs, reference)
             records.append({"sequence": seq.name, "runs": runs, "true_pose_miou": reference})
     notes = [
-        f"Load average at the start: {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}; the runs one after another, "
-        "nothing else running (ORB-SLAM3's threads make its results depend on timing).",
+        f"Load average at the start: {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}; the runs one after another "
+        "(ORB-SLAM3's threads make its results depend on timing: run it with nothing else running).",
         "ATE after rigid alignment against each sequence's own poses: the twin's TRUE poses, 7-Scenes' "
         "KinectFusion poses. The map mIoU is scored against the twin's TRUE raster; its reference is the "
         "same map built on the TRUE poses.",
