@@ -66,10 +66,12 @@ BEDS = (3, 8, 13)
 TURN_ZONE = ["paved_path"]
 
 
+ROW_FIT_MARGIN_M = 0.0125  # the best measured (docs/experiments/2026-12-24-row-fit-margin.md)
 CLEANUPS = {
     "none": None,
     "default": CleanupConfig(),  # conf/cleanup.yaml: seams, path-edge specks, short breaks
-    "row fit": CleanupConfig(fit_furrow_rows_margin_m=0.0),  # plus the straight-band row fit
+    "row fit": CleanupConfig(fit_furrow_rows_margin_m=ROW_FIT_MARGIN_M),  # plus the straight-band row fit
+    "row fit, no margin": CleanupConfig(fit_furrow_rows_margin_m=0.0),  # every cell centre in the band
     "no breaks": CleanupConfig(close_furrow_breaks_m=None),  # the defaults less the furrow breaks
 }
 
@@ -88,10 +90,11 @@ class Variant:
 
 
 BUILT_EXTRA = "SC-A*, lattice, cleanup default"  # the defaults before row following
-ROW_FIT = "SC-A*, row following, cleanup with the row fit"  # also reported for built maps
+ROW_FIT = f"SC-A*, row following, cleanup with the row fit ({1000 * ROW_FIT_MARGIN_M:g} mm margin)"
 VARIANTS = (
     Variant("SC-A* (the defaults: row following, cleanup default)"),
-    Variant(ROW_FIT, cleanup="row fit"),
+    Variant(ROW_FIT, cleanup="row fit"),  # also reported for built maps
+    Variant("SC-A*, row following, cleanup with the row fit (no margin)", cleanup="row fit, no margin"),
     Variant("SC-A*, row following, no cleanup", cleanup="none"),
     Variant("SC-A*, row following, cleanup without furrow breaks", cleanup="no breaks"),
     Variant(BUILT_EXTRA, bed_motion="lattice"),
@@ -106,9 +109,10 @@ VARIANTS = (
 class MapRun:
     """One map's cleaned versions, SC-A* tables and legs, built once and shared by the variants."""
 
-    def __init__(self, m: ImperfectMap | BuiltMap, robot: Robot) -> None:
+    def __init__(self, m: ImperfectMap | BuiltMap, robot: Robot, beds: tuple[int, ...] = BEDS) -> None:
         self.m = m
         self.robot = robot
+        self.beds = beds
         self._grids: dict[str, SemanticGridMap] = {}
         self._legs: dict[tuple[str, int, float, str], tuple[SCAStar, list] | None] = {}
 
@@ -127,7 +131,7 @@ class MapRun:
                 layout = detect_layout(grid)
                 sc = SCAStar(grid, self.robot, Costs(edge=key[2]), turn_zone=TURN_ZONE,
                              lateral_shift_cells=key[1])
-                task = parse_task({"goals": [{"bed": b} for b in BEDS], "end": "exit",
+                task = parse_task({"goals": [{"bed": b} for b in self.beds], "end": "exit",
                                    "entrance": self.m.scene["entrance"], "exit": self.m.scene["exit"]})
                 self._legs[key] = sc, task_legs(task, sc.tables, grid=grid, layout=layout, bed_motion=key[3])
             except (ValueError, TaskError):
@@ -156,6 +160,7 @@ class BuiltMap:
     truth: SemanticGridMap
     observed: SemanticGridMap
     scene: dict
+    beds: tuple[int, ...] = BEDS
     severity: float = float("nan")
 
 
@@ -177,7 +182,17 @@ def built_map(out_dir: str | Path) -> BuiltMap:
     x0, x1, _, _ = grid.extent  # the survey maps part of the hall: its exit is where the map ends
     ends[:, 0] = np.clip(ends[:, 0], x0, x1)
     scene = {"entrance": ends[0].tolist(), "exit": ends[1].tolist()}
-    return BuiltMap(built_name(out), truth, grid, scene)
+    return BuiltMap(built_name(out), truth, grid, scene, _common_beds(grid, truth))
+
+
+def _common_beds(grid: SemanticGridMap, truth: SemanticGridMap) -> tuple[int, ...]:
+    """The beds numbered on both maps' layouts (BEDS when either has none): a built map is judged
+    on every bed its survey saw, not on three."""
+    try:
+        seen, true = ({b.index for b in detect_layout(g).beds} for g in (grid, truth))
+    except ValueError:
+        return BEDS
+    return tuple(sorted(seen & true)) or BEDS
 
 
 def _baseline(name: str, grid: SemanticGridMap, robot: Robot) -> GridAStar | RRT:
@@ -321,10 +336,11 @@ def main() -> None:
         run = MapRun(m, robot)
         possible = reference(run)
         rows += [judge(run, v, possible) for v in variants]
-    built_rows = []
+    built_rows, built_beds = [], {}
     for folder in args.built:
         m = built_map(folder)
-        run = MapRun(m, robot)
+        built_beds[m.name] = m.beds
+        run = MapRun(m, robot, m.beds)
         possible = reference(run)
         built_rows += [judge(run, v, possible) for v in variants]
         _picture(run, variants[0], stem=m.name)
@@ -371,7 +387,8 @@ def main() -> None:
                  f"planner's reason; each leg's reason in the JSON's rows): {causes}")
     if not maps:  # built maps only
         table, notes = [], [f"Robot {robot.length_m} x {robot.width_m} m, {robot.track_width_m} m tracks "
-                                  f"(the paper's profile); beds {list(BEDS)}, entrance to exit."]
+                                  "(the paper's profile); every bed numbered on both the built map and the "
+                                  "truth, in order, entrance to exit."]
     title = "Planning on imperfect maps, judged on the true map"
     if args.out != "imperfect_maps":
         title += f" ({args.out})"
@@ -387,8 +404,10 @@ def main() -> None:
         meta = SemanticGridMap.load(Path(folder) / "grid_map.yaml").metadata or {}
         labels = f"{meta.get('source', '?')} {meta.get('bundle', '')}".strip()
         made = f"poses {meta.get('poses', '?')}, labels from {labels}"
-        notes.append(f"{name}: {folder} (infer_rgbd.py: {made}), judged on the twin's truth "
-                     f"resampled onto it; pictures outputs/bench/{name}_{{observed,truth}}.png.")
+        beds = built_beds[name]
+        notes.append(f"{name}: {folder} (infer_rgbd.py: {made}), beds {beds[0]}-{beds[-1]} ({len(beds)}), "
+                     f"judged on the twin's truth resampled onto it; pictures "
+                     f"outputs/bench/{name}_{{observed,truth}}.png.")
     path = write_result(args.out, {"title": title, "table": table, "notes": notes, "summary": summary,
                                    "by_severity": by_severity, "by_seed_set": split, "rows": rows,
                                    "built": built_rows})

@@ -150,9 +150,11 @@ def fit_furrow_rows(
     angle. In the layout's frame (bed area sheared by the rows' slope, ``planning.greenhouse``),
     each furrow's centre line and width are fitted to its cells within ``window_m`` of the strip
     the layout found, from the path's edge to the furrow's last observed row
-    (``planning.greenhouse.furrow_edge_fit``). The band, narrowed by ``margin_m`` on both sides,
-    becomes the furrow: planting_bed cells inside it become furrow, furrow cells beside it
-    (within the window) planting_bed. Background (poles), paved path and unknown cells are
+    (``planning.greenhouse.furrow_edge_fit``). The band becomes the furrow: a cell whose centre
+    lies at least ``margin_m`` inside the band's edges is furrow (planting_bed cells there become
+    furrow), furrow cells beside it (within the window) planting_bed. The margin keeps the tracks
+    off the crop where a true furrow is a centimetre or two narrower than the straight band: the
+    twin's bed edges wave by about 2 cm. Background (poles), paved path and unknown cells are
     never changed.
     """
     try:
@@ -162,7 +164,7 @@ def fit_furrow_rows(
     table = grid.class_table
     furrow, bed = table.id("furrow"), table.id("planting_bed")
     res = grid.resolution
-    margin, window = int(round(margin_m / res)), int(round(window_m / res))
+    margin, window = margin_m / res, int(round(window_m / res))
     nx = grid.shape[1]
     rows, frame = bed_area_frame(grid, layout)
     fitted = frame.copy()
@@ -172,8 +174,10 @@ def fit_furrow_rows(
         if fit is None:
             continue
         reach = np.arange(fit.reach)
-        first = np.rint(fit.first_column(reach)).astype(int) + margin
-        last = np.rint(fit.last_column(reach)).astype(int) - margin
+        # a cell is furrow when its centre lies ``margin`` inside the band's edges (half a cell
+        # beyond the first and last fitted columns' centres)
+        first = np.ceil(fit.first_column(reach) - 0.5 + margin - 1e-9).astype(int)
+        last = np.floor(fit.last_column(reach) + 0.5 - margin + 1e-9).astype(int)
         inside = (cols[None, :] >= first[:, None]) & (cols[None, :] <= last[:, None])
         near = (cols[None, :] >= strip.ix0 - window) & (cols[None, :] <= strip.ix1 + window)
         fitted[reach] = np.where(inside & (frame[reach] == bed), furrow, fitted[reach])

@@ -307,7 +307,7 @@ def furrow_edge_fit(frame: np.ndarray, furrow: Strip, furrow_id: int, window: in
     first = lo + band[depth].argmax(1)
     last = lo + band.shape[1] - 1 - band[depth][:, ::-1].argmax(1)
     a, b = robust_line(depth, (first + last) / 2)
-    half = (float(np.median(last - first)) if len(depth) else 0.0) / 2
+    half = float(np.median(last - first)) / 2
     return FurrowEdgeFit((a - half, b), (a + half, b), int(depth.max()) + 1)
 
 

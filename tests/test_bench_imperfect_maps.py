@@ -1,10 +1,16 @@
-"""benchmarks/bench_imperfect_maps.py: why bed legs were not done, counted by kind."""
+"""benchmarks/bench_imperfect_maps.py: why bed legs were not done, counted by kind; which beds a
+built map is judged on."""
 
 from __future__ import annotations
 
 from types import SimpleNamespace
 
-from benchmarks.bench_imperfect_maps import _undone, summarize, undone_cause
+import numpy as np
+
+from benchmarks.bench_imperfect_maps import BEDS, _common_beds, _undone, summarize, undone_cause
+from core.classes import UNKNOWN
+from core.gridmap import SemanticGridMap
+from tests.test_planning import greenhouse_map
 
 BLOCKED = (
     "goal invalid: bed 3 (rows at +0.7 deg, furrows 1.31-1.47 m apart, track gauge 1.25 m): driving "
@@ -45,3 +51,11 @@ def test_undone_legs_are_the_possible_ones_not_done_with_their_reasons() -> None
            "search_ms": [1.0], "undone": undone}
     causes = summarize([row, dict(row)], "v")["undone_causes"]
     assert causes == {"unreachable": 2, "its way up was not done": 2, "track on planting_bed": 2}
+
+
+def test_a_built_map_is_judged_on_every_bed_both_layouts_number() -> None:
+    three, four = greenhouse_map(beds=3), greenhouse_map(beds=4)
+    assert _common_beds(three, three) == (1, 2, 3)
+    assert _common_beds(three, four) == (1, 2, 3)  # the truth's fourth bed was not surveyed
+    blank = SemanticGridMap(np.full(three.shape, UNKNOWN, np.int8), three.resolution)
+    assert _common_beds(blank, three) == BEDS  # no layout on the built map: the fixed beds

@@ -87,11 +87,23 @@ def test_a_margin_keeps_the_relabelled_band_inside_the_fitted_edges() -> None:
     assert (narrow.classes == FURROW).sum() < (wide.classes == FURROW).sum()
 
 
+def test_a_fractional_margin_counts_cell_centres() -> None:
+    truth = slanted_map(0.0, furrow_cells=5)  # 0.1 m cells, straight furrows of 5 cells
+    # a cell stays furrow while its centre lies at least the margin inside the band's edges:
+    # the outer cells' centres are 0.05 m inside
+    kept, n = fit_furrow_rows(truth, margin_m=0.05)
+    assert n == 0 and (kept.classes == truth.classes).all()
+    narrowed, _ = fit_furrow_rows(truth, margin_m=0.06)
+    rows = narrowed.classes[14:-1]
+    assert {int(w) for w in (rows == FURROW).sum(1)} == {3 * int((truth.classes[14] == FURROW).sum()) // 5}
+    assert ((narrowed.classes == FURROW) <= (truth.classes == FURROW)).all()
+
+
 def test_row_fit_is_off_by_default_and_logged_as_its_own_layer() -> None:
     truth = slanted_map(3.0)
     damaged = _damaged(truth, 2)
     assert clean_map(damaged, CleanupConfig()).counts["furrow_row_cells_fitted"] == 0
-    result = clean_map(damaged, CleanupConfig(fit_furrow_rows_margin_m=0.0, close_furrow_breaks_m=None))
+    result = clean_map(damaged, CleanupConfig(fit_furrow_rows_margin_m=0.0125, close_furrow_breaks_m=None))
     assert result.counts["furrow_row_cells_fitted"] == (result.layer == ROW_FITTED).sum() > 0
     assert np.isin(result.grid.classes[result.layer == ROW_FITTED], [BED, FURROW]).all()
 
