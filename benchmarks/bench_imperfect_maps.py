@@ -66,7 +66,7 @@ BEDS = (3, 8, 13)
 TURN_ZONE = ["paved_path"]
 
 
-ROW_FIT_MARGIN_M = 0.0125  # the best measured (docs/experiments/2026-12-24-row-fit-margin.md)
+ROW_FIT_MARGIN_M = 0.0125  # best on the degraded maps (docs/experiments/2026-12-24-row-fit-margin.md)
 CLEANUPS = {
     "none": None,
     "default": CleanupConfig(),  # conf/cleanup.yaml: seams, path-edge specks, short breaks

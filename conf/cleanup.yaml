@@ -11,7 +11,7 @@ map: outputs/infer_rgbd/survey_56m_given/grid_map.yaml   # infer_rgbd.py's defau
 output_dir: null              # null = a folder "cleaned" beside the map
 fill_unknown_seams_m: 0.5     # fill enclosed unknown seams up to this thick along the beds (null = off)
 remove_path_specks_m2: 0.005   # background specks up to this area touching the paved path take their neighbours' class (null = off)
-fit_furrow_rows_margin_m: null  # each furrow made the straight band of one width fitted to its cells, narrowed by this on both sides (null = off)
+fit_furrow_rows_margin_m: null  # each furrow made the straight band of one width fitted to its cells; a cell is furrow when its centre lies this far inside the band (null = off; docs/experiments/2026-12-24-row-fit-margin.md)
 close_furrow_breaks_m: 0.2    # planting_bed runs up to this long that break a furrow become furrow (null = off)
 
 hydra:
