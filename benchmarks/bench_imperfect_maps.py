@@ -69,10 +69,11 @@ TURN_ZONE = ["paved_path"]
 ROW_FIT_MARGIN_M = 0.0125  # best on the degraded maps (docs/experiments/2026-12-24-row-fit-margin.md)
 CLEANUPS = {
     "none": None,
-    "default": CleanupConfig(),  # conf/cleanup.yaml: seams, path-edge specks, short breaks
+    "default": CleanupConfig(),  # conf/cleanup.yaml: seams, path-edge specks, short breaks, bed padding
     "row fit": CleanupConfig(fit_furrow_rows_margin_m=ROW_FIT_MARGIN_M),  # plus the straight-band row fit
     "row fit, no margin": CleanupConfig(fit_furrow_rows_margin_m=0.0),  # every cell centre in the band
     "no breaks": CleanupConfig(close_furrow_breaks_m=None),  # the defaults less the furrow breaks
+    "no padding": CleanupConfig(pad_beds_m=None),  # the defaults less the bed padding
 }
 
 
@@ -90,6 +91,7 @@ class Variant:
 
 
 BUILT_EXTRA = "SC-A*, lattice, cleanup default"  # the defaults before row following
+NO_PADDING = "SC-A*, row following, cleanup without bed padding"
 ROW_FIT = f"SC-A*, row following, cleanup with the row fit ({1000 * ROW_FIT_MARGIN_M:g} mm margin)"
 VARIANTS = (
     Variant("SC-A* (the defaults: row following, cleanup default)"),
@@ -97,6 +99,7 @@ VARIANTS = (
     Variant("SC-A*, row following, cleanup with the row fit (no margin)", cleanup="row fit, no margin"),
     Variant("SC-A*, row following, no cleanup", cleanup="none"),
     Variant("SC-A*, row following, cleanup without furrow breaks", cleanup="no breaks"),
+    Variant(NO_PADDING, cleanup="no padding"),  # also reported for built maps
     Variant(BUILT_EXTRA, bed_motion="lattice"),
     Variant("SC-A*, lattice, cleanup with the row fit", bed_motion="lattice", cleanup="row fit"),
     Variant("SC-A*, lattice K=8", bed_motion="lattice", shift_cells=8),
@@ -392,6 +395,7 @@ def main() -> None:
     title = "Planning on imperfect maps, judged on the true map"
     if args.out != "imperfect_maps":
         title += f" ({args.out})"
+    built_shown = (variants[0].name, NO_PADDING, ROW_FIT, BUILT_EXTRA, "grid A*", "RRT")
     for folder in args.built:
         name = built_name(folder)
         mine = [r for r in built_rows if r["map"] == name]
@@ -400,7 +404,7 @@ def main() -> None:
                    "reference": r["clean"] / r["completed"] if r["completed"] else float("nan"),
                    "reference_name": "clean share",
                    "note": f"{r['done']}/{r['possible']} legs; {r['clean']}/{r['completed']} completed clean"}
-                  for r in mine if r["variant"] in (variants[0].name, ROW_FIT, BUILT_EXTRA, "grid A*", "RRT")]
+                  for r in mine if r["variant"] in built_shown]
         meta = SemanticGridMap.load(Path(folder) / "grid_map.yaml").metadata or {}
         labels = f"{meta.get('source', '?')} {meta.get('bundle', '')}".strip()
         made = f"poses {meta.get('poses', '?')}, labels from {labels}"

@@ -195,9 +195,11 @@ def _plan_setting(plan: dict) -> list[str]:
     edits = (("seam_cells_filled", "unknown seams filled"),
              ("path_speck_cells_removed", "path-edge specks removed"),
              ("furrow_row_cells_fitted", "furrow rows fitted"),
-             ("furrow_break_cells_closed", "furrow breaks closed"))
+             ("furrow_break_cells_closed", "furrow breaks closed"),
+             ("path_cells_padded", "path in front of the beds padded as bed"))
     extra = [f"{cleanup[k]} cells of {what}" for k, what in edits if cleanup.get(k)]
-    return [line + (f"; the cleanup stage edited the map: {' and '.join(extra)} (drawn on the plan)"
+    listed = ", ".join(extra[:-1]) + f" and {extra[-1]}" if len(extra) > 1 else "".join(extra)
+    return [line + (f"; the cleanup stage edited the map: {listed} (drawn on the plan)"
                     if extra else "") + ".", ""]
 
 

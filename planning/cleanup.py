@@ -2,11 +2,12 @@
 
 The planner plans on the map it is given and never edits it. A map built from images carries
 errors that block a tracked robot for reasons that are not there in the greenhouse; this stage
-repairs four kinds of them, each optional, and writes what it changed as a layer beside the
-cleaned map (``cleanup_layer.npy``: 0 = unchanged, ``SEAM_FILLED``, ``SPECK_REMOVED``,
-``ROW_FITTED``, ``BREAK_CLOSED``), so that the plan's picture and any count of crushed crop can
-tell an edit from a measurement. The two described here, and ``remove_path_specks`` and
-``fit_furrow_rows`` (off by default), whose docstrings say what they do;
+repairs four kinds of them and adds one margin, each optional, and writes what it changed as a
+layer beside the cleaned map (``cleanup_layer.npy``: 0 = unchanged, ``SEAM_FILLED``,
+``SPECK_REMOVED``, ``ROW_FITTED``, ``BREAK_CLOSED``, ``BED_PADDED``), so that the plan's picture
+and any count of crushed crop can tell an edit from a measurement. The two described here, and
+``remove_path_specks``, ``fit_furrow_rows`` (off by default) and ``pad_beds`` (the margin, last),
+whose docstrings say what they do;
 docs/planning.md ("Map cleanup") gives what each is worth on maps the planner was not tuned on.
 
 Thin unknown seams. A map built by ``infer_rgbd.py`` from a drive along the paved path holds, at
@@ -50,7 +51,7 @@ from planning.greenhouse import bed_area_frame, detect_layout, furrow_edge_fit
 
 log = logging.getLogger(__name__)
 
-UNCHANGED, SEAM_FILLED, BREAK_CLOSED, ROW_FITTED, SPECK_REMOVED = 0, 1, 2, 3, 4
+UNCHANGED, SEAM_FILLED, BREAK_CLOSED, ROW_FITTED, SPECK_REMOVED, BED_PADDED = 0, 1, 2, 3, 4, 5
 LAYER_FILE = "cleanup_layer.npy"
 
 
@@ -230,6 +231,35 @@ def remove_path_specks(grid: SemanticGridMap, max_area_m2: float) -> tuple[Seman
     )
 
 
+def pad_beds(grid: SemanticGridMap, margin_m: float) -> tuple[SemanticGridMap, int]:
+    """The map with the paved path's cells within ``margin_m`` of a bed's end relabelled
+    planting_bed, and the cells relabelled.
+
+    Where a built map's bed meets the path, its end is uncertain by a cell: on the twin's 56 m
+    survey one bed column in seven ends a cell short of the true bed, and a robot turning in place
+    in front of it sweeps a track corner over the true bed's first row. The margin is a keep-out
+    for the tracks, not a repair (the body may pass over it, as over any bed). It runs along the
+    fill axis only (along the beds, ``margin_m`` rounded down to whole cells): a path cell in front
+    of a furrow has furrow beyond it, so it stays path, and a track driving straight into the
+    furrow crosses no padded cell.
+    """
+    cells = int(np.floor(margin_m / grid.resolution + 1e-9))
+    if cells < 1:
+        return grid, 0
+    table = grid.class_table
+    bed, path = table.id("planting_bed"), table.id("paved_path")
+    reach = np.ones((2 * cells + 1, 1) if fill_axis(grid.classes) == 0 else (1, 2 * cells + 1), bool)
+    padded = ndimage.binary_dilation(grid.classes == bed, reach) & (grid.classes == path)
+    if not padded.any():
+        return grid, 0
+    classes = grid.classes.copy()
+    classes[padded] = bed
+    return (
+        SemanticGridMap(classes, grid.resolution, grid.origin, table, dict(grid.metadata or {})),
+        int(padded.sum()),
+    )
+
+
 @dataclass
 class CleanupConfig:
     """Which repairs run (``null`` turns one off) and how large an error each may repair, metres."""
@@ -238,6 +268,7 @@ class CleanupConfig:
     remove_path_specks_m2: float | None = 0.005
     fit_furrow_rows_margin_m: float | None = None
     close_furrow_breaks_m: float | None = 0.2
+    pad_beds_m: float | None = 0.05
 
     def __post_init__(self) -> None:
         require(
@@ -245,7 +276,7 @@ class CleanupConfig:
             "fit_furrow_rows_margin_m",
             "must be null (off) or >= 0",
         )
-        for key in ("fill_unknown_seams_m", "remove_path_specks_m2", "close_furrow_breaks_m"):
+        for key in ("fill_unknown_seams_m", "remove_path_specks_m2", "close_furrow_breaks_m", "pad_beds_m"):
             value = getattr(self, key)
             require(value is None or value > 0, key, "must be null (off) or positive")
 
@@ -260,8 +291,8 @@ class CleanupCLIConfig(CleanupConfig):
 
 @dataclass
 class CleanupResult:
-    """The cleaned map and the layer of edits (``UNCHANGED``, ``SEAM_FILLED``, ``ROW_FITTED``,
-    ``BREAK_CLOSED`` per cell)."""
+    """The cleaned map and the layer of edits (``UNCHANGED``, ``SEAM_FILLED``, ``SPECK_REMOVED``,
+    ``ROW_FITTED``, ``BREAK_CLOSED``, ``BED_PADDED`` per cell)."""
 
     grid: SemanticGridMap
     layer: np.ndarray
@@ -273,12 +304,13 @@ class CleanupResult:
             "path_speck_cells_removed": int((self.layer == SPECK_REMOVED).sum()),
             "furrow_row_cells_fitted": int((self.layer == ROW_FITTED).sum()),
             "furrow_break_cells_closed": int((self.layer == BREAK_CLOSED).sum()),
+            "path_cells_padded": int((self.layer == BED_PADDED).sum()),
         }
 
 
 def clean_map(grid: SemanticGridMap, cfg: CleanupConfig) -> CleanupResult:
     """Run the enabled repairs in order: seams first (a filled seam can reveal a furrow break), then
-    the furrow-row fit, then the breaks it left."""
+    the furrow-row fit, then the breaks it left; the bed padding last, on the repaired beds."""
     layer = np.full(grid.shape, UNCHANGED, np.int8)
     cleaned = grid
     steps = (
@@ -286,6 +318,7 @@ def clean_map(grid: SemanticGridMap, cfg: CleanupConfig) -> CleanupResult:
         (cfg.remove_path_specks_m2, remove_path_specks, SPECK_REMOVED),
         (cfg.fit_furrow_rows_margin_m, fit_furrow_rows, ROW_FITTED),
         (cfg.close_furrow_breaks_m, close_furrow_breaks, BREAK_CLOSED),
+        (cfg.pad_beds_m, pad_beds, BED_PADDED),
     )
     for size, repair, code in steps:
         if size is None:
@@ -323,6 +356,7 @@ def write_cleaned(result: CleanupResult, source: str, cfg: CleanupConfig, out_di
         "remove_path_specks_m2": cfg.remove_path_specks_m2,
         "fit_furrow_rows_margin_m": cfg.fit_furrow_rows_margin_m,
         "close_furrow_breaks_m": cfg.close_furrow_breaks_m,
+        "pad_beds_m": cfg.pad_beds_m,
     }
     with atomic_path(out / LAYER_FILE) as tmp:
         with open(tmp, "wb") as f:
@@ -337,9 +371,10 @@ def write_cleaned(result: CleanupResult, source: str, cfg: CleanupConfig, out_di
 
 
 LAYER_COLOURS = {SEAM_FILLED: (1.0, 0.0, 1.0), SPECK_REMOVED: (1.0, 1.0, 0.0), ROW_FITTED: (1.0, 0.6, 0.0),
-                 BREAK_CLOSED: (0.0, 0.9, 1.0)}
+                 BREAK_CLOSED: (0.0, 0.9, 1.0), BED_PADDED: (0.55, 0.0, 0.0)}
 LAYER_NAMES = {SEAM_FILLED: "unknown seam filled", SPECK_REMOVED: "path-edge speck removed",
-               ROW_FITTED: "furrow row fitted", BREAK_CLOSED: "furrow break closed"}
+               ROW_FITTED: "furrow row fitted", BREAK_CLOSED: "furrow break closed",
+               BED_PADDED: "path padded as bed"}
 
 
 def layer_overlay(layer: np.ndarray) -> np.ndarray:

@@ -10,6 +10,7 @@ from core.classes import UNKNOWN
 from core.gridmap import SemanticGridMap
 from planning.cleanup import ROW_FITTED, CleanupConfig, clean_map, fit_furrow_rows
 from planning.greenhouse import robust_line
+from planning.types import OK
 from tests.test_planning import BED, BG, FURROW, PATH
 from tests.test_planning_rows import slanted_map
 
@@ -131,3 +132,46 @@ def test_path_edge_specks_go_and_poles_stay() -> None:
     assert (cleaned.classes[30:32, 9:11] == BG).all() and (cleaned.classes[5:7, 20:22] == BG).all()
     assert (cleaned.classes[0] == BG).all()  # the wall row behind the path stays
     assert remove_path_specks(dirty, max_area_m2=0.0)[1] == 0
+
+
+def test_bed_padding_covers_the_path_in_front_of_beds_only() -> None:
+    from planning.cleanup import pad_beds
+
+    grid = slanted_map(0.0)  # 0.1 m cells: path rows 1..12, beds from row 13
+    bed_columns = grid.classes[13] == BED
+    padded, n = pad_beds(grid, 0.2)  # two cells along the beds
+    assert n == 2 * bed_columns.sum()
+    assert (padded.classes[11:13, bed_columns] == BED).all()
+    assert (padded.classes[11:13, ~bed_columns] == PATH).all()  # the furrows' mouths stay open
+    unchanged = np.r_[0:11, 13 : grid.shape[0]]
+    assert (padded.classes[unchanged] == grid.classes[unchanged]).all()
+    assert pad_beds(grid, 0.05)[1] == 0  # under a cell: nothing
+    # the fill axis is found, not assumed: the transposed map pads its columns
+    turned, n_turned = pad_beds(SemanticGridMap(np.ascontiguousarray(grid.classes.T), 0.1), 0.2)
+    assert n_turned == n and (turned.classes == padded.classes.T).all()
+
+
+def test_bed_padding_keeps_a_turning_track_off_a_bed_mapped_a_cell_short() -> None:
+    from planning.cleanup import BED_PADDED, pad_beds
+    from planning.evaluate import evaluate_path
+    from tests.test_planning_rows import ROBOT, _work_bed_2
+
+    truth = slanted_map(0.0)
+    c = truth.classes.copy()
+    c[13][c[13] == BED] = PATH  # the built map ends every bed a cell short of the truth
+    built = SemanticGridMap(c, truth.resolution)
+
+    def crushed(grid: SemanticGridMap) -> list[int]:
+        _, outcome = _work_bed_2(grid, 0)
+        assert outcome.totals()["status"] == OK
+        return [evaluate_path(truth, ROBOT, leg.result.waypoints, check_turn_sweep=True)["violations"]
+                for leg in outcome.legs]
+
+    assert sum(crushed(built)) > 0  # the turn in front of bed 2 sweeps a track over its true end
+    assert sum(crushed(pad_beds(built, 0.1)[0])) == 0
+    assert clean_map(built, CleanupConfig(pad_beds_m=None)).counts["path_cells_padded"] == 0
+    result = clean_map(built, CleanupConfig())  # on by default: 0.05 m, a cell of this map rounded down
+    assert result.counts["path_cells_padded"] == 0
+    result = clean_map(built, CleanupConfig(pad_beds_m=0.1))
+    padded_cells = (result.layer == BED_PADDED).sum()
+    assert padded_cells == result.counts["path_cells_padded"] == (truth.classes[13] == BED).sum()

@@ -201,7 +201,8 @@ def test_cleanup_stage_writes_its_edits_as_a_layer_and_the_planner_edits_nothing
     out, result = clean(CleanupCLIConfig(map=str(tmp_path / "map.yaml"), close_furrow_breaks_m=None))
     assert out == tmp_path / "cleaned"
     assert result.counts == {"seam_cells_filled": 34, "path_speck_cells_removed": 0,
-                             "furrow_row_cells_fitted": 0, "furrow_break_cells_closed": 0}
+                             "furrow_row_cells_fitted": 0, "furrow_break_cells_closed": 0,
+                             "path_cells_padded": 0}  # 0.1 m cells: the 0.05 m padding is under one
     layer = np.load(out / LAYER_FILE)
     cleaned = SemanticGridMap.load(out / "grid_map.yaml")
     changed = cleaned.classes != raw.classes
