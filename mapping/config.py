@@ -132,9 +132,16 @@ class AlignConfig:
     # points drawn at random from the cloud for the plane and the yaw: a plane and a bed raster
     # are fitted as well from a million points as from twenty (the transform then moves them all)
     sample_points: int = 1_000_000
+    # each keyframe's paved path laid onto the drive's median path plane (mapping.ground.level_transform)
+    level_keyframes: bool = True
+    level_radius: float = 4.0  # m: the path points this near the camera (horizontally) fit its plane
+    level_max_tilt_deg: float = 2.0  # a keyframe tilted more against the reference is left as it is
+    level_max_offset_m: float = 0.1  # ... or off in height by more
 
     def __post_init__(self) -> None:
         require(self.ransac_threshold > 0, "align.ransac_threshold", "must be positive")
+        for key in ("level_radius", "level_max_tilt_deg", "level_max_offset_m"):
+            require(getattr(self, key) > 0, f"align.{key}", "must be positive")
         require(self.ransac_iterations >= 1, "align.ransac_iterations", "must be >= 1")
         require(self.sample_points >= 1000, "align.sample_points", "must be >= 1000")
 

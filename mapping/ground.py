@@ -158,3 +158,58 @@ def _class_raster(
     counts = np.bincount((ij[:, 1] * nx + ij[:, 0]) * k + classes, minlength=nx * ny * k).reshape(ny, nx, k)
     cells = np.where(counts.any(axis=2), counts.argmax(axis=2), UNKNOWN).astype(np.int8)
     return SemanticGridMap(cells, resolution, (float(lo[0]), float(lo[1])), table)
+
+
+
+LEVEL_MIN_POINTS = 300  # fewer paved-path points fit too loose a plane to correct a pose by
+LEVEL_BAND_M = 0.3  # path points this far off z = 0 are not the floor (a kerb, a wrong label)
+LEVEL_TRIM_M = 0.02  # points this far off the first fits are left out of the next
+
+
+def path_plane(
+    points: np.ndarray, on_path: np.ndarray, camera: np.ndarray, radius: float
+) -> np.ndarray | None:
+    """``(a, b, d)`` of the plane ``z = a dx + b dy + d`` (``dx, dy`` from the camera) through one
+    keyframe's map-frame paved-path points within ``radius`` of the camera (horizontally) and
+    ``LEVEL_BAND_M`` of the ground; refitted twice without the points ``LEVEL_TRIM_M`` off it.
+    None with fewer than ``LEVEL_MIN_POINTS`` points."""
+    near = on_path & (np.abs(points[:, 2]) < LEVEL_BAND_M)
+    near &= np.hypot(points[:, 0] - camera[0], points[:, 1] - camera[1]) < radius
+    q = points[near].astype(np.float64)
+    A = np.column_stack([q[:, 0] - camera[0], q[:, 1] - camera[1], np.ones(len(q))])
+    keep = np.ones(len(q), bool)
+    coef = None
+    for _ in range(3):
+        if keep.sum() < LEVEL_MIN_POINTS:
+            return None
+        coef = np.linalg.lstsq(A[keep], q[keep, 2], rcond=None)[0]
+        keep = np.abs(A @ coef - q[:, 2]) < LEVEL_TRIM_M
+    return coef
+
+
+def level_transform(
+    plane: np.ndarray, reference: np.ndarray, camera: np.ndarray, max_tilt_deg: float, max_offset_m: float
+) -> np.ndarray | None:
+    """The map-frame correction (4x4) that lays one keyframe's paved path (``plane``, from
+    ``path_plane``) onto the ``reference`` plane of the whole drive.
+
+    A pose estimated by visual SLAM is tilted by a few tenths of a degree and off in height by a
+    centimetre or two (ORB-SLAM3 on the twin's survey: 0.5 deg roll, 0.3 deg pitch RMS), enough to
+    lift a bed's far end by 4 cm at 5 m and blur the furrows' dips. The paved path under the
+    camera is one flat surface over the drive, so each keyframe's own view of it says how its
+    pose is tilted against the others'. The reference is the median keyframe plane, not the
+    map's ground: a path may slope across its width (the twin's by 0.2 deg against the beds).
+    The correction turns the keyframe's plane parallel to the reference about its point under
+    the camera and moves that point onto the reference. None (the keyframe stays) when the
+    tilt or the offset between the two exceeds the limits: a ramp, or a pose wrong by more than
+    leveling can mend.
+    """
+    a, b, d = plane
+    ra, rb, rd = reference
+    if np.degrees(np.arctan(np.hypot(a - ra, b - rb))) > max_tilt_deg or abs(d - rd) > max_offset_m:
+        return None
+    R = rotation_to_z(np.array([-ra, -rb, 1.0])).T @ rotation_to_z(np.array([-a, -b, 1.0]))
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = np.array([camera[0], camera[1], rd]) - R @ np.array([camera[0], camera[1], d])
+    return T

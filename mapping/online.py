@@ -36,7 +36,7 @@ from core.tum import Intrinsics
 from mapping.cloud import CloudChunk, SemanticCloud, radius_outlier_mask_open3d, radius_outlier_masks
 from mapping.config import InferRGBDConfig
 from mapping.geometry import PoseError, backproject, check_pose
-from mapping.pipeline import Timer, Trajectory, alignment, apply_geometry
+from mapping.pipeline import Timer, Trajectory, alignment, apply_geometry, level_keyframe, path_class
 from mapping.raster import GridSpec, ScoreGrid, across_bed_weights
 from mapping.readers import Frame
 from mapping.semantics import PixelSemantics, SemanticSource
@@ -106,6 +106,7 @@ class _MapSums:
         self, map_from_input: np.ndarray, align_info: dict, source: SemanticSource, cfg: InferRGBDConfig
     ):
         self.T, self.align_info, self.source, self.cfg = map_from_input, align_info, source, cfg
+        self.path = path_class(source.class_table)
         r = cfg.raster
         self.k = len(source.class_table)
         # the batch's rules (pipeline.weigh_points, pipeline.run): weights need the bed yaw;
@@ -156,8 +157,12 @@ class _MapSums:
     def add(self, chunk: CloudChunk, pose: np.ndarray) -> None:
         """Sum one input-frame keyframe chunk taken at camera-to-input ``pose``."""
         c = SemanticCloud([chunk]).transformed(self.T).chunks[0]  # the batch's own transform
-        pts, r = c.points, self.cfg.raster
         camera = (self.T @ pose)[:3, 3]
+        moved = level_keyframe(c, camera, self.align_info.get("path_plane"), self.path, self.cfg)
+        if moved is not None:  # the batch's leveling (pipeline.map_cloud)
+            camera = moved
+            self.align_info["keyframes_levelled"] = self.align_info.get("keyframes_levelled", 0) + 1
+        pts, r = c.points, self.cfg.raster
         band, cover = _extent(pts, camera, r.h0, self.top, self.ray_top, self.rays)
         if not np.isfinite(cover).all():  # no point any sum counts
             return
@@ -339,7 +344,7 @@ class OnlineMapper:
 
     def _alignment(self) -> tuple[np.ndarray, dict]:
         """``map_from_input`` from the buffered keyframes (the batch's ``alignment``)."""
-        traj = Trajectory(poses=self._buffer_poses)
+        traj = Trajectory(indices=[c.keyframe for c in self._buffer.chunks], poses=self._buffer_poses)
         return alignment(self._buffer, traj, self.source, cfg=self.cfg, timer=self.timer)
 
     def _summed(self, T: np.ndarray, info: dict) -> _MapSums:

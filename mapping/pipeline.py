@@ -25,6 +25,7 @@ from core.gridmap import SemanticGridMap
 from core.io import atomic_path, read_json, write_json, write_text
 from core.tum import write_trajectory
 from mapping.cloud import (
+    CloudChunk,
     SemanticCloud,
     radius_outlier_mask_open3d,
     radius_outlier_masks,
@@ -33,7 +34,7 @@ from mapping.cloud import (
 )
 from mapping.config import DEFAULT_SEQUENCE, InferRGBDConfig
 from mapping.geometry import backproject
-from mapping.ground import bed_yaw, ground_transform, ransac_plane, yaw_matrix
+from mapping.ground import bed_yaw, ground_transform, level_transform, path_plane, ransac_plane, yaw_matrix
 from mapping.live_view import MapView, open_map_view
 from mapping.odometry import KeyframeSelector, RGBDOdometry, trajectory_errors
 from mapping.raster import (
@@ -311,27 +312,83 @@ def remove_noise(cloud: SemanticCloud, cfg: InferRGBDConfig, timer: Timer) -> Se
 
 def weigh_points(
     cloud: SemanticCloud,
-    traj: Trajectory,
-    map_from_input: np.ndarray,
+    cameras: dict[int, np.ndarray],
     *,
     cfg: InferRGBDConfig,
     beds_aligned: bool,
 ) -> None:
-    """Set per-point rasterization weights (raster.weighting) on the map-frame cloud."""
+    """Set per-point rasterization weights (raster.weighting) on the map-frame cloud, whose
+    keyframes' map-frame camera centres ``cameras`` holds."""
     r = cfg.raster
     if r.weighting == "none":
         return
     if not beds_aligned:
         log.info("raster.weighting=across_beds needs the bed direction; no beds found, every point counts 1")
         return
-    centres = camera_centres(traj, map_from_input)
     for c in cloud.chunks:
-        c.weights = across_bed_weights(c.points, c.depths, centres[c.keyframe], r.depth_noise, r.noise_floor)
+        c.weights = across_bed_weights(c.points, c.depths, cameras[c.keyframe], r.depth_noise, r.noise_floor)
 
 
 def camera_centres(traj: Trajectory, map_from_input: np.ndarray) -> dict[int, np.ndarray]:
     """Map-frame camera centre of every tracked frame, by frame index."""
     return {i: (map_from_input @ P)[:3, 3] for i, P in zip(traj.indices, traj.poses)}
+
+
+def path_class(table) -> int | None:
+    """The paved path's class id, None for a class table without one (nothing to level on)."""
+    return table.id("paved_path") if "paved_path" in table.names else None
+
+
+def keyframe_path_plane(
+    chunk: CloudChunk, camera: np.ndarray, path: int | None, radius: float, T: np.ndarray | None = None
+) -> np.ndarray | None:
+    """The plane of one keyframe's paved-path points (``mapping.ground.path_plane``) in the map
+    frame: the chunk's points moved by ``T`` first when given. None without path points."""
+    if path is None or chunk.scores.shape[1] == 0:
+        return None
+    on_path = chunk.scores.argmax(axis=1) == path
+    points = chunk.points[on_path]
+    if T is not None:
+        points = points @ T[:3, :3].T + T[:3, 3]
+    return path_plane(points, np.ones(len(points), bool), camera, radius)
+
+
+def reference_path_plane(
+    cloud: SemanticCloud, traj: Trajectory, T: np.ndarray, table, radius: float
+) -> list[float] | None:
+    """The median of the keyframes' path planes in the map frame ``T`` (``align.level_keyframes``):
+    the drive's one paved path, against which each keyframe is leveled. None without any."""
+    path = path_class(table)
+    poses = dict(zip(traj.indices, traj.poses))
+    planes = [
+        keyframe_path_plane(c, (T @ poses[c.keyframe])[:3, 3], path, radius, T)
+        for c in cloud.chunks
+        if c.keyframe in poses
+    ]
+    planes = [p for p in planes if p is not None]
+    return np.median(np.array(planes), axis=0).tolist() if planes else None
+
+
+def level_keyframe(
+    chunk: CloudChunk,
+    camera: np.ndarray,
+    reference: list[float] | None,
+    path: int | None,
+    cfg: InferRGBDConfig,
+) -> np.ndarray | None:
+    """Lay one map-frame keyframe chunk onto the ``reference`` path plane, in place
+    (``mapping.ground.level_transform``); returns its moved camera centre, None when it stays."""
+    a = cfg.align
+    if not a.level_keyframes or reference is None:
+        return None
+    plane = keyframe_path_plane(chunk, camera, path, a.level_radius)
+    if plane is None:
+        return None
+    C = level_transform(plane, np.asarray(reference), camera, a.level_max_tilt_deg, a.level_max_offset_m)
+    if C is None:
+        return None
+    chunk.points = (chunk.points @ C[:3, :3].T + C[:3, 3]).astype(np.float32)
+    return C[:3, :3] @ camera + C[:3, 3]
 
 
 def alignment(
@@ -361,6 +418,9 @@ def alignment(
                 log.info("no planting beds in the cloud: the map keeps the input's heading")
             else:
                 T = yaw_matrix(theta) @ T
+        if cfg.align.level_keyframes:
+            radius = cfg.align.level_radius
+            info["path_plane"] = reference_path_plane(cloud, traj, T, source.class_table, radius)
     return T, info
 
 
@@ -459,7 +519,14 @@ def map_cloud(
     """The input-frame cloud moved to the map frame (weighted, optionally voxelized), and its
     classes, grid, class shares and geometry record."""
     cloud = cloud.transformed(map_from_input)
-    weigh_points(cloud, traj, map_from_input, cfg=cfg, beds_aligned=align_info.get("yaw_rad") is not None)
+    cameras = camera_centres(traj, map_from_input)
+    path, levelled = path_class(source.class_table), 0
+    for c in cloud.chunks:
+        moved = level_keyframe(c, cameras[c.keyframe], align_info.get("path_plane"), path, cfg)
+        if moved is not None:
+            cameras[c.keyframe], levelled = moved, levelled + 1
+    align_info["keyframes_levelled"] = levelled
+    weigh_points(cloud, cameras, cfg=cfg, beds_aligned=align_info.get("yaw_rad") is not None)
     if cfg.fusion.voxel_size > 0:
         with timer("voxels"):
             cloud = voxel_downsample(cloud, cfg.fusion.voxel_size)
@@ -469,10 +536,9 @@ def map_cloud(
     geometry = {"applied": False, "reason": "raster.geometry=false"}
     if cfg.raster.geometry:
         beds_aligned = not cfg.align.yaw or align_info.get("yaw_rad") is not None
-        cameras = camera_centres(traj, map_from_input) if cfg.raster.free_space else {}
         classes, shares, geometry = apply_geometry(
             cloud, spec, classes, mean_scores=mean_scores, shares=shares, source=source, cfg=cfg, timer=timer,
-            beds_aligned=beds_aligned, cameras=cameras,
+            beds_aligned=beds_aligned, cameras=cameras if cfg.raster.free_space else {},
         )
     return cloud, classes, spec, shares, geometry
 
