@@ -164,6 +164,7 @@ def _class_raster(
 LEVEL_MIN_POINTS = 300  # fewer paved-path points fit too loose a plane to correct a pose by
 LEVEL_BAND_M = 0.3  # path points this far off z = 0 are not the floor (a kerb, a wrong label)
 LEVEL_TRIM_M = 0.02  # points this far off the first fits are left out of the next
+LEVEL_FIT_POINTS = 4000  # at most this many (every k-th) fit the plane: more refine it no further
 
 
 def path_plane(
@@ -171,18 +172,20 @@ def path_plane(
 ) -> np.ndarray | None:
     """``(a, b, d)`` of the plane ``z = a dx + b dy + d`` (``dx, dy`` from the camera) through one
     keyframe's map-frame paved-path points within ``radius`` of the camera (horizontally) and
-    ``LEVEL_BAND_M`` of the ground; refitted twice without the points ``LEVEL_TRIM_M`` off it.
-    None with fewer than ``LEVEL_MIN_POINTS`` points."""
+    ``LEVEL_BAND_M`` of the ground (every k-th of them, ``LEVEL_FIT_POINTS`` at most); refitted
+    twice without the points ``LEVEL_TRIM_M`` off it. None with fewer than ``LEVEL_MIN_POINTS``."""
     near = on_path & (np.abs(points[:, 2]) < LEVEL_BAND_M)
     near &= np.hypot(points[:, 0] - camera[0], points[:, 1] - camera[1]) < radius
     q = points[near].astype(np.float64)
+    q = q[:: len(q) // LEVEL_FIT_POINTS + 1]
     A = np.column_stack([q[:, 0] - camera[0], q[:, 1] - camera[1], np.ones(len(q))])
     keep = np.ones(len(q), bool)
     coef = None
     for _ in range(3):
         if keep.sum() < LEVEL_MIN_POINTS:
             return None
-        coef = np.linalg.lstsq(A[keep], q[keep, 2], rcond=None)[0]
+        a = A[keep]
+        coef = np.linalg.solve(a.T @ a, a.T @ q[keep, 2])  # the normal equations: 3 x 3
         keep = np.abs(A @ coef - q[:, 2]) < LEVEL_TRIM_M
     return coef
 

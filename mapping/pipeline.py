@@ -353,17 +353,21 @@ def keyframe_path_plane(
     return path_plane(points, np.ones(len(points), bool), camera, radius)
 
 
+REFERENCE_KEYFRAMES = 100  # the median of this many planes is as good as of all, at a fraction of the cost
+
+
 def reference_path_plane(
     cloud: SemanticCloud, traj: Trajectory, T: np.ndarray, table, radius: float
 ) -> list[float] | None:
     """The median of the keyframes' path planes in the map frame ``T`` (``align.level_keyframes``):
-    the drive's one paved path, against which each keyframe is leveled. None without any."""
+    the drive's one paved path, against which each keyframe is leveled. Every k-th keyframe,
+    ``REFERENCE_KEYFRAMES`` at most, gives a plane. None without any."""
     path = path_class(table)
     poses = dict(zip(traj.indices, traj.poses))
+    chunks = [c for c in cloud.chunks if c.keyframe in poses]
     planes = [
         keyframe_path_plane(c, (T @ poses[c.keyframe])[:3, 3], path, radius, T)
-        for c in cloud.chunks
-        if c.keyframe in poses
+        for c in chunks[:: len(chunks) // REFERENCE_KEYFRAMES + 1]
     ]
     planes = [p for p in planes if p is not None]
     return np.median(np.array(planes), axis=0).tolist() if planes else None
@@ -521,10 +525,11 @@ def map_cloud(
     cloud = cloud.transformed(map_from_input)
     cameras = camera_centres(traj, map_from_input)
     path, levelled = path_class(source.class_table), 0
-    for c in cloud.chunks:
-        moved = level_keyframe(c, cameras[c.keyframe], align_info.get("path_plane"), path, cfg)
-        if moved is not None:
-            cameras[c.keyframe], levelled = moved, levelled + 1
+    with timer("level"):
+        for c in cloud.chunks:
+            moved = level_keyframe(c, cameras[c.keyframe], align_info.get("path_plane"), path, cfg)
+            if moved is not None:
+                cameras[c.keyframe], levelled = moved, levelled + 1
     align_info["keyframes_levelled"] = levelled
     weigh_points(cloud, cameras, cfg=cfg, beds_aligned=align_info.get("yaw_rad") is not None)
     if cfg.fusion.voxel_size > 0:
