@@ -49,7 +49,7 @@ align:
   ransac_threshold: 0.03    # m from the plane that counts as an inlier
   ransac_iterations: 500    # RANSAC draws of the ground plane
   sample_points: 1000000     # random points for the plane and the yaw fits
-  level_keyframes: true     # lay each keyframe's paved path onto the drive's median path plane (tilt, height; docs/experiments/2026-12-24-keyframe-leveling.md)
+  level_keyframes: true     # lay each keyframe's paved path onto the drive's median path plane (tilt, height; docs/experiments/2026-12-24-keyframe-levelling.md)
   level_radius: 4.0         # m: the path points this near the camera fit its plane
   level_max_tilt_deg: 2.0   # a keyframe tilted more against the median is left as it is
   level_max_offset_m: 0.1   # ... or off in height by more

@@ -160,7 +160,6 @@ def _class_raster(
     return SemanticGridMap(cells, resolution, (float(lo[0]), float(lo[1])), table)
 
 
-
 LEVEL_MIN_POINTS = 300  # fewer paved-path points fit too loose a plane to correct a pose by
 LEVEL_BAND_M = 0.3  # path points this far off z = 0 are not the floor (a kerb, a wrong label)
 LEVEL_TRIM_M = 0.02  # points this far off the first fits are left out of the next
@@ -205,7 +204,7 @@ def level_transform(
     The correction turns the keyframe's plane parallel to the reference about its point under
     the camera and moves that point onto the reference. None (the keyframe stays) when the
     tilt or the offset between the two exceeds the limits: a ramp, or a pose wrong by more than
-    leveling can mend.
+    levelling can mend.
     """
     a, b, d = plane
     ra, rb, rd = reference

@@ -159,7 +159,7 @@ class _MapSums:
         c = SemanticCloud([chunk]).transformed(self.T).chunks[0]  # the batch's own transform
         camera = (self.T @ pose)[:3, 3]
         moved = level_keyframe(c, camera, self.align_info.get("path_plane"), self.path, self.cfg)
-        if moved is not None:  # the batch's leveling (pipeline.map_cloud)
+        if moved is not None:  # the batch's levelling (pipeline.map_cloud)
             camera = moved
             self.align_info["keyframes_levelled"] = self.align_info.get("keyframes_levelled", 0) + 1
         pts, r = c.points, self.cfg.raster

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from tqdm import tqdm
 
+from core.classes import ClassTable
 from core.config import to_plain
 from core.gridmap import SemanticGridMap
 from core.io import atomic_path, read_json, write_json, write_text
@@ -334,7 +335,7 @@ def camera_centres(traj: Trajectory, map_from_input: np.ndarray) -> dict[int, np
     return {i: (map_from_input @ P)[:3, 3] for i, P in zip(traj.indices, traj.poses)}
 
 
-def path_class(table) -> int | None:
+def path_class(table: ClassTable) -> int | None:
     """The paved path's class id, None for a class table without one (nothing to level on)."""
     return table.id("paved_path") if "paved_path" in table.names else None
 
@@ -357,10 +358,10 @@ REFERENCE_KEYFRAMES = 100  # the median of this many planes is as good as of all
 
 
 def reference_path_plane(
-    cloud: SemanticCloud, traj: Trajectory, T: np.ndarray, table, radius: float
+    cloud: SemanticCloud, traj: Trajectory, T: np.ndarray, table: ClassTable, radius: float
 ) -> list[float] | None:
     """The median of the keyframes' path planes in the map frame ``T`` (``align.level_keyframes``):
-    the drive's one paved path, against which each keyframe is leveled. Every k-th keyframe,
+    the drive's one paved path, against which each keyframe is levelled. Every k-th keyframe,
     ``REFERENCE_KEYFRAMES`` at most, gives a plane. None without any."""
     path = path_class(table)
     poses = dict(zip(traj.indices, traj.poses))

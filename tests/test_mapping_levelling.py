@@ -1,4 +1,4 @@
-"""Keyframe leveling (align.level_keyframes): each keyframe's own paved path laid onto the drive's
+"""Keyframe levelling (align.level_keyframes): each keyframe's own paved path laid onto the drive's
 median path plane; known planes, limits, and the batch map moving only the tilted keyframe."""
 
 from __future__ import annotations
@@ -103,7 +103,7 @@ def test_no_paved_path_nothing_to_level() -> None:
 
 
 @pytest.mark.parametrize("key", ["level_radius", "level_max_tilt_deg", "level_max_offset_m"])
-def test_leveling_limits_must_be_positive(key: str) -> None:
+def test_levelling_limits_must_be_positive(key: str) -> None:
     from core.config import ConfigError, to_typed
 
     with pytest.raises(ConfigError, match=f"align.{key}"):
