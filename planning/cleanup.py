@@ -371,7 +371,7 @@ def write_cleaned(result: CleanupResult, source: str, cfg: CleanupConfig, out_di
 
 
 LAYER_COLOURS = {SEAM_FILLED: (1.0, 0.0, 1.0), SPECK_REMOVED: (1.0, 1.0, 0.0), ROW_FITTED: (1.0, 0.6, 0.0),
-                 BREAK_CLOSED: (0.0, 0.9, 1.0), BED_PADDED: (0.55, 0.0, 0.0)}
+                 BREAK_CLOSED: (0.0, 0.9, 1.0), BED_PADDED: (0.1, 0.3, 1.0)}
 LAYER_NAMES = {SEAM_FILLED: "unknown seam filled", SPECK_REMOVED: "path-edge speck removed",
                ROW_FITTED: "furrow row fitted", BREAK_CLOSED: "furrow break closed",
                BED_PADDED: "path padded as bed"}
