@@ -175,3 +175,11 @@ def test_bed_padding_keeps_a_turning_track_off_a_bed_mapped_a_cell_short() -> No
     result = clean_map(built, CleanupConfig(pad_beds_m=0.1))
     padded_cells = (result.layer == BED_PADDED).sum()
     assert padded_cells == result.counts["path_cells_padded"] == (truth.classes[13] == BED).sum()
+
+
+@pytest.mark.parametrize("value", [0.0, -0.05])
+def test_bed_padding_must_be_off_or_positive(value: float) -> None:
+    from core.config import ConfigError
+
+    with pytest.raises(ConfigError, match="pad_beds_m"):
+        CleanupConfig(pad_beds_m=value)
