@@ -11,6 +11,7 @@ defaults:
 
 map: twin                   # or a map file: STEM.yaml, the authors' .csv, a MovingAI .map
 map_resolution: 1.0         # cell size of a MovingAI .map
+fallback_map: auto          # auto: the cleanup's row-fitted fallback/grid_map.yaml beside map, if any; a bed SC-A* cannot work on map is planned there (null = never; or a map file)
 twin: {seed: 0, hall_width: 56.0, growth_stage: 21, resolution: 0.05}   # map=twin: the twin's seed, hall width (m), growth stage (days), raster cell (m)
 task: conf/tasks/paper_system_test.yaml   # task file (docs/design.md, "Formats: planning task")
 planners: [sc_astar, astar, rrt]   # the first one writes plan.*; all go into comparison.*

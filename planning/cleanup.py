@@ -6,7 +6,8 @@ repairs four kinds of them and adds one margin, each optional, and writes what i
 layer beside the cleaned map (``cleanup_layer.npy``: 0 = unchanged, ``SEAM_FILLED``,
 ``SPECK_REMOVED``, ``ROW_FITTED``, ``BREAK_CLOSED``, ``BED_PADDED``), so that the plan's picture
 and any count of crushed crop can tell an edit from a measurement. The two described here, and
-``remove_path_specks``, ``fit_furrow_rows`` (off by default) and ``pad_beds`` (the margin, last),
+``remove_path_specks``, ``fit_furrow_rows`` (off on the cleaned map; the repair of the fallback map,
+``fallback_config``) and ``pad_beds`` (the margin, last),
 whose docstrings say what they do;
 docs/planning.md ("Map cleanup") gives what each is worth on maps the planner was not tuned on.
 
@@ -37,7 +38,8 @@ from __future__ import annotations
 
 import logging
 import os
-from dataclasses import dataclass
+import shutil
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +55,7 @@ log = logging.getLogger(__name__)
 
 UNCHANGED, SEAM_FILLED, BREAK_CLOSED, ROW_FITTED, SPECK_REMOVED, BED_PADDED = 0, 1, 2, 3, 4, 5
 LAYER_FILE = "cleanup_layer.npy"
+FALLBACK_DIR = "fallback"  # the row-fitted map, beside the cleaned one (``fallback_config``)
 
 
 def fill_axis(classes: np.ndarray) -> int:
@@ -269,13 +272,12 @@ class CleanupConfig:
     fit_furrow_rows_margin_m: float | None = None
     close_furrow_breaks_m: float | None = 0.2
     pad_beds_m: float | None = 0.05
+    fallback_fit_furrow_rows_margin_m: float | None = 0.0125
 
     def __post_init__(self) -> None:
-        require(
-            self.fit_furrow_rows_margin_m is None or self.fit_furrow_rows_margin_m >= 0,
-            "fit_furrow_rows_margin_m",
-            "must be null (off) or >= 0",
-        )
+        for key in ("fit_furrow_rows_margin_m", "fallback_fit_furrow_rows_margin_m"):
+            value = getattr(self, key)
+            require(value is None or value >= 0, key, "must be null (off) or >= 0")
         for key in ("fill_unknown_seams_m", "remove_path_specks_m2", "close_furrow_breaks_m", "pad_beds_m"):
             value = getattr(self, key)
             require(value is None or value > 0, key, "must be null (off) or positive")
@@ -329,6 +331,22 @@ def clean_map(grid: SemanticGridMap, cfg: CleanupConfig) -> CleanupResult:
     return CleanupResult(cleaned, layer)
 
 
+def fallback_config(cfg: CleanupConfig) -> CleanupConfig | None:
+    """The cleanup of the fallback map: ``cfg`` with the furrow-row fit at
+    ``fallback_fit_furrow_rows_margin_m``; None when that is off or ``cfg`` fits the rows itself.
+
+    The row fit lets the robot through furrows whose mapped edges wander, and on a map whose edges
+    are right it leads the tracks a centimetre or two onto the crop more often than the default
+    repairs do (docs/experiments/2026-12-24-row-fit-margin.md). So it is not applied to the whole
+    map; ``python -m planning`` plans a bed on this second map only where the cleaned map does not
+    let the robot work it (``fallback_map``), and says so for each such leg.
+    """
+    if cfg.fallback_fit_furrow_rows_margin_m is None or cfg.fit_furrow_rows_margin_m is not None:
+        return None
+    margin = cfg.fallback_fit_furrow_rows_margin_m
+    return replace(cfg, fit_furrow_rows_margin_m=margin, fallback_fit_furrow_rows_margin_m=None)
+
+
 def load_layer(grid: SemanticGridMap, map_path: str | os.PathLike) -> np.ndarray | None:
     """The cleanup layer a cleaned map names in its metadata (None for a map that was not cleaned)."""
     info = (grid.metadata or {}).get("cleanup")
@@ -357,6 +375,7 @@ def write_cleaned(result: CleanupResult, source: str, cfg: CleanupConfig, out_di
         "fit_furrow_rows_margin_m": cfg.fit_furrow_rows_margin_m,
         "close_furrow_breaks_m": cfg.close_furrow_breaks_m,
         "pad_beds_m": cfg.pad_beds_m,
+        "fallback_fit_furrow_rows_margin_m": cfg.fallback_fit_furrow_rows_margin_m,
     }
     with atomic_path(out / LAYER_FILE) as tmp:
         with open(tmp, "wb") as f:
@@ -409,7 +428,8 @@ def draw_cleanup(grid: SemanticGridMap, layer: np.ndarray, path: str | os.PathLi
 
 
 def run(cfg: CleanupCLIConfig) -> tuple[Path, CleanupResult]:
-    """Clean the map of ``cfg`` and write the outputs; returns the output folder and the result."""
+    """Clean the map of ``cfg`` and write the outputs, with the fallback map in ``fallback/``
+    (``fallback_config``) when it is on; returns the output folder and the main result."""
     source = Path(cfg.map)
     grid = SemanticGridMap.load(source)
     result = clean_map(grid, cfg)
@@ -417,6 +437,14 @@ def run(cfg: CleanupCLIConfig) -> tuple[Path, CleanupResult]:
     write_cleaned(result, str(source), cfg, out)
     for key, n in result.counts.items():
         log.info("cleanup: %s: %d", key, n)
+    fallback = fallback_config(cfg)
+    if fallback is not None:
+        rows = clean_map(grid, fallback)
+        write_cleaned(rows, str(source), fallback, out / FALLBACK_DIR)
+        log.info("cleanup: fallback map (furrow rows fitted, %d cells) in %s",
+                 rows.counts["furrow_row_cells_fitted"], out / FALLBACK_DIR)
+    elif (out / FALLBACK_DIR).exists():  # a fallback left by an earlier run would no longer match
+        shutil.rmtree(out / FALLBACK_DIR)
     return out, result
 
 

@@ -137,6 +137,9 @@ class PlanConfig:
 
     map: str = "twin"
     map_resolution: float = 1.0  # cell size of a MovingAI .map (they carry none)
+    # auto: the cleanup's row-fitted map beside ``map`` (fallback/grid_map.yaml) when there is one;
+    # a bed the robot cannot work on ``map`` is planned there (planning.runner.Fallback); null: never
+    fallback_map: str | None = "auto"
     twin: TwinMapConfig = field(default_factory=TwinMapConfig)
     task: str = "conf/tasks/paper_system_test.yaml"
     planners: list[str] = field(default_factory=lambda: list(PLANNERS))

@@ -105,6 +105,7 @@ def write_plan(out_dir: str | os.PathLike, outcome: TaskOutcome, info: dict) -> 
                 "expansions": r.expansions,
                 "cost": None if not r.found else r.cost,
                 "goal": _goal_json(leg.leg.goal),
+                "on_fallback": leg.on_fallback,
                 **{k: v for k, v in leg.metrics.items()},
             }
         )

@@ -20,14 +20,14 @@ from core.gridmap import SemanticGridMap
 from core.io import write_json, write_text
 from core.viewer import Viewer, open_viewer
 from planning.baselines import RRT, GridAStar
-from planning.cleanup import load_layer
+from planning.cleanup import FALLBACK_DIR, ROW_FITTED, load_layer
 from planning.config import PlanConfig
 from planning.draw import draw_plans
 from planning.greenhouse import DetectedLayout, detect_layout, fit_robot_width
 from planning.io import read_movingai_map, write_plan
 from planning.primitives import Costs
 from planning.robot import Robot
-from planning.runner import TaskOutcome, run_legs
+from planning.runner import Fallback, TaskOutcome, run_legs
 from planning.sc_astar import SCAStar
 from planning.task import Leg, Task, TaskError, load_task, task_legs
 from planning.types import Pose
@@ -58,6 +58,33 @@ def load_map(name: str, cfg: PlanConfig, sources: MapSources | None = None) -> t
     if path.suffix.lower() == ".map":
         return read_movingai_map(path, cfg.map_resolution), {}
     return SemanticGridMap.load(path), {}
+
+
+def fallback_path(cfg: PlanConfig, sources: MapSources | None = None) -> Path | None:
+    """The fallback map's file (``fallback_map``): ``auto`` finds the one the cleanup wrote beside
+    ``map`` (``fallback/grid_map.yaml``), if any; None for none."""
+    if cfg.fallback_map is None or cfg.map in (sources or {}):
+        return None
+    if cfg.fallback_map == "auto":
+        path = Path(cfg.map).parent / FALLBACK_DIR / "grid_map.yaml"
+        return path if path.is_file() else None
+    path = Path(cfg.fallback_map)
+    if not path.is_file():
+        raise FileNotFoundError(f"fallback_map: {path} not found (auto: the cleanup's fallback/ beside "
+                                "the map, if any; null: none)")
+    return path
+
+
+def load_fallback(path: Path, grid: SemanticGridMap) -> tuple[SemanticGridMap, np.ndarray | None]:
+    """The fallback map at ``path`` and its cleanup layer; it must cover ``grid``'s cells exactly."""
+    fallback = SemanticGridMap.load(path)
+    def cells(g: SemanticGridMap) -> str:
+        return f"{g.shape} cells of {g.resolution} m from {tuple(float(v) for v in g.origin)}"
+
+    if cells(fallback) != cells(grid):
+        raise ValueError(f"fallback_map: {path} is not on the grid of the map planned on "
+                         f"({cells(fallback)} against {cells(grid)})")
+    return fallback, load_layer(fallback, path)
 
 
 def _task_beds(task: Task) -> list[int] | None:
@@ -160,6 +187,32 @@ def show_plans(viewer: Viewer, grid: SemanticGridMap, outcomes: list[TaskOutcome
     viewer.close()
 
 
+def drawn_layer(
+    cleanup: np.ndarray | None, fallback_layer: np.ndarray | None, outcomes: list[TaskOutcome]
+) -> np.ndarray | None:
+    """The edits ``plan.png`` draws: the planned map's cleanup layer, with the fallback map's fitted
+    furrow rows over it when a leg was planned there (the edit that let it through)."""
+    if fallback_layer is None or not any(leg.on_fallback for o in outcomes for leg in o.legs):
+        return cleanup
+    base = np.zeros(fallback_layer.shape, np.int8) if cleanup is None else cleanup
+    return np.where(fallback_layer == ROW_FITTED, ROW_FITTED, base).astype(np.int8)
+
+
+def sc_fallback(cfg: PlanConfig, task: Task, grid: SemanticGridMap, robot: Robot) -> Fallback:
+    """SC-A* on the fallback map, with the task's legs placed there, built when a bed first needs it."""
+
+    def build() -> tuple[SCAStar, list[Leg]] | None:
+        layout, _ = _detect(grid)
+        sc = make_planner("sc_astar", cfg, grid=grid, robot=robot)
+        try:
+            return sc, task_legs(task, sc.tables, grid=grid, layout=layout,
+                                 end_tolerance_m=cfg.bed_end_tolerance_m, bed_motion=cfg.search.bed_motion)
+        except TaskError:
+            return None
+
+    return Fallback(grid, build)
+
+
 def run(cfg: PlanConfig, sources: MapSources | None = None) -> PlanRun:
     """Plan the task of ``cfg`` with every planner listed and write the outputs; ``sources``
     are the named maps (``twin``) the entry point offers."""
@@ -176,6 +229,8 @@ def run(cfg: PlanConfig, sources: MapSources | None = None) -> PlanRun:
     layout, no_layout = _detect(grid)
     robot, robot_note = make_robot(cfg, task, sources)
     sc = make_planner("sc_astar", cfg, grid=grid, robot=robot)
+    where = fallback_path(cfg, sources)
+    fallback, fallback_layer = (None, None) if where is None else load_fallback(where, grid)
     # Goal states are placed with SC-A*'s tables, so every planner gets the same legs.
     try:
         legs = task_legs(task, sc.tables, grid=grid, layout=layout, end_tolerance_m=cfg.bed_end_tolerance_m,
@@ -189,18 +244,21 @@ def run(cfg: PlanConfig, sources: MapSources | None = None) -> PlanRun:
     outcomes = []
     for name in cfg.planners:
         planner = sc if name == "sc_astar" else make_planner(name, cfg, grid=grid, robot=robot)
+        backup = None if fallback is None or name != "sc_astar" else sc_fallback(cfg, task, fallback, robot)
         outcomes.append(
             run_legs(
                 planner, legs, grid=grid, robot=robot, check_turn_sweep=cfg.search.check_turn_sweep,
-                must_satisfy_theta=name == "sc_astar",
+                must_satisfy_theta=name == "sc_astar", fallback=backup,
             )
         )
+    cleanup = drawn_layer(cleanup, fallback_layer, outcomes)
     out = Path(cfg.output_dir)
     info = {
         "map": cfg.map,
         "resolution": grid.resolution,
         "shape": list(grid.shape),
         "cleanup": (grid.metadata or {}).get("cleanup"),
+        "fallback_map": None if where is None else str(where),
         "robot": {
             "length_m": robot.length_m,
             "width_m": robot.width_m,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -28,6 +29,35 @@ class LegOutcome:
     leg: Leg
     result: PlanResult
     metrics: dict = field(default_factory=dict)
+    on_fallback: bool = False  # planned and evaluated on the fallback map (``Fallback``)
+
+
+@dataclass
+class Fallback:
+    """A second map for the beds the first does not let the robot work: the cleanup's row-fitted
+    map (``planning.cleanup.fallback_config``). ``build`` gives its planner and the task's legs
+    placed on it, on first use (None: the task cannot be placed there)."""
+
+    grid: SemanticGridMap
+    build: Callable[[], tuple[Planner, list[Leg]] | None]
+    _built: tuple[Planner, list[Leg]] | None = field(default=None, init=False, repr=False)
+    _tried: bool = field(default=False, init=False, repr=False)
+
+    def legs_of(self, bed: str) -> tuple[Planner | None, list[Leg]]:
+        """The fallback's planner and its legs that work ``bed`` (``bed N``), in task order."""
+        if not self._tried:
+            self._tried = True
+            self._built = self.build()
+        if self._built is None:
+            return None, []
+        planner, legs = self._built
+        return planner, [leg for leg in legs if bed_of(leg) == bed]
+
+
+def bed_of(leg: Leg) -> str | None:
+    """``bed N`` for a leg that works bed N (``bed N: up to the far end``), None for the others."""
+    head = leg.name.split(":")[0]
+    return head if head.startswith("bed ") else None
 
 
 @dataclass
@@ -68,6 +98,7 @@ def run_legs(
     robot: Robot,
     check_turn_sweep: bool = True,
     must_satisfy_theta: bool = False,
+    fallback: Fallback | None = None,
 ) -> TaskOutcome:
     """Plan the legs one after another from where the robot last arrived.
 
@@ -75,25 +106,61 @@ def run_legs(
     its reason and the robot stays put. A planner that takes goal points only is given a goal
     region's representative pose, or where a drive along a bed's rows ends.
     ``must_satisfy_theta`` (SC-A*) turns any violation the evaluator finds into the status
-    ``verification_failed``.
+    ``verification_failed``. With a ``fallback``, when a leg of a bed is not done on ``grid``
+    (or the bed's goals could not be placed there), that bed's legs not yet done are planned on
+    the fallback map instead, from the same start, and marked ``on_fallback``. When the
+    fallback cannot do the first of them either, the first map's outcome and reason stay.
     """
-    outcomes = []
+    outcomes: list[LegOutcome] = []
     here = legs[0].start if legs else None
-    regions = getattr(planner, "accepts_regions", False)
-    for leg in legs:
+
+    def attempt(p: Planner, leg: Leg, on: SemanticGridMap) -> tuple[LegOutcome, Pose | None]:
+        """The leg planned by ``p`` from ``here`` and evaluated on ``on``; where the robot ends."""
         if leg.error or leg.goal is None:
-            outcomes.append(LegOutcome(leg, PlanResult(planner.name, GOAL_INVALID, reason=leg.error)))
-            continue
+            return LegOutcome(leg, PlanResult(p.name, GOAL_INVALID, reason=leg.error)), here
+        regions = getattr(p, "accepts_regions", False)
         goal = leg.goal.pose if isinstance(leg.goal, GoalRegion | RowDrive) and not regions else leg.goal
-        result = planner.plan(here, goal)
-        metrics = {}
-        if result.found:
-            metrics = evaluate_path(grid, robot, result.waypoints, check_turn_sweep=check_turn_sweep)
-        if result.found and must_satisfy_theta and (metrics["violations"] or metrics["turn_violations"]):
+        result = p.plan(here, goal)
+        if not result.found:
+            return LegOutcome(leg, result), here
+        metrics = evaluate_path(on, robot, result.waypoints, check_turn_sweep=check_turn_sweep)
+        if must_satisfy_theta and (metrics["violations"] or metrics["turn_violations"]):
             result.status = VERIFICATION_FAILED
             result.reason = f"the evaluator found violations: {metrics['violation_details'][:3]}"
-        if result.found:
-            end = result.waypoints[-1] if result.waypoints else None
-            here = goal if end is None else Pose(end.x, end.y, end.theta)
-        outcomes.append(LegOutcome(leg, result, metrics))
+            return LegOutcome(leg, result, metrics), here
+        end = result.waypoints[-1] if result.waypoints else None
+        return LegOutcome(leg, result, metrics), goal if end is None else Pose(end.x, end.y, end.theta)
+
+    def on_the_fallback(bed: str) -> list[LegOutcome]:
+        """``bed``'s legs not yet done, planned on the fallback map; empty unless the first is done."""
+        nonlocal here
+        other, legs_there = fallback.legs_of(bed)
+        done = {o.leg.name for o in outcomes if o.result.found}
+        legs_there = [leg for leg in legs_there if leg.name not in done]
+        if not legs_there:
+            return []
+        start, planned = here, []
+        for leg in legs_there:
+            outcome, here = attempt(other, leg, fallback.grid)
+            outcome.on_fallback = True
+            planned.append(outcome)
+            if not planned[0].result.found:  # the fallback cannot start the bed either
+                here = start
+                return []
+        return planned
+
+    on_fallback: set[str] = set()  # the beds worked on the fallback map
+    for leg in legs:
+        bed = bed_of(leg)
+        if bed in on_fallback:  # its legs were planned there
+            continue
+        outcome, arrived = attempt(planner, leg, grid)
+        if not outcome.result.found and bed is not None and fallback is not None:
+            there = on_the_fallback(bed)
+            if there:
+                on_fallback.add(bed)
+                outcomes += there
+                continue
+        outcomes.append(outcome)
+        here = arrived
     return TaskOutcome(planner.name, outcomes, float(getattr(planner, "precompute_s", 0.0)))

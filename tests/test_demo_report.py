@@ -58,6 +58,9 @@ def tiny_run(tmp_path) -> DemoFolders:
             "layout": {"beds": [{"y_max": bed_end}, {"y_max": bed_end + 0.1}, {"y_max": bed_end - 0.1}]},
             "cleanup": None if bed_end > 10 else {"seam_cells_filled": 556, "furrow_break_cells_closed": 587,
                                                              "path_cells_padded": 12},
+            "legs": [{"name": "bed 5: up to the far end", "on_fallback": bed_end < 10},
+                     {"name": "bed 5: back to the path", "on_fallback": bed_end < 10},
+                     {"name": "to the exit", "on_fallback": False}],
         })
         write_json(folder / "comparison.json", {"sc_astar": _planner(sc_time, 71.25, 9, 0),
                                                 "astar": _planner(0.0101, 60.5, 30, 17)})
@@ -83,7 +86,10 @@ def test_report_has_every_section_and_the_run_numbers(tiny_run):
     # the robot and the map's bed ends, from plan.json
     assert ("Robot 0.80 x 1.40 m with 0.10 m tracks (width given (robot.width_m)); the map's beds reach "
             "y = 7.05 m (median), where the "
-            "legs working a bed end; the cleanup stage edited the map: 556 cells of unknown seams filled, "
+            "legs working a bed end; 2 legs (bed 5: up to the far end, bed 5: back to the path) were "
+            "planned on the cleanup's row-fitted fallback map, the cleaned map not letting the robot work "
+            "their beds; "
+            "the cleanup stage edited the map: 556 cells of unknown seams filled, "
             "587 cells of furrow breaks closed and 12 cells of path in front of the beds padded as bed "
             "(drawn on the plan).") in text
     assert "the map's beds reach y = 32.60 m (median), where the legs working a bed end." in text
