@@ -44,14 +44,14 @@ from mapping.measure import (
     world_from_built_map,
 )
 from planning.baselines import RRT, GridAStar
-from planning.cleanup import CleanupConfig, clean_map
+from planning.cleanup import CleanupConfig, clean_map, fallback_config
 from planning.config import robot_profile
 from planning.draw import draw_plans
 from planning.evaluate import evaluate_path
 from planning.greenhouse import detect_layout
 from planning.primitives import Costs
 from planning.robot import Robot
-from planning.runner import LegOutcome, TaskOutcome, run_legs
+from planning.runner import Fallback, LegOutcome, TaskOutcome, run_legs
 from planning.sc_astar import SCAStar
 from planning.task import TaskError, parse_task, task_legs
 
@@ -66,11 +66,11 @@ BEDS = (3, 8, 13)
 TURN_ZONE = ["paved_path"]
 
 
-ROW_FIT_MARGIN_M = 0.0125  # best on the degraded maps (docs/experiments/2026-12-24-row-fit-margin.md)
+ROW_FIT_MARGIN_M = CleanupConfig().fallback_fit_furrow_rows_margin_m  # the fallback map's margin
 CLEANUPS = {
     "none": None,
     "default": CleanupConfig(),  # conf/cleanup.yaml: seams, path-edge specks, short breaks, bed padding
-    "row fit": CleanupConfig(fit_furrow_rows_margin_m=ROW_FIT_MARGIN_M),  # plus the straight-band row fit
+    "row fit": fallback_config(CleanupConfig()),  # the fallback map: the defaults plus the row fit
     "row fit, no margin": CleanupConfig(fit_furrow_rows_margin_m=0.0),  # every cell centre in the band
     "no breaks": CleanupConfig(close_furrow_breaks_m=None),  # the defaults less the furrow breaks
     "no padding": CleanupConfig(pad_beds_m=None),  # the defaults less the bed padding
@@ -80,7 +80,8 @@ CLEANUPS = {
 @dataclass(frozen=True)
 class Variant:
     """One way of planning on the observed map: a planner, how it works a bed, its lateral shifts,
-    its edge cost, the cleanup used."""
+    its edge cost, the cleanup used and the cleanup of the fallback map for the beds the first
+    map does not let it work (``python -m planning``'s ``fallback_map``; None: no fallback)."""
 
     name: str
     planner: str = "sc_astar"
@@ -88,13 +89,17 @@ class Variant:
     shift_cells: int = 0
     cleanup: str = "default"
     edge: float = 1.0  # conf/plan.yaml
+    fallback: str | None = None
 
 
 BUILT_EXTRA = "SC-A*, lattice, cleanup default"  # the defaults before row following
 NO_PADDING = "SC-A*, row following, cleanup without bed padding"
 ROW_FIT = f"SC-A*, row following, cleanup with the row fit ({1000 * ROW_FIT_MARGIN_M:g} mm margin)"
+NO_FALLBACK = "SC-A*, row following, cleanup default, no fallback map"
 VARIANTS = (
-    Variant("SC-A* (the defaults: row following, cleanup default)"),
+    Variant("SC-A* (the defaults: row following, cleanup default, row-fitted fallback map)",
+            fallback="row fit"),
+    Variant(NO_FALLBACK),  # also reported for built maps
     Variant(ROW_FIT, cleanup="row fit"),  # also reported for built maps
     Variant("SC-A*, row following, cleanup with the row fit (no margin)", cleanup="row fit, no margin"),
     Variant("SC-A*, row following, no cleanup", cleanup="none"),
@@ -151,7 +156,12 @@ class MapRun:
             return None
         sc, legs = built
         planner = sc if variant.planner == "sc_astar" else _baseline(variant.planner, grid, self.robot)
-        return run_legs(planner, legs, grid=grid, robot=self.robot, must_satisfy_theta=False)
+        fallback = None
+        if variant.fallback is not None and not on_truth:
+            other = self.grid(variant.fallback)
+            fallback = Fallback(other, lambda: self.legs(other, (variant.fallback, *key[1:])))
+        return run_legs(planner, legs, grid=grid, robot=self.robot, must_satisfy_theta=False,
+                        fallback=fallback)
 
 
 @dataclass(frozen=True)
@@ -269,6 +279,8 @@ def judge(run: MapRun, variant: Variant, possible: dict[str, bool]) -> dict:
     outcome = run.plan(variant)
     elapsed = time.perf_counter() - start
     done, clean, violations = 0, 0, []
+    fallback = set() if outcome is None else {leg.leg.name for leg in outcome.legs if leg.on_fallback}
+    on_fallback = []  # per completed leg: planned on the fallback map
     for name, (found, waypoints) in _bed_legs(outcome).items():
         if not found:
             continue
@@ -276,10 +288,12 @@ def judge(run: MapRun, variant: Variant, possible: dict[str, bool]) -> dict:
         v = evaluate_path(run.m.truth, run.robot, waypoints, check_turn_sweep=True)
         violations.append(v["violations"] + v["turn_violations"])
         clean += violations[-1] == 0
+        on_fallback.append(name in fallback)
     times = [] if outcome is None else [leg.result.time_s for leg in outcome.legs if leg.result.time_s]
     return {"map": run.m.name, "variant": variant.name, "possible": sum(possible.values()), "done": done,
             "completed": len(violations), "clean": clean, "violations": violations,
-            "search_ms": [1000 * t for t in times], "wall_s": elapsed, "undone": _undone(outcome, possible)}
+            "on_fallback": on_fallback, "search_ms": [1000 * t for t in times], "wall_s": elapsed,
+            "undone": _undone(outcome, possible)}
 
 
 def _seed(name: str) -> int:
@@ -294,13 +308,21 @@ def summarize(rows: list[dict], variant: str) -> dict:
     violations = [v for r in mine for v in r["violations"]]
     search = [t for r in mine for t in r["search_ms"]]
     completed = sum(r["completed"] for r in mine)
+    fallback = [v for r in mine for v, f in zip(r["violations"], r.get("on_fallback", [])) if f]
     return {"variant": variant, "maps": len(mine), "bed_legs_possible": possible, "bed_legs_done": done,
-            "bed_legs_completed": completed,
+            "bed_legs_completed": completed, "completed_on_fallback": len(fallback),
+            "clean_on_fallback": sum(v == 0 for v in fallback),
             "done_share": done / possible if possible else float("nan"),
             "clean_share": clean / completed if completed else float("nan"),
             "mean_violations_per_done_leg": float(np.mean(violations)) if violations else float("nan"),
             "mean_search_ms_per_leg": float(np.mean(search)) if search else float("nan"),
             "undone_causes": dict(Counter(u["cause"] for r in mine for u in r["undone"]).most_common())}
+
+
+def _fallback_note(summary: dict) -> str:
+    """How many of a variant's completed legs the fallback map carried, and how many of them clean."""
+    n = summary["completed_on_fallback"]
+    return f"; {n} legs on the fallback map, {summary['clean_on_fallback']} of them clean" if n else ""
 
 
 def _picture(run: MapRun, variant: Variant, stem: str = "imperfect_maps") -> None:
@@ -369,7 +391,8 @@ def main() -> None:
                "ours": r["clean_share"], "unit": "share",
                "reference": r["mean_violations_per_done_leg"], "reference_name": "mean violations per leg",
                "goal": ">= 0.95 (SC-A*)",
-               "note": f"{by_set('clean_share', k)}; {r['mean_search_ms_per_leg']:.1f} ms per leg"}
+               "note": f"{by_set('clean_share', k)}; {r['mean_search_ms_per_leg']:.1f} ms per leg"
+                       + _fallback_note(r)}
               for k, r in enumerate(summary)]
     notes = [f"{len(maps)} maps (seeds {args.seeds} x {len(DEFAULT_SEVERITIES)} severities x "
              f"{len(resolutions)} resolutions, 24 m x 7 m of beds); robot {robot.length_m} x "
@@ -395,7 +418,7 @@ def main() -> None:
     title = "Planning on imperfect maps, judged on the true map"
     if args.out != "imperfect_maps":
         title += f" ({args.out})"
-    built_shown = (variants[0].name, NO_PADDING, ROW_FIT, BUILT_EXTRA, "grid A*", "RRT")
+    built_shown = (variants[0].name, NO_FALLBACK, NO_PADDING, ROW_FIT, BUILT_EXTRA, "grid A*", "RRT")
     for folder in args.built:
         name = built_name(folder)
         mine = [r for r in built_rows if r["map"] == name]
@@ -403,7 +426,8 @@ def main() -> None:
                    "ours": r["done"] / r["possible"] if r["possible"] else float("nan"), "unit": "share",
                    "reference": r["clean"] / r["completed"] if r["completed"] else float("nan"),
                    "reference_name": "clean share",
-                   "note": f"{r['done']}/{r['possible']} legs; {r['clean']}/{r['completed']} completed clean"}
+                   "note": f"{r['done']}/{r['possible']} legs; {r['clean']}/{r['completed']} completed clean"
+                           + _fallback_note(summarize([r], r["variant"]))}
                   for r in mine if r["variant"] in built_shown]
         meta = SemanticGridMap.load(Path(folder) / "grid_map.yaml").metadata or {}
         labels = f"{meta.get('source', '?')} {meta.get('bundle', '')}".strip()
