@@ -48,6 +48,9 @@ def main(cfg: DictConfig) -> None:
     print(comparison_table(result.outcomes), end="")
     first = result.outcomes[0]  # the other planners' reasons are in their plan.json
     undone = [leg for leg in first.legs if leg.result.status != "ok"]
+    for leg in first.legs:
+        if leg.on_fallback:  # the cleaned map blocked its bed (docs/planning.md, "Map cleanup")
+            print(f"{first.planner}, {leg.leg.name}: {leg.result.status} on the fallback map")
     for leg in undone:
         print(f"{first.planner}, {leg.leg.name}: {leg.result.reason}")
     print(f"python -m planning: wrote {result.out_dir}")

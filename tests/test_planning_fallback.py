@@ -30,6 +30,7 @@ from planning.sc_astar import SCAStar
 from planning.task import parse_task, task_legs
 from planning.types import OK
 from tests.test_planning import BED, FURROW
+from tests.test_planning_inputs import _cli
 from tests.test_planning_rows import ROBOT, slanted_map
 
 TASK = {"goals": [{"bed": 1}, {"bed": 2}], "end": None}
@@ -138,6 +139,15 @@ def test_the_cleanup_writes_the_fallback_and_the_planner_finds_it(tmp_path: Path
 
     off = run_plan(_plan_cfg(tmp_path, out / "grid_map.yaml", fallback_map=None))
     assert drawn_layer(own, rows, off.outcomes) is own
+
+    # the command line says which legs went to the fallback, and the task counts as done
+    r = ROBOT
+    done = _cli(f"map={out / 'grid_map.yaml'}", f"task={tmp_path / 'task.yaml'}", "planners=[sc_astar]",
+                f"output_dir={tmp_path / 'cli'}", f"robot.length_m={r.length_m}",
+                f"robot.width_m={r.width_m}", f"robot.track_width_m={r.track_width_m}")
+    assert done.returncode == 0, done.stderr
+    assert "sc_astar, bed 2: up to the far end: ok on the fallback map" in done.stdout
+    assert "sc_astar, bed 1: up to the far end: ok on the fallback map" not in done.stdout
     assert off.outcomes[0].totals()["legs_ok"] == 2  # bed 2 left undone, with its reason
 
     # a cleanup without a fallback removes the one an earlier run left, which would no longer match
