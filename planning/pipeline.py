@@ -78,6 +78,7 @@ def fallback_path(cfg: PlanConfig, sources: MapSources | None = None) -> Path | 
 def load_fallback(path: Path, grid: SemanticGridMap) -> tuple[SemanticGridMap, np.ndarray | None]:
     """The fallback map at ``path`` and its cleanup layer; it must cover ``grid``'s cells exactly."""
     fallback = SemanticGridMap.load(path)
+
     def cells(g: SemanticGridMap) -> str:
         return f"{g.shape} cells of {g.resolution} m from {tuple(float(v) for v in g.origin)}"
 

@@ -150,12 +150,14 @@ def run_legs(
         return planned
 
     on_fallback: set[str] = set()  # the beds worked on the fallback map
+    tried: set[str] = set()  # the beds the fallback was asked for (once each)
     for leg in legs:
         bed = bed_of(leg)
         if bed in on_fallback:  # its legs were planned there
             continue
         outcome, arrived = attempt(planner, leg, grid)
-        if not outcome.result.found and bed is not None and fallback is not None:
+        if not outcome.result.found and bed is not None and fallback is not None and bed not in tried:
+            tried.add(bed)
             there = on_the_fallback(bed)
             if there:
                 on_fallback.add(bed)
