@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -40,6 +41,7 @@ class Fallback:
 
     grid: SemanticGridMap
     build: Callable[[], tuple[Planner, list[Leg]] | None]
+    build_s: float = field(default=0.0, init=False)  # building its planner's tables and legs
     _built: tuple[Planner, list[Leg]] | None = field(default=None, init=False, repr=False)
     _tried: bool = field(default=False, init=False, repr=False)
 
@@ -47,7 +49,9 @@ class Fallback:
         """The fallback's planner and its legs that work ``bed`` (``bed N``), in task order."""
         if not self._tried:
             self._tried = True
+            start = time.perf_counter()
             self._built = self.build()
+            self.build_s = time.perf_counter() - start
         if self._built is None:
             return None, []
         planner, legs = self._built
@@ -109,7 +113,8 @@ def run_legs(
     ``verification_failed``. With a ``fallback``, when a leg of a bed is not done on ``grid``
     (or the bed's goals could not be placed there), that bed's legs not yet done are planned on
     the fallback map instead, from the same start, and marked ``on_fallback``. When the
-    fallback cannot do the first of them either, the first map's outcome and reason stay.
+    fallback cannot do the first of them either, the first map's outcome and reason stay. The
+    task's ``precompute_s`` then includes building the fallback's planner.
     """
     outcomes: list[LegOutcome] = []
     here = legs[0].start if legs else None
@@ -165,4 +170,5 @@ def run_legs(
                 continue
         outcomes.append(outcome)
         here = arrived
-    return TaskOutcome(planner.name, outcomes, float(getattr(planner, "precompute_s", 0.0)))
+    precompute = float(getattr(planner, "precompute_s", 0.0))
+    return TaskOutcome(planner.name, outcomes, precompute + (0.0 if fallback is None else fallback.build_s))

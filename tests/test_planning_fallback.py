@@ -86,6 +86,7 @@ def test_a_bed_the_cleaned_map_blocks_is_worked_on_the_fallback_only() -> None:
                      "bed 2: up to the far end", "bed 2: back to the path"]
     assert [leg.on_fallback for leg in both.legs] == [False, False, True, True]
     assert both.totals()["status"] == OK
+    assert both.precompute_s > alone.precompute_s  # the fallback's own tables were built
     # bed 1 is planned exactly as without the fallback; bed 2 starts where bed 1 ended
     assert both.legs[1].result.waypoints == alone.legs[1].result.waypoints
     end = alone.legs[1].result.waypoints[-1]
