@@ -70,7 +70,8 @@ ROW_FIT_MARGIN_M = CleanupConfig().fallback_fit_furrow_rows_margin_m  # the fall
 CLEANUPS = {
     "none": None,
     "default": CleanupConfig(),  # conf/cleanup.yaml: seams, path-edge specks, short breaks, bed padding
-    "row fit": fallback_config(CleanupConfig()),  # the fallback map: the defaults plus the row fit
+    "fallback": fallback_config(CleanupConfig()),  # the fallback map: the row fit, no bed padding
+    "row fit": CleanupConfig(fit_furrow_rows_margin_m=ROW_FIT_MARGIN_M),  # the defaults plus the row fit
     "row fit, no margin": CleanupConfig(fit_furrow_rows_margin_m=0.0),  # every cell centre in the band
     "no breaks": CleanupConfig(close_furrow_breaks_m=None),  # the defaults less the furrow breaks
     "no padding": CleanupConfig(pad_beds_m=None),  # the defaults less the bed padding
@@ -98,7 +99,7 @@ ROW_FIT = f"SC-A*, row following, cleanup with the row fit ({1000 * ROW_FIT_MARG
 NO_FALLBACK = "SC-A*, row following, cleanup default, no fallback map"
 VARIANTS = (
     Variant("SC-A* (the defaults: row following, cleanup default, row-fitted fallback map)",
-            fallback="row fit"),
+            fallback="fallback"),
     Variant(NO_FALLBACK),  # also reported for built maps
     Variant(ROW_FIT, cleanup="row fit"),  # also reported for built maps
     Variant("SC-A*, row following, cleanup with the row fit (no margin)", cleanup="row fit, no margin"),

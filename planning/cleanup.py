@@ -333,18 +333,23 @@ def clean_map(grid: SemanticGridMap, cfg: CleanupConfig) -> CleanupResult:
 
 def fallback_config(cfg: CleanupConfig) -> CleanupConfig | None:
     """The cleanup of the fallback map: ``cfg`` with the furrow-row fit at
-    ``fallback_fit_furrow_rows_margin_m``; None when that is off or ``cfg`` fits the rows itself.
+    ``fallback_fit_furrow_rows_margin_m`` and without the bed padding; None when that margin is
+    off or ``cfg`` fits the rows itself.
 
-    The row fit lets the robot through furrows whose mapped edges wander, and on a map whose edges
-    are right it leads the tracks a centimetre or two onto the crop more often than the default
-    repairs do (docs/experiments/2026-12-24-row-fit-margin.md). So it is not applied to the whole
-    map; ``python -m planning`` plans a bed on this second map only where the cleaned map does not
-    let the robot work it (``fallback_map``), and says so for each such leg.
+    Both changes let the robot through where the cleaned map is cautious, and both cost crop
+    where it was right. The row fit lets the tracks through furrows whose mapped edges wander, and
+    on a map whose edges are right it leads them a centimetre or two onto the crop more often
+    (docs/experiments/2026-12-24-row-fit-margin.md). The padding keeps a turning track off a bed's
+    corners, the very cells where a track running along a furrow's outer edge enters it: on the
+    authors' map it blocks most beds (docs/experiments/2026-12-24-fallback-map.md). So neither
+    change is made to the whole map; ``python -m planning`` plans a bed on this second map only
+    where the cleaned map does not let the robot work it (``fallback_map``), and says so.
     """
     if cfg.fallback_fit_furrow_rows_margin_m is None or cfg.fit_furrow_rows_margin_m is not None:
         return None
     margin = cfg.fallback_fit_furrow_rows_margin_m
-    return replace(cfg, fit_furrow_rows_margin_m=margin, fallback_fit_furrow_rows_margin_m=None)
+    return replace(cfg, fit_furrow_rows_margin_m=margin, pad_beds_m=None,
+                   fallback_fit_furrow_rows_margin_m=None)
 
 
 def load_layer(grid: SemanticGridMap, map_path: str | os.PathLike) -> np.ndarray | None:

@@ -45,8 +45,9 @@ class Fallback:
     _built: tuple[Planner, list[Leg]] | None = field(default=None, init=False, repr=False)
     _tried: bool = field(default=False, init=False, repr=False)
 
-    def legs_of(self, bed: str) -> tuple[Planner | None, list[Leg]]:
-        """The fallback's planner and its legs that work ``bed`` (``bed N``), in task order."""
+    def legs_of(self, bed: str | None, name: str = "") -> tuple[Planner | None, list[Leg]]:
+        """The fallback's planner and its legs that work ``bed`` (``bed N``), in task order; for
+        ``bed`` None, its leg called ``name`` (a drive between beds)."""
         if not self._tried:
             self._tried = True
             start = time.perf_counter()
@@ -55,7 +56,7 @@ class Fallback:
         if self._built is None:
             return None, []
         planner, legs = self._built
-        return planner, [leg for leg in legs if bed_of(leg) == bed]
+        return planner, [leg for leg in legs if bed_of(leg) == bed and (bed is not None or leg.name == name)]
 
 
 def bed_of(leg: Leg) -> str | None:
@@ -113,8 +114,10 @@ def run_legs(
     ``verification_failed``. With a ``fallback``, when a leg of a bed is not done on ``grid``
     (or the bed's goals could not be placed there), that bed's legs not yet done are planned on
     the fallback map instead, from the same start, and marked ``on_fallback``. When the
-    fallback cannot do the first of them either, the first map's outcome and reason stay. The
-    task's ``precompute_s`` then includes building the fallback's planner.
+    fallback cannot do the first of them either, the first map's outcome and reason stay. A drive
+    between beds that fails on ``grid`` right after a bed worked on the fallback is planned there
+    too: the robot may stand where only the fallback map lets it. The task's ``precompute_s``
+    then includes building the fallback's planner.
     """
     outcomes: list[LegOutcome] = []
     here = legs[0].start if legs else None
@@ -136,10 +139,11 @@ def run_legs(
         end = result.waypoints[-1] if result.waypoints else None
         return LegOutcome(leg, result, metrics), goal if end is None else Pose(end.x, end.y, end.theta)
 
-    def on_the_fallback(bed: str) -> list[LegOutcome]:
-        """``bed``'s legs not yet done, planned on the fallback map; empty unless the first is done."""
+    def on_the_fallback(bed: str | None, name: str) -> list[LegOutcome]:
+        """``bed``'s legs not yet done (for None: the leg ``name``), planned on the fallback map;
+        empty unless the first is done."""
         nonlocal here
-        other, legs_there = fallback.legs_of(bed)
+        other, legs_there = fallback.legs_of(bed, name)
         done = {o.leg.name for o in outcomes if o.result.found}
         legs_there = [leg for leg in legs_there if leg.name not in done]
         if not legs_there:
@@ -161,11 +165,17 @@ def run_legs(
         if bed in on_fallback:  # its legs were planned there
             continue
         outcome, arrived = attempt(planner, leg, grid)
-        if not outcome.result.found and bed is not None and fallback is not None and bed not in tried:
-            tried.add(bed)
-            there = on_the_fallback(bed)
+        # a bed the cleaned map blocks, or a drive from a bed worked on the fallback map (where the
+        # robot stands may be a state that only the fallback map allows)
+        after_fallback = bool(outcomes) and outcomes[-1].on_fallback and outcomes[-1].result.found
+        ask = bed not in tried if bed is not None else after_fallback
+        if not outcome.result.found and fallback is not None and ask:
+            if bed is not None:
+                tried.add(bed)
+            there = on_the_fallback(bed, leg.name)
             if there:
-                on_fallback.add(bed)
+                if bed is not None:
+                    on_fallback.add(bed)
                 outcomes += there
                 continue
         outcomes.append(outcome)

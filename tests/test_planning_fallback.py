@@ -20,7 +20,7 @@ from planning.cleanup import (
     fallback_config,
 )
 from planning.cleanup import run as run_cleanup
-from planning.config import PlanConfig, RobotConfig
+from planning.config import PlanConfig, RobotConfig, robot_profile
 from planning.evaluate import evaluate_path
 from planning.greenhouse import detect_layout
 from planning.pipeline import drawn_layer
@@ -58,10 +58,12 @@ def _fallback(grid: SemanticGridMap) -> Fallback:
 
 
 def test_fallback_config_adds_the_row_fit_to_the_cleanup() -> None:
-    cfg = CleanupConfig(pad_beds_m=None)
+    cfg = CleanupConfig(close_furrow_breaks_m=None)
     rows = fallback_config(cfg)
     assert rows.fit_furrow_rows_margin_m == cfg.fallback_fit_furrow_rows_margin_m == 0.0125
-    assert rows.fallback_fit_furrow_rows_margin_m is None and rows.pad_beds_m is None  # the rest kept
+    assert rows.pad_beds_m is None and cfg.pad_beds_m == 0.05  # the padding is left out
+    assert rows.fallback_fit_furrow_rows_margin_m is None
+    assert rows.close_furrow_breaks_m is None  # the rest is kept
     assert fallback_config(CleanupConfig(fallback_fit_furrow_rows_margin_m=None)) is None
     assert fallback_config(CleanupConfig(fit_furrow_rows_margin_m=0.0)) is None  # it fits the rows itself
     with pytest.raises(ValueError, match="fallback_fit_furrow_rows_margin_m"):
@@ -168,3 +170,18 @@ def test_a_fallback_map_that_is_missing_or_on_another_grid_is_one_error(tmp_path
     with pytest.raises(ValueError, match="fallback_map: .* is not on the grid of the map planned on"):
         run_plan(_plan_cfg(tmp_path, tmp_path / "map" / "grid_map.yaml",
                            fallback_map=str(tmp_path / "other" / "grid_map.yaml")))
+
+
+def test_the_authors_map_is_planned_on_the_fallback_when_the_padding_blocks_it(shared_data, tmp_path) -> None:
+    # the authors' map (3 cm cells) with its own robot: a gauge wider than the furrows' spacing
+    # puts each track along a furrow's outer edge, which the bed padding closes at the mouth
+    source = shared_data / "paper_grid_maps" / "grid_map_small.csv"
+    out, _ = run_cleanup(CleanupCLIConfig(map=str(source), output_dir=str(tmp_path / "cleaned")))
+    base = {"map": str(out / "grid_map.yaml"), "task": "conf/tasks/grid_map_small.yaml",
+            "planners": ["sc_astar"], "robot": robot_profile("grid_map_small")}
+    alone = run_plan(PlanConfig(**base, fallback_map=None, output_dir=str(tmp_path / "alone")))
+    assert alone.outcomes[0].totals()["legs_ok"] < 3
+    both = run_plan(PlanConfig(**base, output_dir=str(tmp_path / "both")))
+    totals = both.outcomes[0].totals()
+    assert totals["status"] == OK and totals["legs_ok"] == 7 and totals["violations"] == 0
+    assert all(leg.on_fallback for leg in both.outcomes[0].legs if leg.leg.name.startswith("bed "))
