@@ -29,7 +29,7 @@ from planning.runner import Fallback, run_legs
 from planning.sc_astar import SCAStar
 from planning.task import parse_task, task_legs
 from planning.types import OK
-from tests.test_planning import BED, FURROW
+from tests.test_planning import BED, BG, FURROW
 from tests.test_planning_inputs import _cli
 from tests.test_planning_rows import ROBOT, slanted_map
 
@@ -185,3 +185,30 @@ def test_the_authors_map_is_planned_on_the_fallback_when_the_padding_blocks_it(s
     totals = both.outcomes[0].totals()
     assert totals["status"] == OK and totals["legs_ok"] == 7 and totals["violations"] == 0
     assert all(leg.on_fallback for leg in both.outcomes[0].legs if leg.leg.name.startswith("bed "))
+
+
+def test_the_drive_on_from_a_bed_worked_on_the_fallback_may_use_it_too() -> None:
+    _, broken = _truth_and_broken()
+    cleaned = clean_map(broken, CleanupConfig()).grid
+    rows = clean_map(broken, fallback_config(CleanupConfig())).grid
+    task = {**TASK, "end": "exit"}
+
+    def legs_on(grid: SemanticGridMap) -> tuple[SCAStar, list]:
+        planner = SCAStar(grid, ROBOT, turn_zone=["paved_path"])
+        return planner, task_legs(parse_task(task), planner.tables, grid=grid, layout=detect_layout(grid),
+                                  bed_motion="row")
+
+    planner, legs = legs_on(cleaned)
+    first = run_legs(planner, legs, grid=cleaned, robot=ROBOT, fallback=Fallback(rows, lambda: legs_on(rows)))
+    assert [leg.on_fallback for leg in first.legs] == [False, False, True, True, False]  # exit: cleaned map
+    # where bed 2's way back ends becomes a wall cell on the cleaned map only: the robot stands
+    # where only the fallback map lets it, so the drive to the exit is planned there
+    end = first.legs[3].result.waypoints[-1]
+    c = cleaned.classes.copy()
+    c[cleaned.world_to_cell(end.x, end.y)] = BG
+    walled = SemanticGridMap(c, cleaned.resolution)
+    planner, legs = legs_on(walled)
+    outcome = run_legs(planner, legs, grid=walled, robot=ROBOT,
+                       fallback=Fallback(rows, lambda: legs_on(rows)))
+    assert [leg.on_fallback for leg in outcome.legs] == [False, False, True, True, True]
+    assert outcome.totals()["status"] == OK
