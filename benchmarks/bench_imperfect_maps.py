@@ -5,16 +5,18 @@ and that truth degraded as a reconstruction is), the paper's robot (conf/robot/p
 fitted to any of these maps) works the task's beds:
 
 1. on the true map, with SC-A*: which bed legs the robot can do at all (the reference);
-2. on the observed map, after the cleanup stage (``planning.cleanup`` with its defaults), with
+2. on the observed map, after the cleanup stage (``planning.cleanup`` with its defaults; SC-A*
+   works a bed it blocks on the cleanup's fallback map, as ``python -m planning`` does), with
    SC-A* and the grid A* / RRT baselines; every path is then checked cell by cell against the
    *true* map (``planning.evaluate.evaluate_path``): its violations there are crop crushed.
 
 Reported per planner and per SC-A* variant (beds worked along their rows or on the lattice,
-lateral shifts, edge cost, which cleanup): the share of the bed legs possible on the truth that
-were completed on the observed map, the share of completed bed legs with 0 violations against
-the truth, the mean violations per completed leg, and the search time per leg. The variants are
-the measurement behind ``search.bed_motion``, ``search.lateral_shift_cells``, ``costs.edge`` and
-the cleanup defaults.
+lateral shifts, edge cost, which cleanup, with or without the fallback map): the share of the
+bed legs possible on the truth that were completed on the observed map, the share of completed
+bed legs with 0 violations against the truth, the mean violations per completed leg, and the
+search time per leg. The variants are
+the measurement behind ``search.bed_motion``, ``search.lateral_shift_cells``, ``costs.edge``,
+the cleanup defaults and ``fallback_map``.
 
     .venv/bin/python -m benchmarks.bench_imperfect_maps            # the 50-map set
     .venv/bin/python -m benchmarks.bench_imperfect_maps --quick    # 10 maps, SC-A* only
