@@ -36,8 +36,9 @@ class LegOutcome:
 @dataclass
 class Fallback:
     """A second map for the beds the first does not let the robot work: the cleanup's row-fitted
-    map (``planning.cleanup.fallback_config``). ``build`` gives its planner and the task's legs
-    placed on it, on first use (None: the task cannot be placed there)."""
+    map without the bed padding (``planning.cleanup.fallback_config``). ``build`` gives its
+    planner and the task's legs placed on it, on first use (None: the task cannot be placed
+    there)."""
 
     grid: SemanticGridMap
     build: Callable[[], tuple[Planner, list[Leg]] | None]
