@@ -36,6 +36,7 @@ background (poles, walls) is never touched, so no obstacle is removed.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
 import shutil
@@ -352,6 +353,20 @@ def fallback_config(cfg: CleanupConfig) -> CleanupConfig | None:
                    fallback_fit_furrow_rows_margin_m=None)
 
 
+def map_digest(grid: SemanticGridMap) -> str:
+    """A short fingerprint of a map's cells and grid, to tell whether two cleaned maps share a source."""
+    h = hashlib.sha256(repr((grid.shape, float(grid.resolution), tuple(map(float, grid.origin)))).encode())
+    h.update(np.ascontiguousarray(grid.classes).tobytes())
+    return h.hexdigest()[:16]
+
+
+def source_digest(grid: SemanticGridMap) -> str | None:
+    """The fingerprint of the map ``grid`` was cleaned from (``map_digest``), its own when it was not
+    cleaned, None for a map cleaned before the fingerprint was written."""
+    info = (grid.metadata or {}).get("cleanup")
+    return map_digest(grid) if not info else info.get("source_digest")
+
+
 def load_layer(grid: SemanticGridMap, map_path: str | os.PathLike) -> np.ndarray | None:
     """The cleanup layer a cleaned map names in its metadata (None for a map that was not cleaned)."""
     info = (grid.metadata or {}).get("cleanup")
@@ -366,13 +381,17 @@ def load_layer(grid: SemanticGridMap, map_path: str | os.PathLike) -> np.ndarray
     return layer
 
 
-def write_cleaned(result: CleanupResult, source: str, cfg: CleanupConfig, out_dir: str | os.PathLike) -> Path:
-    """``grid_map.{yaml,npy,png}`` (the cleaned map, naming its source and layer), the layer,
+def write_cleaned(
+    result: CleanupResult, source: str, cfg: CleanupConfig, out_dir: str | os.PathLike, digest: str
+) -> Path:
+    """``grid_map.{yaml,npy,png}`` (the cleaned map, naming its source, the source's ``map_digest``
+    and the layer), the layer,
     ``cleanup.json`` (settings and counts) and ``cleanup.png`` (the edits drawn on the map)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     info = {
         "source": str(source),
+        "source_digest": digest,
         "layer": LAYER_FILE,
         **result.counts,
         "fill_unknown_seams_m": cfg.fill_unknown_seams_m,
@@ -439,13 +458,14 @@ def run(cfg: CleanupCLIConfig) -> tuple[Path, CleanupResult]:
     grid = SemanticGridMap.load(source)
     result = clean_map(grid, cfg)
     out = Path(cfg.output_dir) if cfg.output_dir else source.parent / "cleaned"
-    write_cleaned(result, str(source), cfg, out)
+    digest = map_digest(grid)
+    write_cleaned(result, str(source), cfg, out, digest)
     for key, n in result.counts.items():
         log.info("cleanup: %s: %d", key, n)
     fallback = fallback_config(cfg)
     if fallback is not None:
         rows = clean_map(grid, fallback)
-        write_cleaned(rows, str(source), fallback, out / FALLBACK_DIR)
+        write_cleaned(rows, str(source), fallback, out / FALLBACK_DIR, digest)
         log.info("cleanup: fallback map (furrow rows fitted, %d cells) in %s",
                  rows.counts["furrow_row_cells_fitted"], out / FALLBACK_DIR)
     elif (out / FALLBACK_DIR).exists():  # a fallback left by an earlier run would no longer match

@@ -20,7 +20,7 @@ from core.gridmap import SemanticGridMap
 from core.io import write_json, write_text
 from core.viewer import Viewer, open_viewer
 from planning.baselines import RRT, GridAStar
-from planning.cleanup import FALLBACK_DIR, ROW_FITTED, load_layer
+from planning.cleanup import FALLBACK_DIR, ROW_FITTED, load_layer, source_digest
 from planning.config import PlanConfig
 from planning.draw import draw_plans
 from planning.greenhouse import DetectedLayout, detect_layout, fit_robot_width
@@ -76,7 +76,9 @@ def fallback_path(cfg: PlanConfig, sources: MapSources | None = None) -> Path | 
 
 
 def load_fallback(path: Path, grid: SemanticGridMap) -> tuple[SemanticGridMap, np.ndarray | None]:
-    """The fallback map at ``path`` and its cleanup layer; it must cover ``grid``'s cells exactly."""
+    """The fallback map at ``path`` and its cleanup layer; it must cover ``grid``'s cells exactly
+    and, when the cleanup made it, have been cleaned from the map ``grid`` is or was cleaned from
+    (``planning.cleanup.source_digest``)."""
     fallback = SemanticGridMap.load(path)
 
     def cells(g: SemanticGridMap) -> str:
@@ -85,6 +87,13 @@ def load_fallback(path: Path, grid: SemanticGridMap) -> tuple[SemanticGridMap, n
     if cells(fallback) != cells(grid):
         raise ValueError(f"fallback_map: {path} is not on the grid of the map planned on "
                          f"({cells(fallback)} against {cells(grid)})")
+    made = (fallback.metadata or {}).get("cleanup") or {}
+    made_from, planned_from = made.get("source_digest"), source_digest(grid)
+    if made_from and planned_from and made_from != planned_from:
+        source = made.get("source", "?")
+        raise ValueError(f"fallback_map: {path} was cleaned from another map ({source}, fingerprint "
+                         f"{made_from}) than the map planned on (fingerprint {planned_from}); clean "
+                         "the map again or set fallback_map=null")
     return fallback, load_layer(fallback, path)
 
 

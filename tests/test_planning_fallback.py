@@ -4,6 +4,7 @@ cleanup's row-fitted map, only that bed, from the same start; the outputs say wh
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,7 @@ from planning.cleanup import (
     CleanupConfig,
     clean_map,
     fallback_config,
+    map_digest,
 )
 from planning.cleanup import run as run_cleanup
 from planning.config import PlanConfig, RobotConfig, robot_profile
@@ -170,6 +172,25 @@ def test_a_fallback_map_that_is_missing_or_on_another_grid_is_one_error(tmp_path
     with pytest.raises(ValueError, match="fallback_map: .* is not on the grid of the map planned on"):
         run_plan(_plan_cfg(tmp_path, tmp_path / "map" / "grid_map.yaml",
                            fallback_map=str(tmp_path / "other" / "grid_map.yaml")))
+
+
+def test_a_fallback_cleaned_from_another_map_on_the_same_grid_is_one_error(tmp_path: Path) -> None:
+    truth, broken = _truth_and_broken()
+    for name, grid in (("broken", broken), ("truth", truth)):
+        grid.save(tmp_path / name / "grid_map.yaml")
+        run_cleanup(CleanupCLIConfig(map=str(tmp_path / name / "grid_map.yaml")))
+    cleaned = tmp_path / "broken" / "cleaned"
+    own = SemanticGridMap.load(cleaned / FALLBACK_DIR / "grid_map.yaml")
+    assert own.metadata["cleanup"]["source_digest"] == map_digest(broken)
+    # a fallback/ copied by hand from the cleanup of another map of the same grid
+    shutil.rmtree(cleaned / FALLBACK_DIR)
+    shutil.copytree(tmp_path / "truth" / "cleaned" / FALLBACK_DIR, cleaned / FALLBACK_DIR)
+    with pytest.raises(ValueError, match="fallback_map: .* was cleaned from another map .*truth"):
+        run_plan(_plan_cfg(tmp_path, cleaned / "grid_map.yaml"))
+    # the map itself, uncleaned, may be planned on with the fallback made from it
+    made = tmp_path / "truth" / "cleaned" / FALLBACK_DIR / "grid_map.yaml"
+    result = run_plan(_plan_cfg(tmp_path, tmp_path / "truth" / "grid_map.yaml", fallback_map=str(made)))
+    assert result.outcomes[0].totals()["status"] == OK
 
 
 def test_the_authors_map_is_planned_on_the_fallback_when_the_padding_blocks_it(shared_data, tmp_path) -> None:
