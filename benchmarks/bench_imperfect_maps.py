@@ -13,10 +13,10 @@ fitted to any of these maps) works the task's beds:
 Reported per planner and per SC-A* variant (beds worked along their rows or on the lattice,
 lateral shifts, edge cost, which cleanup, with or without the fallback map): the share of the
 bed legs possible on the truth that were completed on the observed map, the share of completed
-bed legs with 0 violations against the truth, the mean violations per completed leg, and the
-search time per leg. The variants are
-the measurement behind ``search.bed_motion``, ``search.lateral_shift_cells``, ``costs.edge``,
-the cleanup defaults and ``fallback_map``.
+bed legs with 0 violations against the truth, the mean violations per completed leg and the
+search time per leg; for the defaults, the same shares by the lateral room the truth leaves
+each bed (``lateral_room``). The variants are the measurement behind ``search.bed_motion``,
+``search.lateral_shift_cells``, ``costs.edge``, the cleanup defaults and ``fallback_map``.
 
     .venv/bin/python -m benchmarks.bench_imperfect_maps            # the 50-map set
     .venv/bin/python -m benchmarks.bench_imperfect_maps --quick    # 10 maps, SC-A* only
@@ -25,6 +25,7 @@ the cleanup defaults and ``fallback_map``.
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import time
 from collections import Counter
@@ -48,11 +49,13 @@ from mapping.measure import (
 from planning.baselines import RRT, GridAStar
 from planning.cleanup import CleanupConfig, clean_map, fallback_config
 from planning.config import robot_profile
+from planning.constraint import states_ok
 from planning.draw import draw_plans
 from planning.evaluate import evaluate_path
 from planning.greenhouse import detect_layout
 from planning.primitives import Costs
 from planning.robot import Robot
+from planning.rows import RowError, bed_axis
 from planning.runner import Fallback, LegOutcome, TaskOutcome, run_legs
 from planning.sc_astar import SCAStar
 from planning.task import TaskError, parse_task, task_legs
@@ -273,7 +276,52 @@ def reference(run: MapRun) -> dict[str, bool]:
     return possible
 
 
-def judge(run: MapRun, variant: Variant, possible: dict[str, bool]) -> dict:
+ROOM_STEP_M, ROOM_REACH_M = 0.005, 0.2
+ROOM_BINS = ((0.0, 1.0, "< 1 cell"), (1.0, 2.0, "1-2 cells"), (2.0, math.inf, ">= 2 cells"))
+
+
+def lateral_room(grid: SemanticGridMap, robot: Robot, beds: tuple[int, ...]) -> dict[int, float]:
+    """Per bed, the sideways room the truth ``grid`` leaves a drive up it, in cells of ``grid``.
+
+    The straight drive along the bed's axis fitted on ``grid`` (``planning.rows.bed_axis``), from
+    the path's edge until the front reaches the far end, is shifted sideways in ``ROOM_STEP_M``
+    steps up to ``ROOM_REACH_M`` either way; the room is the span of the shifts at which every
+    state holds Theta (0 where none does or the bed is not found). A map whose furrow edges are
+    off by a cell cannot be expected to place the tracks where the truth leaves less than that.
+    """
+    try:
+        layout = detect_layout(grid)
+    except ValueError:
+        return {}
+    shifts = np.arange(-ROOM_REACH_M, ROOM_REACH_M + 1e-9, ROOM_STEP_M)
+    room = {}
+    for bed in layout.beds:
+        if bed.index not in beds:
+            continue
+        try:
+            axis = bed_axis(grid, layout, bed, robot)
+        except RowError:
+            room[bed.index] = 0.0
+            continue
+        step = layout.beds_towards_y
+        far = (bed.y_max if step > 0 else bed.y_min) - step * robot.length_m / 2
+        depth = np.linspace(0.0, axis.depth_at(far), int(abs(axis.depth_at(far))) + 2)
+        xs, ys = axis.point(depth)
+        theta = math.atan2(ys[-1] - ys[0], xs[-1] - xs[0])
+        ok = sum(bool(states_ok(grid, robot, xs + d, ys, theta).all()) for d in shifts)
+        room[bed.index] = ok * ROOM_STEP_M / grid.resolution
+    return room
+
+
+def room_bin(cells: float | None) -> str:
+    """The ``ROOM_BINS`` label of a bed's lateral room (``lateral_room``); "not found" for None."""
+    if cells is None:
+        return "not found"
+    return next(label for lo, hi, label in ROOM_BINS if lo <= cells < hi)
+
+
+def judge(run: MapRun, variant: Variant, possible: dict[str, bool], room: dict[int, float] | None = None,
+          ) -> dict:
     """Plan on the observed map; judge every completed bed leg on the true map. ``done`` counts
     the completed legs that are possible on the truth; ``clean`` and ``violations`` cover every
     completed leg, also one the truth does not allow (the map let the robot onto a bed it cannot
@@ -284,7 +332,9 @@ def judge(run: MapRun, variant: Variant, possible: dict[str, bool]) -> dict:
     done, clean, violations = 0, 0, []
     fallback = set() if outcome is None else {leg.leg.name for leg in outcome.legs if leg.on_fallback}
     on_fallback = []  # per completed leg: planned on the fallback map
-    for name, (found, waypoints) in _bed_legs(outcome).items():
+    planned = _bed_legs(outcome)
+    legs = {}  # per bed leg possible or completed: its bed's room on the truth, done, violations
+    for name, (found, waypoints) in planned.items():
         if not found:
             continue
         done += bool(possible.get(name))
@@ -292,11 +342,18 @@ def judge(run: MapRun, variant: Variant, possible: dict[str, bool]) -> dict:
         violations.append(v["violations"] + v["turn_violations"])
         clean += violations[-1] == 0
         on_fallback.append(name in fallback)
+        legs[name] = {"done": True, "violations": violations[-1]}
+    for name, ok in possible.items():
+        if ok and name not in legs:
+            legs[name] = {"done": False, "violations": None}
+    for name, leg in legs.items():
+        leg["possible"] = bool(possible.get(name))
+        leg["room_cells"] = (room or {}).get(int(name.split(":")[0].removeprefix("bed ")))
     times = [] if outcome is None else [leg.result.time_s for leg in outcome.legs if leg.result.time_s]
     return {"map": run.m.name, "variant": variant.name, "possible": sum(possible.values()), "done": done,
             "completed": len(violations), "clean": clean, "violations": violations,
             "on_fallback": on_fallback, "search_ms": [1000 * t for t in times], "wall_s": elapsed,
-            "undone": _undone(outcome, possible)}
+            "undone": _undone(outcome, possible), "legs": legs}
 
 
 def _seed(name: str) -> int:
@@ -320,6 +377,25 @@ def summarize(rows: list[dict], variant: str) -> dict:
             "mean_violations_per_done_leg": float(np.mean(violations)) if violations else float("nan"),
             "mean_search_ms_per_leg": float(np.mean(search)) if search else float("nan"),
             "undone_causes": dict(Counter(u["cause"] for r in mine for u in r["undone"]).most_common())}
+
+
+def by_room(rows: list[dict], variant: str) -> dict[str, dict]:
+    """Per ``ROOM_BINS`` label of the beds' room on the truth: the bed legs possible there, the
+    share done, the completed legs and the share of them clean."""
+    out = {}
+    legs = [leg for r in rows if r["variant"] == variant for leg in r.get("legs", {}).values()]
+    for label in [b[2] for b in ROOM_BINS] + ["not found"]:
+        mine = [leg for leg in legs if room_bin(leg["room_cells"]) == label]
+        possible = [leg for leg in mine if leg["possible"]]
+        completed = [leg for leg in mine if leg["done"]]
+        if not mine:
+            continue
+        out[label] = {"possible": len(possible), "done": sum(leg["done"] for leg in possible),
+                      "completed": len(completed), "clean": sum(leg["violations"] == 0 for leg in completed)}
+        b = out[label]
+        b["done_share"] = b["done"] / b["possible"] if b["possible"] else float("nan")
+        b["clean_share"] = b["clean"] / b["completed"] if b["completed"] else float("nan")
+    return out
 
 
 def _fallback_note(summary: dict) -> str:
@@ -362,15 +438,15 @@ def main() -> None:
     rows = []
     for m in tqdm(maps, desc="imperfect maps"):
         run = MapRun(m, robot)
-        possible = reference(run)
-        rows += [judge(run, v, possible) for v in variants]
+        possible, room = reference(run), lateral_room(m.truth, robot, run.beds)
+        rows += [judge(run, v, possible, room) for v in variants]
     built_rows, built_beds = [], {}
     for folder in args.built:
         m = built_map(folder)
         built_beds[m.name] = m.beds
         run = MapRun(m, robot, m.beds)
-        possible = reference(run)
-        built_rows += [judge(run, v, possible) for v in variants]
+        possible, room = reference(run), lateral_room(m.truth, robot, m.beds)
+        built_rows += [judge(run, v, possible, room) for v in variants]
         _picture(run, variants[0], stem=m.name)
     summary = [summarize(rows, v.name) for v in variants]
     tune = [r for r in rows if _seed(r["map"]) < args.split]
@@ -380,6 +456,7 @@ def main() -> None:
     best = summary[0]  # the defaults
     by_severity = {f"{sev:g}": summarize([r for r in rows if f"_sev{sev:.2f}_" in r["map"]], best["variant"])
                    for sev in DEFAULT_SEVERITIES}
+    rooms = by_room(rows, best["variant"])
     # a middling map, where some beds are worked and some are not
     shown = next((m for m in maps if m.severity == 0.5), None)
     if shown is not None:
@@ -411,6 +488,11 @@ def main() -> None:
              "and imperfect_maps_truth.png."]
     notes += [f"{best['variant']} at severity {k}: {v['done_share']:.3f} done, "
               f"{v['clean_share']:.3f} clean" for k, v in by_severity.items()]
+    notes.append(f"{best['variant']} by the lateral room the truth leaves the bed's straight drive "
+                 "(sideways shifts along its true axis that keep it clean there, in cells of the map; "
+                 "bench_imperfect_maps.lateral_room): " + "; ".join(
+                     f"{label}: {b['done']}/{b['possible']} done, {b['clean']}/{b['completed']} clean"
+                     for label, b in rooms.items()))
     causes = ", ".join(f"{cause} {n}" for cause, n in best["undone_causes"].items()) or "none"
     notes.append(f"{best['variant']}: why the legs possible on the truth were not done (legs, by the "
                  f"planner's reason; each leg's reason in the JSON's rows): {causes}")
@@ -440,7 +522,8 @@ def main() -> None:
                      f"judged on the twin's truth resampled onto it; pictures "
                      f"outputs/bench/{name}_{{observed,truth}}.png.")
     path = write_result(args.out, {"title": title, "table": table, "notes": notes, "summary": summary,
-                                   "by_severity": by_severity, "by_seed_set": split, "rows": rows,
+                                   "by_severity": by_severity, "by_room": rooms, "by_seed_set": split,
+                                   "rows": rows,
                                    "built": built_rows})
     for r in summary:
         print(f"{r['variant']:32s} done {r['done_share']:.3f} "

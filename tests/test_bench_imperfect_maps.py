@@ -1,16 +1,27 @@
 """benchmarks/bench_imperfect_maps.py: why bed legs were not done, counted by kind; which beds a
-built map is judged on."""
+built map is judged on; the lateral room the truth leaves each bed, and the shares by room."""
 
 from __future__ import annotations
 
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
-from benchmarks.bench_imperfect_maps import BEDS, _common_beds, _undone, summarize, undone_cause
+from benchmarks.bench_imperfect_maps import (
+    BEDS,
+    _common_beds,
+    _undone,
+    by_room,
+    lateral_room,
+    room_bin,
+    summarize,
+    undone_cause,
+)
 from core.classes import UNKNOWN
 from core.gridmap import SemanticGridMap
-from tests.test_planning import greenhouse_map
+from tests.test_planning import BED, greenhouse_map
+from tests.test_planning_rows import ROBOT
 
 BLOCKED = (
     "goal invalid: bed 3 (rows at +0.7 deg, furrows 1.31-1.47 m apart, track gauge 1.25 m): driving "
@@ -59,3 +70,32 @@ def test_a_built_map_is_judged_on_every_bed_both_layouts_number() -> None:
     assert _common_beds(three, four) == (1, 2, 3)  # the truth's fourth bed was not surveyed
     blank = SemanticGridMap(np.full(three.shape, UNKNOWN, np.int8), three.resolution)
     assert _common_beds(blank, three) == BEDS  # no layout on the built map: the fixed beds
+
+
+def test_lateral_room_counts_the_sideways_shifts_the_truth_allows() -> None:
+    # 0.1 m cells, 3-cell furrows (columns 0-2, 8-10, 16-18, 24-26), 1-cell tracks 8 cells apart:
+    # each track may stand on any of its furrow's 3 cells, so the drive may be shifted by 3 cells
+    grid = greenhouse_map(beds=3, bed_cells=5, furrow_cells=3, bed_rows=30)
+    assert lateral_room(grid, ROBOT, (1, 2, 3)) == pytest.approx({1: 3.0, 2: 3.0, 3: 3.0}, abs=0.1)
+    narrowed = grid.classes.copy()
+    narrowed[13:, 16] = BED  # the furrow between beds 2 and 3 is 2 cells wide
+    room = lateral_room(SemanticGridMap(narrowed, grid.resolution), ROBOT, (2, 3))
+    assert room == pytest.approx({2: 2.0, 3: 2.0}, abs=0.1)
+    blocked = grid.classes.copy()
+    blocked[30, 16:19] = BED  # a break across that furrow: no straight drive up beds 2 or 3
+    room = lateral_room(SemanticGridMap(blocked, grid.resolution), ROBOT, (1, 2, 3))
+    assert room[1] == pytest.approx(3.0, abs=0.1) and room[2] == room[3] == 0.0
+    assert [room_bin(v) for v in (0.0, 0.99, 1.0, 2.0, None)] == ["< 1 cell", "< 1 cell", "1-2 cells",
+                                                                  ">= 2 cells", "not found"]
+
+
+def test_shares_by_room_count_possible_done_and_clean_legs_per_bin() -> None:
+    legs = {"bed 1: up": {"possible": True, "done": True, "violations": 0, "room_cells": 3.0},
+            "bed 1: back": {"possible": True, "done": True, "violations": 2, "room_cells": 3.0},
+            "bed 2: up": {"possible": True, "done": False, "violations": None, "room_cells": 0.5},
+            "bed 3: up": {"possible": False, "done": True, "violations": 4, "room_cells": 0.0}}
+    rooms = by_room([{"variant": "v", "legs": legs}, {"variant": "w", "legs": {}}], "v")
+    assert rooms == {">= 2 cells": {"possible": 2, "done": 2, "completed": 2, "clean": 1,
+                                    "done_share": 1.0, "clean_share": 0.5},
+                     "< 1 cell": {"possible": 1, "done": 0, "completed": 1, "clean": 0,
+                                  "done_share": 0.0, "clean_share": 0.0}}
