@@ -48,7 +48,7 @@ from mapping.measure import (
 )
 from planning.baselines import RRT, GridAStar
 from planning.cleanup import CleanupConfig, clean_map, fallback_config
-from planning.config import robot_profile
+from planning.config import PlanConfig, robot_profile
 from planning.constraint import states_ok
 from planning.draw import draw_plans
 from planning.evaluate import evaluate_path
@@ -277,6 +277,7 @@ def reference(run: MapRun) -> dict[str, bool]:
 
 
 ROOM_STEP_M, ROOM_REACH_M = 0.005, 0.2
+END_TOLERANCE_M = PlanConfig().bed_end_tolerance_m  # how near a bed's far end its drive must reach
 ROOM_BINS = ((0.0, 1.0, "< 1 cell"), (1.0, 2.0, "1-2 cells"), (2.0, math.inf, ">= 2 cells"))
 
 
@@ -284,7 +285,8 @@ def lateral_room(grid: SemanticGridMap, robot: Robot, beds: tuple[int, ...]) -> 
     """Per bed, the sideways room the truth ``grid`` leaves a drive up it, in cells of ``grid``.
 
     The straight drive along the bed's axis fitted on ``grid`` (``planning.rows.bed_axis``), from
-    the path's edge until the front reaches the far end, is shifted sideways in ``ROOM_STEP_M``
+    the path's edge until the front is as near the far end as the planner asks
+    (``bed_end_tolerance_m``: a bed may end at the map's edge), is shifted sideways in ``ROOM_STEP_M``
     steps up to ``ROOM_REACH_M`` either way; the room is the span of the shifts at which every
     state holds Theta (0 where none does or the bed is not found). A map whose furrow edges are
     off by a cell cannot be expected to place the tracks where the truth leaves less than that.
@@ -304,7 +306,7 @@ def lateral_room(grid: SemanticGridMap, robot: Robot, beds: tuple[int, ...]) -> 
             room[bed.index] = 0.0
             continue
         step = layout.beds_towards_y
-        far = (bed.y_max if step > 0 else bed.y_min) - step * robot.length_m / 2
+        far = (bed.y_max if step > 0 else bed.y_min) - step * (robot.length_m / 2 + END_TOLERANCE_M)
         depth = np.linspace(0.0, axis.depth_at(far), int(abs(axis.depth_at(far))) + 2)
         xs, ys = axis.point(depth)
         theta = math.atan2(ys[-1] - ys[0], xs[-1] - xs[0])
