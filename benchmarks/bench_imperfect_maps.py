@@ -322,12 +322,14 @@ def room_bin(cells: float | None) -> str:
     return next(label for lo, hi, label in ROOM_BINS if lo <= cells < hi)
 
 
-def judge(run: MapRun, variant: Variant, possible: dict[str, bool], room: dict[int, float] | None = None,
-          ) -> dict:
+def judge(
+    run: MapRun, variant: Variant, possible: dict[str, bool], room: dict[int, float] | None = None
+) -> dict:
     """Plan on the observed map; judge every completed bed leg on the true map. ``done`` counts
     the completed legs that are possible on the truth; ``clean`` and ``violations`` cover every
     completed leg, also one the truth does not allow (the map let the robot onto a bed it cannot
-    work: the crop it crushes there counts)."""
+    work: the crop it crushes there counts). ``legs`` keeps each bed leg possible or completed,
+    with its bed's ``room`` on the truth (``lateral_room``; None when not measured)."""
     start = time.perf_counter()
     outcome = run.plan(variant)
     elapsed = time.perf_counter() - start
@@ -388,10 +390,10 @@ def by_room(rows: list[dict], variant: str) -> dict[str, dict]:
     legs = [leg for r in rows if r["variant"] == variant for leg in r.get("legs", {}).values()]
     for label in [b[2] for b in ROOM_BINS] + ["not found"]:
         mine = [leg for leg in legs if room_bin(leg["room_cells"]) == label]
-        possible = [leg for leg in mine if leg["possible"]]
-        completed = [leg for leg in mine if leg["done"]]
         if not mine:
             continue
+        possible = [leg for leg in mine if leg["possible"]]
+        completed = [leg for leg in mine if leg["done"]]
         out[label] = {"possible": len(possible), "done": sum(leg["done"] for leg in possible),
                       "completed": len(completed), "clean": sum(leg["violations"] == 0 for leg in completed)}
         b = out[label]
