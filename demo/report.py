@@ -229,7 +229,7 @@ def _judged_on_truth(map_dir: Path, plan_dir: Path) -> list[str]:
     comparison = plan_dir / "comparison.json"
     if truth is None or not comparison.is_file():
         return []
-    rows = []
+    rows, crushing = [], []
     for k, name in enumerate(read_json(comparison)):
         plan = read_json(plan_dir / "plan.json" if k == 0 else plan_dir / name / "plan.json")
         r = plan["robot"]
@@ -237,9 +237,25 @@ def _judged_on_truth(map_dir: Path, plan_dir: Path) -> list[str]:
         waypoints = [Waypoint(w["x"], w["y"], w["heading"], w["action"]) for w in plan["waypoints"]]
         m = evaluate_path(truth, robot, waypoints)
         rows.append([name, str(m["violations"]), str(m["turn_violations"])])
+        if k == 0:  # SC-A*: which of its legs crush crop, so that a reader can find them on plan.png
+            crushing = _crushing_legs(truth, robot, plan)
+    legs = ", ".join(f"{leg} ({n} cell{'' if n == 1 else 's'})" for leg, n in crushing) or "none"
     return ["The same paths checked on the twin's true map (resampled onto the built map's grid; the "
             "true poses place the truth only): the crop each would crush.", "",
-            *_table(["planner", "violations on the true map", "turn violations on the true map"], rows)]
+            *_table(["planner", "violations on the true map", "turn violations on the true map"], rows), "",
+            f"SC-A*'s legs that crush crop on the true map (violations and turn violations): {legs}.", ""]
+
+
+def _crushing_legs(truth: SemanticGridMap, robot: Robot, plan: dict) -> list[tuple[str, int]]:
+    """``(leg name, cells)`` for each leg of ``plan`` whose waypoints break Theta on ``truth``."""
+    out = []
+    for k, leg in enumerate(plan.get("legs", [])):
+        waypoints = [Waypoint(w["x"], w["y"], w["heading"], w["action"]) for w in plan["waypoints"]
+                     if w.get("leg") == k]
+        m = evaluate_path(truth, robot, waypoints) if waypoints else {"violations": 0, "turn_violations": 0}
+        if m["violations"] + m["turn_violations"]:
+            out.append((leg["name"], m["violations"] + m["turn_violations"]))
+    return out
 
 
 def planning_section(layout: DemoFolders, failed: dict[str, str]) -> list[str]:

@@ -218,6 +218,8 @@ def test_paths_on_the_built_map_are_judged_on_the_true_map(tiny_run):
     # a point robot on column 20: every state lies on the true bed; on column 24 none does
     assert "| sc_astar | 10 | 0 |" in text and "| astar | 0 | 0 |" in text
     assert "violations on the true map" in text
+    first = read_json(layout.plan / "plan.json")["legs"][0]["name"]
+    assert f"on the true map (violations and turn violations): {first} (10 cells)." in text
 
 
 def test_the_map_section_names_its_poses_and_geometry() -> None:
