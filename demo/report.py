@@ -234,8 +234,7 @@ def _judged_on_truth(map_dir: Path, plan_dir: Path) -> list[str]:
         plan = read_json(plan_dir / "plan.json" if k == 0 else plan_dir / name / "plan.json")
         r = plan["robot"]
         robot = Robot(r["length_m"], r["width_m"], r["track_width_m"])
-        waypoints = [Waypoint(w["x"], w["y"], w["heading"], w["action"]) for w in plan["waypoints"]]
-        m = evaluate_path(truth, robot, waypoints)
+        m = evaluate_path(truth, robot, _waypoints(plan["waypoints"]))
         rows.append([name, str(m["violations"]), str(m["turn_violations"])])
         if k == 0:  # SC-A*: which of its legs crush crop, so that a reader can find them on plan.png
             crushing = _crushing_legs(truth, robot, plan)
@@ -246,12 +245,16 @@ def _judged_on_truth(map_dir: Path, plan_dir: Path) -> list[str]:
             f"SC-A*'s legs that crush crop on the true map (violations and turn violations): {legs}.", ""]
 
 
+def _waypoints(items: list[dict]) -> list[Waypoint]:
+    """``plan.json``'s waypoints as ``Waypoint``s."""
+    return [Waypoint(w["x"], w["y"], w["heading"], w["action"]) for w in items]
+
+
 def _crushing_legs(truth: SemanticGridMap, robot: Robot, plan: dict) -> list[tuple[str, int]]:
     """``(leg name, cells)`` for each leg of ``plan`` whose waypoints break Theta on ``truth``."""
     out = []
     for k, leg in enumerate(plan.get("legs", [])):
-        waypoints = [Waypoint(w["x"], w["y"], w["heading"], w["action"]) for w in plan["waypoints"]
-                     if w.get("leg") == k]
+        waypoints = _waypoints([w for w in plan["waypoints"] if w.get("leg") == k])
         m = evaluate_path(truth, robot, waypoints) if waypoints else {"violations": 0, "turn_violations": 0}
         if m["violations"] + m["turn_violations"]:
             out.append((leg["name"], m["violations"] + m["turn_violations"]))
