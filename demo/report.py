@@ -50,6 +50,20 @@ def _rel(path: Path, root: Path) -> str:
     return os.path.relpath(path, root)
 
 
+def _budget_sentence(budget: dict | None) -> str:
+    """What the training's time budget (``schedule.time_budget_min``) did, or nothing without one."""
+    if budget is None:
+        return ""
+    measured = (f"at {budget['seconds_per_step']:.2f} s per step and "
+                f"{budget['seconds_per_validation']:.1f} s per validation")
+    minutes = f"{budget['minutes']:g}-minute time budget"
+    if budget["iterations"] < budget["max_iters"]:
+        return (f" The {minutes} cut the run from {budget['max_iters']} to {budget['iterations']} "
+                f"iterations ({measured}): this CPU is slower than the one the demo was tuned on, and "
+                "the model is weaker for it.")
+    return f" All {budget['max_iters']} iterations fit its {minutes} ({measured})."
+
+
 def segmentation_section(layout: DemoFolders) -> list[str]:
     """Training summary, the Table-4 style metrics, confusion matrix and overlays."""
     summary = read_json(layout.train / "summary.json")
@@ -60,7 +74,7 @@ def segmentation_section(layout: DemoFolders) -> list[str]:
     lines.append(
         f"Trained {summary['iterations']} iterations in {summary['wall_time_s'] / 60:.1f} min on "
         f"{summary['device']}; best validation mIoU {summary['best_miou']:.4f} "
-        f"at step {summary['best_step']}."
+        f"at step {summary['best_step']}." + _budget_sentence(summary.get("budget"))
     )
     lines.append("")
     lines.append(f"Test split: {context.get('images', '?')} images of `{context.get('dataset', '?')}`; "

@@ -4,6 +4,10 @@ As in the paper (section 3.1, mmseg's SegFormer recipe): the learning rate rises
 ``warmup_ratio * lr`` to ``lr`` over ``warmup_iters`` iterations, then decays as
 ``(1 - t)^power`` to ``min_lr`` at ``max_iters``, where ``t`` is the fraction of the decay
 phase done.
+
+With ``time_budget_min`` the run's length is fixed after its first ``BUDGET_PROBE_ITERS``
+iterations from what they and a validation cost (``iterations_within``), so that a slow machine
+trains fewer iterations instead of for longer; the decay then ends at that iteration.
 """
 
 from __future__ import annotations
@@ -45,9 +49,17 @@ class ScheduleConfig:
     warmup_ratio: float = 1e-6
     power: float = 1.0
     min_lr: float = 0.0
+    # Wall-clock minutes of the training loop (steps, validations, checkpoints); None: no limit.
+    # It only ever shortens the run (max_iters stays the ceiling) and never its warm-up.
+    time_budget_min: float | None = None
 
     def __post_init__(self) -> None:
         require(self.max_iters > 0, "schedule.max_iters", f"must be positive, got {self.max_iters}")
+        require(
+            self.time_budget_min is None or self.time_budget_min > 0,
+            "schedule.time_budget_min",
+            f"must be positive or null, got {self.time_budget_min}",
+        )
         require(
             0 <= self.warmup_iters < self.max_iters,
             "schedule.warmup_iters",
@@ -78,7 +90,38 @@ def lr_factor(step: int, cfg: ScheduleConfig, base_lr: float) -> float:
 
 
 def build_scheduler(
-    optimizer: torch.optim.Optimizer, cfg: ScheduleConfig
+    optimizer: torch.optim.Optimizer, cfg: ScheduleConfig, step: int = 0
 ) -> torch.optim.lr_scheduler.LambdaLR:
-    base_lr = optimizer.param_groups[0]["lr"]
-    return torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: lr_factor(step, cfg, base_lr))
+    """The lr schedule, starting at iteration ``step`` (> 0: a run whose length was just fixed)."""
+    base_lr = optimizer.param_groups[0].get("initial_lr", optimizer.param_groups[0]["lr"])
+    return torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda i: lr_factor(i, cfg, base_lr), last_epoch=step - 1
+    )
+
+
+#: Iterations timed before ``time_budget_min`` fixes the run's length (the first is not timed:
+#: it pays for the data workers' start).
+BUDGET_PROBE_ITERS = 20
+
+
+def iterations_within(
+    budget_s: float, step: int, step_s: float, validation_s: float, val_every: int, lowest: int, highest: int
+) -> int:
+    """The most iterations ``N`` in ``[lowest, highest]`` whose rest, from iteration ``step``,
+    fits in ``budget_s`` seconds: ``N - step`` steps of ``step_s`` and a validation of
+    ``validation_s`` at every multiple of ``val_every`` after ``step`` and at ``N``.
+    ``lowest`` when not even that fits (the caller says so)."""
+
+    def cost(n: int) -> float:
+        if n <= step:
+            return 0.0
+        validations = n // val_every - step // val_every + (n % val_every != 0)
+        return (n - step) * step_s + validations * validation_s
+
+    if cost(lowest) > budget_s:
+        return lowest
+    lo, hi = lowest, highest  # invariant: cost(lo) fits
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        lo, hi = (mid, hi) if cost(mid) <= budget_s else (lo, mid - 1)
+    return lo

@@ -10,11 +10,13 @@ equation (2) (rendering a missing ``dataset.root`` with ``render_dataset`` when
 - ``tensorboard/``: losses (total and each term), lr, validation mIoU, per-class IoU and
   accuracy, prediction overlays;
 - ``metrics.jsonl`` (one line per logged step / validation), ``curves.png`` and
-  ``summary.json`` (best and final validation metrics, iterations, wall time, config).
+  ``summary.json`` (best and final validation metrics, iterations, wall time, config, and with
+  ``schedule.time_budget_min`` the ``budget`` that fixed the run's length).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import json
 import math
@@ -47,7 +49,7 @@ from engine.data import (
 )
 from engine.distributed import World, all_reduce_sum, barrier, close_world, init_world, world_size
 from engine.plots import overlay_row, plot_curves
-from engine.schedule import build_optimizer, build_scheduler
+from engine.schedule import BUDGET_PROBE_ITERS, build_optimizer, build_scheduler, iterations_within
 from losses import SegmentationLoss, inverse_frequency_weights
 from models.registry import build_model, model_class
 
@@ -164,6 +166,9 @@ class Trainer:
         self.scheduler = build_scheduler(self.optimizer, cfg.schedule)
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
         self.step, self.best_miou, self.best_step = 0, -math.inf, 0
+        # The run's length: schedule.max_iters, or what schedule.time_budget_min affords (budget).
+        self.max_iters, self.budget = cfg.schedule.max_iters, None
+        self.validation_s, self.validated_at = 0.0, -1
         # Wall and CPU seconds of the training loop over all sessions of the run; on a shared
         # machine the CPU seconds are the load-independent cost.
         self.elapsed_s, self.cpu_s = 0.0, 0.0
@@ -218,6 +223,9 @@ class Trainer:
         state = load_training_state(last)
         loaded = model_class(self.cfg.model.name).from_pretrained(last)
         unwrap(self.model).load_state_dict(loaded.state_dict())
+        self.budget = state.get("budget")
+        if self.budget is not None:  # first: the lr lambda holds the length, and building sets the lr
+            self._set_length(self.budget["iterations"], step=0)
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         self.scaler.load_state_dict(state["scaler"])
@@ -260,35 +268,111 @@ class Trainer:
             f"{cfg.dataset.input_size}"
             + (f" (training crops {cfg.dataset.crop_size})" if cfg.dataset.crop_size else "")
             + f", {self.world.size} process(es) on {self.device}, "
-            f"iterations {self.step}..{cfg.schedule.max_iters}, run folder {self.run_dir}"
+            f"iterations {self.step}..{self.max_iters}"
+            + (f" or fewer within {cfg.schedule.time_budget_min} min" if self._budget_pending() else "")
+            + f", run folder {self.run_dir}"
         )
         bar = tqdm(
-            total=cfg.schedule.max_iters,
+            total=self.max_iters,
             initial=self.step,
             desc="train",
             disable=not (cfg.progress and self.world.is_main),
         )
         self._clock = (time.perf_counter(), time.process_time())
+        # Seconds and count of this session's steps but its first, which pays for the data
+        # workers' start (for schedule.time_budget_min).
+        first, timed_s, timed = self.step, 0.0, 0
         try:
-            while self.step < cfg.schedule.max_iters:
+            while self.step < self.max_iters:
                 lr = self.optimizer.param_groups[0]["lr"]
+                started = time.perf_counter()
                 terms = self._train_step(next(batches))
+                if self.step > first:
+                    timed_s, timed = timed_s + time.perf_counter() - started, timed + 1
                 self.step += 1
                 bar.update(1)
                 bar.set_postfix(loss=f"{terms['loss']:.4f}", lr=f"{lr:.2e}")
                 if self.step % cfg.log_every == 0:
                     self._log({f"train/{k}": v for k, v in terms.items()} | {"train/lr": lr})
-                if self.step % cfg.val_every == 0 or self.step == cfg.schedule.max_iters:
+                if self.step % cfg.val_every == 0 or self.step == self.max_iters:
                     self._tick()
                     self._validate_and_save()
                 elif self.step % cfg.checkpoint_every == 0:
                     self._tick()
                     self._save("last")
+                if self._budget_fit_due(timed):
+                    self._fit_to_budget(timed_s / timed)
+                    timed_s, timed = 0.0, 0
+                    bar.total = self.max_iters
+                    bar.refresh()
         finally:
+            self._tick()  # the last validation's time
             bar.close()
             if self.writer is not None:
                 self.writer.close()
         return self._finish()
+
+    def _budget_pending(self) -> bool:
+        return self.cfg.schedule.time_budget_min is not None and self.budget is None and (
+            self.cfg.schedule.max_iters > BUDGET_PROBE_ITERS
+        )
+
+    def _budget_fit_due(self, timed: int) -> bool:
+        """With ``schedule.time_budget_min``: after the first ``BUDGET_PROBE_ITERS`` steps, then
+        after every validation (the first steps run slower than the rest, and the machine's load
+        changes), while the run goes on."""
+        if self._budget_pending():
+            return timed >= BUDGET_PROBE_ITERS - 1
+        return self.budget is not None and self.validated_at == self.step < self.max_iters and timed > 0
+
+    def _fit_to_budget(self, step_s: float) -> None:
+        """Set the run's length to what is left of ``schedule.time_budget_min``, from the seconds
+        per step measured since the last fit (``step_s``) and those of a validation at this step,
+        averaged over the ranks so that all of them stop at the same iteration. A later fit moves
+        the end of the lr decay by what the new measurement changes. Checkpoints between
+        validations (well under a second each) are not counted."""
+        if self.validated_at != self.step:
+            self._tick()
+            self._validate_and_save()
+        self._tick()
+        step_s, validation_s = (
+            all_reduce_sum(torch.tensor([step_s, self.validation_s], dtype=torch.float64), self.world)
+            / self.world.size
+        ).tolist()
+        schedule = self.cfg.schedule
+        lowest = max(self.step, schedule.warmup_iters + 1)
+        iterations = iterations_within(
+            schedule.time_budget_min * 60 - self.elapsed_s, self.step, step_s, validation_s,
+            self.cfg.val_every, lowest, schedule.max_iters,
+        )
+        if self.budget is not None and iterations == self.max_iters:
+            return
+        self.budget = {
+            "minutes": schedule.time_budget_min,
+            "iterations": iterations,
+            "max_iters": schedule.max_iters,
+            "decided_at_step": self.step,
+            "seconds_per_step": round(step_s, 4),
+            "seconds_per_validation": round(validation_s, 3),
+        }
+        self._set_length(iterations, self.step)
+        self._save("last")  # a resumed run goes on to this length
+        reason = (
+            f"schedule.max_iters = {iterations}, which fits"
+            if iterations == schedule.max_iters
+            else f"{iterations} iterations (schedule.max_iters {schedule.max_iters})"
+        )
+        self._say(
+            f"time budget {schedule.time_budget_min} min at {step_s:.3f} s per step and {validation_s:.1f} s "
+            f"per validation: {reason}"
+            + (" - the budget is too small even for the warm-up" if iterations == lowest > self.step else "")
+        )
+
+    def _set_length(self, iterations: int, step: int) -> None:
+        """End the run, and the lr decay, at ``iterations``; the schedule goes on from ``step``."""
+        self.max_iters = iterations
+        schedule = dataclasses.replace(self.cfg.schedule, max_iters=iterations)
+        self.scheduler = build_scheduler(self.optimizer, schedule, step)
 
     def _tick(self) -> None:
         """Add the wall and CPU time since the last tick to the run's totals."""
@@ -350,6 +434,7 @@ class Trainer:
         return segmentation_metrics(total, self.classes.names), pictures
 
     def _validate_and_save(self) -> None:
+        started = time.perf_counter()
         metrics, pictures = self.validate()
         self.last_metrics = metrics
         scalars = {
@@ -370,6 +455,7 @@ class Trainer:
             self.best_miou, self.best_step = metrics["miou"], self.step
             self._save("best")
         self._save("last")
+        self.validation_s, self.validated_at = time.perf_counter() - started, self.step
         self._say(
             f"step {self.step}: val mIoU {metrics['miou']:.4f} "
             f"({'new best' if improved else f'best {self.best_miou:.4f} at {self.best_step}'})"
@@ -419,6 +505,7 @@ class Trainer:
                     "best_step": self.best_step,
                     "elapsed_s": self.elapsed_s,
                     "cpu_s": self.cpu_s,
+                    "budget": self.budget,
                     "optimizer": self.optimizer.state_dict(),
                     "scheduler": self.scheduler.state_dict(),
                     "scaler": self.scaler.state_dict(),
@@ -437,6 +524,7 @@ class Trainer:
             "best_miou": self.best_miou,
             "best_step": self.best_step,
             "iterations": self.step,
+            "budget": self.budget,
             "wall_time_s": round(self.elapsed_s, 1),
             "cpu_time_s": round(self.cpu_s, 1),
             "processes": self.world.size,

@@ -238,3 +238,14 @@ def test_the_report_points_to_the_live_view_when_there_is_one(tiny_run):
     assert f"Live view of the map and plan stages: `rerun {tiny_run.recording}` (2.0 MB" in (
         build_report(tiny_run).read_text()
     )
+
+
+def test_report_says_what_the_training_time_budget_did(tiny_run):
+    summary = tiny_run.train / "summary.json"
+    budget = {"minutes": 15, "iterations": 450, "max_iters": 1600, "decided_at_step": 20,
+              "seconds_per_step": 1.93, "seconds_per_validation": 21.4}
+    write_json(summary, read_json(summary) | {"budget": budget})
+    assert ("The 15-minute time budget cut the run from 1600 to 450 iterations (at 1.93 s per step and "
+            "21.4 s per validation)") in build_report(tiny_run).read_text()
+    write_json(summary, read_json(summary) | {"budget": budget | {"iterations": 1600}})
+    assert "All 1600 iterations fit its 15-minute time budget" in build_report(tiny_run).read_text()

@@ -28,7 +28,7 @@ from engine.checkpoint import read_metadata
 from engine.config import DatasetConfig, ModelConfig, TrainConfig
 from engine.distributed import init_world
 from engine.sampler import StepSampler
-from engine.schedule import ScheduleConfig
+from engine.schedule import ScheduleConfig, iterations_within
 from engine.sweep import sweep_rows, to_markdown
 from losses import SegmentationLoss
 from models import build_model
@@ -256,6 +256,101 @@ def test_two_process_gloo_ddp_equals_one_process_on_the_combined_batch(data, tmp
     assert ddp.keys() == single.keys()
     for name, grad in single.items():
         torch.testing.assert_close(ddp[name], grad, rtol=1e-4, atol=1e-6, msg=name)
+
+
+def test_iterations_within_a_budget_by_hand():
+    # from step 20: 1 s a step, a 10 s validation at 50, 100, ... and at the end
+    fits = {n: iterations_within(n_budget, 20, 1.0, 10.0, 50, 21, 400) for n, n_budget in
+            (("100 s", 100.0), ("99 s", 99.0), ("45 s", 45.0), ("1 s", 1.0))}
+    assert fits["100 s"] == 100  # 80 steps + validations at 50 and 100
+    assert fits["99 s"] == 99  # 79 steps + validations at 50 and 99 (the last)
+    assert fits["45 s"] == 50  # 30 + 10; 51 would add a second validation: 31 + 20
+    assert fits["1 s"] == 21  # not even one step and its validation: the lowest allowed
+    assert iterations_within(100.0, 20, 1.0, 10.0, 50, 21, 60) == 60  # max_iters is the ceiling
+
+
+class _VirtualClock:
+    """``time`` for the trainer: a training step takes 1 s (``slow_from`` on: 2 s) and a
+    validation 5 s of wall clock."""
+
+    def __init__(self, slow_from: int | None = None) -> None:
+        self.now, self.slow_from = 0.0, slow_from
+
+    def step_s(self, step: int) -> float:
+        return 2.0 if self.slow_from is not None and step >= self.slow_from else 1.0
+
+    def perf_counter(self) -> float:
+        return self.now
+
+    @staticmethod
+    def process_time() -> float:
+        return time.process_time()
+
+
+def _on_the_clock(monkeypatch, clock: _VirtualClock) -> None:
+    step, validate = trainer_module.Trainer._train_step, trainer_module.Trainer.validate
+
+    def timed_step(self, batch):
+        clock.now += clock.step_s(self.step + 1)
+        return step(self, batch)
+
+    def timed_validation(self):
+        clock.now += 5.0
+        return validate(self)
+
+    monkeypatch.setattr(trainer_module, "time", clock)
+    monkeypatch.setattr(trainer_module, "plot_curves", lambda *args, **kwargs: None)
+    monkeypatch.setattr(trainer_module.Trainer, "_train_step", timed_step)
+    monkeypatch.setattr(trainer_module.Trainer, "validate", timed_validation)
+
+
+def _budget_config(data: Path, run_dir: Path, max_iters: int = 40, minutes: float = 0.75) -> TrainConfig:
+    return tiny_train_config(
+        data, run_dir, model=ModelConfig(options=dict(TINY_NET)), val_every=10, checkpoint_every=5,
+        schedule=ScheduleConfig(max_iters=max_iters, warmup_iters=1, time_budget_min=minutes),
+    )
+
+
+def test_a_time_budget_shortens_the_run_and_its_decay_and_survives_a_kill(data, tmp_path, monkeypatch):
+    """At step 20 the run has spent 20 s on steps and 10 s on two validations of its 45 s; the
+    other 15 s buy 10 steps and the validation at 30, so it ends there, with the lr decayed to
+    its floor at 30 instead of 40. Killed after that and resumed, it keeps the length."""
+    _on_the_clock(monkeypatch, _VirtualClock())
+    with _one_thread():
+        summary = trainer_module.run_training(_budget_config(data, tmp_path / "straight"))
+    assert summary["iterations"] == 30 and summary["wall_time_s"] == 45.0
+    assert summary["budget"] == {"minutes": 0.75, "iterations": 30, "max_iters": 40, "decided_at_step": 20,
+                                 "seconds_per_step": 1.0, "seconds_per_validation": 5.0}
+    lr = {row["step"]: row["train/lr"] for row in _json_lines(tmp_path / "straight" / "metrics.jsonl")
+          if "train/lr" in row}
+    assert max(lr) == 30 and lr[30] == pytest.approx(1e-3 * (1 - 28 / 29))  # step 30 is index 29
+
+    real_step = trainer_module.Trainer._train_step
+    monkeypatch.setattr(trainer_module.Trainer, "_train_step", lambda self, batch: (
+        (_ for _ in ()).throw(KeyboardInterrupt("killed")) if self.step == 26 else real_step(self, batch)))
+    cfg = _budget_config(data, tmp_path / "killed")
+    with _one_thread(), pytest.raises(KeyboardInterrupt):
+        trainer_module.run_training(cfg)
+    monkeypatch.setattr(trainer_module.Trainer, "_train_step", real_step)
+    cfg.resume = True
+    with _one_thread():
+        resumed = trainer_module.run_training(cfg)
+    assert resumed["iterations"] == 30 and resumed["budget"] == summary["budget"]
+    a = load_file(tmp_path / "straight" / "checkpoints" / "last" / "model.safetensors")
+    b = load_file(tmp_path / "killed" / "checkpoints" / "last" / "model.safetensors")
+    assert [k for k in a if not torch.equal(a[k], b[k])] == []
+
+
+def test_a_time_budget_is_refitted_at_each_validation_when_steps_slow_down(data, tmp_path, monkeypatch):
+    """90 s: at step 20 (30 s spent) 60 s buy steps to 60. Steps take 2 s from step 21, so at
+    the validation at 30 (55 s spent) the 35 s left buy 12 steps and two validations: the end
+    moves to 42, and the validation at 40 (80 s spent) keeps it."""
+    _on_the_clock(monkeypatch, _VirtualClock(slow_from=21))
+    with _one_thread():
+        summary = trainer_module.run_training(_budget_config(data, tmp_path / "run", 100, minutes=1.5))
+    assert summary["iterations"] == 42 and summary["wall_time_s"] == 89.0
+    assert summary["budget"] == {"minutes": 1.5, "iterations": 42, "max_iters": 100, "decided_at_step": 30,
+                                 "seconds_per_step": 2.0, "seconds_per_validation": 5.0}
 
 
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(data, tmp_path, monkeypatch):
