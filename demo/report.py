@@ -59,8 +59,7 @@ def _budget_sentence(budget: dict | None) -> str:
     minutes = f"{budget['minutes']:g}-minute time budget"
     if budget["iterations"] < budget["max_iters"]:
         return (f" The {minutes} cut the run from {budget['max_iters']} to {budget['iterations']} "
-                f"iterations ({measured}): this CPU is slower than the one the demo was tuned on, and "
-                "the model is weaker for it.")
+                f"iterations ({measured}), so the model is weaker than the full schedule's.")
     return f" All {budget['max_iters']} iterations fit its {minutes} ({measured})."
 
 
