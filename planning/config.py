@@ -9,7 +9,7 @@ import yaml
 
 from core.config import require, to_typed
 from core.viewer import RerunConfig
-from planning.task import BED_MOTIONS
+from planning.task import BED_END_TOLERANCE_M, BED_MOTIONS
 
 ROBOT_PROFILES = Path(__file__).resolve().parents[1] / "conf" / "robot"
 
@@ -147,7 +147,7 @@ class PlanConfig:
     costs: CostConfig = field(default_factory=CostConfig)
     search: SearchConfig = field(default_factory=SearchConfig)
     baselines: BaselineConfig = field(default_factory=BaselineConfig)
-    bed_end_tolerance_m: float = 0.5
+    bed_end_tolerance_m: float = BED_END_TOLERANCE_M
     footprint_every_m: float | None = None  # null = a twelfth of the map's longer side
     output_dir: str = "outputs/plan"
     viewer: str = "none"  # none | rerun: the map and the paths to rerun (core/viewer.py)

@@ -37,6 +37,7 @@ from planning.rows import RowError, row_drives
 from planning.types import GoalRegion, Pose, RowDrive
 
 BED_MOTIONS = ("lattice", "row")
+BED_END_TOLERANCE_M = 0.5  # how near its far end working a bed must reach (PlanConfig.bed_end_tolerance_m)
 
 
 class TaskError(ValueError):
@@ -338,7 +339,7 @@ def task_legs(
     grid: SemanticGridMap,
     layout: DetectedLayout | None,
     bed_motion: str,
-    end_tolerance_m: float = 0.5,
+    end_tolerance_m: float = BED_END_TOLERANCE_M,
 ) -> list[Leg]:
     """The legs of a task: one per pose goal, two per worked bed, one to the end.
 
