@@ -5,9 +5,10 @@ As in the paper (section 3.1, mmseg's SegFormer recipe): the learning rate rises
 ``(1 - t)^power`` to ``min_lr`` at ``max_iters``, where ``t`` is the fraction of the decay
 phase done.
 
-With ``time_budget_min`` the run's length is fixed after its first ``BUDGET_PROBE_ITERS``
-iterations from what they and a validation cost (``iterations_within``), so that a slow machine
-trains fewer iterations instead of for longer; the decay then ends at that iteration.
+With ``time_budget_min`` the run's length is set after its first ``BUDGET_PROBE_ITERS``
+iterations, and again after each validation, from what steps and a validation cost
+(``iterations_within``, called by ``engine.trainer``), so that a slow machine trains fewer
+iterations instead of for longer; the decay then ends at that iteration.
 """
 
 from __future__ import annotations
@@ -49,8 +50,8 @@ class ScheduleConfig:
     warmup_ratio: float = 1e-6
     power: float = 1.0
     min_lr: float = 0.0
-    # Wall-clock minutes of the training loop (steps, validations, checkpoints); None: no limit.
-    # It only ever shortens the run (max_iters stays the ceiling) and never its warm-up.
+    # Wall-clock minutes of the training loop; None: no limit. It only ever shortens the run
+    # (max_iters stays the ceiling) and never its warm-up.
     time_budget_min: float | None = None
 
     def __post_init__(self) -> None:

@@ -388,6 +388,7 @@ def _compose(*overrides: str):
         ("dataset.input_size=[100,128]", "dataset.input_size"),
         ("dataset.crop_size=[512,256]", "dataset.crop_size"),  # taller than the 480-row input
         ("schedule.warmup_iters=20000", "schedule.warmup_iters"),
+        ("schedule.time_budget_min=0", "schedule.time_budget_min"),
         ("loss.class_weights=median", "loss.class_weights"),
     ],
 )

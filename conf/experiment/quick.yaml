@@ -11,7 +11,7 @@ dataset:
 schedule:
   max_iters: 1600
   warmup_iters: 20
-  time_budget_min: 12     # the demo's length must not hang on the CPU: a slower one trains fewer iterations (docs/experiments/2026-12-24-demo-time-budget.md)
+  time_budget_min: 12     # the demo's length must not depend on the CPU: a slower one trains fewer iterations (docs/experiments/2026-12-24-demo-time-budget.md)
 val_every: 200
 checkpoint_every: 200
 hydra:
