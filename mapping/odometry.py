@@ -651,6 +651,27 @@ def umeyama(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     return T
 
 
+def unclosed_revisit(
+    poses: np.ndarray, radius_m: float = 1.0, min_travel_m: float = 20.0
+) -> tuple[int, int, float, float] | None:
+    """The first place a trajectory comes back to after driving ``min_travel_m`` or more:
+    ``(i, j, distance, travelled)``, pose ``j`` within ``radius_m`` of the earlier pose ``i``,
+    or None. A tracker that closed no loop there has let the whole way between them drift (the
+    demo's survey: 2-3 cm ATE with its loop closed, 10 cm without)."""
+    centres = np.asarray(poses, np.float64)[:, :3, 3]
+    travel = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(centres, axis=0), axis=1))])
+    for j in range(len(centres)):
+        earlier = np.flatnonzero(travel <= travel[j] - min_travel_m)
+        if not len(earlier):
+            continue
+        gaps = np.linalg.norm(centres[earlier] - centres[j], axis=1)
+        k = int(np.argmin(gaps))
+        if gaps[k] <= radius_m:
+            i = int(earlier[k])
+            return i, j, float(gaps[k]), float(travel[j] - travel[i])
+    return None
+
+
 def frame_points(poses: np.ndarray, arm: float = 1.0) -> np.ndarray:
     """``(4N, 3)``: each camera centre and the tips of its three axes at ``arm`` metres."""
     centres = poses[:, :3, 3]

@@ -37,7 +37,7 @@ from mapping.config import DEFAULT_SEQUENCE, InferRGBDConfig
 from mapping.geometry import backproject
 from mapping.ground import bed_yaw, ground_transform, level_transform, path_plane, ransac_plane, yaw_matrix
 from mapping.live_view import MapView, open_map_view
-from mapping.odometry import KeyframeSelector, RGBDOdometry, trajectory_errors
+from mapping.odometry import KeyframeSelector, RGBDOdometry, trajectory_errors, unclosed_revisit
 from mapping.raster import (
     GridSpec,
     across_bed_weights,
@@ -282,11 +282,21 @@ def replace_with_final_poses(cloud: SemanticCloud, traj: Trajectory, final, work
             "frame,timestamp,state\n" + "".join(f"{i},{t:.6f},{state}\n" for i, t, state in states),
         )
     counters = ("state_counts", "map_resets", "loop_events", "jumps")
-    return {
+    out = {
         **{k: getattr(final, k) for k in counters if hasattr(final, k)},
         "keyframes_moved_to_final_pose": moved,
         "largest_keyframe_shift_m": round(max(shifts, default=0.0), 4),
     }
+    revisit = unclosed_revisit(np.asarray(final.poses)) if getattr(final, "loop_events", 1) == 0 else None
+    if revisit is not None:
+        i, j, gap, travelled = revisit
+        first, again = int(final.indices[i]), int(final.indices[j])
+        log.warning("the drive came back to frame %d's place at frame %d (%.2f m apart, %.0f m driven "
+                    "between) and no loop was closed: the map may be warped along the way between them",
+                    first, again, gap, travelled)
+        out["unclosed_revisit"] = {"frames": [first, again], "distance_m": round(gap, 3),
+                                   "travelled_m": round(travelled, 1)}
+    return out
 
 
 def remove_noise(cloud: SemanticCloud, cfg: InferRGBDConfig, timer: Timer) -> SemanticCloud:

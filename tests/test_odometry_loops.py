@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from core.tum import Intrinsics
-from mapping.odometry import RGBDOdometry, _Keyframe, trajectory_errors
+from mapping.odometry import RGBDOdometry, _Keyframe, trajectory_errors, unclosed_revisit
 from mapping.pipeline import Trajectory, replace_with_final_poses
 from mapping.readers import Frame
 from tests.test_places import pose_at
@@ -186,3 +186,37 @@ def test_loop_closure_off_keeps_the_online_poses(room_frames) -> None:
     np.testing.assert_array_equal(final.poses, online.poses)
     assert all(final.correction(i, P) is None for i, P in zip(online.indices, online.poses))
     assert all(k.gray is None for k in odo.keyframes)  # nothing stored for loops
+
+
+def _drive(xs: np.ndarray) -> np.ndarray:
+    poses = np.repeat(np.eye(4)[None], len(xs), axis=0)
+    poses[:, 0, 3] = xs
+    return poses
+
+
+def test_unclosed_revisit_finds_where_an_out_and_back_drive_returns_by_hand() -> None:
+    """25 m out along x and back, a pose every 5 cm: coming back to x, the drive has gone
+    25 + (25 - x) m, so a place at least 20.02 m of driving earlier (off the 5 cm grid: no
+    ties) lies at x' <= 29.98 - x; the first within 1 m is x = 15.45, over x' = 14.5."""
+    out = np.arange(0, 25.0001, 0.05)
+    i, j, gap, travelled = unclosed_revisit(_drive(np.concatenate([out, out[::-1][1:]])), 1.0, 20.02)
+    assert (round(out[i], 2), round(out[::-1][1:][j - len(out)], 2)) == (14.5, 15.45)
+    assert gap == pytest.approx(0.95) and travelled == pytest.approx(20.05)
+    assert unclosed_revisit(_drive(np.arange(0, 60, 0.05))) is None  # never back
+    assert unclosed_revisit(_drive(np.concatenate([out[:160], out[:160][::-1]]))) is None  # 16 m in all
+
+
+def test_the_map_says_when_the_drive_came_back_and_no_loop_was_closed(caplog) -> None:
+    out = np.arange(0, 25.0001, 0.05)
+    poses = _drive(np.concatenate([out, out[::-1][1:]]))
+    indices = np.arange(len(poses))
+    traj = Trajectory(indices=list(indices), poses=list(poses))
+    final = SimpleNamespace(indices=indices, poses=poses, loop_events=0, correction=lambda i, p: None)
+    info = replace_with_final_poses(SimpleNamespace(chunks=[]), traj, final, None)
+    i, j, gap, travelled = unclosed_revisit(poses)
+    assert info["unclosed_revisit"] == {"frames": [i, j], "distance_m": round(gap, 3),
+                                        "travelled_m": round(travelled, 1)}
+    assert 14 < poses[i, 0, 3] < poses[j, 0, 3] < 16 and gap <= 1.0 and travelled >= 20.0
+    assert "no loop was closed" in caplog.text and f"frame {i}'s place at frame {j}" in caplog.text
+    final.loop_events = 2
+    assert "unclosed_revisit" not in replace_with_final_poses(SimpleNamespace(chunks=[]), traj, final, None)
