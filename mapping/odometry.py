@@ -49,6 +49,7 @@ from typing import Protocol
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from core.tum import Intrinsics
 from mapping.places import PlaceFeatures, PlaceRecognizer
@@ -657,18 +658,18 @@ def unclosed_revisit(
     """The first place a trajectory comes back to after driving ``min_travel_m`` or more:
     ``(i, j, distance, travelled)``, pose ``j`` within ``radius_m`` of the earlier pose ``i``,
     or None. A tracker that closed no loop there has let the whole way between them drift (the
-    demo's survey: 2-3 cm ATE with its loop closed, 10 cm without)."""
+    demo's survey: 2-3 cm ATE with its loop closed, 9.7 cm in the run seen without)."""
     centres = np.asarray(poses, np.float64)[:, :3, 3]
     travel = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(centres, axis=0), axis=1))])
-    for j in range(len(centres)):
-        earlier = np.flatnonzero(travel <= travel[j] - min_travel_m)
-        if not len(earlier):
-            continue
-        gaps = np.linalg.norm(centres[earlier] - centres[j], axis=1)
-        k = int(np.argmin(gaps))
-        if gaps[k] <= radius_m:
-            i = int(earlier[k])
-            return i, j, float(gaps[k]), float(travel[j] - travel[i])
+    # poses driven min_travel_m before pose j: the prefix [0, ends[j]) (travel only grows)
+    ends = np.searchsorted(travel, travel - min_travel_m, side="right")
+    near = cKDTree(centres).query_ball_point(centres, radius_m)  # a search per pose, not all pairs
+    for j in np.flatnonzero(ends > 0):
+        earlier = np.array(sorted(i for i in near[j] if i < ends[j]), int)
+        if len(earlier):
+            gaps = np.linalg.norm(centres[earlier] - centres[j], axis=1)
+            i = int(earlier[np.argmin(gaps)])
+            return i, int(j), float(gaps.min()), float(travel[j] - travel[i])
     return None
 
 
