@@ -381,3 +381,42 @@ def test_ray_floor_skips_rays_that_come_down_only_near_their_point() -> None:
     grid = TerrainGrid(GridSpec((0.0, 0.0), RES, (10, 10)), ray_top=0.25, ray_stop=0.05)
     grid.add(np.array([[0.2, 0.2, 0.24], [0.21, 0.2, 0.22]]), camera=np.array([0.2, 0.2, 0.6]))
     assert np.isinf(grid.ray_floor()).all()
+
+
+def _ray_floor_reference(points, camera, spec: GridSpec, z_top: float, stop: float) -> np.ndarray:
+    """The sampling rule of ``TerrainGrid``'s ray floor, one ray at a time in plain Python."""
+    floor = np.full(spec.shape, np.inf)
+    c = np.asarray(camera, np.float64)
+    x0, y0 = spec.first_cell
+    for p in np.asarray(points, np.float32).astype(np.float64):
+        d = p - c
+        length, horizontal = np.linalg.norm(d), np.hypot(d[0], d[1])
+        if p[2] >= z_top or c[2] <= p[2] or length <= stop or horizontal <= 0:
+            continue
+        t0, t1 = max(0.0, (z_top - c[2]) / d[2]), 1.0 - stop / length
+        if t1 <= t0:
+            continue
+        steps = int((t1 - t0) * horizontal / (0.5 * spec.resolution)) + 1
+        for t in t0 + (t1 - t0) * np.arange(steps + 1) / steps:
+            ix = int(np.floor((c[0] + t * d[0]) / spec.resolution)) - x0
+            iy = int(np.floor((c[1] + t * d[1]) / spec.resolution)) - y0
+            if 0 <= ix < spec.shape[1] and 0 <= iy < spec.shape[0]:
+                floor[iy, ix] = min(floor[iy, ix], c[2] + t * d[2])
+    return floor
+
+
+def test_ray_floor_of_many_rays_matches_one_ray_at_a_time() -> None:
+    """300 rays fanning out from a camera 1.2 m up over a grid that holds only part of them
+    (points beyond its edges, above ``ray_top``, above the camera), in two chunks: the compiled
+    kernel gives the plain per-ray rule's floor exactly, the lower of the two chunks' rays."""
+    rng = np.random.default_rng(4)
+    points = np.column_stack([rng.uniform(-1.0, 4.0, 300), rng.uniform(-0.5, 3.0, 300),
+                              rng.uniform(-0.3, 1.5, 300)]).astype(np.float32)
+    camera = np.array([0.4, 0.3, 1.2])
+    spec = GridSpec((0.0, 0.0), RES, (50, 60))
+    expected = _ray_floor_reference(points, camera, spec, 0.25, 0.05)
+    assert np.isfinite(expected).sum() > 200  # the rays cover a good part of the grid
+    grid = TerrainGrid(spec, ray_top=0.25, ray_stop=0.05)
+    grid.add(points[:150], camera=camera)
+    grid.add(points[150:], camera=camera)
+    np.testing.assert_array_equal(grid.ray_floor(), expected)
