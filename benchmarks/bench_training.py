@@ -137,6 +137,18 @@ def _table_rows() -> list[dict]:
     return out
 
 
+def _budget_note(budget: dict | None) -> str:
+    """What the run's ``schedule.time_budget_min`` did (summary.json's ``budget``), or nothing."""
+    if not budget:
+        return ""
+    cut = budget["iterations"] < budget["max_iters"]
+    what = f"ran {budget['iterations']} of {budget['max_iters']} iterations" if cut else "cut nothing"
+    return (
+        f"; time budget {budget['minutes']:g} min: {what} "
+        f"({budget['seconds_per_step']:.2f} s per step when last fitted, at step {budget['decided_at_step']})"
+    )
+
+
 def _run_rows(label: str, folder: Path) -> list[dict]:
     path = folder / "summary.json"
     if not path.is_file():
@@ -161,7 +173,7 @@ def _run_rows(label: str, folder: Path) -> list[dict]:
             "ours": s["wall_time_s"] / 60,
             "unit": "min",
             "goal": "<= 20" if default else "the whole demo in about 20",
-            "note": "data generation not included",
+            "note": "data generation not included" + _budget_note(s.get("budget")),
         },
     ]
     for name, per in s.get("best_metrics", {}).get("per_class", {}).items():

@@ -57,3 +57,17 @@ def test_machine_line_says_when_the_machine_was_busy() -> None:
     assert machine_line(info) == "CPU (2 cores, 8.0 GiB), no GPU"  # results written before the load was kept
     assert machine_line({**info, "load_average_1min": 0.4}).endswith("load average 0.4 when written")
     assert "busy" in machine_line({**info, "load_average_1min": 3.4})
+
+
+def test_training_rows_say_what_the_time_budget_did() -> None:
+    """A run cut by ``schedule.time_budget_min`` says how far it got; one the budget did not
+    shorten says so; a run without a budget adds nothing."""
+    from benchmarks.bench_training import _budget_note
+
+    budget = {"minutes": 12.0, "iterations": 1200, "max_iters": 1600, "decided_at_step": 1000,
+              "seconds_per_step": 0.5896, "seconds_per_validation": 2.954}
+    assert _budget_note(budget) == (
+        "; time budget 12 min: ran 1200 of 1600 iterations (0.59 s per step when last fitted, at step 1000)"
+    )
+    assert "cut nothing" in _budget_note({**budget, "iterations": 1600})
+    assert _budget_note(None) == ""
