@@ -136,7 +136,15 @@ def _poses_line(metrics: dict, built: SemanticGridMap) -> str:
             text += (f"; {metrics['frames_tracked']} of {metrics['frames_tracked'] + skipped} frames with a "
                      "pose")
     geometry = "on" if meta.get("raster_geometry") else "off"
-    return f"{text}; furrows and poles from geometry (`raster.geometry`) {geometry}."
+    text = f"{text}; furrows and poles from geometry (`raster.geometry`) {geometry}."
+    revisit = metrics.get("tracking", {}).get("unclosed_revisit")
+    if revisit:  # mapping.odometry.unclosed_revisit: the likeliest cause of a warped map
+        first, again = revisit["frames"]
+        gap, travelled = revisit["distance_m"], revisit["travelled_m"]
+        text += (f" **No loop was closed**, although the drive came back to frame {first}'s place at frame "
+                 f"{again} ({gap:.2f} m apart, {travelled:.0f} m driven between): the map may be warped "
+                 "between them; a rerun may close it (docs/mapping.md, \"A return without a loop\").")
+    return text
 
 
 def _quality_row(label: str, metrics: dict, names: list[str]) -> list[str]:

@@ -230,6 +230,11 @@ def test_the_map_section_names_its_poses_and_geometry() -> None:
     assert "TRUE poses" in given and "`raster.geometry`) on" in given
     estimated = _poses_line({"trajectory": {"ate_rmse_m": 0.1234}}, grid({"poses": "orbslam3"}))
     assert "estimated (orbslam3)" in estimated and "0.123 m" in estimated and ") off" in estimated
+    assert "loop" not in estimated
+    revisit = {"frames": [261, 701], "distance_m": 0.941, "travelled_m": 20.0}
+    unclosed = _poses_line({"tracking": {"unclosed_revisit": revisit}}, grid({"poses": "orbslam3"}))
+    assert ("**No loop was closed**, although the drive came back to frame 261's place at frame 701 "
+            "(0.94 m apart, 20 m driven between)") in unclosed
 
 
 def test_the_report_points_to_the_live_view_when_there_is_one(tiny_run):
