@@ -143,7 +143,8 @@ def _poses_line(metrics: dict, built: SemanticGridMap) -> str:
         gap, travelled = revisit["distance_m"], revisit["travelled_m"]
         text += (f" **No loop was closed**, although the drive came back to frame {first}'s place at frame "
                  f"{again} ({gap:.2f} m apart, {travelled:.0f} m driven between): the map may be warped "
-                 "between them; a rerun may close it (docs/mapping.md, \"A return without a loop\").")
+                 "between them; a rerun may close it (docs/mapping.md, \"ORB-SLAM3 poses\": a return "
+                 "without a loop).")
     return text
 
 
