@@ -137,7 +137,11 @@ def _poses_line(metrics: dict, built: SemanticGridMap) -> str:
                      "pose")
     geometry = "on" if meta.get("raster_geometry") else "off"
     text = f"{text}; furrows and poles from geometry (`raster.geometry`) {geometry}."
-    revisit = metrics.get("tracking", {}).get("unclosed_revisit")
+    tracking = metrics.get("tracking", {})
+    if tracking.get("attempts", 1) > 1:  # mapping.pipeline.track_and_fuse
+        text += (f" Tracked {tracking['attempts']} times: a run before the kept one closed no loop "
+                 "(`poses.orbslam_retries`).")
+    revisit = tracking.get("unclosed_revisit")
     if revisit:  # mapping.odometry.unclosed_revisit: the likeliest cause of a warped map
         first, again = revisit["frames"]
         gap, travelled = revisit["distance_m"], revisit["travelled_m"]

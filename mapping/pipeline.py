@@ -196,6 +196,62 @@ def fuse_sequence(
     return cloud, traj, info
 
 
+def make_mapper(
+    cfg: InferRGBDConfig, seq: RGBDSequence, source: SemanticSource, timer: Timer
+) -> OnlineMapper | None:
+    """A fresh ``OnlineMapper`` when ``online.enabled``, else None (the batch job fuses a cloud)."""
+    if not cfg.online.enabled:
+        return None
+    from mapping.online import OnlineMapper  # it builds on this module's steps
+
+    return OnlineMapper(seq.intrinsics, source, cfg, depth_intrinsics=seq.depth_intrinsics, timer=timer)
+
+
+def track_and_fuse(
+    seq: RGBDSequence,
+    source: SemanticSource,
+    cfg: InferRGBDConfig,
+    *,
+    timer: Timer,
+    mode: str,
+    with_features: bool,
+    work_dir: Path,
+    view: MapView | None = None,
+) -> tuple[SemanticCloud, Trajectory, dict, OnlineMapper | None]:
+    """``fuse_sequence`` (into a fresh ``make_mapper``), run again up to ``poses.orbslam_retries``
+    times while ORB-SLAM3 closed no loop on a drive that came back (``tracking.unclosed_revisit``).
+
+    ORB-SLAM3's threads race, so the same frames tracked again often close the loop one run
+    missed; the built-in odometry is deterministic and runs once. The last attempt is kept. Its
+    stage times go to ``timer``, the earlier attempts' wall time to ``discarded_attempts``; only
+    the first attempt is shown live in ``view`` (its ``finish`` shows the kept one's map)."""
+    retries = cfg.poses.orbslam_retries if mode == "orbslam3" else 0
+    missed: list[dict] = []
+    for attempt in range(retries + 1):
+        attempt_timer, started = Timer(), time.perf_counter()
+        mapper = make_mapper(cfg, seq, source, attempt_timer)
+        cloud, traj, info = fuse_sequence(
+            seq, source, cfg, timer=attempt_timer, mode=mode, with_features=with_features,
+            work_dir=work_dir, mapper=mapper, view=view if attempt == 0 else None,
+        )
+        revisit = info.get("tracking", {}).get("unclosed_revisit")
+        if revisit is None or attempt == retries:
+            break
+        missed.append(revisit)
+        timer.seconds["discarded_attempts"] = (
+            timer.seconds.get("discarded_attempts", 0.0) + time.perf_counter() - started
+        )
+        log.warning("no loop closed between frames %d and %d: tracking the sequence again (retry %d of %d, "
+                    "poses.orbslam_retries)", *revisit["frames"], attempt + 1, retries)
+    for stage, seconds in attempt_timer.seconds.items():
+        timer.seconds[stage] = timer.seconds.get(stage, 0.0) + seconds
+    if "tracking" in info:
+        info["tracking"]["attempts"] = attempt + 1
+        if missed:
+            info["tracking"]["unclosed_in_discarded_attempts"] = missed
+    return cloud, traj, info, mapper
+
+
 def _fuse_frames(
     seq: RGBDSequence,
     source: SemanticSource,
@@ -659,14 +715,8 @@ def run(cfg: InferRGBDConfig, *, default_sequence: DefaultSequence | None = None
     )
     view = open_map_view(cfg, out_dir, seq, source, timer)  # a bad recording path stops here
     with_features = cfg.raster.method == "features"
-    mapper = None
-    if cfg.online.enabled:
-        from mapping.online import OnlineMapper  # it builds on this module's steps
-
-        mapper = OnlineMapper(seq.intrinsics, source, cfg, depth_intrinsics=seq.depth_intrinsics, timer=timer)
-    cloud, traj, info = fuse_sequence(
-        seq, source, cfg, timer=timer, mode=mode, with_features=with_features, work_dir=out_dir,
-        mapper=mapper, view=view,
+    cloud, traj, info, mapper = track_and_fuse(
+        seq, source, cfg, timer=timer, mode=mode, with_features=with_features, work_dir=out_dir, view=view
     )
     if mapper is not None:
         online = mapper.render()
