@@ -61,7 +61,9 @@ def machine_line(info: dict | None = None) -> str:
     line = f"{info['cpu']} ({info['cores']} cores, {info['memory_gib']} GiB), {gpu}"
     load = info.get("load_average_1min")
     if load is not None:
-        busy = " (busy: other jobs ran beside it)" if load > 0.75 * info["cores"] else ""
+        # the load includes the benchmark's own threads (ORB-SLAM3, training): busy is not proof of
+        # other jobs; benchmarks that care note the load at their start
+        busy = " (busy: by the benchmark itself or by other jobs)" if load > 0.75 * info["cores"] else ""
         line += f"; load average {load:.1f} when written{busy}"
     return line
 

@@ -56,7 +56,9 @@ def test_machine_line_says_when_the_machine_was_busy() -> None:
     info = {"cpu": "CPU", "cores": 2, "memory_gib": 8.0, "gpu": None}
     assert machine_line(info) == "CPU (2 cores, 8.0 GiB), no GPU"  # results written before the load was kept
     assert machine_line({**info, "load_average_1min": 0.4}).endswith("load average 0.4 when written")
-    assert "busy" in machine_line({**info, "load_average_1min": 3.4})
+    assert machine_line({**info, "load_average_1min": 3.4}).endswith(
+        "load average 3.4 when written (busy: by the benchmark itself or by other jobs)"
+    )
 
 
 def test_training_rows_say_what_the_time_budget_did() -> None:
