@@ -89,7 +89,7 @@ def run_figures(metrics: dict, timings: dict) -> dict:
         "frames": frames,
         "frames_per_s": frames / busy if busy > 0 else None,
         "loop_events": metrics.get("tracking", {}).get("loop_events"),
-        "orbslam_runs": metrics.get("tracking", {}).get("runs", {}).get("count", 1),
+        "attempts": metrics.get("tracking", {}).get("attempts", 1),
         "jumps": metrics.get("tracking", {}).get("jumps"),
     }
 
@@ -103,14 +103,13 @@ def sequence_rows(seq: Sequence, runs: list[dict], reference_miou: float | None)
     ates = [r["ate_m"] for r in runs]
     within = sum(a <= seq.ate_goal_m for a in ates)
     worst, rpe = _spread([r["ate_max_m"] for r in runs]), _spread([r["rpe_mm_per_frame"] for r in runs])
-    tracked = sorted({r.get("orbslam_runs", 1) for r in runs})  # poses.orbslam_runs
+    retracked = sum(r.get("attempts", 1) > 1 for r in runs)  # poses.orbslam_retries
     rows = [{
         "measure": f"{seq.name}: ATE RMSE, median of {len(runs)} runs",
         "ours": 100 * statistics.median(ates), "unit": "cm", "reference": None, "reference_name": "-",
         "ratio": None, "goal": f"<= {100 * seq.ate_goal_m:g} cm",
         "note": f"runs: {_spread(ates, 100)} cm; {within}/{len(runs)} within the goal; max error per run "
-                f"{worst} m; RPE {rpe} mm/frame; each mapped with the most agreeing of "
-                f"{'/'.join(map(str, tracked))} ORB-SLAM3 runs (poses.orbslam_runs)",
+                f"{worst} m; RPE {rpe} mm/frame; tracked again (no loop closed) in {retracked}/{len(runs)}",
     }]
     mious = [r["miou"] for r in runs if r["miou"] is not None]
     if mious and reference_miou is not None:

@@ -26,7 +26,7 @@ poses:
   vocabulary: null          # orbslam3: DBoW2 text vocabulary; null = $PYORBSLAM3_VOCAB, then the package cache (python -m mapping.vocabulary builds one)
   orbslam_settings: null    # orbslam3: an ORB-SLAM3 1.0 settings file; null = written from the sequence's intrinsics
   loop_closing: true        # orbslam3: ORB-SLAM3's loop closer; off crashed ORB-SLAM3 here, on can join identical beds (docs/experiments/2026-12-16-orbslam3.md)
-  orbslam_runs: 3           # orbslam3: track this often, map with the run that agrees most with the others; 1 = one pass (docs/mapping.md)
+  orbslam_retries: 1        # orbslam3: track again (at most this often) when no loop closed on a drive that came back (docs/mapping.md)
 
 semantics:
   source: auto              # auto | labels | checkpoint | bundle | none

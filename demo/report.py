@@ -138,10 +138,9 @@ def _poses_line(metrics: dict, built: SemanticGridMap) -> str:
     geometry = "on" if meta.get("raster_geometry") else "off"
     text = f"{text}; furrows and poles from geometry (`raster.geometry`) {geometry}."
     tracking = metrics.get("tracking", {})
-    runs = tracking.get("runs")
-    if runs:  # mapping.tracking_runs.pick_run
-        text += (f" ORB-SLAM3 tracked the survey {runs['count']} times; run {runs['kept'] + 1}, the one that "
-                 "agrees most with the others, was mapped (`poses.orbslam_runs`).")
+    if tracking.get("attempts", 1) > 1:  # mapping.pipeline.track_and_fuse
+        text += (f" Tracked {tracking['attempts']} times: a run before the kept one closed no loop "
+                 "(`poses.orbslam_retries`).")
     revisit = tracking.get("unclosed_revisit")
     if revisit:  # mapping.odometry.unclosed_revisit: the likeliest cause of a warped map
         first, again = revisit["frames"]

@@ -61,10 +61,10 @@ class PosesConfig:
     # ORB-SLAM3's loop closer, on as ORB-SLAM3 is built to run: off (loopClosing: 0) crashed it
     # here, and on greenhouse rows it can join different, identical beds (docs/experiments)
     loop_closing: bool = True
-    # ORB-SLAM3 tracks the frames this often and the run that agrees most with the others is
-    # mapped (mapping/tracking_runs.py): its threads race, and now and then one run is worse
-    # (docs/experiments/2026-12-24-orbslam3-runs.md); 1: track and fuse in one pass
-    orbslam_runs: int = 3
+    # tracks the sequence again when ORB-SLAM3 closed no loop on a drive that came back
+    # (tracking.unclosed_revisit): its threads race, so another run of the same frames often
+    # closes the loop one missed (docs/experiments/2026-12-24-orbslam3-retrack.md)
+    orbslam_retries: int = 1
 
     def __post_init__(self) -> None:
         require(
@@ -85,7 +85,7 @@ class PosesConfig:
             self.odometry_loop_place_candidates >= 0, "poses.odometry_loop_place_candidates", "must be >= 0"
         )
         require(self.odometry_loop_max_drift > 0, "poses.odometry_loop_max_drift", "must be positive")
-        require(self.orbslam_runs >= 1, "poses.orbslam_runs", "must be >= 1")
+        require(self.orbslam_retries >= 0, "poses.orbslam_retries", "must be >= 0")
 
 
 @dataclass

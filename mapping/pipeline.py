@@ -48,7 +48,6 @@ from mapping.raster import (
 from mapping.readers import RGBDSequence, open_sequence
 from mapping.semantics import SemanticSource, make_source
 from mapping.terrain import TerrainGrid, fuse_terrain, network_log_posterior
-from mapping.tracking_runs import best_of_runs
 
 if TYPE_CHECKING:  # mapping.online builds on this module
     from mapping.online import OnlineMapper
@@ -169,17 +168,17 @@ def fuse_sequence(
     cfg: InferRGBDConfig,
     *,
     timer: Timer,
-    tracker,
+    mode: str,
     with_features: bool,
     work_dir: Path,
     mapper: OnlineMapper | None = None,
     view: MapView | None = None,
 ) -> tuple[SemanticCloud, Trajectory, dict]:
-    """Stream the frames: pose (``tracker``, from ``make_tracker``; None: the given poses),
-    keyframe decision, semantics, back-projection, fusion; then, for a tracker that optimizes
-    after the run (ORB-SLAM3), move every fused keyframe to its final pose.
+    """Stream the frames: pose, keyframe decision, semantics, back-projection, fusion; then, for
+    ORB-SLAM3, move every fused keyframe to its final (loop-closed, bundle-adjusted) pose.
     With ``mapper`` the keyframes go into its running sums instead (the cloud stays empty; what
     it summed keeps the online poses)."""
+    tracker = make_tracker(seq, cfg, mode, work_dir)
     try:
         cloud, traj, skipped = _fuse_frames(seq, source, cfg, timer, tracker, with_features, mapper, view)
         if mapper is not None:
@@ -219,31 +218,37 @@ def track_and_fuse(
     work_dir: Path,
     view: MapView | None = None,
 ) -> tuple[SemanticCloud, Trajectory, dict, OnlineMapper | None]:
-    """``fuse_sequence`` into a fresh ``make_mapper``, with the poses of ``mode``.
+    """``fuse_sequence`` (into a fresh ``make_mapper``), run again up to ``poses.orbslam_retries``
+    times while ORB-SLAM3 closed no loop on a drive that came back (``tracking.unclosed_revisit``).
 
-    With ORB-SLAM3 and ``poses.orbslam_runs`` > 1 the frames are first tracked that many times
-    (``mapping.tracking_runs.best_of_runs``, timed as ``poses``) and the run kept is replayed
-    into the frame loop; with one run, or the built-in odometry (deterministic), frames are
-    tracked and fused in the same pass, as on the robot."""
-    mapper = make_mapper(cfg, seq, source, timer)
-    runs = cfg.poses.orbslam_runs if mode == "orbslam3" else 1
-    runs_info = None
-    if runs > 1:
-        indices = _frame_indices(cfg, len(seq))
-        with timer("poses"):
-            kept, runs_info = best_of_runs(
-                lambda: make_tracker(seq, cfg, mode, work_dir), lambda: seq.frames(indices), len(indices),
-                runs,
-            )
-        tracker = kept.replay()
-    else:
-        tracker = make_tracker(seq, cfg, mode, work_dir)
-    cloud, traj, info = fuse_sequence(
-        seq, source, cfg, timer=timer, tracker=tracker, with_features=with_features, work_dir=work_dir,
-        mapper=mapper, view=view,
-    )
-    if runs_info is not None:
-        info["tracking"]["runs"] = runs_info
+    ORB-SLAM3's threads race, so the same frames tracked again often close the loop one run
+    missed; the built-in odometry is deterministic and runs once. The last attempt is kept. Its
+    stage times go to ``timer``, the earlier attempts' wall time to ``discarded_attempts``; only
+    the first attempt is shown live in ``view`` (its ``finish`` shows the kept one's map)."""
+    retries = cfg.poses.orbslam_retries if mode == "orbslam3" else 0
+    missed: list[dict] = []
+    for attempt in range(retries + 1):
+        attempt_timer, started = Timer(), time.perf_counter()
+        mapper = make_mapper(cfg, seq, source, attempt_timer)
+        cloud, traj, info = fuse_sequence(
+            seq, source, cfg, timer=attempt_timer, mode=mode, with_features=with_features,
+            work_dir=work_dir, mapper=mapper, view=view if attempt == 0 else None,
+        )
+        revisit = info.get("tracking", {}).get("unclosed_revisit")
+        if revisit is None or attempt == retries:
+            break
+        missed.append(revisit)
+        timer.seconds["discarded_attempts"] = (
+            timer.seconds.get("discarded_attempts", 0.0) + time.perf_counter() - started
+        )
+        log.warning("no loop closed between frames %d and %d: tracking the sequence again (retry %d of %d, "
+                    "poses.orbslam_retries)", *revisit["frames"], attempt + 1, retries)
+    for stage, seconds in attempt_timer.seconds.items():
+        timer.seconds[stage] = timer.seconds.get(stage, 0.0) + seconds
+    if "tracking" in info:
+        info["tracking"]["attempts"] = attempt + 1
+        if missed:
+            info["tracking"]["unclosed_in_discarded_attempts"] = missed
     return cloud, traj, info, mapper
 
 

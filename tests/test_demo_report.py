@@ -235,10 +235,9 @@ def test_the_map_section_names_its_poses_and_geometry() -> None:
     unclosed = _poses_line({"tracking": {"unclosed_revisit": revisit}}, grid({"poses": "orbslam3"}))
     assert ("**No loop was closed**, although the drive came back to frame 261's place at frame 701 "
             "(0.94 m apart, 20 m driven between)") in unclosed
-    assert "tracked the survey" not in unclosed
-    runs = _poses_line({"tracking": {"runs": {"count": 3, "kept": 1}}}, grid({"poses": "orbslam3"}))
-    assert "ORB-SLAM3 tracked the survey 3 times; run 2, the one that agrees most" in runs
-    assert "No loop" not in runs
+    assert "Tracked" not in unclosed
+    retried = _poses_line({"tracking": {"attempts": 2}}, grid({"poses": "orbslam3"}))
+    assert "Tracked 2 times: a run before the kept one closed no loop" in retried and "No loop" not in retried
 
 
 def test_the_report_points_to_the_live_view_when_there_is_one(tiny_run):

@@ -333,9 +333,6 @@ def test_infer_rgbd_maps_on_orbslam3_final_poses(orbslam3, shared_data, tmp_path
     assert m["frames_tracked"] + m["skipped"]["no_pose"] + m["skipped"]["empty_depth"] == 80
     assert 3 <= m["tracking"]["keyframes_moved_to_final_pose"] <= m["keyframes"]
     assert m["trajectory"]["ate_rmse_m"] < 0.03
-    runs = m["tracking"]["runs"]  # poses.orbslam_runs: three runs, the kept one replayed
-    assert runs["count"] == 3 and 0 <= runs["kept"] < 3 and len(runs["mean_disagreement_m"]) == 3
-    assert max(runs["mean_disagreement_m"]) < 0.05  # the runs agree to centimetres on 7-Scenes
     states = (result.out_dir / "tracking_states.csv").read_text().splitlines()
     assert states[0] == "frame,timestamp,state" and len(states) == 81
     assert (result.out_dir / "orbslam3" / "orbslam3_CameraTrajectory.txt").is_file()
