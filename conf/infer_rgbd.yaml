@@ -54,6 +54,7 @@ align:
   level_radius: 4.0         # m: the path points this near the camera fit its plane
   level_max_tilt_deg: 2.0   # a keyframe tilted more against the median is left as it is
   level_max_offset_m: 0.1   # ... or off in height by more
+  level_max_path_tilt_deg: 0.75  # a median path plane tilted more against the ground is a pose error: levelled flat (docs/experiments/2026-12-24-path-tilt.md)
 
 raster:
   resolution: 0.05          # d0

@@ -142,10 +142,13 @@ class AlignConfig:
     level_radius: float = 4.0  # m: the path points this near the camera (horizontally) fit its plane
     level_max_tilt_deg: float = 2.0  # a keyframe tilted more against the reference is left as it is
     level_max_offset_m: float = 0.1  # ... or off in height by more
+    # a median path plane tilted more against the ground is a pose error: flat (measured on ORB-SLAM3
+    # runs: 0.07-0.48 deg normal, 1.15-1.81 deg in runs that lost 0.13-0.17 mIoU; docs/experiments)
+    level_max_path_tilt_deg: float = 0.75
 
     def __post_init__(self) -> None:
         require(self.ransac_threshold > 0, "align.ransac_threshold", "must be positive")
-        for key in ("level_radius", "level_max_tilt_deg", "level_max_offset_m"):
+        for key in ("level_radius", "level_max_tilt_deg", "level_max_offset_m", "level_max_path_tilt_deg"):
             require(getattr(self, key) > 0, f"align.{key}", "must be positive")
         require(self.ransac_iterations >= 1, "align.ransac_iterations", "must be >= 1")
         require(self.sample_points >= 1000, "align.sample_points", "must be >= 1000")

@@ -75,7 +75,7 @@ def test_the_batch_map_levels_the_tilted_keyframe_onto_the_others() -> None:
     keyframes = [_keyframe(k, tilt_deg=1.0 if k == 2 else 0.0) for k in range(5)]
     cloud = SemanticCloud([c for c, _ in keyframes])
     traj = Trajectory(list(range(5)), [0.1 * k for k in range(5)], [p for _, p in keyframes], list(range(5)))
-    reference = reference_path_plane(cloud, traj, np.eye(4), GREENHOUSE, 4.0)
+    reference = reference_path_plane(cloud, traj, np.eye(4), GREENHOUSE, 4.0, 0.75)
     np.testing.assert_allclose(reference, [0.0, 0.0, 0.0], atol=1e-3)  # the median: the flat ones
     info = {"yaw_rad": None, "path_plane": reference}
     cfg = InferRGBDConfig()
@@ -92,6 +92,20 @@ def test_the_batch_map_levels_the_tilted_keyframe_onto_the_others() -> None:
     np.testing.assert_array_equal(kept.chunks[2].points, cloud.chunks[2].points)
 
 
+def test_a_drive_whose_path_tilts_too_much_is_levelled_onto_the_ground(caplog) -> None:
+    """Every keyframe rolled 1 deg and lifted 1 cm: the median plane is z = tan(1 deg) y + 0.01.
+    Within a 2 deg bound it is the reference; beyond a 0.75 deg bound it is a pose error, and the
+    reference is the ground's orientation at the median's height."""
+    keyframes = [_keyframe(k, tilt_deg=1.0) for k in range(5)]
+    cloud = SemanticCloud([c for c, _ in keyframes])
+    traj = Trajectory(list(range(5)), [0.1 * k for k in range(5)], [p for _, p in keyframes], list(range(5)))
+    tilted = reference_path_plane(cloud, traj, np.eye(4), GREENHOUSE, 4.0, 2.0)
+    np.testing.assert_allclose(tilted, [0.0, np.tan(np.radians(1.0)), 0.01], atol=1e-3)
+    flat = reference_path_plane(cloud, traj, np.eye(4), GREENHOUSE, 4.0, 0.75)
+    assert flat[:2] == [0.0, 0.0] and flat[2] == pytest.approx(tilted[2])
+    assert "tilts 1.00 deg against the map's ground" in caplog.text
+
+
 def test_no_paved_path_nothing_to_level() -> None:
     chunk, pose = _keyframe(0, tilt_deg=1.0)
     chunk.scores[:] = 0.0
@@ -102,7 +116,9 @@ def test_no_paved_path_nothing_to_level() -> None:
     np.testing.assert_array_equal(chunk.points, before)
 
 
-@pytest.mark.parametrize("key", ["level_radius", "level_max_tilt_deg", "level_max_offset_m"])
+@pytest.mark.parametrize(
+    "key", ["level_radius", "level_max_tilt_deg", "level_max_offset_m", "level_max_path_tilt_deg"]
+)
 def test_levelling_limits_must_be_positive(key: str) -> None:
     from core.config import ConfigError, to_typed
 
