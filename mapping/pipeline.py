@@ -430,14 +430,15 @@ def reference_path_plane(
     table: ClassTable,
     radius: float,
     max_tilt_deg: float,
-) -> list[float] | None:
+) -> tuple[list[float] | None, float | None]:
     """The median of the keyframes' path planes in the map frame ``T`` (``align.level_keyframes``):
-    the drive's one paved path, against which each keyframe is levelled. Every k-th keyframe,
-    ``REFERENCE_KEYFRAMES`` at most, gives a plane. None without any.
+    the drive's one paved path, against which each keyframe is levelled, and the median's tilt
+    against the map's ground in degrees. Every k-th keyframe, ``REFERENCE_KEYFRAMES`` at most,
+    gives a plane. ``(None, None)`` without any.
 
-    A median tilted more than ``max_tilt_deg`` against the map's ground (``align.
-    level_max_path_tilt_deg``) is taken for a pose error, not the path's slope: it is laid flat,
-    at its height, so that the keyframes are levelled onto the ground's orientation."""
+    A median tilted more than ``max_tilt_deg`` (``align.level_max_path_tilt_deg``) is taken for a
+    pose error, not the path's slope: it is laid flat, at its height, so that the keyframes are
+    levelled onto the ground's orientation."""
     path = path_class(table)
     poses = dict(zip(traj.indices, traj.poses))
     chunks = [c for c in cloud.chunks if c.keyframe in poses]
@@ -447,15 +448,15 @@ def reference_path_plane(
     ]
     planes = [p for p in planes if p is not None]
     if not planes:
-        return None
+        return None, None
     a, b, d = np.median(np.array(planes), axis=0).tolist()
     tilt = float(np.degrees(np.arctan(np.hypot(a, b))))
     if tilt > max_tilt_deg:
         log.warning("the keyframes' paved path tilts %.2f deg against the map's ground (more than "
                     "align.level_max_path_tilt_deg=%.2f): taken for a pose error, keyframes levelled "
                     "onto the ground's orientation", tilt, max_tilt_deg)
-        return [0.0, 0.0, d]
-    return [a, b, d]
+        return [0.0, 0.0, d], tilt
+    return [a, b, d], tilt
 
 
 def level_keyframe(
@@ -509,9 +510,12 @@ def alignment(
                 T = yaw_matrix(theta) @ T
         if cfg.align.level_keyframes:
             radius = cfg.align.level_radius
-            info["path_plane"] = reference_path_plane(
+            info["path_plane"], tilt = reference_path_plane(
                 cloud, traj, T, source.class_table, radius, cfg.align.level_max_path_tilt_deg
             )
+            if tilt is not None:
+                info["path_plane_tilt_deg"] = round(tilt, 3)
+                info["path_plane_laid_flat"] = tilt > cfg.align.level_max_path_tilt_deg
     return T, info
 
 

@@ -75,8 +75,9 @@ def test_the_batch_map_levels_the_tilted_keyframe_onto_the_others() -> None:
     keyframes = [_keyframe(k, tilt_deg=1.0 if k == 2 else 0.0) for k in range(5)]
     cloud = SemanticCloud([c for c, _ in keyframes])
     traj = Trajectory(list(range(5)), [0.1 * k for k in range(5)], [p for _, p in keyframes], list(range(5)))
-    reference = reference_path_plane(cloud, traj, np.eye(4), GREENHOUSE, 4.0, 0.75)
+    reference, tilt = reference_path_plane(cloud, traj, np.eye(4), GREENHOUSE, 4.0, 0.75)
     np.testing.assert_allclose(reference, [0.0, 0.0, 0.0], atol=1e-3)  # the median: the flat ones
+    assert tilt < 0.05
     info = {"yaw_rad": None, "path_plane": reference}
     cfg = InferRGBDConfig()
     cfg.raster.geometry = False
@@ -99,10 +100,11 @@ def test_a_drive_whose_path_tilts_too_much_is_levelled_onto_the_ground(caplog) -
     keyframes = [_keyframe(k, tilt_deg=1.0) for k in range(5)]
     cloud = SemanticCloud([c for c, _ in keyframes])
     traj = Trajectory(list(range(5)), [0.1 * k for k in range(5)], [p for _, p in keyframes], list(range(5)))
-    tilted = reference_path_plane(cloud, traj, np.eye(4), GREENHOUSE, 4.0, 2.0)
+    tilted, tilt = reference_path_plane(cloud, traj, np.eye(4), GREENHOUSE, 4.0, 2.0)
     np.testing.assert_allclose(tilted, [0.0, np.tan(np.radians(1.0)), 0.01], atol=1e-3)
-    flat = reference_path_plane(cloud, traj, np.eye(4), GREENHOUSE, 4.0, 0.75)
-    assert flat[:2] == [0.0, 0.0] and flat[2] == pytest.approx(tilted[2])
+    assert tilt == pytest.approx(1.0, abs=0.05)
+    flat, same = reference_path_plane(cloud, traj, np.eye(4), GREENHOUSE, 4.0, 0.75)
+    assert flat[:2] == [0.0, 0.0] and flat[2] == pytest.approx(tilted[2]) and same == tilt
     assert "tilts 1.00 deg against the map's ground" in caplog.text
 
 
