@@ -143,7 +143,7 @@ class AlignConfig:
     level_max_tilt_deg: float = 2.0  # a keyframe tilted more against the reference is left as it is
     level_max_offset_m: float = 0.1  # ... or off in height by more
     # a median path plane tilted more against the ground is a pose error: flat (measured on ORB-SLAM3
-    # runs: 0.07-0.48 deg normal, 1.15-1.81 deg in runs that lost 0.13-0.17 mIoU; docs/experiments)
+    # runs: 0.07-0.48 deg normal, 1.16-1.81 deg in runs that lost 0.13-0.17 mIoU; docs/experiments)
     level_max_path_tilt_deg: float = 0.75
 
     def __post_init__(self) -> None:

@@ -114,7 +114,10 @@ class MapView:
         # mapping.pipeline imports this module: its steps are imported when first used
         from mapping.pipeline import Timer, alignment, rasterize
 
-        cfg = replace(self.cfg, align=replace(self.cfg.align, sample_points=PROVISIONAL_SAMPLE))
+        # no path plane: a provisional grid is not levelled (and its plane would warn on every grid)
+        cfg = replace(
+            self.cfg, align=replace(self.cfg.align, sample_points=PROVISIONAL_SAMPLE, level_keyframes=False)
+        )
         try:
             T, _ = alignment(self.sample, traj, self.source, cfg=cfg, timer=Timer())
             classes, spec, _ = rasterize(self.sample.transformed(T), self.source, cfg, Timer())
