@@ -141,6 +141,11 @@ def _poses_line(metrics: dict, built: SemanticGridMap) -> str:
     if tracking.get("attempts", 1) > 1:  # mapping.pipeline.track_and_fuse
         text += (f" Tracked {tracking['attempts']} times: a run before the kept one closed no loop "
                  "(`poses.orbslam_retries`).")
+    alignment = metrics.get("alignment", {})
+    if alignment.get("path_plane_laid_flat"):  # mapping.pipeline.reference_path_plane
+        text += (f" The paved path's median plane tilted {alignment['path_plane_tilt_deg']:.2f} deg against "
+                 "the ground, taken for a pose error: keyframes were levelled flat "
+                 "(`align.level_max_path_tilt_deg`).")
     revisit = tracking.get("unclosed_revisit")
     if revisit:  # mapping.odometry.unclosed_revisit: the likeliest cause of a warped map
         first, again = revisit["frames"]

@@ -236,6 +236,12 @@ def test_the_map_section_names_its_poses_and_geometry() -> None:
     assert ("**No loop was closed**, although the drive came back to frame 261's place at frame 701 "
             "(0.94 m apart, 20 m driven between)") in unclosed
     assert "Tracked" not in unclosed
+    assert "laid flat" not in unclosed and "levelled flat" not in unclosed
+    tilted = {"alignment": {"path_plane_tilt_deg": 1.388, "path_plane_laid_flat": True}}
+    flat = _poses_line(tilted, grid({"poses": "orbslam3"}))
+    assert "median plane tilted 1.39 deg against the ground, taken for a pose error" in flat
+    level = {"alignment": {"path_plane_tilt_deg": 0.3, "path_plane_laid_flat": False}}
+    assert "tilted" not in _poses_line(level, grid({"poses": "orbslam3"}))
     retried = _poses_line({"tracking": {"attempts": 2}}, grid({"poses": "orbslam3"}))
     assert "Tracked 2 times: a run before the kept one closed no loop" in retried and "No loop" not in retried
 
