@@ -92,6 +92,7 @@ def run_figures(metrics: dict, timings: dict) -> dict:
         "attempts": metrics.get("tracking", {}).get("attempts", 1),
         "path_laid_flat": metrics.get("alignment", {}).get("path_plane_laid_flat", False),
         "jumps": metrics.get("tracking", {}).get("jumps"),
+        "excursions_repaired": metrics.get("tracking", {}).get("excursions_repaired", 0),
     }
 
 
@@ -106,13 +107,15 @@ def sequence_rows(seq: Sequence, runs: list[dict], reference_miou: float | None)
     worst, rpe = _spread([r["ate_max_m"] for r in runs]), _spread([r["rpe_mm_per_frame"] for r in runs])
     retracked = sum(r.get("attempts", 1) > 1 for r in runs)  # poses.orbslam_retries
     flat = sum(r.get("path_laid_flat", False) for r in runs)  # align.level_max_path_tilt_deg
+    repaired = [r.get("excursions_repaired", 0) for r in runs]  # mapping.orbslam.repair_excursions
     rows = [{
         "measure": f"{seq.name}: ATE RMSE, median of {len(runs)} runs",
         "ours": 100 * statistics.median(ates), "unit": "cm", "reference": None, "reference_name": "-",
         "ratio": None, "goal": f"<= {100 * seq.ate_goal_m:g} cm",
         "note": f"runs: {_spread(ates, 100)} cm; {within}/{len(runs)} within the goal; max error per run "
                 f"{worst} m; RPE {rpe} mm/frame; tracked again (no loop closed) in {retracked}/{len(runs)}; "
-                f"path plane laid flat in {flat}/{len(runs)}",
+                f"path plane laid flat in {flat}/{len(runs)}; frames put back from an excursion "
+                f"{', '.join(map(str, repaired))}",
     }]
     mious = [r["miou"] for r in runs if r["miou"] is not None]
     if mious and reference_miou is not None:

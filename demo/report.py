@@ -141,6 +141,9 @@ def _poses_line(metrics: dict, built: SemanticGridMap) -> str:
     if tracking.get("attempts", 1) > 1:  # mapping.pipeline.track_and_fuse
         text += (f" Tracked {tracking['attempts']} times: a run before the kept one closed no loop "
                  "(`poses.orbslam_retries`).")
+    if tracking.get("excursions_repaired"):  # mapping.orbslam.repair_excursions
+        text += (f" {tracking['excursions_repaired']} frame(s) that ORB-SLAM3's final trajectory placed off "
+                 "the drive and back were interpolated between their neighbours.")
     alignment = metrics.get("alignment", {})
     if alignment.get("path_plane_laid_flat"):  # mapping.pipeline.reference_path_plane
         text += (f" The paved path's median plane tilted {alignment['path_plane_tilt_deg']:.2f} deg against "

@@ -8,7 +8,9 @@ tracked poses, as with every other pose source (ORB-SLAM3's own keyframes are a 
 denser set). ``finish()`` shuts ORB-SLAM3 down and returns its final poses, after local bundle
 adjustment, loop closure and global bundle adjustment: every tracked frame's pose from the
 full trajectory (each frame's pose relative to its reference keyframe, on the optimized
-keyframes) and ORB-SLAM3's keyframe trajectory, mapped back to frame indices.
+keyframes) and ORB-SLAM3's keyframe trajectory, mapped back to frame indices. A few frames that
+the full trajectory places off the drive and back (a frame tracked during a loop correction) are
+interpolated between their neighbours (``repair_excursions``).
 
 After ORB-SLAM3 loses tracking for good (state LOST) it starts a new map with its own origin;
 the tracker chains the new map to the last tracked pose (a jump in the map, counted in
@@ -48,7 +50,7 @@ from mapping.odometry import (
     track_frames,
     umeyama,
 )
-from mapping.readers import DEPTH_INVALID_U16, Frame, RGBDSequence
+from mapping.readers import DEPTH_INVALID_U16, Frame, RGBDSequence, interpolate_poses
 from mapping.vocabulary import check_vocabulary, find_vocabulary
 
 log = logging.getLogger(__name__)
@@ -277,13 +279,52 @@ def depth_for_orbslam(depth: np.ndarray, depth_map_factor: float, depth_scale: f
     return np.ascontiguousarray(raw, np.float32)
 
 
+def repair_excursions(
+    timestamps: np.ndarray, poses: np.ndarray, max_jump: float, max_jump_rotation: float, longest: int = 3
+) -> tuple[np.ndarray, list[int]]:
+    """Final poses with short excursions put back on the drive, and the frames repaired.
+
+    ORB-SLAM3's full trajectory places each frame on its reference keyframe. A frame tracked
+    while a loop correction was being applied can come out with the correction counted wrongly:
+    in 2 of 10 runs on the seed-102 survey one frame lay 1.2 m off its neighbours, right after a
+    1.3 m loop correction. An excursion is a run of at most ``longest`` frames that moves more
+    than ``max_jump`` metres or ``max_jump_rotation`` degrees from the frame before it, while
+    the frame after it is back within those limits of that frame; its poses are interpolated
+    between the two by timestamp. A jump that does not come back (a new map) is left alone.
+    """
+    poses = np.array(poses, np.float64, copy=True)
+    repaired: list[int] = []
+    i = 1
+    while i < len(poses):
+        if not motion_exceeds(np.linalg.inv(poses[i - 1]) @ poses[i], max_jump, max_jump_rotation):
+            i += 1
+            continue
+        back = next(
+            (
+                j
+                for j in range(i + 1, min(i + 1 + longest, len(poses)))
+                if not motion_exceeds(np.linalg.inv(poses[i - 1]) @ poses[j], max_jump, max_jump_rotation)
+            ),
+            None,
+        )
+        if back is None:
+            i += 1
+            continue
+        ends = np.array([i - 1, back])
+        poses[i:back] = interpolate_poses(timestamps[i:back], timestamps[ends], poses[ends], np.inf)
+        repaired.extend(range(i, back))
+        i = back + 1
+    return poses, repaired
+
+
 # --------------------------------------------------------------------------- result
 @dataclass
 class ORBSLAM3Trajectory:
     """ORB-SLAM3's final poses, camera-to-world in the frame of the poses ``step`` returned.
 
     ``indices``/``timestamps``/``poses``: every frame of ORB-SLAM3's full trajectory (each
-    tracked frame, placed on its optimized reference keyframe); ``keyframe_indices`` /
+    tracked frame, placed on its optimized reference keyframe; short excursions repaired by
+    ``repair_excursions``); ``keyframe_indices`` /
     ``keyframe_poses``: ORB-SLAM3's own keyframes (not the fused ones). ``states``: per frame
     given to ``step``, ``(frame index, timestamp, ORB-SLAM3 state name)``.
     """
@@ -299,6 +340,7 @@ class ORBSLAM3Trajectory:
     map_resets: int = 0
     jumps: int = 0
     loop_events: int = 0
+    excursions_repaired: int = 0  # frames put back by ``repair_excursions``
 
     def pose(self, index: int) -> np.ndarray | None:
         """Final pose of frame ``index`` (None when ORB-SLAM3 kept none for it)."""
@@ -576,10 +618,22 @@ class ORBSLAM3Tracker:
                 return out
 
             stamps = {i: t for i, t, _ in self.states}
+            timestamps = np.array([stamps[int(i)] for i in indices])
+            full, repaired = repair_excursions(
+                timestamps, placed(indices, poses), self.max_jump, self.max_jump_rotation
+            )
+            if repaired:
+                log.warning(
+                    "ORB-SLAM3: the final poses of frames %s left the drive by more than %.2f m / %.0f deg "
+                    "and came back; they are interpolated between their neighbours",
+                    ", ".join(str(int(indices[k])) for k in repaired),
+                    self.max_jump,
+                    self.max_jump_rotation,
+                )
             self.finished = ORBSLAM3Trajectory(
                 indices,
-                np.array([stamps[int(i)] for i in indices]),
-                placed(indices, poses),
+                timestamps,
+                full,
                 kf_indices,
                 placed(kf_indices, kf_poses),
                 list(self.states),
@@ -588,6 +642,7 @@ class ORBSLAM3Tracker:
                 self.map_resets,
                 self.jumps,
                 self.loop_events,
+                len(repaired),
             )
             return self.finished
         finally:

@@ -337,7 +337,7 @@ def replace_with_final_poses(cloud: SemanticCloud, traj: Trajectory, final, work
             work_dir / "tracking_states.csv",
             "frame,timestamp,state\n" + "".join(f"{i},{t:.6f},{state}\n" for i, t, state in states),
         )
-    counters = ("state_counts", "map_resets", "loop_events", "jumps")
+    counters = ("state_counts", "map_resets", "loop_events", "jumps", "excursions_repaired")
     out = {
         **{k: getattr(final, k) for k in counters if hasattr(final, k)},
         "keyframes_moved_to_final_pose": moved,

@@ -244,6 +244,9 @@ def test_the_map_section_names_its_poses_and_geometry() -> None:
     assert "tilted" not in _poses_line(level, grid({"poses": "orbslam3"}))
     retried = _poses_line({"tracking": {"attempts": 2}}, grid({"poses": "orbslam3"}))
     assert "Tracked 2 times: a run before the kept one closed no loop" in retried and "No loop" not in retried
+    assert "interpolated" not in retried
+    repaired = _poses_line({"tracking": {"excursions_repaired": 1}}, grid({"poses": "orbslam3"}))
+    assert "1 frame(s) that ORB-SLAM3's final trajectory placed off the drive and back" in repaired
 
 
 def test_the_report_points_to_the_live_view_when_there_is_one(tiny_run):

@@ -20,6 +20,7 @@ from mapping.orbslam import (
     ORBSLAM3Tracker,
     depth_for_orbslam,
     read_settings,
+    repair_excursions,
     write_settings,
 )
 from mapping.readers import Frame, open_sequence
@@ -211,6 +212,46 @@ def test_depth_in_the_settings_units():
     assert raw.dtype == np.float32
     np.testing.assert_allclose(raw, [[0, 1234, 0], [0, 0, 2000]], atol=1e-3)
     np.testing.assert_allclose(depth_for_orbslam(depth, 5000.0)[0, 1], 6170, atol=1e-2)
+
+
+def _drive(n: int = 12, step: float = 0.05, yaw_deg: float = 2.0) -> np.ndarray:
+    """A turning drive: ``step`` metres along x and ``yaw_deg`` about z per frame."""
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    for k in range(n):
+        a = math.radians(yaw_deg * k)
+        poses[k, :2, :2] = [[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]
+        poses[k, 0, 3] = step * k
+    return poses
+
+
+def test_an_excursion_is_put_back_between_its_neighbours():
+    truth = _drive()
+    off = truth.copy()
+    off[5, :3, 3] += [1.2, -0.4, 0.3]  # a frame placed 1.3 m off, as after a loop correction
+    off[8, :2, :2] = [[0.0, -1.0], [1.0, 0.0]]  # a frame turned by about 74 degrees, in place
+    stamps = 0.1 * np.arange(len(truth))
+    fixed, repaired = repair_excursions(stamps, off, 0.3, 20.0)
+    assert repaired == [5, 8]
+    np.testing.assert_allclose(fixed, truth, atol=1e-9)  # midway on a steady drive: the true pose
+    assert off[5, 0, 3] == pytest.approx(1.45)  # the input is not changed
+
+
+def test_excursions_longer_than_allowed_or_without_return_are_kept():
+    truth = _drive()
+    stamps = 0.1 * np.arange(len(truth))
+    two = truth.copy()
+    two[4:6, 1, 3] += 0.8
+    fixed, repaired = repair_excursions(stamps, two, 0.3, 20.0, longest=2)
+    assert repaired == [4, 5]
+    np.testing.assert_allclose(fixed, truth, atol=1e-9)
+    assert repair_excursions(stamps, two, 0.3, 20.0, longest=1)[1] == []
+    moved = truth.copy()
+    moved[6:, 1, 3] += 1.0  # the map jumps and stays: a new map, not an excursion
+    fixed, repaired = repair_excursions(stamps, moved, 0.3, 20.0)
+    assert repaired == [] and np.array_equal(fixed, moved)
+    last = truth.copy()
+    last[-1, 1, 3] += 1.0  # no frame after it to tell
+    assert repair_excursions(stamps, last, 0.3, 20.0)[1] == []
 
 
 @pytest.mark.parametrize("key", ["Stereo.b", "Camera1.fx", "RGBD.DepthMapFactor", "Viewer.ViewpointF"])
