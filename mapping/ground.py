@@ -120,21 +120,31 @@ def _edge_image(
     return gx * observed, gy * observed, np.hypot(gx, gy) * observed
 
 
-def bed_yaw(xy: np.ndarray, classes: np.ndarray, table: ClassTable, resolution: float = 0.05) -> float | None:
-    """Yaw (rad) that makes bed edges run along y with the paved path at small y.
-
-    The bed edges' direction modulo 90 degrees is the circular mean of 4x the gradient angle of
-    the bed raster; which of the four axis directions is right comes from the edges (along y)
-    and from the beds' side of the paved path band (``core.layout.path_band`` on a raster of the
-    points, the rule the measurements and the planner use). None when there are no beds to
-    align to.
-    """
+def bed_direction(
+    xy: np.ndarray, classes: np.ndarray, table: ClassTable, resolution: float = 0.05
+) -> float | None:
+    """The direction (rad, modulo 90 degrees, in (-45, 45] degrees) of the bed edges' normals:
+    the circular mean of 4x the gradient angle of the points' bed raster, weighted by the
+    gradient. 0 when the edges run along the x and y axes; None without beds and other ground."""
     bed = classes == table.id("planting_bed")
     if bed.sum() < 100 or (~bed).sum() < 100:
         return None
     gx, gy, mag = _edge_image(xy, bed.astype(np.float64), resolution)
-    angle = np.arctan2(gy, gx)
-    phi = float(np.angle((mag * np.exp(4j * angle)).sum()) / 4)  # edge-normal direction modulo 90 deg
+    return float(np.angle((mag * np.exp(4j * np.arctan2(gy, gx))).sum()) / 4)
+
+
+def bed_yaw(xy: np.ndarray, classes: np.ndarray, table: ClassTable, resolution: float = 0.05) -> float | None:
+    """Yaw (rad) that makes bed edges run along y with the paved path at small y.
+
+    The bed edges' direction modulo 90 degrees is ``bed_direction``; which of the four axis
+    directions is right comes from the edges (along y) and from the beds' side of the paved path
+    band (``core.layout.path_band`` on a raster of the points, the rule the measurements and the
+    planner use). None when there are no beds to align to.
+    """
+    phi = bed_direction(xy, classes, table, resolution)
+    if phi is None:
+        return None
+    bed = classes == table.id("planting_bed")
     theta = -phi
     rotated = xy @ yaw_matrix(theta)[:2, :2].T
     gx, gy, _ = _edge_image(rotated, bed.astype(np.float64), resolution)

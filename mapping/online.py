@@ -20,6 +20,7 @@ The robot's loop (docs/mapping.md, "Online mapper")::
 
 Differences from the batch run: the noise filter (``fusion.rho``) sees one keyframe's points,
 not the whole cloud; the map frame is fixed from the buffered metres and not refined later;
+headings are not levelled (``align.level_headings`` needs the keyframes on both sides of each);
 poses a tracker corrects afterwards (ORB-SLAM3's loop closure) do not move what was summed.
 """
 

@@ -35,7 +35,16 @@ from mapping.cloud import (
 )
 from mapping.config import DEFAULT_SEQUENCE, InferRGBDConfig
 from mapping.geometry import backproject
-from mapping.ground import bed_yaw, ground_transform, level_transform, path_plane, ransac_plane, yaw_matrix
+from mapping.ground import (
+    LEVEL_BAND_M,
+    bed_direction,
+    bed_yaw,
+    ground_transform,
+    level_transform,
+    path_plane,
+    ransac_plane,
+    yaw_matrix,
+)
 from mapping.live_view import MapView, open_map_view
 from mapping.odometry import KeyframeSelector, RGBDOdometry, trajectory_errors, unclosed_revisit
 from mapping.raster import (
@@ -481,6 +490,86 @@ def level_keyframe(
     return C[:3, :3] @ camera + C[:3, 3]
 
 
+HEADING_MIN_BEDS = 0.5  # a stretch with fewer bed points than this share of the median stretch's is left out
+
+
+def stretch_headings(
+    cloud: SemanticCloud, cameras: dict[int, np.ndarray], table: ClassTable, cfg: InferRGBDConfig
+) -> tuple[np.ndarray, np.ndarray, set[int]]:
+    """``(keyframes, degrees, covered)``: the bed direction (``mapping.ground.bed_direction``) of
+    each stretch of ``align.heading_keyframes`` consecutive map-frame keyframes (half
+    overlapping), from their ground points within ``align.level_radius`` of their cameras,
+    against the median stretch's, at the stretch's median keyframe; and the keyframes of those
+    stretches. Stretches without beds, with fewer than ``HEADING_MIN_BEDS`` of the median
+    stretch's bed points, or turned more than ``align.heading_max_deg`` from the median, are left
+    out."""
+    a = cfg.align
+    chunks = [c for c in cloud.chunks if c.keyframe in cameras]
+    near = []
+    for c in chunks:
+        camera, p = cameras[c.keyframe], c.points
+        keep = np.abs(p[:, 2]) < LEVEL_BAND_M
+        keep &= np.hypot(p[:, 0] - camera[0], p[:, 1] - camera[1]) < a.level_radius
+        near.append((p[keep, :2], c.scores[keep].argmax(axis=1)))
+    bed = table.id("planting_bed")
+    step, stretches = max(a.heading_keyframes // 2, 1), []
+    for start in range(0, len(chunks), step):
+        part = range(start, min(start + a.heading_keyframes, len(chunks)))
+        if len(part) < step:
+            break
+        xy = np.concatenate([near[i][0] for i in part])
+        classes = np.concatenate([near[i][1] for i in part])
+        phi = bed_direction(xy, classes, table, cfg.raster.resolution) if len(xy) else None
+        if phi is not None:
+            stretches.append((part, float(np.degrees(phi)), int(np.sum(classes == bed))))
+    # a stretch that glimpses a few beds at the drive's ends reads them 1-1.5 deg off on true poses
+    seen = np.median([n for *_, n in stretches]) if stretches else 0
+    stretches = [s for s in stretches if s[2] >= HEADING_MIN_BEDS * seen]
+    # the drive's own bed axis: the bed yaw of the whole cloud sits up to 0.5 deg off it on true poses
+    axis = float(np.median([d for _, d, _ in stretches])) if stretches else 0.0
+    stretches = [s for s in stretches if abs(s[1] - axis) <= a.heading_max_deg]
+    keyframes = np.array([np.median([chunks[i].keyframe for i in part]) for part, _, _ in stretches])
+    degrees = np.array([d - axis for _, d, _ in stretches])
+    covered = {chunks[i].keyframe for part, _, _ in stretches for i in part}
+    return keyframes, degrees, covered
+
+
+def level_headings(
+    cloud: SemanticCloud, cameras: dict[int, np.ndarray], table: ClassTable, cfg: InferRGBDConfig
+) -> dict:
+    """Turn each map-frame keyframe chunk about the vertical through its camera, in place, so that
+    the beds its stretch of the drive sees run along the drive's bed axis (``align.level_headings``).
+
+    ORB-SLAM3's heading wanders by 0.3-0.7 deg RMS along the twin's survey, slowly, and a heading
+    error moves a point 3 m off by 5 cm a degree: about a cell across the furrows. The beds are
+    parallel, so a stretch's bed direction against the median stretch's is its heading error.
+    Each keyframe of a stretch that saw beds takes the stretches' directions interpolated at it,
+    less ``align.heading_deadband_deg``; one whose stretches saw none keeps its heading
+    (docs/experiments/2026-12-25-heading-errors.md)."""
+    a = cfg.align
+    keyframes, degrees, covered = stretch_headings(cloud, cameras, table, cfg)
+    info = {"stretches": int(len(keyframes)), "keyframes_turned": 0, "largest_turn_deg": 0.0}
+    if not len(keyframes):
+        return info
+    turns = []
+    for c in cloud.chunks:
+        if c.keyframe not in covered:
+            continue
+        phi = float(np.interp(c.keyframe, keyframes, degrees))
+        turn = np.sign(phi) * max(abs(phi) - a.heading_deadband_deg, 0.0)
+        if turn == 0.0:
+            continue
+        camera = cameras[c.keyframe]
+        R = yaw_matrix(np.radians(-turn))[:2, :2].astype(np.float32)
+        centre = camera[:2].astype(np.float32)
+        c.points[:, :2] = (c.points[:, :2] - centre) @ R.T + centre
+        turns.append(abs(turn))
+    info["keyframes_turned"] = len(turns)
+    info["largest_turn_deg"] = round(max(turns, default=0.0), 3)
+    info["rms_turn_deg"] = round(float(np.sqrt(np.mean(np.square(turns)))) if turns else 0.0, 3)
+    return info
+
+
 def alignment(
     cloud: SemanticCloud, traj: Trajectory, source: SemanticSource, *, cfg: InferRGBDConfig, timer: Timer
 ) -> tuple[np.ndarray, dict]:
@@ -622,6 +711,9 @@ def map_cloud(
             if moved is not None:
                 cameras[c.keyframe], levelled = moved, levelled + 1
     align_info["keyframes_levelled"] = levelled
+    if cfg.align.level_headings and align_info.get("yaw_rad") is not None:
+        with timer("headings"):
+            align_info["headings"] = level_headings(cloud, cameras, source.class_table, cfg)
     weigh_points(cloud, cameras, cfg=cfg, beds_aligned=align_info.get("yaw_rad") is not None)
     if cfg.fusion.voxel_size > 0:
         with timer("voxels"):
