@@ -149,6 +149,10 @@ def _poses_line(metrics: dict, built: SemanticGridMap) -> str:
         text += (f" The paved path's median plane tilted {alignment['path_plane_tilt_deg']:.2f} deg against "
                  "the ground, taken for a pose error: keyframes were levelled flat "
                  "(`align.level_max_path_tilt_deg`).")
+    headings = alignment.get("headings") or {}
+    if headings.get("keyframes_turned"):  # mapping.pipeline.level_headings
+        text += (f" Headings levelled on the beds: {headings['keyframes_turned']} keyframes turned, at most "
+                 f"{headings['largest_turn_deg']:.2f} deg (`align.level_headings`).")
     revisit = tracking.get("unclosed_revisit")
     if revisit:  # mapping.odometry.unclosed_revisit: the likeliest cause of a warped map
         first, again = revisit["frames"]

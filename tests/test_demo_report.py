@@ -242,6 +242,10 @@ def test_the_map_section_names_its_poses_and_geometry() -> None:
     assert "median plane tilted 1.39 deg against the ground, taken for a pose error" in flat
     level = {"alignment": {"path_plane_tilt_deg": 0.3, "path_plane_laid_flat": False}}
     assert "tilted" not in _poses_line(level, grid({"poses": "orbslam3"}))
+    assert "Headings" not in _poses_line(level, grid({"poses": "orbslam3"}))
+    turned = {"alignment": {"headings": {"keyframes_turned": 160, "largest_turn_deg": 1.151}}}
+    assert "Headings levelled on the beds: 160 keyframes turned, at most 1.15 deg" in _poses_line(
+        turned, grid({"poses": "orbslam3"}))
     retried = _poses_line({"tracking": {"attempts": 2}}, grid({"poses": "orbslam3"}))
     assert "Tracked 2 times: a run before the kept one closed no loop" in retried and "No loop" not in retried
     assert "interpolated" not in retried
