@@ -55,10 +55,10 @@ align:
   level_max_tilt_deg: 2.0   # a keyframe tilted more against the median is left as it is
   level_max_offset_m: 0.1   # ... or off in height by more
   level_max_path_tilt_deg: 0.75  # a median path plane tilted more against the ground is a pose error: levelled flat (docs/experiments/2026-12-24-path-tilt.md)
-  level_headings: true      # turn each stretch of keyframes so that its beds run along the map's bed axis (heading; docs/experiments/2026-12-25-heading-errors.md)
+  level_headings: true      # turn each stretch of keyframes so that its beds run parallel to the median stretch's (heading; docs/experiments/2026-12-25-heading-errors.md)
   heading_keyframes: 40     # keyframes per stretch (half overlapping)
-  heading_deadband_deg: 0.2 # a stretch's bed direction within this of the axis: no turn
-  heading_max_deg: 2.0      # a stretch whose beds are turned more is left out (not a pose error)
+  heading_deadband_deg: 0.2 # a stretch's bed direction within this of the median's: no turn
+  heading_max_deg: 2.0      # a stretch whose beds are turned more than this from the median's is left out (not a pose error)
 
 raster:
   resolution: 0.05          # d0

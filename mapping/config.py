@@ -145,11 +145,11 @@ class AlignConfig:
     # a median path plane tilted more against the ground is a pose error: flat (measured on ORB-SLAM3
     # runs: 0.07-0.48 deg normal, 1.16-1.81 deg in runs that lost 0.13-0.17 mIoU; docs/experiments)
     level_max_path_tilt_deg: float = 0.75
-    # each stretch of keyframes turned about the vertical so that its beds run along the map's bed
-    # axis (mapping.pipeline.level_headings): the heading error levelling does not reach
+    # each stretch of keyframes turned about the vertical so that its beds run parallel to the median
+    # stretch's (mapping.pipeline.level_headings): the heading error levelling does not reach
     level_headings: bool = True
     heading_keyframes: int = 40  # keyframes per stretch (half overlapping)
-    heading_deadband_deg: float = 0.2  # a stretch's bed direction within this of the axis: no turn
+    heading_deadband_deg: float = 0.2  # a stretch's bed direction within this of the median's: no turn
     heading_max_deg: float = 2.0  # a stretch whose beds are turned more is left out (not a pose error)
 
     def __post_init__(self) -> None:

@@ -548,7 +548,8 @@ def level_headings(
     (docs/experiments/2026-12-25-heading-errors.md)."""
     a = cfg.align
     keyframes, degrees, covered = stretch_headings(cloud, cameras, table, cfg)
-    info = {"stretches": int(len(keyframes)), "keyframes_turned": 0, "largest_turn_deg": 0.0}
+    info = {"stretches": int(len(keyframes)), "keyframes_turned": 0, "largest_turn_deg": 0.0,
+            "rms_turn_deg": 0.0}
     if not len(keyframes):
         return info
     turns = []
@@ -564,9 +565,10 @@ def level_headings(
         centre = camera[:2].astype(np.float32)
         c.points[:, :2] = (c.points[:, :2] - centre) @ R.T + centre
         turns.append(abs(turn))
-    info["keyframes_turned"] = len(turns)
-    info["largest_turn_deg"] = round(max(turns, default=0.0), 3)
-    info["rms_turn_deg"] = round(float(np.sqrt(np.mean(np.square(turns)))) if turns else 0.0, 3)
+    if turns:
+        info["keyframes_turned"] = len(turns)
+        info["largest_turn_deg"] = round(max(turns), 3)
+        info["rms_turn_deg"] = round(float(np.sqrt(np.mean(np.square(turns)))), 3)
     return info
 
 
