@@ -8,7 +8,8 @@ every later keyframe goes straight into growable per-cell sums: class scores, on
 shares and the terrain statistics of ``mapping.terrain.TerrainGrid``. ``grid()`` turns the sums into a
 ``SemanticGridMap`` (argmax, then ``raster.geometry``) whenever it is called, so memory is
 bounded by the map's area, not by the number of frames. Fed the same keyframes with the same
-map frame and ``fusion.rho=0`` it gives the batch map cell for cell (tests/test_online_mapper.py).
+map frame, ``fusion.rho=0`` and ``align.level_headings=false`` it gives the batch map cell for cell
+(tests/test_online_mapper.py).
 
 The robot's loop (docs/mapping.md, "Online mapper")::
 

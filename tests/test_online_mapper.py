@@ -45,8 +45,10 @@ def _mapper(seq, cfg: InferRGBDConfig) -> tuple[OnlineMapper, list]:
 @pytest.mark.parametrize("weighting", ["across_beds", "none"])
 def test_infer_rgbd_online_gives_the_batch_map(tmp_path, floor, weighting) -> None:
     """online.enabled=true: the same classes, grid, class shares and map frame as the batch run
-    (rho=0, the frame fixed on every keyframe as the batch fixes it), geometry applied in both."""
-    over = {"fusion.rho": 0, "raster.weighting": weighting, "output.clouds": False}
+    (rho=0, no heading levelling, the frame fixed on every keyframe as the batch fixes it),
+    geometry applied in both."""
+    over = {"fusion.rho": 0, "raster.weighting": weighting, "output.clouds": False,
+            "align.level_headings": False}
     batch = run(_config(tmp_path / "batch", floor, **over))
     live = run(
         _config(tmp_path / "online", floor, **over, **{"online.enabled": True, "online.align_distance": 10.0})
