@@ -15,6 +15,7 @@ fit_furrow_rows_margin_m: null  # each furrow made the straight band of one widt
 close_furrow_breaks_m: 0.2    # planting_bed runs up to this long that break a furrow become furrow (null = off)
 pad_beds_m: 0.05              # paved-path cells up to this far in front of a bed's end become bed: a keep-out for the tracks (null = off; docs/experiments/2026-12-24-bed-padding.md)
 fallback_fit_furrow_rows_margin_m: 0.0125  # also write fallback/: the map cleaned with the row fit at this margin and no bed padding, on which python -m planning works only the beds it cannot work on the cleaned map (null = none; docs/planning.md, "Fallback map")
+fallback_close_furrow_breaks_m: 0.2  # the fallback map's break closing, its own so that it opens furrow mouths also when close_furrow_breaks_m is off (null = none; docs/experiments/2026-12-25-fallback-breaks.md)
 
 hydra:
   run:

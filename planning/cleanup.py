@@ -274,12 +274,14 @@ class CleanupConfig:
     close_furrow_breaks_m: float | None = 0.2
     pad_beds_m: float | None = 0.05
     fallback_fit_furrow_rows_margin_m: float | None = 0.0125
+    fallback_close_furrow_breaks_m: float | None = 0.2  # its own: on also where the cleaned map has it off
 
     def __post_init__(self) -> None:
         for key in ("fit_furrow_rows_margin_m", "fallback_fit_furrow_rows_margin_m"):
             value = getattr(self, key)
             require(value is None or value >= 0, key, "must be null (off) or >= 0")
-        for key in ("fill_unknown_seams_m", "remove_path_specks_m2", "close_furrow_breaks_m", "pad_beds_m"):
+        for key in ("fill_unknown_seams_m", "remove_path_specks_m2", "close_furrow_breaks_m", "pad_beds_m",
+                    "fallback_close_furrow_breaks_m"):
             value = getattr(self, key)
             require(value is None or value > 0, key, "must be null (off) or positive")
 
@@ -334,8 +336,8 @@ def clean_map(grid: SemanticGridMap, cfg: CleanupConfig) -> CleanupResult:
 
 def fallback_config(cfg: CleanupConfig) -> CleanupConfig | None:
     """The cleanup of the fallback map: ``cfg`` with the furrow-row fit at
-    ``fallback_fit_furrow_rows_margin_m`` and without the bed padding; None when that margin is
-    off or ``cfg`` fits the rows itself.
+    ``fallback_fit_furrow_rows_margin_m``, the break closing at ``fallback_close_furrow_breaks_m``
+    and without the bed padding; None when that margin is off or ``cfg`` fits the rows itself.
 
     Both changes let the robot through where the cleaned map is cautious, and both cost crop
     where it was right. The row fit lets the tracks through furrows whose mapped edges wander, and
@@ -345,12 +347,16 @@ def fallback_config(cfg: CleanupConfig) -> CleanupConfig | None:
     authors' map it blocks most beds (docs/experiments/2026-12-24-fallback-map.md). So neither
     change is made to the whole map; ``python -m planning`` plans a bed on this second map only
     where the cleaned map does not let the robot work it (``fallback_map``), and says so.
+    The break closing has a setting of its own so that a cleaned map made without it (``make
+    demo``'s) still has a fallback that opens a furrow whose mouth the map calls bed
+    (docs/experiments/2026-12-25-fallback-breaks.md).
     """
     if cfg.fallback_fit_furrow_rows_margin_m is None or cfg.fit_furrow_rows_margin_m is not None:
         return None
     margin = cfg.fallback_fit_furrow_rows_margin_m
     return replace(cfg, fit_furrow_rows_margin_m=margin, pad_beds_m=None,
-                   fallback_fit_furrow_rows_margin_m=None)
+                   close_furrow_breaks_m=cfg.fallback_close_furrow_breaks_m,
+                   fallback_fit_furrow_rows_margin_m=None, fallback_close_furrow_breaks_m=None)
 
 
 def map_digest(grid: SemanticGridMap) -> str:
@@ -400,6 +406,7 @@ def write_cleaned(
         "close_furrow_breaks_m": cfg.close_furrow_breaks_m,
         "pad_beds_m": cfg.pad_beds_m,
         "fallback_fit_furrow_rows_margin_m": cfg.fallback_fit_furrow_rows_margin_m,
+        "fallback_close_furrow_breaks_m": cfg.fallback_close_furrow_breaks_m,
     }
     with atomic_path(out / LAYER_FILE) as tmp:
         with open(tmp, "wb") as f:

@@ -20,7 +20,7 @@ from core.gridmap import SemanticGridMap
 from core.io import write_json, write_text
 from core.viewer import Viewer, open_viewer
 from planning.baselines import RRT, GridAStar
-from planning.cleanup import FALLBACK_DIR, ROW_FITTED, load_layer, source_digest
+from planning.cleanup import BREAK_CLOSED, FALLBACK_DIR, ROW_FITTED, load_layer, source_digest
 from planning.config import PlanConfig
 from planning.draw import draw_plans
 from planning.greenhouse import DetectedLayout, detect_layout, fit_robot_width
@@ -201,11 +201,13 @@ def drawn_layer(
     cleanup: np.ndarray | None, fallback_layer: np.ndarray | None, outcomes: list[TaskOutcome]
 ) -> np.ndarray | None:
     """The edits ``plan.png`` draws: the planned map's cleanup layer, with the fallback map's fitted
-    furrow rows over it when a leg was planned there (the edit that let it through)."""
+    furrow rows and closed breaks over it when a leg was planned there (the edits that let it
+    through)."""
     if fallback_layer is None or not any(leg.on_fallback for o in outcomes for leg in o.legs):
         return cleanup
     base = np.zeros(fallback_layer.shape, np.int8) if cleanup is None else cleanup
-    return np.where(fallback_layer == ROW_FITTED, ROW_FITTED, base).astype(np.int8)
+    through = np.isin(fallback_layer, (ROW_FITTED, BREAK_CLOSED))
+    return np.where(through, fallback_layer, base).astype(np.int8)
 
 
 def sc_fallback(cfg: PlanConfig, task: Task, grid: SemanticGridMap, robot: Robot) -> Fallback:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ import yaml
 
 from core.gridmap import SemanticGridMap
 from planning.cleanup import (
+    BREAK_CLOSED,
     FALLBACK_DIR,
     ROW_FITTED,
     CleanupCLIConfig,
@@ -59,17 +61,49 @@ def _fallback(grid: SemanticGridMap) -> Fallback:
     return Fallback(grid, lambda: _legs(grid))
 
 
-def test_fallback_config_adds_the_row_fit_to_the_cleanup() -> None:
-    cfg = CleanupConfig(close_furrow_breaks_m=None)
+def test_fallback_config_adds_the_row_fit_and_its_break_closing_to_the_cleanup() -> None:
+    cfg = CleanupConfig(close_furrow_breaks_m=None, remove_path_specks_m2=0.01)
     rows = fallback_config(cfg)
     assert rows.fit_furrow_rows_margin_m == cfg.fallback_fit_furrow_rows_margin_m == 0.0125
     assert rows.pad_beds_m is None and cfg.pad_beds_m == 0.05  # the padding is left out
-    assert rows.fallback_fit_furrow_rows_margin_m is None
-    assert rows.close_furrow_breaks_m is None  # the rest is kept
+    assert rows.close_furrow_breaks_m == cfg.fallback_close_furrow_breaks_m == 0.2  # its own setting
+    assert rows.fallback_fit_furrow_rows_margin_m is None and rows.fallback_close_furrow_breaks_m is None
+    assert rows.remove_path_specks_m2 == 0.01 and rows.fill_unknown_seams_m == 0.5  # the rest is kept
+    assert fallback_config(CleanupConfig(fallback_close_furrow_breaks_m=None)).close_furrow_breaks_m is None
     assert fallback_config(CleanupConfig(fallback_fit_furrow_rows_margin_m=None)) is None
     assert fallback_config(CleanupConfig(fit_furrow_rows_margin_m=0.0)) is None  # it fits the rows itself
     with pytest.raises(ValueError, match="fallback_fit_furrow_rows_margin_m"):
         CleanupConfig(fallback_fit_furrow_rows_margin_m=-0.01)
+    with pytest.raises(ValueError, match="fallback_close_furrow_breaks_m"):
+        CleanupConfig(fallback_close_furrow_breaks_m=0.0)
+
+
+def test_a_furrow_mouth_mapped_as_bed_is_opened_on_the_fallback_only() -> None:
+    # make demo's case: the cleaned map closes no breaks, and the mouth of the furrow right of
+    # bed 2 reads bed in the path's last row (12), outside the bed area the row fit mends
+    truth, _ = _truth_and_broken()
+    c = truth.classes.copy()
+    right_of_bed_2 = np.nonzero(c[40] == BED)[0][9] + 1 + np.arange(3)
+    c[12, right_of_bed_2] = BED
+    lipped = SemanticGridMap(c, truth.resolution)
+    cfg = CleanupConfig(close_furrow_breaks_m=None)
+    cleaned = clean_map(lipped, cfg).grid
+    assert (cleaned.classes[12, right_of_bed_2] == BED).all()  # the cleaned map keeps the lip
+    rows = clean_map(lipped, fallback_config(cfg))
+    assert (rows.layer[12, right_of_bed_2] == BREAK_CLOSED).all()  # the fallback's break closing opens it
+    assert (rows.grid.classes[12, right_of_bed_2] == FURROW).all()
+    without = clean_map(lipped, fallback_config(replace(cfg, fallback_close_furrow_breaks_m=None)))
+    assert (without.grid.classes[12, right_of_bed_2] == BED).all()  # the row fit alone does not
+
+    planner, legs = _legs(cleaned)
+    alone = run_legs(planner, legs, grid=cleaned, robot=ROBOT, must_satisfy_theta=True)
+    assert [leg.result.found for leg in alone.legs] == [True, True, False]  # bed 2 blocked at its mouth
+    both = run_legs(planner, legs, grid=cleaned, robot=ROBOT, must_satisfy_theta=True,
+                    fallback=_fallback(rows.grid))
+    assert [leg.on_fallback for leg in both.legs] == [False, False, True, True]
+    assert all(leg.result.found for leg in both.legs)
+    waypoints = [w for leg in both.legs for w in leg.result.waypoints]
+    assert evaluate_path(truth, ROBOT, waypoints)["violations"] == 0  # clean on the truth
 
 
 def test_a_bed_the_cleaned_map_blocks_is_worked_on_the_fallback_only() -> None:
@@ -135,12 +169,15 @@ def test_the_cleanup_writes_the_fallback_and_the_planner_finds_it(tmp_path: Path
     assert [leg["on_fallback"] for leg in plan["legs"]] == [False, False, True, True]
     assert result.outcomes[0].totals()["status"] == OK
 
-    # plan.png draws the fallback's fitted rows over the cleaned map's edits, only when it was used
+    # plan.png draws the fallback's fitted rows and closed breaks over the cleaned map's edits,
+    # only when it was used
     own = np.load(out / "cleanup_layer.npy")
     rows = np.load(out / FALLBACK_DIR / "cleanup_layer.npy")
     drawn = drawn_layer(own, rows, result.outcomes)
+    through = np.isin(rows, (ROW_FITTED, BREAK_CLOSED))
     assert (drawn[rows == ROW_FITTED] == ROW_FITTED).all()
-    assert (drawn[rows != ROW_FITTED] == own[rows != ROW_FITTED]).all()
+    assert (drawn[through] == rows[through]).all()
+    assert (drawn[~through] == own[~through]).all()
 
     off = run_plan(_plan_cfg(tmp_path, out / "grid_map.yaml", fallback_map=None))
     assert drawn_layer(own, rows, off.outcomes) is own
