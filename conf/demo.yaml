@@ -19,7 +19,7 @@ survey_fps: 10.0          # frames per second of the 0.5 m/s drive; at 5 ORB-SLA
 train_overrides: [experiment=quick]
 evaluate_overrides: [profile.repeats=5]
 map_overrides: [fusion.max_depth=5.0]   # the paper's working range (crops and ground 0.8-5 m away)
-cleanup_overrides: [close_furrow_breaks_m=null]   # the map alone gets the robot into its furrows: no break closing (docs/experiments/2026-12-24-glimpsed-cells.md)
+cleanup_overrides: [close_furrow_breaks_m=null]   # no break closing on the cleaned map: the map alone leads the robot into its furrows; the fallback map closes them for a bed it blocks (docs/experiments/2026-12-25-fallback-breaks.md)
 plan_overrides: []
 task: conf/tasks/paper_system_test.yaml
 poses: orbslam3            # of the map: orbslam3 (odometry without pyorbslam3) | odometry | given (the TRUE poses)

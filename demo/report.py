@@ -239,8 +239,9 @@ def _plan_setting(plan: dict) -> list[str]:
     listed = ", ".join(extra[:-1]) + f" and {extra[-1]}" if len(extra) > 1 else "".join(extra)
     fallback = [leg["name"] for leg in plan.get("legs", []) if leg.get("on_fallback")]
     if fallback:
-        line += (f"; {len(fallback)} legs ({', '.join(fallback)}) were planned on the cleanup's row-fitted "
-                 "fallback map, the cleaned map not letting the robot work their beds")
+        line += (f"; {len(fallback)} legs ({', '.join(fallback)}) were planned on the cleanup's fallback "
+                 "map (furrow rows fitted, breaks closed), the cleaned map not letting the robot work "
+                 "their beds")
     return [line + (f"; the cleanup stage edited the map: {listed} (drawn on the plan)"
                     if extra else "") + ".", ""]
 
