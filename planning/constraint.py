@@ -298,6 +298,35 @@ def cells_under(grid: SemanticGridMap, offsets: np.ndarray, iy: int, ix: int) ->
     return ids
 
 
+def violation_cells(
+    grid: SemanticGridMap, track: np.ndarray, body: np.ndarray, iy: int, ix: int
+) -> dict[str, np.ndarray]:
+    """Cells ``(iy, ix)`` breaking Theta for a footprint at cell ``(iy, ix)``, per rule and class.
+
+    Keys look like ``"track on planting_bed"`` or ``"body on unknown"``; cells outside the map
+    are included (they read as unknown); empty when Theta holds.
+    """
+    table = grid.class_table
+    allowed = [table.id(n) for n in TRACK_CLASSES]
+    body_bad = [table.id(n) for n in BODY_FORBIDDEN] + [UNKNOWN]
+
+    def name(cid: int) -> str:
+        return "unknown" if cid == UNKNOWN else table.names[cid]
+
+    chassis = difference(body, track)
+    track_ids = cells_under(grid, track, iy, ix)
+    body_ids = cells_under(grid, chassis, iy, ix)
+    out: dict[str, np.ndarray] = {}
+    for rule, offsets, ids, bad in (
+        ("track", track, track_ids, ~np.isin(track_ids, allowed)),
+        ("body", chassis, body_ids, np.isin(body_ids, body_bad)),
+    ):
+        cells = offsets + np.array([iy, ix])
+        for cid in np.unique(ids[bad]).tolist():
+            out[f"{rule} on {name(cid)}"] = cells[ids == cid]
+    return out
+
+
 def violations_of(
     grid: SemanticGridMap, track: np.ndarray, body: np.ndarray, iy: int, ix: int
 ) -> dict[str, int]:
@@ -305,22 +334,7 @@ def violations_of(
 
     Keys look like ``"track on planting_bed"`` or ``"body on unknown"``; empty when Theta holds.
     """
-    table = grid.class_table
-    allowed = {table.id(n) for n in TRACK_CLASSES}
-    body_bad = {table.id(n) for n in BODY_FORBIDDEN} | {UNKNOWN}
-
-    def name(cid: int) -> str:
-        return "unknown" if cid == UNKNOWN else table.names[cid]
-
-    out: dict[str, int] = {}
-    for cid, n in zip(*np.unique(cells_under(grid, track, iy, ix), return_counts=True)):
-        if int(cid) not in allowed:
-            out[f"track on {name(int(cid))}"] = int(n)
-    chassis = difference(body, track)
-    for cid, n in zip(*np.unique(cells_under(grid, chassis, iy, ix), return_counts=True)):
-        if int(cid) in body_bad:
-            out[f"body on {name(int(cid))}"] = int(n)
-    return out
+    return {k: len(v) for k, v in violation_cells(grid, track, body, iy, ix).items()}
 
 
 def states_ok(

@@ -8,16 +8,42 @@ import time
 import numpy as np
 
 from core.gridmap import SemanticGridMap
-from planning.constraint import ConstraintTables, compute_tables, describe, edge_counts, violations_of
+from planning.constraint import (
+    BODY_FORBIDDEN,
+    TRACK_CLASSES,
+    ConstraintTables,
+    compute_tables,
+    describe,
+    edge_counts,
+    violation_cells,
+    violations_of,
+)
 from planning.landmarks import AXIS_UNITS, goal_bounds, landmark_table, turn_units
-from planning.primitives import ACTION_NAMES, SHIFT_LEFT, Costs, shift_body_angle, shift_offsets
-from planning.robot import N_HEADINGS, Robot, footprint, heading_angle, heading_index
+from planning.primitives import (
+    ACTION_NAMES,
+    MOVE_DX,
+    MOVE_DY,
+    SHIFT_LEFT,
+    Costs,
+    shift_body_angle,
+    shift_offsets,
+)
+from planning.robot import (
+    HEADING_STEP,
+    N_HEADINGS,
+    Robot,
+    footprint,
+    heading_angle,
+    heading_index,
+    swept_between,
+)
 from planning.rows import drive_cost, drive_waypoints
 from planning.search import (
     FOUND,
     OUT_OF_EXPANSIONS,
     OUT_OF_TIME,
     SearchState,
+    closed_states,
     compile_search,
     dead_ends,
     sc_astar_kernel,
@@ -43,6 +69,12 @@ def pose_cell(grid: SemanticGridMap, pose: Pose) -> tuple[int, int] | None:
     if 0 <= iy < grid.shape[0] and 0 <= ix < grid.shape[1]:
         return iy, ix
     return None
+
+
+def _span(values: np.ndarray) -> str:
+    """``"1.25"`` or ``"0.35-1.15"``: where cell centres lie along one axis, in metres."""
+    lo, hi = float(values.min()), float(values.max())
+    return f"{lo:.2f}" if np.isclose(lo, hi) else f"{lo:.2f}-{hi:.2f}"
 
 
 class SCAStar:
@@ -169,7 +201,7 @@ class SCAStar:
         c = self.costs
         res = self.grid.resolution
         search = self._search
-        status, expansions, cost, states, actions, search.g, search.record, search.tile_of = sc_astar_kernel(
+        out = sc_astar_kernel(
             self._state_ok,
             self._turn_ok,
             self._shift_ok,
@@ -196,6 +228,7 @@ class SCAStar:
             search.record,
             search.tile_of,
         )
+        status, expansions, cost, states, actions, search.g, search.record, search.tile_of, n_used = out
         elapsed = time.perf_counter() - t0
         if status != FOUND:
             return PlanResult(
@@ -203,7 +236,7 @@ class SCAStar:
                 self._failure_status(status),
                 expansions=int(expansions),
                 time_s=elapsed,
-                reason=self._failure_reason(status, expansions),
+                reason=self._failure_reason(status, expansions, n_used, box, cells),
             )
         return PlanResult(
             self.name, OK, self.waypoints(states, actions), float(cost), int(expansions), elapsed
@@ -235,7 +268,9 @@ class SCAStar:
     def _failure_status(self, status: int) -> str:
         return BUDGET_EXHAUSTED if status in (OUT_OF_EXPANSIONS, OUT_OF_TIME) else UNREACHABLE
 
-    def _failure_reason(self, status: int, expansions: int) -> str:
+    def _failure_reason(
+        self, status: int, expansions: int, n_used: int, box: np.ndarray, cells: np.ndarray
+    ) -> str:
         if status == OUT_OF_EXPANSIONS:
             return f"budget exhausted: {expansions} expansions (max_expansions = {self.max_expansions})"
         if status == OUT_OF_TIME:
@@ -246,8 +281,78 @@ class SCAStar:
         )
         if not self.tables.turn_ok.any():
             zone = f" with its centre on {', '.join(self.tables.turn_zone)}" if self.tables.turn_zone else ""
-            why += f"; the robot cannot turn in place anywhere on this map{zone}"
-        return why
+            return why + f"; the robot cannot turn in place anywhere on this map{zone}"
+        return why + self._stuck_place(n_used, box, cells)
+
+    def _stuck_place(self, n_used: int, box: np.ndarray, cells: np.ndarray) -> str:
+        """Where the exhausted search came closest to the goal and what stops it there: the place,
+        the cells breaking Theta one step on towards the goal (or in the turn to face it), and
+        what they would have to be."""
+        iy, ix, h = closed_states(self._search, n_used)
+        if not len(iy):
+            return ""
+        gy, gx = np.nonzero(cells)
+        gy, gx = gy + box[1], gx + box[3]
+        # nearest to the goal's box first (cheap), then the exact distance to its cells among those
+        box_d = np.hypot(np.clip(box[1] - iy, 0, None) + np.clip(iy - box[2], 0, None),
+                         np.clip(box[3] - ix, 0, None) + np.clip(ix - box[4], 0, None))
+        near = np.argsort(box_d, kind="stable")[:256]
+        d = np.hypot(iy[near, None] - gy[None], ix[near, None] - gx[None])
+        k, g = np.unravel_index(np.argmin(d), d.shape)
+        cy, cx, ty, tx = int(iy[near[k]]), int(ix[near[k]]), int(gy[g]), int(gx[g])
+        res = self.grid.resolution
+        x, y = self.grid.cell_to_world(cy, cx)
+        where = f"; it came closest at ({x:.2f}, {y:.2f}), {d[k, g] * res:.2f} m from the goal"
+        toward = int(box[0]) if (cy, cx) == (ty, tx) else heading_index(math.atan2(ty - cy, tx - cx))
+        reached = h[(iy == cy) & (ix == cx)]
+        pose_at = footprint(self.robot, res, heading_angle(toward))
+        if toward in reached:  # it faced the goal there: the first state on that breaks Theta blocks
+            # (states before it were valid but not expanded: a cul-de-sac, pruned as a dead end)
+            n = 1
+            while self._valid(toward, cy + n * int(MOVE_DY[toward]), cx + n * int(MOVE_DX[toward])):
+                n += 1
+            by, bx = cy + n * int(MOVE_DY[toward]), cx + n * int(MOVE_DX[toward])
+            bad = violation_cells(self.grid, *pose_at, by, bx)
+            ahead_x, ahead_y = self.grid.cell_to_world(by, bx)
+            what = f"{n} cell{'s' if n != 1 else ''} on at heading {45 * toward} deg, centred at " \
+                f"({ahead_x:.2f}, {ahead_y:.2f})"
+            valid = ""
+        elif not self.tables.state_ok[toward, cy, cx]:
+            bad = violation_cells(self.grid, *pose_at, cy, cx)
+            what, valid = f"facing the goal there ({45 * toward} deg)", ""
+        else:  # it could face the goal there but did not get to: the turn is what fails
+            steps = (toward - reached + 4) % 8 - 4  # signed heading steps from each reached heading
+            first = int(np.argmin(np.abs(steps)))
+            h0, side = int(reached[first]), int(np.sign(steps[first]))
+            h1 = (h0 + side) % 8
+            if self.tables.state_ok[h1, cy, cx]:
+                theta0 = heading_angle(h0)
+                sweep = swept_between(self.robot, res, theta0, theta0 + side * HEADING_STEP)
+                bad = violation_cells(self.grid, *sweep, cy, cx)
+                what = f"turning there from {45 * h0} to {45 * h1} deg"
+            else:
+                bad = violation_cells(self.grid, *footprint(self.robot, res, heading_angle(h1)), cy, cx)
+                what = f"facing {45 * h1} deg there, on the turn to face the goal"
+            zone = ", ".join(self.tables.turn_zone or ())
+            valid = f"Theta holds, but the turn zone is {zone}" if zone else ""
+        if not bad:
+            return where + (f"; {what}: {valid}" if valid else "")
+        parts, needs = [], []
+        for key, at in sorted(bad.items()):
+            bx, by = self.grid.cell_to_world(at[:, 0], at[:, 1])
+            cells = f"{len(at)} cell{'s' if len(at) != 1 else ''}"
+            parts.append(f"{key} ({cells} at x {_span(bx)}, y {_span(by)})")
+        if any(key.startswith("track") for key in bad):
+            needs.append(f"the cells under the tracks were {' or '.join(TRACK_CLASSES)}")
+        if any(key.startswith("body") for key in bad):
+            cells = "those" if needs else "the cells"
+            needs.append(f"{cells} under the body were neither {' nor '.join((*BODY_FORBIDDEN, 'unknown'))}")
+        return where + f"; {what}: " + ", ".join(parts) + "; it would pass if " + " and ".join(needs)
+
+    def _valid(self, h: int, iy: int, ix: int) -> bool:
+        """Whether state ``(h, iy, ix)`` lies on the map and satisfies Theta."""
+        ny, nx = self.tables.shape
+        return 0 <= iy < ny and 0 <= ix < nx and bool(self.tables.state_ok[h, iy, ix])
 
     def waypoints(self, states: np.ndarray, actions: np.ndarray) -> list[Waypoint]:
         """Path states as metric waypoints with the action that reached each; a lateral shift

@@ -139,6 +139,15 @@ class SearchState:
         return self.index.nbytes + self.g.nbytes + self.record.nbytes + self.tile_of.nbytes
 
 
+def closed_states(search: SearchState, n_used: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(iy, ix, h)`` of every state the last search expanded, read from the first ``n_used``
+    tiles of its pool (the kernel's last return value)."""
+    closed = (search.record[:n_used] & _CLOSED).reshape(n_used, TILE, TILE, 8) != 0
+    k, ly, lx, h = np.nonzero(closed)
+    ty, tx = np.divmod(search.tile_of[k].astype(np.int64), search.tiles_x)
+    return ty * TILE + ly, tx * TILE + lx, h
+
+
 @nb.njit(cache=True, inline="always")
 def _tile(iy: int, ix: int, tiles_x: int) -> int:
     return (iy >> TILE_BITS) * tiles_x + (ix >> TILE_BITS)
@@ -224,7 +233,7 @@ def sc_astar_kernel(
     g_pool: np.ndarray,
     record: np.ndarray,
     tile_of: np.ndarray,
-) -> tuple[int, int, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[int, int, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
     """A* from ``start`` (``(h, iy, ix)``) to the nearest state of the goal set (``_is_goal``).
 
     ``shift_ok[iy, ix, h, k]`` says where lateral shift ``SHIFT_LEFT + k`` may start (ignored
@@ -239,7 +248,8 @@ def sc_astar_kernel(
     planning/landmarks.py) the larger of the two bounds, admissible and consistent too.
     ``index``, ``tiles_x`` and the pool ``g_pool``, ``record``, ``tile_of`` are a
     ``SearchState``'s (``index`` all -1 on entry and again on return). Returns ``(status,
-    expansions, cost, path_states, path_actions)`` and the pool, grown where it had to.
+    expansions, cost, path_states, path_actions)``, the pool, grown where it had to, and the
+    number of its tiles this search used (``closed_states`` reads them).
     """
     t0 = _now()
     ny, nx, _ = state_ok.shape
@@ -362,7 +372,7 @@ def sc_astar_kernel(
                 s = _predecessor(s, actions[k], nx, shift_cells)
     for k in range(n_used):
         index[tile_of[k]] = -1
-    return status, expansions, cost, path, actions, g_pool, record, tile_of
+    return status, expansions, cost, path, actions, g_pool, record, tile_of, n_used
 
 
 @nb.njit(cache=True, inline="always")

@@ -277,6 +277,40 @@ def test_no_path_reasons() -> None:
     )
 
 
+def test_an_unreachable_goal_names_the_place_and_cells_that_stop_the_search() -> None:
+    grid = greenhouse_map()
+    robot = Robot(0.5, 0.9, 0.2)  # body dx -2..2, dy -4..4; tracks dy +-3, +-4 (at 0.1 m)
+    walled = SemanticGridMap(grid.classes.copy(), grid.resolution)
+    walled.classes[:, 12] = BG  # cell centres at x = 1.25
+    start, goal = Pose(0.45, 0.75, 0.0), Pose(1.95, 0.75, 0.0)
+    # centred at x = 1.05 the body's front column lands on the wall: 4 track and 5 other body cells
+    blocked = (
+        "centred at (1.05, 0.75): body on background (5 cells at x 1.25, y 0.55-0.95), track on background "
+        "(4 cells at x 1.25, y 0.35-1.15); it would pass if the cells under the tracks were furrow or "
+        "paved_path and those under the body were neither background nor unknown"
+    )
+    plain = SCAStar(walled, robot, prune_dead_ends=False).plan(start, goal)
+    assert plain.status == UNREACHABLE
+    assert "closest at (0.95, 0.75), 1.00 m from the goal; 1 cell on at heading 0 deg, " in plain.reason
+    assert plain.reason.endswith(blocked)
+    # dead-end pruning never expands the run that ends at the wall; the same wall is named
+    pruned = SCAStar(walled, robot).plan(start, goal)
+    assert "closest at (0.75, 0.75), 1.20 m from the goal; 3 cells on at heading 0 deg, " in pruned.reason
+    assert pruned.reason.endswith(blocked)
+    # the goal cell itself is reached, but turning to face 90 deg there sweeps the corridor's walls
+    corridor = np.full((9, 30), PATH, np.int8)
+    corridor[[0, -1]] = BG
+    r = SCAStar(SemanticGridMap(corridor, 0.1), Robot(0.7, 0.4, 0.1)).plan(
+        Pose(0.55, 0.45, 0.0), Pose(2.05, 0.45, math.pi / 2)
+    )
+    assert r.status == UNREACHABLE
+    assert r.reason.endswith(
+        "it came closest at (2.05, 0.45), 0.00 m from the goal; turning there from 45 to 90 deg: track on "
+        "background (2 cells at x 2.05, y 0.05-0.85); it would pass if the cells under the tracks were "
+        "furrow or paved_path"
+    )
+
+
 # ------------------------------------------------------------------ baselines on plain grids
 def test_grid_astar_on_a_movingai_map(tmp_path) -> None:
     (tmp_path / "t.map").write_text("type octile\nheight 4\nwidth 5\nmap\n.....\n.@@@.\n...@.\n.....\n")
