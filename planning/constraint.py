@@ -358,10 +358,17 @@ def states_ok(
     return ~(any_bad(track, track_bad) | any_bad(difference(body, track), body_bad))
 
 
+def pose_violation_cells(
+    grid: SemanticGridMap, robot: Robot, x: float, y: float, theta: float
+) -> dict[str, np.ndarray]:
+    """``violation_cells`` for a pose at any angle (centre snapped to its cell)."""
+    iy, ix = grid.world_to_cell(x, y)
+    return violation_cells(grid, *footprint(robot, grid.resolution, theta), int(iy), int(ix))
+
+
 def pose_violations(grid: SemanticGridMap, robot: Robot, x: float, y: float, theta: float) -> dict[str, int]:
     """Theta checked cell by cell for a pose at any angle (centre snapped to its cell)."""
-    iy, ix = grid.world_to_cell(x, y)
-    return violations_of(grid, *footprint(robot, grid.resolution, theta), int(iy), int(ix))
+    return {k: len(v) for k, v in pose_violation_cells(grid, robot, x, y, theta).items()}
 
 
 def turn_violations(
@@ -375,3 +382,30 @@ def turn_violations(
 def describe(violations: dict[str, int]) -> str:
     """``"track on planting_bed (12 cells), body on background (3 cells)"``."""
     return ", ".join(f"{k} ({v} cell{'s' if v != 1 else ''})" for k, v in sorted(violations.items()))
+
+
+def describe_cells(grid: SemanticGridMap, cells: dict[str, np.ndarray]) -> str:
+    """``"track on planting_bed (2 cells at x 4.95-5.00, y 0.57)"``: ``violation_cells`` per rule
+    and class, with the span of their centres in metres."""
+    parts = []
+    for key, at in sorted(cells.items()):
+        x, y = grid.cell_to_world(at[:, 0], at[:, 1])
+        parts.append(f"{key} ({len(at)} cell{'s' if len(at) != 1 else ''} at x {_span(x)}, y {_span(y)})")
+    return ", ".join(parts)
+
+
+def what_would_pass(cells: dict[str, np.ndarray]) -> str:
+    """What the cells of ``violation_cells`` would have to be for Theta to hold there."""
+    needs = []
+    if any(key.startswith("track") for key in cells):
+        needs.append(f"the cells under the tracks were {' or '.join(TRACK_CLASSES)}")
+    if any(key.startswith("body") for key in cells):
+        which = "those" if needs else "the cells"
+        needs.append(f"{which} under the body were neither {' nor '.join((*BODY_FORBIDDEN, 'unknown'))}")
+    return "it would pass if " + " and ".join(needs) if needs else ""
+
+
+def _span(values: np.ndarray) -> str:
+    """``"1.25"`` or ``"0.35-1.15"``: where cell centres lie along one axis."""
+    lo, hi = float(values.min()), float(values.max())
+    return f"{lo:.2f}" if np.isclose(lo, hi) else f"{lo:.2f}-{hi:.2f}"

@@ -24,7 +24,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from core.gridmap import SemanticGridMap
-from planning.constraint import ConstraintTables, describe, pose_violations, states_ok, turn_violations
+from planning.constraint import (
+    ConstraintTables,
+    describe_cells,
+    pose_violation_cells,
+    pose_violations,
+    states_ok,
+    turn_violations,
+    what_would_pass,
+)
 from planning.greenhouse import DetectedLayout, FurrowEdgeFit, Strip, bed_area_frame, furrow_edge_fit
 from planning.robot import Robot, heading_angle, wrap_angle
 from planning.types import RowDrive, Waypoint
@@ -159,8 +167,9 @@ def _try_line(
     if ok.all():
         return _Attempt(xs, ys, n, "", angle)
     k = int(np.argmin(ok))  # the entry holds Theta (``_entry``), so k >= 1
-    bad = describe(pose_violations(grid, tables.robot, xs[k], ys[k], angle))
-    return _Attempt(xs, ys, k - 1, f"next, centred at ({xs[k]:.2f}, {ys[k]:.2f}): {bad}", angle)
+    bad = pose_violation_cells(grid, tables.robot, xs[k], ys[k], angle)
+    why = f"{describe_cells(grid, bad)}; {what_would_pass(bad)}"
+    return _Attempt(xs, ys, k - 1, f"next, centred at ({xs[k]:.2f}, {ys[k]:.2f}): {why}", angle)
 
 
 def _lines(axis: BedAxis, depth: float) -> list[BedAxis]:

@@ -9,14 +9,12 @@ import numpy as np
 
 from core.gridmap import SemanticGridMap
 from planning.constraint import (
-    BODY_FORBIDDEN,
-    TRACK_CLASSES,
     ConstraintTables,
     compute_tables,
-    describe,
+    describe_cells,
     edge_counts,
     violation_cells,
-    violations_of,
+    what_would_pass,
 )
 from planning.landmarks import AXIS_UNITS, goal_bounds, landmark_table, turn_units
 from planning.primitives import (
@@ -69,12 +67,6 @@ def pose_cell(grid: SemanticGridMap, pose: Pose) -> tuple[int, int] | None:
     if 0 <= iy < grid.shape[0] and 0 <= ix < grid.shape[1]:
         return iy, ix
     return None
-
-
-def _span(values: np.ndarray) -> str:
-    """``"1.25"`` or ``"0.35-1.15"``: where cell centres lie along one axis, in metres."""
-    lo, hi = float(values.min()), float(values.max())
-    return f"{lo:.2f}" if np.isclose(lo, hi) else f"{lo:.2f}-{hi:.2f}"
 
 
 class SCAStar:
@@ -154,10 +146,10 @@ class SCAStar:
             return ""
         parts = []
         for h in headings:
-            v = violations_of(
+            bad = violation_cells(
                 self.grid, *footprint(self.robot, self.grid.resolution, heading_angle(h)), *cell
             )
-            parts.append(f"heading {45 * h} deg: {describe(v)}")
+            parts.append(f"heading {45 * h} deg: {describe_cells(self.grid, bad)}")
         return "; ".join(parts)
 
     def _start_state(self, pose: Pose) -> np.ndarray:
@@ -337,17 +329,7 @@ class SCAStar:
             valid = f"Theta holds, but the turn zone is {zone}" if zone else ""
         if not bad:
             return where + (f"; {what}: {valid}" if valid else "")
-        parts, needs = [], []
-        for key, at in sorted(bad.items()):
-            bx, by = self.grid.cell_to_world(at[:, 0], at[:, 1])
-            cells = f"{len(at)} cell{'s' if len(at) != 1 else ''}"
-            parts.append(f"{key} ({cells} at x {_span(bx)}, y {_span(by)})")
-        if any(key.startswith("track") for key in bad):
-            needs.append(f"the cells under the tracks were {' or '.join(TRACK_CLASSES)}")
-        if any(key.startswith("body") for key in bad):
-            cells = "those" if needs else "the cells"
-            needs.append(f"{cells} under the body were neither {' nor '.join((*BODY_FORBIDDEN, 'unknown'))}")
-        return where + f"; {what}: " + ", ".join(parts) + "; it would pass if " + " and ".join(needs)
+        return where + f"; {what}: {describe_cells(self.grid, bad)}; {what_would_pass(bad)}"
 
     def _valid(self, h: int, iy: int, ix: int) -> bool:
         """Whether state ``(h, iy, ix)`` lies on the map and satisfies Theta."""

@@ -30,7 +30,7 @@ import yaml
 
 from core.config import CONF_DIR
 from core.gridmap import SemanticGridMap
-from planning.constraint import ConstraintTables, describe, violations_of
+from planning.constraint import ConstraintTables, describe_cells, violation_cells, what_would_pass
 from planning.greenhouse import DetectedLayout, Strip
 from planning.robot import N_HEADINGS, footprint, heading_angle
 from planning.rows import RowError, row_drives
@@ -306,7 +306,8 @@ def _why_not_deep(
     ix = int(cols[len(cols) // 2]) if cols.size else int(bed.ix0)
     x, y = grid.cell_to_world(probe, ix)
     parts = footprint(tables.robot, grid.resolution, heading_angle(hb))
-    why = describe(violations_of(grid, *parts, probe, ix))
+    bad = violation_cells(grid, *parts, probe, ix)
+    why = f"{describe_cells(grid, bad)}; {what_would_pass(bad)}" if bad else ""
     reach = "no valid state over the bed" if front is None else f"valid states reach only y = {front:.2f} m"
     if front is None:
         left, right = layout.furrows_beside(bed)

@@ -259,7 +259,11 @@ def test_no_path_reasons() -> None:
     r = planner.plan(Pose(-1.0, 0.3, 0.0), on_path)
     assert r.status == START_INVALID and "outside the map" in r.reason
     r = planner.plan(on_path, Pose(0.55, 1.85, math.pi / 2))  # straddles column 5: tracks on the bed
-    assert r.status == GOAL_INVALID and "track on planting_bed" in r.reason
+    # tracks on columns 1-2 and 8-9, rows 16-20; columns 2 and 9 are bed (x = 0.25 and 0.95 m)
+    assert r.status == GOAL_INVALID
+    assert r.reason == (
+        "goal invalid: heading 90 deg: track on planting_bed (10 cells at x 0.25-0.95, y 1.65-2.05)"
+    )
     r = planner.plan(Pose(0.55, 1.85, math.pi / 2), on_path)
     assert r.status == START_INVALID
     # a wall across the path and the beds: the right part is unreachable

@@ -76,8 +76,11 @@ def test_a_bed_blocked_far_up_names_where_and_what() -> None:
     broken = SemanticGridMap(classes, grid.resolution)
     planner = SCAStar(broken, ROBOT, turn_zone=["paved_path"])
     layout = detect_layout(broken)
+    # the track's first cell on the break: its first row (y = 4.05 m), inside its columns 8-10
+    where = r"track on planting_bed \(\d cells? at x (0\.85|0\.95|1\.05)[^,]*, y 4\.05\)"
     with pytest.raises(TaskError, match=r"bed 1: valid states reach only y = [34]\.\d+ m of the bed ending "
-                       r"at 7\.30 m .*next, centred at \(.*track on planting_bed"):
+                       rf"at 7\.30 m .*next, centred at \(.*{where}; it would pass if the cells under the "
+                       r"tracks were furrow or paved_path$"):
         bed_goals(planner.tables, broken, layout, bed=layout.bed(1), end_tolerance_m=0.5)
 
 
