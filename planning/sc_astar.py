@@ -277,59 +277,79 @@ class SCAStar:
         return why + self._stuck_place(n_used, box, cells)
 
     def _stuck_place(self, n_used: int, box: np.ndarray, cells: np.ndarray) -> str:
-        """Where the exhausted search came closest to the goal and what stops it there: the place,
-        the cells breaking Theta one step on towards the goal (or in the turn to face it), and
-        what they would have to be."""
+        """Where the exhausted search came closest to the goal and what stops it there: the
+        cells breaking Theta towards the goal, where they lie and what they would have to be."""
+        closest = self._closest_state(n_used, box, cells)
+        if closest is None:
+            return ""
+        (cy, cx), (ty, tx), reached = closest
+        res = self.grid.resolution
+        x, y = self.grid.cell_to_world(cy, cx)
+        gap = math.hypot(ty - cy, tx - cx) * res
+        where = f"; it came closest at ({x:.2f}, {y:.2f}), {gap:.2f} m from the goal"
+        toward = int(box[0]) if (cy, cx) == (ty, tx) else heading_index(math.atan2(ty - cy, tx - cx))
+        what, bad = self._what_blocks(cy, cx, toward, reached)
+        if bad:
+            return where + f"; {what}: {describe_cells(self.grid, bad)}; {what_would_pass(bad)}"
+        zone = ", ".join(self.tables.turn_zone or ())  # Theta holds: only the turn zone forbids it
+        return where + (f"; {what}: Theta holds, but the turn zone is {zone}" if zone else "")
+
+    def _closest_state(
+        self, n_used: int, box: np.ndarray, cells: np.ndarray
+    ) -> tuple[tuple[int, int], tuple[int, int], np.ndarray] | None:
+        """The expanded cell nearest a goal cell, that goal cell, and the headings expanded there."""
         iy, ix, h = closed_states(self._search, n_used)
         if not len(iy):
-            return ""
+            return None
         gy, gx = np.nonzero(cells)
         gy, gx = gy + box[1], gx + box[3]
         # nearest to the goal's box first (cheap), then the exact distance to its cells among those
         box_d = np.hypot(np.clip(box[1] - iy, 0, None) + np.clip(iy - box[2], 0, None),
                          np.clip(box[3] - ix, 0, None) + np.clip(ix - box[4], 0, None))
         near = np.argsort(box_d, kind="stable")[:256]
-        d = np.hypot(iy[near, None] - gy[None], ix[near, None] - gx[None])
+        d = np.hypot(iy[near, None] - gy, ix[near, None] - gx)
         k, g = np.unravel_index(np.argmin(d), d.shape)
-        cy, cx, ty, tx = int(iy[near[k]]), int(ix[near[k]]), int(gy[g]), int(gx[g])
+        cy, cx = int(iy[near[k]]), int(ix[near[k]])
+        return (cy, cx), (int(gy[g]), int(gx[g])), h[(iy == cy) & (ix == cx)]
+
+    def _what_blocks(
+        self, cy: int, cx: int, toward: int, reached: np.ndarray
+    ) -> tuple[str, dict[str, np.ndarray]]:
+        """What stops a robot at cell ``(cy, cx)``, expanded at headings ``reached``, from going
+        on at heading ``toward``, and the cells breaking Theta there (``violation_cells``)."""
         res = self.grid.resolution
-        x, y = self.grid.cell_to_world(cy, cx)
-        where = f"; it came closest at ({x:.2f}, {y:.2f}), {d[k, g] * res:.2f} m from the goal"
-        toward = int(box[0]) if (cy, cx) == (ty, tx) else heading_index(math.atan2(ty - cy, tx - cx))
-        reached = h[(iy == cy) & (ix == cx)]
-        pose_at = footprint(self.robot, res, heading_angle(toward))
-        if toward in reached:  # it faced the goal there: the first state on that breaks Theta blocks
-            # (states before it were valid but not expanded: a cul-de-sac, pruned as a dead end)
+        if toward in reached:
+            # the first state on that breaks Theta; those before it are valid but were not
+            # expanded: a cul-de-sac, pruned as a dead end
+            dy, dx = int(MOVE_DY[toward]), int(MOVE_DX[toward])
             n = 1
-            while self._valid(toward, cy + n * int(MOVE_DY[toward]), cx + n * int(MOVE_DX[toward])):
+            while self._valid(toward, cy + n * dy, cx + n * dx):
                 n += 1
-            by, bx = cy + n * int(MOVE_DY[toward]), cx + n * int(MOVE_DX[toward])
-            bad = violation_cells(self.grid, *pose_at, by, bx)
-            ahead_x, ahead_y = self.grid.cell_to_world(by, bx)
-            what = f"{n} cell{'s' if n != 1 else ''} on at heading {45 * toward} deg, centred at " \
-                f"({ahead_x:.2f}, {ahead_y:.2f})"
-            valid = ""
-        elif not self.tables.state_ok[toward, cy, cx]:
-            bad = violation_cells(self.grid, *pose_at, cy, cx)
-            what, valid = f"facing the goal there ({45 * toward} deg)", ""
-        else:  # it could face the goal there but did not get to: the turn is what fails
-            steps = (toward - reached + 4) % 8 - 4  # signed heading steps from each reached heading
-            first = int(np.argmin(np.abs(steps)))
-            h0, side = int(reached[first]), int(np.sign(steps[first]))
-            h1 = (h0 + side) % 8
-            if self.tables.state_ok[h1, cy, cx]:
-                theta0 = heading_angle(h0)
-                sweep = swept_between(self.robot, res, theta0, theta0 + side * HEADING_STEP)
-                bad = violation_cells(self.grid, *sweep, cy, cx)
-                what = f"turning there from {45 * h0} to {45 * h1} deg"
-            else:
-                bad = violation_cells(self.grid, *footprint(self.robot, res, heading_angle(h1)), cy, cx)
-                what = f"facing {45 * h1} deg there, on the turn to face the goal"
-            zone = ", ".join(self.tables.turn_zone or ())
-            valid = f"Theta holds, but the turn zone is {zone}" if zone else ""
-        if not bad:
-            return where + (f"; {what}: {valid}" if valid else "")
-        return where + f"; {what}: {describe_cells(self.grid, bad)}; {what_would_pass(bad)}"
+            by, bx = cy + n * dy, cx + n * dx
+            x, y = self.grid.cell_to_world(by, bx)
+            cells = f"{n} cell{'s' if n != 1 else ''}"
+            what = f"{cells} on at heading {45 * toward} deg, centred at ({x:.2f}, {y:.2f})"
+            return what, violation_cells(self.grid, *self._footprint(toward), by, bx)
+        if not self.tables.state_ok[toward, cy, cx]:
+            return f"facing the goal there ({45 * toward} deg)", violation_cells(
+                self.grid, *self._footprint(toward), cy, cx)
+        # it could face the goal there but did not get to: the turn towards it fails
+        steps = (toward - reached + 4) % 8 - 4  # signed heading steps from each heading expanded there
+        first = int(np.argmin(np.abs(steps)))
+        h0, side = int(reached[first]), int(np.sign(steps[first]))
+        h1 = (h0 + side) % 8
+        if not self.tables.state_ok[h1, cy, cx]:
+            return f"facing {45 * h1} deg there, on the turn to face the goal", violation_cells(
+                self.grid, *self._footprint(h1), cy, cx)
+        what = f"turning there from {45 * h0} to {45 * h1} deg"
+        if not self.tables.check_turn_sweep:
+            return what, {}
+        theta0 = heading_angle(h0)
+        sweep = swept_between(self.robot, res, theta0, theta0 + side * HEADING_STEP)
+        return what, violation_cells(self.grid, *sweep, cy, cx)
+
+    def _footprint(self, h: int) -> tuple[np.ndarray, np.ndarray]:
+        return footprint(self.robot, self.grid.resolution, heading_angle(h))
 
     def _valid(self, h: int, iy: int, ix: int) -> bool:
         """Whether state ``(h, iy, ix)`` lies on the map and satisfies Theta."""
