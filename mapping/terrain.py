@@ -29,8 +29,8 @@ combines it with the network's per-cell posterior:
   cells whose centre lies on the floor plane (``bare_floor``: an obstacle's foot, painted
   background by the network's coarse output and the face's depth noise) their best other class;
   marks cells with
-  standing points (poles) as background and gives small background blobs with nothing
-  standing their best other class;
+  standing points (poles) as background and gives background blobs no thicker than a pole
+  with nothing standing their best other class;
 - ``glimpsed``: a cell that got only a sliver of the points its neighbours across the beds got
   was grazed, not seen (a furrow's rim at the path's edge, a leaf's tip over a shadowed furrow,
   a flying pixel); its few points say nothing of its surface, so it counts as unobserved.
@@ -383,18 +383,26 @@ def pole_cells(standing: np.ndarray, min_points: int) -> np.ndarray:
 
 
 def unsupported_blobs(
-    classes: np.ndarray, background: int, standing: np.ndarray, max_cells: int
+    classes: np.ndarray, background: int, standing: np.ndarray, max_thickness_cells: float
 ) -> np.ndarray:
-    """Small background blobs (at most ``max_cells``, 8-connected) without a single standing
-    point: colour called them obstacles, but nothing stands there."""
-    labels, n = ndimage.label(classes == background, structure=np.ones((3, 3)))
+    """Background blobs (8-connected) no thicker than ``max_thickness_cells`` anywhere and
+    without a single standing point: colour called them obstacles, but nothing stands there.
+
+    Thickness, not area: a thin strip is no more an obstacle for being long (a seam of grazed
+    cells between two drives' views, mislabelled), while a wall or a pole stands. A blob's
+    thickness is read as ``2 d - 1``, ``d`` its largest distance (in cells) from a cell outside
+    it: exact for strips an odd number of cells thick, one less for even ones. The map's border
+    counts as inside, so a region along the border is judged by its depth into the map.
+    """
+    blob = classes == background
+    labels, n = ndimage.label(blob, structure=np.ones((3, 3)))
     if n == 0:
         return np.zeros(classes.shape, bool)
     index = np.arange(1, n + 1)
-    size = ndimage.sum_labels(np.ones(classes.shape), labels, index)
+    depth = np.asarray(ndimage.maximum(ndimage.distance_transform_edt(blob), labels, index))
     stand = ndimage.sum_labels(standing, labels, index)
     bad = np.zeros(n + 1, bool)
-    bad[1:] = (size <= max_cells) & (stand == 0)
+    bad[1:] = (2 * depth - 1 <= max_thickness_cells + 1e-9) & (stand == 0)
     return bad[labels]
 
 
@@ -499,14 +507,14 @@ def mark_poles(
     observed: np.ndarray,
     background: int,
     pole_points: int,
-    max_cells: int,
+    max_thickness_cells: float,
 ) -> tuple[np.ndarray, dict]:
-    """Cells with standing points become background; small bare background blobs take their
-    best other class of ``scores`` ``(K, ny, nx)``."""
+    """Cells with standing points become background; bare background blobs no thicker than
+    ``max_thickness_cells`` take their best other class of ``scores`` ``(K, ny, nx)``."""
     classes = classes.copy()
     poles = pole_cells(standing, pole_points) & observed
     classes[poles] = background
-    stray = unsupported_blobs(classes, background, standing, max_cells) & observed
+    stray = unsupported_blobs(classes, background, standing, max_thickness_cells) & observed
     classes = _best_other(classes, scores, observed, stray, background)
     return classes, {"pole_cells": int(poles.sum()), "stray_background_cells": int(stray.sum())}
 
@@ -562,9 +570,9 @@ def fuse_terrain(
     shares[furrow][hidden] = 1.0
     floor = bare_floor(classes, background, terrain.floor_share(), terrain.floor_centroid()) & observed
     classes = _best_other(classes, fused, observed, floor, background)
-    max_cells = int((pole_diameter_m / terrain.spec.resolution) ** 2)
     classes, pole_info = mark_poles(
-        classes, fused, terrain.standing(), observed, background, pole_points, max_cells
+        classes, fused, terrain.standing(), observed, background, pole_points,
+        pole_diameter_m / terrain.spec.resolution,
     )
     info = {
         "furrow_llr_per_bin": np.round(per_bin, 3).tolist(),

@@ -209,15 +209,24 @@ def test_the_floor_at_an_obstacles_foot_is_not_background_but_the_obstacle_is() 
     assert result.info["bare_floor_cells"] == 10 + 1  # the foot and the pole; the pole stands
 
 
-def test_unsupported_blobs_spare_large_regions_and_standing_blobs() -> None:
-    classes = np.full((20, 20), BED)
-    classes[:, :8] = BG  # a wall-sized region
+def test_unsupported_blobs_are_thin_whatever_their_length_and_nothing_stands_on_them() -> None:
+    classes = np.full((30, 30), BED)
+    classes[:, :8] = BG  # a wall-sized region along the border: 8 cells deep into the map
     classes[10:12, 14:16] = BG  # a pole-sized blob with a standing point
     classes[2:4, 14:16] = BG  # a bare blob
-    standing = np.zeros((20, 20))
+    classes[6, 10:28] = BG  # a bare strip one cell thick and 18 long (more cells than a pole's 5 x 5)
+    classes[18:25, 12:28] = BG  # a bare strip 7 cells thick: its middle row lies 4 cells inside
+    classes[27:29, 12:28] = BG  # and 2 thick: 1 cell inside
+    standing = np.zeros((30, 30))
     standing[10, 14] = 3
-    bare = unsupported_blobs(classes, BG, standing, max_cells=25)
-    assert bare.sum() == 4 and bare[2:4, 14:16].all()
+    bare = unsupported_blobs(classes, BG, standing, max_thickness_cells=5)
+    assert bare[2:4, 14:16].all() and bare[6, 10:28].all() and bare[27:29, 12:28].all()
+    assert bare.sum() == 4 + 18 + 32  # the wall, the standing blob and the thick strip stay
+    # a strip 5 thick is the most that qualifies at 5 cells; 6 reads as 5 (its two middle rows 3 inside)
+    for rows, expected in ((5, True), (6, True), (7, False)):
+        strip = np.full((12, 20), BED)
+        strip[2 : 2 + rows, 5:15] = BG
+        assert unsupported_blobs(strip, BG, np.zeros(strip.shape), 5)[3, 8] == expected
 
 
 def _two_furrows(ny: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
