@@ -306,7 +306,7 @@ class SCAStar:
         # nearest to the goal's box first (cheap), then the exact distance to its cells among those
         box_d = np.hypot(np.clip(box[1] - iy, 0, None) + np.clip(iy - box[2], 0, None),
                          np.clip(box[3] - ix, 0, None) + np.clip(ix - box[4], 0, None))
-        near = np.argsort(box_d, kind="stable")[:256]
+        near = np.argpartition(box_d, min(255, len(box_d) - 1))[:256]
         d = np.hypot(iy[near, None] - gy, ix[near, None] - gx)
         k, g = np.unravel_index(np.argmin(d), d.shape)
         cy, cx = int(iy[near[k]]), int(ix[near[k]])
