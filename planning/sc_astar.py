@@ -146,9 +146,7 @@ class SCAStar:
             return ""
         parts = []
         for h in headings:
-            bad = violation_cells(
-                self.grid, *footprint(self.robot, self.grid.resolution, heading_angle(h)), *cell
-            )
+            bad = violation_cells(self.grid, *self._footprint(h), *cell)
             parts.append(f"heading {45 * h} deg: {describe_cells(self.grid, bad)}")
         return "; ".join(parts)
 
