@@ -25,6 +25,7 @@ int8:                             # model.int8.onnx beside model.onnx: static IN
   per_channel: false              # true: one weight scale per output channel (ran slower here, same mIoU)
   calibrate_method: minmax        # minmax | entropy | percentile
   nodes: no_attention             # no_attention: the attention's activation products stay float | all
+  float_op_types: [LayerNormalization]  # operator types never quantized ([]: every one ONNX Runtime can)
   data:
     root: null                    # null = the data set the checkpoint was trained on
     layout: null                  # auto | folder | mmseg; null = the checkpoint's

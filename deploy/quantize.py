@@ -9,7 +9,7 @@ file is which and the figures.
 
 The settings (``Int8Config``: QDQ format, unsigned 8-bit activations with signed 8-bit weights,
 one scale per weight tensor, MinMax calibration, every operator quantized except the attention's
-activation-by-activation products) were chosen by measurement on this project's CPU
+activation-by-activation products and LayerNorm) were chosen by measurement on this project's CPU
 (benchmarks/bench_segmentation_int8.py, RESULTS.md).
 """
 
@@ -49,6 +49,9 @@ CALIBRATION_METHODS = ("minmax", "entropy", "percentile")
 #: ``no_attention`` (all but the attention's MatMuls of two activations, its Softmax and the
 #: scaling in between, whose INT8 forms ran slower than float here)
 NODE_SETS = ("all", "no_attention")
+#: operator types left in float by default: ONNX Runtime's CPU provider has no 8-bit LayerNorm, so
+#: a quantized one only dequantizes its int8 scale and bias on every call (measured: slower)
+FLOAT_OP_TYPES = ("LayerNormalization",)
 CALIBRATION_SPLIT = "train"
 
 
@@ -76,6 +79,7 @@ class Int8Config:
     per_channel: bool = False  # one weight scale per output channel (measured: slower, no more accurate)
     calibrate_method: str = "minmax"  # minmax | entropy | percentile
     nodes: str = "no_attention"  # all | no_attention (NODE_SETS)
+    float_op_types: list[str] = field(default_factory=lambda: list(FLOAT_OP_TYPES))  # never quantized
     data: Int8DataConfig = field(default_factory=Int8DataConfig)
 
     def __post_init__(self) -> None:
@@ -96,6 +100,8 @@ class Int8Config:
             f"{self.calibrate_method!r} is not one of {CALIBRATION_METHODS}",
         )
         require(self.nodes in NODE_SETS, "int8.nodes", f"{self.nodes!r} is not one of {NODE_SETS}")
+        for op_type in self.float_op_types:
+            require(onnx.defs.has(op_type), "int8.float_op_types", f"{op_type!r} is not an ONNX operator")
 
 
 @dataclass(frozen=True)
@@ -232,6 +238,38 @@ def _quiet_quantizer() -> Iterator[None]:
         logging.getLogger().removeFilter(noise)
 
 
+def shapes_from_quantized(model: onnx.ModelProto) -> int:
+    """Point every ``Shape`` that reads a ``DequantizeLinear`` output at its 8-bit input instead;
+    returns how many moved, and drops the dequantize steps left unread.
+
+    The exported graph takes its reshapes' sizes from ``Shape`` nodes (the batch is dynamic), and
+    the QDQ quantizer feeds those a dequantized copy of the tensor. ONNX Runtime keeps a separate
+    dequantize for each such reader, so whole activations were converted to float only for their
+    size: 98 of SegFormer-B0's 210 dequantize steps at 640x480, 15 % of its INT8 run time
+    (RESULTS.md). The size of the 8-bit tensor is the same, so the outputs do not change.
+    """
+    producer = {o: n for n in model.graph.node for o in n.output}
+    moved = 0
+    for node in model.graph.node:
+        source = producer.get(node.input[0]) if node.op_type == "Shape" else None
+        if source is not None and source.op_type == "DequantizeLinear":
+            node.input[0] = source.input[0]
+            moved += 1
+    read = {name for n in model.graph.node for name in n.input} | {o.name for o in model.graph.output}
+    unread = [n for n in model.graph.node if n.op_type == "DequantizeLinear" and not set(n.output) & read]
+    for node in unread:
+        model.graph.node.remove(node)
+    return moved
+
+
+def float_nodes(model: onnx.ModelProto, cfg: Int8Config) -> list[str]:
+    """Names of the nodes ``cfg`` leaves in float: the attention's (``nodes: no_attention``) and
+    every node of ``cfg.float_op_types``."""
+    names = set(attention_nodes(model)) if cfg.nodes == "no_attention" else set()
+    names |= {n.name for n in model.graph.node if n.op_type in cfg.float_op_types}
+    return sorted(names)
+
+
 def quantize_model(
     float_path: str | os.PathLike,
     int8_path: str | os.PathLike,
@@ -240,7 +278,7 @@ def quantize_model(
 ) -> dict:
     """Write the static INT8 form of ``float_path``; returns what was done (for metadata.json)."""
     model = onnx.load(str(float_path))
-    excluded = attention_nodes(model) if cfg.nodes == "no_attention" else []
+    excluded = float_nodes(model, cfg)
     method = {
         "minmax": CalibrationMethod.MinMax,
         "entropy": CalibrationMethod.Entropy,
@@ -268,6 +306,10 @@ def quantize_model(
             f"int8.format: ONNX Runtime's QOperator quantizer failed on {float_path} "
             f"({type(err).__name__}: {err}); int8.format=qdq quantizes this graph"
         ) from err
+    quantized = onnx.load(str(int8_path))
+    moved = shapes_from_quantized(quantized)
+    if moved:
+        onnx.save(quantized, str(int8_path))
     return {
         "tool": "onnxruntime.quantization.quantize_static",
         "format": cfg.format,
@@ -276,7 +318,9 @@ def quantize_model(
         "per_channel": cfg.per_channel,
         "calibrate_method": cfg.calibrate_method,
         "nodes": cfg.nodes,
+        "float_op_types": list(cfg.float_op_types),
         "float_nodes": excluded,
+        "shapes_from_int8": moved,
     }
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import onnx
 import onnxruntime as ort
 import pytest
 import torch
@@ -272,6 +273,89 @@ def test_int8_model_agrees_with_the_float_model(exported: dict) -> None:
     clear = top2[:, 1] - top2[:, 0] > 10 * np.sqrt(np.mean((logits - float_logits) ** 2))
     assert clear.mean() > 0.2 and agree[clear].all()
     assert np.sqrt(np.mean((features - float_features) ** 2)) < 0.1 * np.sqrt(np.mean(float_features**2))
+
+
+def test_int8_shapes_are_read_from_the_8bit_tensors(exported: dict, tmp_path: Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """No Shape node of the INT8 model reads a dequantized tensor, LayerNorm stays float, and the
+    model's outputs are bit for bit those of the same quantization without the rewrite."""
+    import deploy.quantize as quantize
+
+    model = onnx.load(str(exported["bundle"] / INT8_FILE))
+    producer = {o: n for n in model.graph.node for o in n.output}
+    shapes = [n for n in model.graph.node if n.op_type == "Shape"]
+    assert shapes and all(producer[n.input[0]].op_type != "DequantizeLinear" for n in shapes
+                          if n.input[0] in producer)
+    norms = [n for n in model.graph.node if n.op_type == "LayerNormalization"]
+    assert norms and all(producer[n.input[1]].op_type != "DequantizeLinear" for n in norms
+                         if n.input[1] in producer)
+    entry = json.loads((exported["bundle"] / "metadata.json").read_text())["int8"]["quantization"]
+    assert entry["shapes_from_int8"] > 0 and entry["float_op_types"] == ["LayerNormalization"]
+
+    images = sorted((exported["data"] / "images").glob("*.png"))[:2]
+    reader = quantize.ImageCalibrationReader(images, INPUT_SIZE, list(IMAGENET_MEAN), list(IMAGENET_STD))
+    float_path, cfg = exported["bundle"] / "model.onnx", Int8Config()
+    quantize.quantize_model(float_path, tmp_path / "rewritten.onnx", reader, cfg)
+    monkeypatch.setattr(quantize, "shapes_from_quantized", lambda model: 0)
+    reader.rewind()
+    quantize.quantize_model(float_path, tmp_path / "plain.onnx", reader, cfg)
+    x = example_inputs(2, INPUT_SIZE, seed=5).numpy()
+    outputs = [ort.InferenceSession(str(tmp_path / name), providers=["CPUExecutionProvider"])
+               .run(None, {"pixel_values": x}) for name in ("rewritten.onnx", "plain.onnx")]
+    for rewritten, plain in zip(*outputs):
+        np.testing.assert_array_equal(rewritten, plain)
+    # what ONNX Runtime runs: it gives each reader of a dequantized tensor a dequantize of its own
+    count = {}
+    for name in ("rewritten.onnx", "plain.onnx"):
+        options = ort.SessionOptions()
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED
+        options.optimized_model_filepath = str(tmp_path / f"optimized_{name}")
+        ort.InferenceSession(str(tmp_path / name), options, providers=["CPUExecutionProvider"])
+        graph = onnx.load(options.optimized_model_filepath).graph
+        count[name] = sum(n.op_type == "DequantizeLinear" for n in graph.node)
+    assert count["rewritten.onnx"] < count["plain.onnx"]
+
+
+def test_shapes_from_quantized_moves_only_shape_readers() -> None:
+    """By hand: x -> Q -> DQ -> {Shape, Relu}; Shape moves to Q's output, the DQ stays for Relu;
+    a DQ read by Shape alone is dropped."""
+    from onnx import TensorProto, helper
+
+    from deploy.quantize import shapes_from_quantized
+
+    scale = helper.make_tensor("s", TensorProto.FLOAT, [], [0.1])
+    zero = helper.make_tensor("z", TensorProto.UINT8, [], [128])
+    nodes = [
+        helper.make_node("QuantizeLinear", ["x", "s", "z"], ["q"]),
+        helper.make_node("DequantizeLinear", ["q", "s", "z"], ["dq"]),
+        helper.make_node("Shape", ["dq"], ["shape"]),
+        helper.make_node("Relu", ["dq"], ["relu"]),
+        helper.make_node("DequantizeLinear", ["q", "s", "z"], ["dq_shape_only"]),
+        helper.make_node("Shape", ["dq_shape_only"], ["shape2"]),
+    ]
+    graph = helper.make_graph(
+        nodes, "g", [helper.make_tensor_value_info("x", TensorProto.FLOAT, ["n", 3])],
+        [helper.make_tensor_value_info(name, TensorProto.INT64, [2]) for name in ("shape", "shape2")]
+        + [helper.make_tensor_value_info("relu", TensorProto.FLOAT, ["n", 3])],
+        initializer=[scale, zero],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+    x = np.linspace(-3, 3, 12, dtype=np.float32).reshape(4, 3)
+    def run() -> list[np.ndarray]:
+        session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+        return session.run(None, {"x": x})
+
+    before = run()
+    assert shapes_from_quantized(model) == 2
+    assert [n.input[0] for n in model.graph.node if n.op_type == "Shape"] == ["q", "q"]
+    assert [n.output[0] for n in model.graph.node if n.op_type == "DequantizeLinear"] == ["dq"]
+    for a, b in zip(before, run()):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_an_unknown_float_op_type_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match="int8.float_op_types: 'LayerNorm' is not an ONNX operator"):
+        Int8Config(float_op_types=["LayerNorm"])
 
 
 def test_manifest_records_both_models_and_the_parity(exported: dict) -> None:
