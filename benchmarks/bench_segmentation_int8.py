@@ -41,7 +41,7 @@ GOAL_RATIO, GOAL_FPS, GOAL_POINTS = 1.7, 15.0, 0.5
 SHIPPED = "INT8, export.py defaults (QDQ, no_attention, per-tensor)"
 #: (label, change from export.py's INT8 defaults); calibrated on fewer images (speed only)
 ALTERNATIVES = (
-    ("INT8, every operator (nodes=all)", {"nodes": "all"}),
+    ("INT8, every operator (nodes=all, float_op_types=[])", {"nodes": "all", "float_op_types": []}),
     ("INT8, QOperator format", {"format": "qoperator"}),
     ("INT8, per-channel weights", {"per_channel": True}),
 )

@@ -47,7 +47,8 @@ FORMATS = ("qdq", "qoperator")
 CALIBRATION_METHODS = ("minmax", "entropy", "percentile")
 #: which nodes are quantized: ``all`` (every operator ONNX Runtime has an INT8 form of) or
 #: ``no_attention`` (all but the attention's MatMuls of two activations, its Softmax and the
-#: scaling in between, whose INT8 forms ran slower than float here)
+#: scaling in between, whose INT8 forms ran slower than float here); either way less the
+#: operator types of ``float_op_types``
 NODE_SETS = ("all", "no_attention")
 #: operator types left in float by default: ONNX Runtime's CPU provider has no 8-bit LayerNorm, so
 #: a quantized one only dequantizes its int8 scale and bias on every call (measured: slower)
