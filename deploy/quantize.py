@@ -51,7 +51,8 @@ CALIBRATION_METHODS = ("minmax", "entropy", "percentile")
 #: operator types of ``float_op_types``
 NODE_SETS = ("all", "no_attention")
 #: operator types left in float by default: ONNX Runtime's CPU provider has no 8-bit LayerNorm, so
-#: a quantized one only dequantizes its int8 scale and bias on every call (measured: slower)
+#: a quantized one only dequantizes its int8 scale and bias on every call (measured: as fast or
+#: faster in float, docs/experiments/2026-12-25-int8-shapes.md)
 FLOAT_OP_TYPES = ("LayerNormalization",)
 CALIBRATION_SPLIT = "train"
 
@@ -246,8 +247,9 @@ def shapes_from_quantized(model: onnx.ModelProto) -> int:
     The exported graph takes its reshapes' sizes from ``Shape`` nodes (the batch is dynamic), and
     the QDQ quantizer feeds those a dequantized copy of the tensor. ONNX Runtime keeps a separate
     dequantize for each such reader, so whole activations were converted to float only for their
-    size: 98 of SegFormer-B0's 210 dequantize steps at 640x480, 15 % of its INT8 run time
-    (RESULTS.md). The size of the 8-bit tensor is the same, so the outputs do not change.
+    size: on SegFormer-B0, 82 of the 210 dequantize steps ONNX Runtime ran
+    (docs/experiments/2026-12-25-int8-shapes.md). The 8-bit tensor has the same size, so the
+    outputs do not change.
     """
     producer = {o: n for n in model.graph.node for o in n.output}
     moved = 0
