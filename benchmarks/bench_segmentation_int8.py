@@ -14,6 +14,7 @@ network has random weights, is calibrated on random images and only its speed is
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import tempfile
 import time
@@ -115,6 +116,39 @@ def time_in_turns(
     }
 
 
+def operator_times(events: list[dict], skip: int = 1) -> dict[str, float]:
+    """Milliseconds per run by operator type, largest first, from ONNX Runtime's profile events
+    (``SessionOptions.enable_profiling``), leaving out the first ``skip`` runs (warm-up)."""
+    runs = sorted((e for e in events if e.get("name") == "model_run"), key=lambda e: e["ts"])[skip:]
+    if not runs:
+        return {}
+    spans = [(r["ts"], r["ts"] + r["dur"]) for r in runs]
+    totals: dict[str, float] = {}
+    for event in events:
+        if event.get("cat") != "Node" or not event.get("name", "").endswith("_kernel_time"):
+            continue
+        if any(lo <= event["ts"] <= hi for lo, hi in spans):
+            op = event["args"]["op_name"]
+            totals[op] = totals.get(op, 0.0) + event["dur"] / 1000.0 / len(runs)
+    return dict(sorted(totals.items(), key=lambda item: -item[1]))
+
+
+def profile_by_operator(path: Path, size: tuple[int, int], runs: int = 5) -> dict[str, float]:
+    """``operator_times`` of ``runs`` frames of the model at ``path`` after one warm-up frame, with
+    the benchmark's session options and ONNX Runtime's profiler on (which slows many small
+    operators: read the shares, not the sum, as the model's speed)."""
+    options = session_options(len(os.sched_getaffinity(0)))
+    options.enable_profiling = True
+    with tempfile.TemporaryDirectory() as tmp:
+        options.profile_file_prefix = str(Path(tmp) / "profile")
+        session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        x = example_inputs(1, size).numpy()
+        for _ in range(runs + 1):
+            session.run(None, {INPUT_NAME: x})
+        events = json.loads(Path(session.end_profiling()).read_text())
+    return operator_times(events)
+
+
 def _row(
     measure: str,
     ours: float,
@@ -203,8 +237,10 @@ def main(argv: list[str] | None = None) -> None:
         load_after = os.getloadavg()
         for label, figures in speed.items():
             print(f"{label}: {figures['fps']:.2f} FPS, {figures['cpu_s']:.3f} CPU-s per frame", flush=True)
+        profile = {label: profile_by_operator(paths[label], size) for label in (next(iter(paths)), SHIPPED)}
         results.update(
             speed=speed,
+            profile_ms=profile,
             quantize_s=quantize_s,
             failed=failed,
             load_average=[list(load_before), list(load_after)],
@@ -300,6 +336,12 @@ def write(results: dict, args: argparse.Namespace, size: tuple[int, int], traine
                 f"{-p['miou_drop_points']:+.2f} points ({met}); labels agree on "
                 f"{100 * p['pixel_agreement']:.2f} % of {p['images']} test images' pixels",
             )
+        )
+    for label, ops in results.get("profile_ms", {}).items():
+        top = ", ".join(f"{op} {ms:.1f}" for op, ms in list(ops.items())[:8])
+        notes.append(
+            f"where {label} spends a frame (ONNX Runtime's profiler, ms per frame by operator type, "
+            f"the 8 largest of {sum(ops.values()):.0f} ms; the profiler itself slows small operators): {top}"
         )
     notes += [
         f"{label}: not measured, ONNX Runtime's quantizer failed ({error})"
