@@ -341,6 +341,7 @@ def test_shapes_from_quantized_moves_only_shape_readers() -> None:
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
     x = np.linspace(-3, 3, 12, dtype=np.float32).reshape(4, 3)
+
     def run() -> list[np.ndarray]:
         session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
         return session.run(None, {"x": x})
