@@ -8,7 +8,8 @@ output_dir: outputs/export        # export.json and model.torchscript.pt go here
 bundle_dir: null                  # null = ${output_dir}/bundle
 input_size: null                  # [H, W]; null = the checkpoint's input size
 fold_decoder: true                # SegFormer: fold the decoder's projections, fusion and batch norm
-                                  # (deploy/fold.py): same outputs (verified), about 3x fewer FLOPs
+                                  # (deploy/fold.py): same outputs (verified), about 3x fewer FLOPs;
+                                  # its encoder convolutions read channels-last tokens
 onnx:
   opset: 18                       # ONNX opset of model.onnx
   exporter: auto                  # auto: TorchScript-based (its SegFormer graph runs ~25% cheaper here),

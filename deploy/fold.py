@@ -1,4 +1,5 @@
-"""An exact, cheaper form of SegFormer's all-MLP decoder for export.
+"""An exact, cheaper form of SegFormer for export: its all-MLP decoder folded, and its
+convolutions fed channels-last tokens.
 
 SegFormer's decode head projects each encoder stage to 256 channels (a linear layer), upsamples
 the four maps to 1/4 resolution, concatenates them (1024 channels) and fuses them with a 1x1
@@ -13,9 +14,19 @@ and shift. Each stage is now mapped straight to 256 channels at its own resoluti
 1024 -> 256 fusion at 1/4 resolution, about two thirds of SegFormer-B0's FLOPs at 640x480,
 disappears. Outputs equal the original's up to float rounding; every export checks that
 against the unchanged PyTorch model (deploy.formats.verify_onnx).
+
+The encoder keeps its tokens as (B, H*W, C) and turns them into an image for each convolution
+(patch embedding, sequence reduction, Mix-FFN's depthwise convolution) by a transpose to
+(B, C, H*W) and a reshape. ONNX Runtime runs 8-bit convolutions channels-last and adds a transpose
+on each side, which a reshape between transposes keeps from cancelling. Reading the tokens as
+(B, H, W, C) and permuting is the same tensor, and there the two transposes meet and cancel:
+99 -> 35 transposes in the INT8 graph ONNX Runtime runs, 67 -> 35 in the float one
+(docs/experiments/2026-12-25-int8-shapes.md).
 """
 
 from __future__ import annotations
+
+import copy
 
 import torch
 import torch.nn.functional as F
@@ -32,7 +43,7 @@ class FoldedSegformer(SegmentationModel):
         net = segformer.net
         head = net.decode_head
         self.name = segformer.name
-        self.encoder = net.segformer
+        self.encoder = _channels_last_tokens(copy.deepcopy(net.segformer))
         self.stages = nn.ModuleList(_folded_stages(head))
         self.classifier = head.classifier
 
@@ -71,6 +82,65 @@ def _folded_stages(head: nn.Module) -> list[nn.Conv2d]:
         conv.bias.copy_(bias)
         stages.append(conv)
     return stages
+
+
+class _TokenPatchEmbedding(nn.Module):
+    """SegFormer's overlapping patch embedding, its output tokens read channels-last."""
+
+    def __init__(self, embedding: nn.Module) -> None:
+        super().__init__()
+        self.proj, self.layer_norm = embedding.proj, embedding.layer_norm
+
+    def forward(self, pixel_values: torch.Tensor) -> tuple[torch.Tensor, int, int]:
+        image = self.proj(pixel_values)
+        batch, channels, height, width = image.shape
+        tokens = image.permute(0, 2, 3, 1).reshape(batch, height * width, channels)
+        return self.layer_norm(tokens), height, width
+
+
+def _tokens_to_image(tokens: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    batch, _, channels = tokens.shape
+    return tokens.reshape(batch, height, width, channels).permute(0, 3, 1, 2)
+
+
+def _image_to_tokens(image: torch.Tensor) -> torch.Tensor:
+    batch, channels = image.shape[:2]
+    return image.permute(0, 2, 3, 1).reshape(batch, -1, channels)
+
+
+class _TokenSequenceReduction(nn.Module):
+    """The attention's strided key/value reduction on channels-last tokens."""
+
+    def __init__(self, reduction: nn.Module) -> None:
+        super().__init__()
+        self.sequence_reduction, self.layer_norm = reduction.sequence_reduction, reduction.layer_norm
+
+    def forward(self, tokens: torch.Tensor, height: int, width: int) -> torch.Tensor:
+        image = self.sequence_reduction(_tokens_to_image(tokens, height, width))
+        return self.layer_norm(_image_to_tokens(image))
+
+
+class _TokenDepthWiseConv(nn.Module):
+    """Mix-FFN's depthwise convolution on channels-last tokens."""
+
+    def __init__(self, conv: nn.Module) -> None:
+        super().__init__()
+        self.dwconv = conv.dwconv
+
+    def forward(self, tokens: torch.Tensor, height: int, width: int) -> torch.Tensor:
+        return _image_to_tokens(self.dwconv(_tokens_to_image(tokens, height, width)))
+
+
+def _channels_last_tokens(encoder: nn.Module) -> nn.Module:
+    """``encoder`` (a copy: it is changed in place) with every token-to-image step channels-last."""
+    for stage in encoder.stages:
+        stage.patch_embeddings = _TokenPatchEmbedding(stage.patch_embeddings)
+        for block in stage.blocks:
+            attention = block.attention
+            if hasattr(attention, "sequence_reduction"):
+                attention.sequence_reduction = _TokenSequenceReduction(attention.sequence_reduction)
+            block.mlp.dwconv = _TokenDepthWiseConv(block.mlp.dwconv)
+    return encoder
 
 
 def foldable(model: SegmentationModel) -> bool:

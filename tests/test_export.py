@@ -24,7 +24,7 @@ from core.preprocess import IMAGENET_MEAN, IMAGENET_STD, prepare
 from datasets.folder import read_samples
 from deploy.bundle import write_bundle
 from deploy.fold import fold_for_export
-from deploy.formats import ExportVerificationError, example_inputs, verify_onnx
+from deploy.formats import ExportVerificationError, example_inputs, export_onnx, verify_onnx
 from deploy.pipeline import ExportConfig, TorchScriptConfig, run_export
 from deploy.quantize import Int8Config, Int8DataConfig
 from deploy.runtime import BUNDLE_FILES, INT8_FILE, BundleSegmenter
@@ -144,6 +144,44 @@ def test_folded_segformer_equals_the_original_with_fewer_flops() -> None:
     assert gflops(folded, INPUT_SIZE) < 0.5 * gflops(model, INPUT_SIZE)
     other = build_model("deeplabv3plus", len(GREENHOUSE), encoder="resnet18")
     assert fold_for_export(other) is other
+
+
+def test_export_form_leaves_the_model_alone_and_its_convolutions_read_channels_last(
+        exported: dict, tmp_path: Path) -> None:
+    """The export form works on a copy of the encoder (the trained model keeps Hugging Face's
+    modules), and in the INT8 graph ONNX Runtime runs (8-bit convolutions are channels-last there)
+    no transpose is left beside an encoder convolution but the image's into the first."""
+    from deploy import quantize
+
+    torch.manual_seed(3)
+    model = build_model("segformer_b0", len(GREENHOUSE)).eval()
+    with torch.no_grad():  # distinct biases: the exporter shares equal (zero) ones, which stay float
+        for conv in model.modules():
+            if isinstance(conv, torch.nn.Conv2d) and conv.bias is not None:
+                conv.bias.normal_(0, 0.1)
+    folded = fold_for_export(model)
+    assert folded.encoder is not model.net.segformer
+    assert type(model.net.segformer.stages[0].blocks[0].mlp.dwconv).__name__ == "SegformerDepthWiseConv"
+    export_onnx(folded, tmp_path / "float.onnx", INPUT_SIZE)
+    images = sorted((exported["data"] / "images").glob("*.png"))[:2]
+    reader = quantize.ImageCalibrationReader(images, INPUT_SIZE, list(IMAGENET_MEAN), list(IMAGENET_STD))
+    quantize.quantize_model(tmp_path / "float.onnx", tmp_path / "int8.onnx", reader, Int8Config())
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.optimized_model_filepath = str(tmp_path / "optimized.onnx")
+    ort.InferenceSession(str(tmp_path / "int8.onnx"), options, providers=["CPUExecutionProvider"])
+    graph = onnx.load(options.optimized_model_filepath).graph
+    producer = {o: n for n in graph.node for o in n.output}
+    readers: dict[str, list] = {}
+    for node in graph.node:
+        for name in node.input:
+            readers.setdefault(name, []).append(node)
+    encoder = {n.name for n in graph.node if n.op_type == "QLinearConv" and "/encoder/" in n.name}
+    beside = [n for n in graph.node if n.op_type == "Transpose" and (
+        getattr(producer.get(n.input[0]), "name", None) in encoder
+        or any(r.name in encoder for r in readers.get(n.output[0], [])))]
+    assert len(encoder) == 18  # 4 patch embeddings, 6 key/value reductions, 8 depthwise convolutions
+    assert [producer[n.input[0]].input[0] for n in beside] == ["pixel_values"]
 
 
 def test_bundle_has_exactly_the_interface_files(exported: dict) -> None:
