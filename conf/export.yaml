@@ -11,7 +11,8 @@ fold_decoder: true                # SegFormer: fold the decoder's projections, f
                                   # (deploy/fold.py): same outputs (verified), about 3x fewer FLOPs;
                                   # its encoder convolutions read channels-last tokens
 onnx:
-  opset: 18                       # ONNX opset of model.onnx
+  opset: 20                       # ONNX opset of model.onnx (20: GELU is one operator, which the
+                                  # INT8 model keeps in float; 18 for runtimes without opset 20)
   exporter: auto                  # auto: TorchScript-based (its SegFormer graph runs ~25% cheaper here),
                                   # torch.export where that fails (Swin); or torchscript | dynamo
   tolerance: 1.0e-3               # max |ONNX Runtime - PyTorch| on logits and features, else the export fails

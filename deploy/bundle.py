@@ -32,7 +32,15 @@ from safetensors.torch import save_file
 
 from core.io import atomic_path, write_json
 from deploy.fold import fold_for_export
-from deploy.formats import INPUT_NAME, OUTPUT_NAMES, example_inputs, export_onnx, exportable, verify_onnx
+from deploy.formats import (
+    INPUT_NAME,
+    ONNX_OPSET,
+    OUTPUT_NAMES,
+    example_inputs,
+    export_onnx,
+    exportable,
+    verify_onnx,
+)
 from deploy.quantize import CALIBRATION_SPLIT, ImageCalibrationReader, Int8Plan, parity, quantize_model
 from deploy.runtime import CLASSIFIER_FILE, INT8_FILE, METADATA_FILE, ONNX_FILE, WEIGHTS_FILE
 from models.registry import SegmentationModel
@@ -98,7 +106,7 @@ def write_bundle(
     bundle_dir: str | os.PathLike,
     source_checkpoint: str | os.PathLike,
     input_size: Sequence[int] | None = None,
-    opset: int = 18,
+    opset: int = ONNX_OPSET,
     exporter: str = "auto",
     tolerance: float = 1e-3,
     fold_decoder: bool = True,

@@ -75,11 +75,15 @@ def _quiet_exporter() -> Iterator[None]:
 
 
 EXPORTERS = ("auto", "torchscript", "dynamo")
+# Opset 20 has GELU as one operator (`Gelu`); the INT8 model keeps it in float there, where
+# its decomposed form ran as five separate float steps between 8-bit ones: +3-9 % INT8 speed
+# (docs/experiments/2026-12-25-int8-shapes.md, "Opset 20").
+ONNX_OPSET = 20
 
 
 def export_onnx(
     model: SegmentationModel, path: str | os.PathLike, input_size: Sequence[int],
-    opset: int = 18, exporter: str = "auto",
+    opset: int = ONNX_OPSET, exporter: str = "auto",
 ) -> str:
     """Write ``model`` as ONNX with input ``pixel_values`` and outputs ``logits``, ``features``.
 

@@ -9,7 +9,7 @@ from core.config import require, to_plain
 from core.io import write_json
 from deploy.bundle import write_bundle
 from deploy.fold import fold_for_export
-from deploy.formats import EXPORTERS, export_torchscript, verify_torchscript
+from deploy.formats import EXPORTERS, ONNX_OPSET, export_torchscript, verify_torchscript
 from deploy.quantize import Int8Config, plan_int8
 from deploy.runtime import INT8_FILE, ONNX_FILE
 from engine.checkpoint import DEFAULT_RUN_DIR, load_checkpoint, read_metadata, resolve_checkpoint
@@ -20,7 +20,7 @@ REPORT_FILE = "export.json"
 
 @dataclass
 class OnnxConfig:
-    opset: int = 18
+    opset: int = ONNX_OPSET
     exporter: str = "auto"  # auto | torchscript | dynamo (see deploy.formats.export_onnx)
     tolerance: float = 1e-3  # max |ONNX Runtime - PyTorch| allowed on logits and features
 
