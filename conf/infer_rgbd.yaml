@@ -34,6 +34,7 @@ semantics:
   bundle: null              # an export.py robot bundle folder (onnxruntime only)
   run_dir: outputs/train/segformer_b0   # training run whose checkpoint auto and checkpoint use
   device: cpu               # torch device of the checkpoint source
+  precision: float32        # bundle: float32 (model.onnx) | int8 (model.int8.onnx, faster on CPUs with VNNI)
 
 fusion:
   stride: 2                 # pixel stride of the back-projection

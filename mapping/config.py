@@ -98,6 +98,7 @@ class SemanticsConfig:
     bundle: str | None = None
     run_dir: str = "outputs/train/segformer_b0"
     device: str = "cpu"
+    precision: str = "float32"  # bundle: float32 (model.onnx) or int8 (model.int8.onnx)
 
     def __post_init__(self) -> None:
         require(
@@ -105,6 +106,10 @@ class SemanticsConfig:
             "semantics.source",
             "must be auto, labels, checkpoint, bundle or none",
         )
+        require(self.precision in ("float32", "int8"), "semantics.precision",
+                f"must be float32 or int8 (got {self.precision!r})")
+        require(self.precision == "float32" or self.source == "bundle", "semantics.precision",
+                f"int8 is the robot bundle's model: set semantics.source=bundle (got {self.source!r})")
 
 
 @dataclass

@@ -821,7 +821,7 @@ def run(cfg: InferRGBDConfig, *, default_sequence: DefaultSequence | None = None
     sem = cfg.semantics
     source = make_source(
         sem.source, checkpoint=sem.checkpoint, bundle=sem.bundle, has_labels=seq.has_labels,
-        run_dir=sem.run_dir, device=sem.device,
+        run_dir=sem.run_dir, device=sem.device, precision=sem.precision,
     )
     log.info(
         "sequence %s (%s, %d frames), poses from %s, semantics from %s",

@@ -212,11 +212,11 @@ class BundleSource(_NetworkSource):
 
     name = "bundle"
 
-    def __init__(self, folder: str | os.PathLike) -> None:
+    def __init__(self, folder: str | os.PathLike, precision: str = "float32") -> None:
         from deploy.runtime import BundleSegmenter
 
         self.folder = Path(folder)
-        self.segmenter = BundleSegmenter(self.folder)
+        self.segmenter = BundleSegmenter(self.folder, precision=precision)
         seg = self.segmenter
         table = ClassTable(seg.class_names, seg.palette)
         super().__init__(table, seg.classifier_weight, seg.classifier_bias)
@@ -226,7 +226,8 @@ class BundleSource(_NetworkSource):
         return features[0].astype(np.float32)
 
     def describe(self) -> dict:
-        return {"source": self.name, "bundle": str(self.folder)}
+        return {"source": self.name, "bundle": str(self.folder), "precision": self.segmenter.precision,
+                "model": self.segmenter.model_file}
 
 
 def default_checkpoint(run_dir: str = "outputs/train/segformer_b0") -> Path | None:
@@ -249,6 +250,7 @@ def make_source(
     has_labels: bool,
     run_dir: str = "outputs/train/segformer_b0",
     device: str = "cpu",
+    precision: str = "float32",
 ) -> SemanticSource:
     """Build the source named by ``kind`` (auto: checkpoint if one exists, else labels, else none)."""
     if kind == "auto":
@@ -279,5 +281,5 @@ def make_source(
     if kind == "bundle":
         if not bundle:
             raise ValueError("semantics.bundle: give the robot bundle folder (e.g. outputs/export/bundle)")
-        return BundleSource(bundle)
+        return BundleSource(bundle, precision)
     raise ValueError(f"semantics.source: unknown source {kind!r} (auto, labels, checkpoint, bundle, none)")

@@ -356,3 +356,47 @@ def test_bundle_source_matches_the_checkpoint(tiny_checkpoint, tmp_path) -> None
     ref = CheckpointSource(tiny_checkpoint).predict(frame, with_features=True)
     np.testing.assert_allclose(ours.features, ref.features, atol=2e-3)
     np.testing.assert_allclose(ours.scores, ref.scores, atol=2e-3)
+
+
+def test_bundle_source_runs_the_int8_model_when_asked(tiny_checkpoint, tmp_path) -> None:
+    """semantics.precision=int8 maps with the bundle's model.int8.onnx: the INT8 runtime's own
+    features, within a tenth of the float model's scale on images like its calibration's. A bundle
+    without one, a precision that does not exist and int8 for another source are refused by name."""
+    import cv2
+    from seg_data import write_folder_dataset
+
+    from core.config import ConfigError
+    from deploy.bundle import write_bundle
+    from deploy.quantize import Int8Config, Int8DataConfig, plan_int8
+    from deploy.runtime import BundleSegmenter
+    from engine.checkpoint import load_checkpoint
+    from mapping.config import SemanticsConfig
+    from mapping.readers import Frame
+    from mapping.semantics import BundleSource, make_source
+
+    model, meta = load_checkpoint(tiny_checkpoint)
+    data = write_folder_dataset(tmp_path / "data", {"train": 3, "test": 1}, seed=5)
+    plan = plan_int8(Int8Config(calibration_images=3, data=Int8DataConfig(root=str(data))), meta,
+                     tiny_checkpoint)
+    write_bundle(model, meta, tmp_path / "bundle", tiny_checkpoint, input_size=[64, 64], int8=plan)
+    int8 = make_source("bundle", checkpoint=None, bundle=str(tmp_path / "bundle"), has_labels=False,
+                       precision="int8")
+    assert int8.describe()["precision"] == "int8" and int8.describe()["model"] == "model.int8.onnx"
+    frames = [Frame(i, 0.0, cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB),
+                    np.ones((64, 64), np.float32), path.stem)
+              for i, path in enumerate(sorted((data / "images").glob("*.png")))]
+    direct = BundleSegmenter(tmp_path / "bundle", precision="int8")
+    ours = np.stack([int8.predict(f, with_features=True).features for f in frames])
+    float32 = BundleSource(tmp_path / "bundle")
+    ref = np.stack([float32.predict(f, with_features=True).features for f in frames])
+    np.testing.assert_array_equal(ours, np.stack([direct.predict(f.rgb)[1][0] for f in frames]))
+    assert np.abs(ours - ref).max() > 0  # not the float model
+    assert np.sqrt(np.mean((ours - ref) ** 2)) < 0.1 * np.sqrt(np.mean(ref**2))
+
+    write_bundle(model, meta, tmp_path / "float_only", tiny_checkpoint, input_size=[64, 64])
+    with pytest.raises(ValueError, match="no int8 model"):
+        BundleSource(tmp_path / "float_only", "int8")
+    with pytest.raises(ConfigError, match="semantics.precision"):
+        SemanticsConfig(source="checkpoint", precision="int8")
+    with pytest.raises(ConfigError, match="semantics.precision"):
+        SemanticsConfig(source="bundle", precision="fp16")
