@@ -16,16 +16,13 @@ import os
 import tempfile
 from pathlib import Path
 
-import onnxruntime as ort
 import torch
 import yaml
 
-from benchmarks.common import write_result
+from benchmarks.common import time_in_turns, write_result
 from core.classes import GREENHOUSE
-from core.machine import time_call
 from deploy.fold import fold_for_export
-from deploy.formats import example_inputs, export_onnx, verify_onnx
-from deploy.runtime import session_options
+from deploy.formats import export_onnx, verify_onnx
 from evaluation.profiling import PAPER_INPUT_SIZE, gflops, measure_fps, parameter_count
 from models.registry import build_model
 
@@ -40,15 +37,6 @@ def _build(name: str) -> torch.nn.Module:
     cfg = yaml.safe_load((REPO / "conf" / "model" / f"{name}.yaml").read_text())
     torch.manual_seed(0)
     return build_model(cfg["name"], len(GREENHOUSE), pretrained=cfg["pretrained"], **cfg["options"]).eval()
-
-
-def _ort_speed(path: Path, size: tuple[int, int], warmup: int, repeats: int, spinning: bool) -> dict:
-    """FPS and CPU-seconds per frame in ONNX Runtime with the bundle runtime's session options."""
-    options = session_options(len(os.sched_getaffinity(0)), spinning)
-    session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-    x = example_inputs(1, size).numpy()
-    timing = time_call(lambda: session.run(None, {"pixel_values": x}), repeats=repeats, warmup=warmup)
-    return {"fps": 1.0 / timing["median_s"], "cpu_s": timing["cpu_median_s"]}
 
 
 def measure_networks(size: tuple[int, int], warmup: int, repeats: int) -> dict[str, dict]:
@@ -74,18 +62,26 @@ ONNX_VARIANTS = (("TorchScript-based export, folded decoder", False, True, False
 
 
 def measure_onnx(size: tuple[int, int], warmup: int, repeats: int) -> dict:
-    """SegFormer-B0 in ONNX Runtime (each export variant) against the same network in PyTorch."""
+    """SegFormer-B0 in ONNX Runtime (each export variant, timed in turns) against the same network
+    in PyTorch."""
     model = _build("segformer_b0")
     reference = measure_fps(model, size, "cpu", warmup=warmup, repeats=repeats)
-    variants = {}
+    variants, paths = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
-        for i, (label, dynamo, fold, spinning) in enumerate(ONNX_VARIANTS):
+        for i, (label, dynamo, fold, _) in enumerate(ONNX_VARIANTS):
             exported = fold_for_export(model) if fold else model
-            path = Path(tmp) / f"{i}.onnx"
-            export_onnx(exported, path, size, exporter="dynamo" if dynamo else "torchscript")
-            check = verify_onnx(model, path, size, batch_sizes=(1,))
-            variants[label] = {**_ort_speed(path, size, warmup, repeats, spinning),
-                               "max_abs_diff": max(check["max_abs_diff"].values())}
+            paths[label] = Path(tmp) / f"{i}.onnx"
+            export_onnx(exported, paths[label], size, exporter="dynamo" if dynamo else "torchscript")
+            check = verify_onnx(model, paths[label], size, batch_sizes=(1,))
+            variants[label] = {"max_abs_diff": max(check["max_abs_diff"].values())}
+        # a spinning session's threads keep spinning after its run and slow the next model's: it is
+        # timed on its own, after the others
+        spinning = {label for label, _, _, spins in ONNX_VARIANTS if spins}
+        speeds = time_in_turns({k: p for k, p in paths.items() if k not in spinning}, size, warmup, repeats)
+        for label in spinning:
+            speeds |= time_in_turns({label: paths[label]}, size, warmup, repeats, spinning=[label])
+        for label, speed in speeds.items():
+            variants[label].update(fps=speed["fps"], cpu_s=speed["cpu_s"])
             r = variants[label]
             print(f"SegFormer-B0 ONNX ({label}): {r['fps']:.2f} FPS, {r['cpu_s']:.3f} CPU-s per frame with "
                   f"ONNX Runtime; max |diff| {r['max_abs_diff']:.1e}", flush=True)
@@ -137,7 +133,10 @@ def main(argv: list[str] | None = None) -> None:
     notes = [f"input {size[1]}x{size[0]}, batch 1, forward pass only, median of {args.repeats} timings after "
              f"{args.warmup} warm-up runs; {torch.get_num_threads()} threads for PyTorch and ONNX Runtime; "
              "random weights (speed does not depend on them); GFLOPs by torch.utils.flop_counter "
-             "(multiply-add = 2)"]
+             "(multiply-add = 2); the ONNX export variants timed in turns (one run of each, then "
+             "the next), so that they see the same state of a shared machine, but the spinning one "
+             "on its own after them (its threads spin on after each run); the PyTorch networks one "
+             "after another"]
     notes += [f"{f['label']}: {f['params_m']:.2f} M params, {f['gflops']:.1f} GFLOPs, {f['fps']:.2f} FPS "
               "(PyTorch CPU)" for f in networks.values()]
     scaling = [{"work": f"{f['label']} at {size[1]}x{size[0]}", "measure": "PyTorch CPU time per image",

@@ -25,7 +25,7 @@ import numpy as np
 import onnxruntime as ort
 import torch
 
-from benchmarks.common import write_result
+from benchmarks.common import time_in_turns, write_result
 from core.classes import GREENHOUSE
 from core.preprocess import IMAGENET_MEAN, IMAGENET_STD
 from deploy.fold import fold_for_export
@@ -82,38 +82,6 @@ class _RandomImages(ImageCalibrationReader):
 
     def __len__(self) -> int:
         return len(self.batches)
-
-
-def time_in_turns(
-    paths: dict[str, Path], size: tuple[int, int], warmup: int, repeats: int
-) -> dict[str, dict]:
-    """Median wall and CPU seconds per frame of each model, run one after the other ``repeats`` times."""
-    cores = len(os.sched_getaffinity(0))
-    sessions = {
-        label: ort.InferenceSession(str(p), session_options(cores), providers=["CPUExecutionProvider"])
-        for label, p in paths.items()
-    }
-    x = example_inputs(1, size).numpy()
-    for session in sessions.values():
-        for _ in range(warmup):
-            session.run(None, {INPUT_NAME: x})
-    wall: dict[str, list[float]] = {label: [] for label in sessions}
-    cpu: dict[str, list[float]] = {label: [] for label in sessions}
-    for _ in range(repeats):
-        for label, session in sessions.items():
-            start, start_cpu = time.perf_counter(), time.process_time()
-            session.run(None, {INPUT_NAME: x})
-            wall[label].append(time.perf_counter() - start)
-            cpu[label].append(time.process_time() - start_cpu)
-    return {
-        label: {
-            "fps": 1.0 / float(np.median(wall[label])),
-            "median_s": float(np.median(wall[label])),
-            "cpu_s": float(np.median(cpu[label])),
-            "threads": cores,
-        }
-        for label in sessions
-    }
 
 
 def operator_times(events: list[dict], skip: int = 1) -> dict[str, float]:

@@ -1,12 +1,19 @@
-"""Where benchmark results are written, with the machine (``core.machine``) attached."""
+"""Where benchmark results are written, with the machine (``core.machine``) attached, and the
+timing of ONNX models in turns."""
 
 from __future__ import annotations
 
 import os
+import time
+from collections.abc import Collection
 from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
 
 from core.io import read_json, write_json
 from core.machine import machine_info
+from deploy.runtime import session_options
 
 RESULTS_DIR = Path("outputs/bench")
 #: The real data recorded by others (``../shared/data`` beside the repository, or
@@ -35,3 +42,40 @@ def print_goal_rows(table: list[dict], path: Path) -> None:
 
 def read_result(part: str) -> dict:
     return read_json(RESULTS_DIR / f"{part}.json")
+
+
+def time_in_turns(
+    paths: dict[str, Path], size: tuple[int, int], warmup: int, repeats: int,
+    spinning: Collection[str] = (),
+) -> dict[str, dict]:
+    """Median wall and CPU seconds per frame of each ONNX model (``deploy.runtime``'s session
+    options; the labels in ``spinning`` spin-wait), run one after the other ``repeats`` times, so
+    that every model sees the same state of a shared machine."""
+    cores = len(os.sched_getaffinity(0))
+    sessions = {
+        label: ort.InferenceSession(str(p), session_options(cores, label in spinning),
+                                    providers=["CPUExecutionProvider"])
+        for label, p in paths.items()
+    }
+    x = np.random.default_rng(0).standard_normal((1, 3, *size), dtype=np.float32)
+    feeds = {label: {session.get_inputs()[0].name: x} for label, session in sessions.items()}
+    for label, session in sessions.items():
+        for _ in range(warmup):
+            session.run(None, feeds[label])
+    wall: dict[str, list[float]] = {label: [] for label in sessions}
+    cpu: dict[str, list[float]] = {label: [] for label in sessions}
+    for _ in range(repeats):
+        for label, session in sessions.items():
+            start, start_cpu = time.perf_counter(), time.process_time()
+            session.run(None, feeds[label])
+            wall[label].append(time.perf_counter() - start)
+            cpu[label].append(time.process_time() - start_cpu)
+    return {
+        label: {
+            "fps": 1.0 / float(np.median(wall[label])),
+            "median_s": float(np.median(wall[label])),
+            "cpu_s": float(np.median(cpu[label])),
+            "threads": cores,
+        }
+        for label in sessions
+    }
