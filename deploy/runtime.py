@@ -134,8 +134,16 @@ class BundleSegmenter:
         if not path.is_file():
             raise FileNotFoundError(f"{path}: the bundle's {precision} model is missing "
                                     "(metadata.json lists it)")
-        self.session = ort.InferenceSession(str(path), session_options(threads, spinning),
-                                            providers=list(providers or ["CPUExecutionProvider"]))
+        try:
+            self.session = ort.InferenceSession(str(path), session_options(threads, spinning),
+                                                providers=list(providers or ["CPUExecutionProvider"]))
+        except Exception as err:  # onnxruntime's own exception types derive from Exception only
+            opset = meta.get("onnx", {}).get("opset", "?")
+            raise RuntimeError(
+                f"{path}: onnxruntime {ort.__version__} cannot load this model (ONNX opset {opset}, "
+                f"metadata.json): {str(err).splitlines()[0][:300]}; an older runtime needs a bundle "
+                "exported with onnx.opset=18"
+            ) from err
 
     @property
     def num_classes(self) -> int:

@@ -272,6 +272,23 @@ def test_runtime_names_a_folder_that_is_no_bundle(tmp_path: Path) -> None:
         BundleSegmenter(tmp_path)
 
 
+def test_a_model_the_runtime_cannot_load_is_named_with_its_opset(exported: dict, tmp_path: Path) -> None:
+    """A bundle whose model needs an opset this onnxruntime lacks: one error naming the file, the
+    bundle's opset and the re-export that an older runtime needs."""
+    import shutil
+
+    from onnx import helper
+
+    bundle = Path(shutil.copytree(exported["bundle"], tmp_path / "bundle"))
+    graph = helper.make_graph([helper.make_node("Relu", ["x"], ["y"])], "future",
+                              [helper.make_tensor_value_info("x", onnx.TensorProto.FLOAT, [1])],
+                              [helper.make_tensor_value_info("y", onnx.TensorProto.FLOAT, [1])])
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 99)]), bundle / "model.onnx")
+    with pytest.raises(RuntimeError, match=r"model\.onnx: onnxruntime .* cannot load this model \(ONNX "
+                                           r"opset 20, metadata.json\).*onnx\.opset=18"):
+        BundleSegmenter(bundle)
+
+
 def test_failed_export_keeps_the_previous_bundle(exported: dict, tmp_path: Path) -> None:
     bundle = tmp_path / "bundle"
     bundle.mkdir()
