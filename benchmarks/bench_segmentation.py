@@ -23,7 +23,7 @@ from benchmarks.common import time_in_turns, write_result
 from core.classes import GREENHOUSE
 from deploy.fold import fold_for_export
 from deploy.formats import export_onnx, verify_onnx
-from evaluation.profiling import PAPER_INPUT_SIZE, gflops, measure_fps, parameter_count
+from evaluation.profiling import PAPER_INPUT_SIZE, gflops, measure_fps, measure_fps_in_turns, parameter_count
 from models.registry import build_model
 
 REPO = Path(__file__).resolve().parents[1]
@@ -40,16 +40,17 @@ def _build(name: str) -> torch.nn.Module:
 
 
 def measure_networks(size: tuple[int, int], warmup: int, repeats: int) -> dict[str, dict]:
+    """Parameters, GFLOPs and PyTorch speed of each network, the speeds timed in turns."""
+    models = {name: _build(name) for name in NETWORKS}
+    speeds = measure_fps_in_turns(models, size, "cpu", warmup=warmup, repeats=repeats)
     figures = {}
     for name, label in NETWORKS.items():
-        model = _build(name)
-        speed = measure_fps(model, size, "cpu", warmup=warmup, repeats=repeats)
+        model, speed = models[name], speeds[name]
         figures[name] = {"label": label, "params_m": parameter_count(model) / 1e6,
                          "gflops": gflops(model, size), "fps": speed["fps"], "median_s": speed["median_s"],
                          "cpu_s": speed["cpu_median_s"], "device": speed["device"]}
         print(f"{label}: {figures[name]['params_m']:.2f} M params, {figures[name]['gflops']:.1f} GFLOPs, "
               f"{speed['fps']:.2f} FPS (PyTorch)", flush=True)
-        del model
     return figures
 
 
@@ -135,8 +136,8 @@ def main(argv: list[str] | None = None) -> None:
              "random weights (speed does not depend on them); GFLOPs by torch.utils.flop_counter "
              "(multiply-add = 2); the ONNX export variants timed in turns (one run of each, then "
              "the next), so that they see the same state of a shared machine, but the spinning one "
-             "on its own after them (its threads spin on after each run); the PyTorch networks one "
-             "after another"]
+             "on its own after them (its threads spin on after each run); the PyTorch networks in "
+             "turns too"]
     notes += [f"{f['label']}: {f['params_m']:.2f} M params, {f['gflops']:.1f} GFLOPs, {f['fps']:.2f} FPS "
               "(PyTorch CPU)" for f in networks.values()]
     scaling = [{"work": f"{f['label']} at {size[1]}x{size[0]}", "measure": "PyTorch CPU time per image",

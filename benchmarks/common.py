@@ -4,7 +4,6 @@ timing of ONNX models in turns."""
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Collection
 from pathlib import Path
 
@@ -12,7 +11,7 @@ import numpy as np
 import onnxruntime as ort
 
 from core.io import read_json, write_json
-from core.machine import machine_info
+from core.machine import machine_info, time_calls_in_turns
 from deploy.runtime import session_options
 
 RESULTS_DIR = Path("outputs/bench")
@@ -58,24 +57,8 @@ def time_in_turns(
         for label, p in paths.items()
     }
     x = np.random.default_rng(0).standard_normal((1, 3, *size), dtype=np.float32)
-    feeds = {label: {session.get_inputs()[0].name: x} for label, session in sessions.items()}
-    for label, session in sessions.items():
-        for _ in range(warmup):
-            session.run(None, feeds[label])
-    wall: dict[str, list[float]] = {label: [] for label in sessions}
-    cpu: dict[str, list[float]] = {label: [] for label in sessions}
-    for _ in range(repeats):
-        for label, session in sessions.items():
-            start, start_cpu = time.perf_counter(), time.process_time()
-            session.run(None, feeds[label])
-            wall[label].append(time.perf_counter() - start)
-            cpu[label].append(time.process_time() - start_cpu)
-    return {
-        label: {
-            "fps": 1.0 / float(np.median(wall[label])),
-            "median_s": float(np.median(wall[label])),
-            "cpu_s": float(np.median(cpu[label])),
-            "threads": cores,
-        }
-        for label in sessions
-    }
+    feeds = {label: {s.get_inputs()[0].name: x} for label, s in sessions.items()}
+    runs = {label: (lambda s=s, f=feeds[label]: s.run(None, f)) for label, s in sessions.items()}
+    timings = time_calls_in_turns(runs, repeats=repeats, warmup=warmup)
+    return {label: {"fps": 1.0 / t["median_s"], "median_s": t["median_s"], "cpu_s": t["cpu_median_s"],
+                    "threads": cores} for label, t in timings.items()}

@@ -6,7 +6,7 @@ import os
 import platform
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -74,13 +74,24 @@ def time_call(fn: Callable[[], object], repeats: int = 5, warmup: int = 1) -> di
     ``cpu_median_s`` is the median CPU time of the process (all threads) per call: on a shared,
     loaded machine it moves far less than the wall time.
     """
-    for _ in range(warmup):
-        fn()
-    times, cpu = [], []
+    return time_calls_in_turns({"": fn}, repeats, warmup)[""]
+
+
+def time_calls_in_turns(fns: Mapping[str, Callable[[], object]], repeats: int = 5,
+                        warmup: int = 1) -> dict[str, dict]:
+    """``time_call``'s figures for each of ``fns``, called one after the other ``repeats`` times:
+    on a shared machine whose speed moves, each sees the same moments, so their ratios hold."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    times: dict[str, list[float]] = {label: [] for label in fns}
+    cpu: dict[str, list[float]] = {label: [] for label in fns}
     for _ in range(repeats):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        fn()
-        times.append(time.perf_counter() - start)
-        cpu.append(time.process_time() - start_cpu)
-    return {"median_s": float(np.median(times)), "min_s": float(min(times)), "max_s": float(max(times)),
-            "repeats": repeats, "cpu_median_s": float(np.median(cpu))}
+        for label, fn in fns.items():
+            start, start_cpu = time.perf_counter(), time.process_time()
+            fn()
+            times[label].append(time.perf_counter() - start)
+            cpu[label].append(time.process_time() - start_cpu)
+    return {label: {"median_s": float(np.median(times[label])), "min_s": float(min(times[label])),
+                    "max_s": float(max(times[label])), "repeats": repeats,
+                    "cpu_median_s": float(np.median(cpu[label]))} for label in fns}

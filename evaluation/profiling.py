@@ -9,12 +9,12 @@ median of repeated timings.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from core.machine import machine_info, time_call
+from core.machine import machine_info, time_calls_in_turns
 from models.registry import SegmentationModel
 
 #: The paper's image size (section 3.1), as [H, W].
@@ -63,19 +63,30 @@ def _synchronize(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-@torch.inference_mode()
 def measure_fps(model: SegmentationModel, input_size: Sequence[int] = PAPER_INPUT_SIZE,
                 device: torch.device | str = "cpu", *, warmup: int = 3, repeats: int = 10) -> dict:
     """Frames per second at batch 1: ``{fps, median_s, min_s, max_s, repeats, warmup, device}``."""
+    return measure_fps_in_turns({"": model}, input_size, device, warmup=warmup, repeats=repeats)[""]
+
+
+@torch.inference_mode()
+def measure_fps_in_turns(models: Mapping[str, SegmentationModel],
+                         input_size: Sequence[int] = PAPER_INPUT_SIZE, device: torch.device | str = "cpu",
+                         *, warmup: int = 3, repeats: int = 10) -> dict[str, dict]:
+    """``measure_fps`` of each model, one forward pass of each in turn
+    (``core.machine.time_calls_in_turns``)."""
     device = torch.device(device)
-    model.eval().to(device)
     x = _input(input_size, device)
 
-    def forward() -> None:
+    def forward(model: SegmentationModel) -> None:
         model(x)
         _synchronize(device)  # CUDA runs asynchronously: time until the result exists
 
+    for model in models.values():
+        model.eval().to(device)
     _synchronize(device)
-    timing = time_call(forward, repeats=repeats, warmup=warmup)
-    return {"fps": 1.0 / timing["median_s"], **timing, "warmup": warmup,
-            "input_size": [int(v) for v in input_size], "device": device_name(device)}
+    timings = time_calls_in_turns({label: (lambda m=m: forward(m)) for label, m in models.items()},
+                                  repeats=repeats, warmup=warmup)
+    return {label: {"fps": 1.0 / t["median_s"], **t, "warmup": warmup,
+                    "input_size": [int(v) for v in input_size], "device": device_name(device)}
+            for label, t in timings.items()}

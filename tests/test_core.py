@@ -103,3 +103,18 @@ def test_intrinsics_round_trip(tmp_path):
     back = Intrinsics.load(tmp_path / "intrinsics.json")
     np.testing.assert_allclose(back.K, k.K)
     np.testing.assert_allclose(back.depth_to_color, np.eye(4))
+
+
+def test_calls_timed_in_turns_alternate_and_keep_their_figures() -> None:
+    """Warm-up calls first, then one call of each per turn; each keeps its own figures."""
+    from core.machine import time_call, time_calls_in_turns
+
+    calls: list[str] = []
+    timings = time_calls_in_turns({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")},
+                                  repeats=3, warmup=1)
+    assert calls == ["a", "b"] * 4
+    assert set(timings) == {"a", "b"}
+    for t in timings.values():
+        assert t["repeats"] == 3 and 0 <= t["min_s"] <= t["median_s"] <= t["max_s"]
+    single: list[int] = []
+    assert time_call(lambda: single.append(1), repeats=2, warmup=2)["repeats"] == 2 and len(single) == 4
