@@ -75,8 +75,8 @@ def _quiet_exporter() -> Iterator[None]:
 
 
 EXPORTERS = ("auto", "torchscript", "dynamo")
-# Opset 20 has GELU as one operator (`Gelu`); the INT8 model keeps it in float there, where
-# its decomposed form ran as five separate float steps between 8-bit ones: +3-9 % INT8 speed
+# Opset 20 has GELU as one operator (`Gelu`), which the INT8 model keeps in float; at opset 18
+# it is five, three of them quantized with conversions between them: +3-9 % INT8 speed
 # (docs/experiments/2026-12-25-int8-shapes.md, "Opset 20").
 ONNX_OPSET = 20
 
