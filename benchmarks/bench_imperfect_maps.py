@@ -29,7 +29,7 @@ import math
 import re
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -43,15 +43,14 @@ from core.machine import machine_line
 from mapping.measure import (
     built_map_sequence,
     map_from_world_points,
-    truth_on_built_map,
-    world_from_built_map,
+    truth_under_built_map,
 )
 from planning.baselines import RRT, GridAStar
 from planning.cleanup import CleanupConfig, clean_map, fallback_config
 from planning.config import PlanConfig, robot_profile
 from planning.constraint import states_ok
 from planning.draw import draw_plans
-from planning.evaluate import evaluate_path
+from planning.evaluate import evaluate_path, waypoints_in_frame
 from planning.greenhouse import detect_layout
 from planning.primitives import Costs
 from planning.robot import Robot
@@ -136,9 +135,12 @@ class MapRun:
             self._grids[cleanup] = self.m.observed if cfg is None else clean_map(self.m.observed, cfg).grid
         return self._grids[cleanup]
 
-    def legs(self, grid: SemanticGridMap, key: tuple[str, int, float, str]) -> tuple[SCAStar, list] | None:
-        """SC-A* for the map and the task's legs (goal states from its tables, so that every
-        planner gets the same legs, as in python -m planning); None when none can be placed."""
+    def legs(
+        self, grid: SemanticGridMap, key: tuple[str, int, float, str], scene: dict
+    ) -> tuple[SCAStar, list] | None:
+        """SC-A* for the map and the task's legs from the entrance to the exit of ``scene`` (in
+        ``grid``'s frame; goal states from its tables, so that every planner gets the same legs,
+        as in python -m planning); None when none can be placed."""
         if key not in self._legs:
             self._legs[key] = None
             try:
@@ -146,7 +148,7 @@ class MapRun:
                 sc = SCAStar(grid, self.robot, Costs(edge=key[2]), turn_zone=TURN_ZONE,
                              lateral_shift_cells=key[1])
                 task = parse_task({"goals": [{"bed": b} for b in self.beds], "end": "exit",
-                                   "entrance": self.m.scene["entrance"], "exit": self.m.scene["exit"]})
+                                   "entrance": scene["entrance"], "exit": scene["exit"]})
                 self._legs[key] = sc, task_legs(task, sc.tables, grid=grid, layout=layout, bed_motion=key[3])
             except (ValueError, TaskError):
                 pass
@@ -157,7 +159,7 @@ class MapRun:
         sc_only = variant.planner == "sc_astar"
         key = ("truth" if on_truth else variant.cleanup, variant.shift_cells if sc_only else 0,
                variant.edge if sc_only else 0.0, variant.bed_motion)
-        built = self.legs(grid, key)
+        built = self.legs(grid, key, self.m.truth_scene if on_truth else self.m.scene)
         if built is None:
             return None
         sc, legs = built
@@ -165,20 +167,25 @@ class MapRun:
         fallback = None
         if variant.fallback is not None and not on_truth:
             other = self.grid(variant.fallback)
-            fallback = Fallback(other, lambda: self.legs(other, (variant.fallback, *key[1:])))
+            fallback = Fallback(other, lambda: self.legs(other, (variant.fallback, *key[1:]), self.m.scene))
         return run_legs(planner, legs, grid=grid, robot=self.robot, must_satisfy_theta=False,
                         fallback=fallback)
 
 
 @dataclass(frozen=True)
 class BuiltMap:
-    """A map ``infer_rgbd.py`` built (estimated poses, network labels), with the twin's truth
-    resampled onto its grid: the true poses serve only to place the truth, as in its metrics."""
+    """A map ``infer_rgbd.py`` built (estimated poses, network labels), with the twin's truth under
+    it in the truth's own frame and cells (``mapping.measure.truth_under_map``) and the transform
+    that carries a path planned on the map onto the truth: the true poses serve only to place
+    the truth, as in its metrics. ``scene`` holds the entrance and exit in the map's frame,
+    ``truth_scene`` in the truth's."""
 
     name: str
     truth: SemanticGridMap
     observed: SemanticGridMap
     scene: dict
+    truth_scene: dict
+    truth_from_map: np.ndarray
     beds: tuple[int, ...] = BEDS
     severity: float = float("nan")
 
@@ -193,15 +200,19 @@ def built_map(out_dir: str | Path) -> BuiltMap:
     """The map in an ``infer_rgbd.py`` output folder and its sequence's true raster in its frame."""
     out = Path(out_dir)
     grid = SemanticGridMap.load(out / "grid_map.yaml")
-    truth = truth_on_built_map(out)
-    if truth is None:
+    under = truth_under_built_map(out)
+    if under is None:
         raise FileNotFoundError(f"{out}: its sequence has no gt_map.yaml to judge plans on")
+    truth, truth_from_map = under
     twin = read_json(built_map_sequence(out) / "scene.json")
-    ends = map_from_world_points(world_from_built_map(out), np.array([twin["entrance"], twin["exit"]], float))
+    ends = map_from_world_points(truth_from_map, np.array([twin["entrance"], twin["exit"]], float))
     x0, x1, _, _ = grid.extent  # the survey maps part of the hall: its exit is where the map ends
     ends[:, 0] = np.clip(ends[:, 0], x0, x1)
     scene = {"entrance": ends[0].tolist(), "exit": ends[1].tolist()}
-    return BuiltMap(built_name(out), truth, grid, scene, _common_beds(grid, truth))
+    on_truth = map_from_world_points(np.linalg.inv(truth_from_map), ends)  # the same ends on the truth
+    truth_scene = {"entrance": on_truth[0].tolist(), "exit": on_truth[1].tolist()}
+    beds = _common_beds(grid, truth)
+    return BuiltMap(built_name(out), truth, grid, scene, truth_scene, truth_from_map, beds)
 
 
 def _common_beds(grid: SemanticGridMap, truth: SemanticGridMap) -> tuple[int, ...]:
@@ -342,7 +353,8 @@ def judge(
         if not found:
             continue
         done += bool(possible.get(name))
-        v = evaluate_path(run.m.truth, run.robot, waypoints, check_turn_sweep=True)
+        v = evaluate_path(run.m.truth, run.robot, waypoints_in_frame(waypoints, run.m.truth_from_map),
+                          check_turn_sweep=True)
         violations.append(v["violations"] + v["turn_violations"])
         clean += violations[-1] == 0
         on_fallback.append(name in fallback)
@@ -409,14 +421,20 @@ def _fallback_note(summary: dict) -> str:
 
 
 def _picture(run: MapRun, variant: Variant, stem: str = "imperfect_maps") -> None:
-    """The SC-A* plan on one observed map, and the same path drawn on the true map."""
+    """The SC-A* plan on one observed map, and the same path drawn on the true map (carried into
+    its frame)."""
     m, robot = run.m, run.robot
     outcome = run.plan(variant)
     if outcome is None:
         return
-    for grid, name in ((run.grid(variant.cleanup), "observed"), (m.truth, "truth")):
-        legs = [LegOutcome(leg.leg, leg.result, evaluate_path(grid, robot, leg.result.waypoints))
-                if leg.result.found else leg for leg in outcome.legs]
+    drawn = ((run.grid(variant.cleanup), "observed", np.eye(4)), (m.truth, "truth", m.truth_from_map))
+    for grid, name, T in drawn:
+        legs = []
+        for leg in outcome.legs:
+            if leg.result.found:
+                result = replace(leg.result, waypoints=waypoints_in_frame(leg.result.waypoints, T))
+                leg = LegOutcome(leg.leg, result, evaluate_path(grid, robot, result.waypoints))
+            legs.append(leg)
         judged = TaskOutcome(outcome.planner, legs)
         draw_plans(grid, robot, [judged], path=RESULTS_DIR / f"{stem}_{name}.png",
                    title=f"{m.name}: {variant.name}, planned on the observed map, drawn on the {name} map")
@@ -523,7 +541,7 @@ def main() -> None:
         made = f"poses {meta.get('poses', '?')}, labels from {labels}"
         beds = built_beds[name]
         notes.append(f"{name}: {folder} (infer_rgbd.py: {made}), beds {beds[0]}-{beds[-1]} ({len(beds)}), "
-                     f"judged on the twin's truth resampled onto it; pictures "
+                     f"its paths judged on the twin's truth in the truth's own frame and cells; pictures "
                      f"outputs/bench/{name}_{{observed,truth}}.png.")
     path = write_result(args.out, {"title": title, "table": table, "notes": notes, "summary": summary,
                                    "by_severity": by_severity, "by_room": rooms, "by_seed_set": split,

@@ -121,6 +121,16 @@ class ImperfectMap:
     def name(self) -> str:
         return f"seed{self.seed}_sev{self.severity:.2f}_res{self.resolution * 1000:g}mm"
 
+    @property
+    def truth_scene(self) -> dict:
+        """The scene on the truth: ``truth`` shares the observed map's frame and grid."""
+        return self.scene
+
+    @property
+    def truth_from_map(self) -> np.ndarray:
+        """A path planned on ``observed`` lies on ``truth`` as it is."""
+        return np.eye(4)
+
 
 # ---------------------------------------------------------------------- randomness and geometry
 def map_rng(seed: int, stream: int, severity: float | None = None, resolution: float | None = None,

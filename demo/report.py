@@ -21,8 +21,8 @@ from core.gridmap import SemanticGridMap
 from core.io import read_json, write_text
 from core.machine import machine_line
 from demo.pipeline import DemoFolders
-from mapping.measure import truth_on_built_map
-from planning.evaluate import evaluate_path
+from mapping.measure import truth_under_built_map
+from planning.evaluate import evaluate_path, waypoints_in_frame
 from planning.robot import Robot
 from planning.types import Waypoint
 
@@ -263,23 +263,26 @@ def _plan_lines(folder: Path, stage: str, layout: DemoFolders, failed: dict[str,
 
 def _judged_on_truth(map_dir: Path, plan_dir: Path) -> list[str]:
     """Every planner's path on the built map checked cell by cell on the true map: the crop it
-    would crush. The twin's truth is resampled onto the built map's grid (mapping.measure)."""
-    truth = truth_on_built_map(map_dir)
+    would crush. Each path is carried into the twin's true raster, in its own frame and cells
+    (mapping.measure.truth_under_built_map)."""
+    under = truth_under_built_map(map_dir)
     comparison = plan_dir / "comparison.json"
-    if truth is None or not comparison.is_file():
+    if under is None or not comparison.is_file():
         return []
+    truth, truth_from_map = under
     rows, crushing = [], []
     for k, name in enumerate(read_json(comparison)):
         plan = read_json(plan_dir / "plan.json" if k == 0 else plan_dir / name / "plan.json")
         r = plan["robot"]
         robot = Robot(r["length_m"], r["width_m"], r["track_width_m"])
-        m = evaluate_path(truth, robot, _waypoints(plan["waypoints"]))
+        m = evaluate_path(truth, robot, waypoints_in_frame(_waypoints(plan["waypoints"]), truth_from_map))
         rows.append([name, str(m["violations"]), str(m["turn_violations"])])
         if k == 0:  # SC-A*: which of its legs crush crop, so that a reader can find them on plan.png
-            crushing = _crushing_legs(truth, robot, plan)
+            crushing = _crushing_legs(truth, truth_from_map, robot, plan)
     legs = ", ".join(f"{leg} ({n} cell{'' if n == 1 else 's'})" for leg, n in crushing) or "none"
-    return ["The same paths checked on the twin's true map (resampled onto the built map's grid; the "
-            "true poses place the truth only): the crop each would crush.", "",
+    return ["The same paths checked on the twin's true map (carried into its frame by the fit of the "
+            "estimated trajectory to the true one: the true poses place the truth only): the crop each "
+            "would crush.", "",
             *_table(["planner", "violations on the true map", "turn violations on the true map"], rows), "",
             f"SC-A*'s legs that crush crop on the true map (violations and turn violations): {legs}.", ""]
 
@@ -289,12 +292,16 @@ def _waypoints(items: list[dict]) -> list[Waypoint]:
     return [Waypoint(w["x"], w["y"], w["heading"], w["action"]) for w in items]
 
 
-def _crushing_legs(truth: SemanticGridMap, robot: Robot, plan: dict) -> list[tuple[str, int]]:
-    """``(leg name, cells)`` for each leg of ``plan`` whose waypoints break Theta on ``truth``."""
+def _crushing_legs(
+    truth: SemanticGridMap, truth_from_map: np.ndarray, robot: Robot, plan: dict
+) -> list[tuple[str, int]]:
+    """``(leg name, cells)`` for each leg of ``plan`` whose waypoints, carried onto ``truth`` by
+    ``truth_from_map``, break Theta there."""
     out = []
     for k, leg in enumerate(plan.get("legs", [])):
         waypoints = _waypoints([w for w in plan["waypoints"] if w.get("leg") == k])
-        m = evaluate_path(truth, robot, waypoints) if waypoints else {"violations": 0, "turn_violations": 0}
+        on_truth = waypoints_in_frame(waypoints, truth_from_map)
+        m = evaluate_path(truth, robot, on_truth) if waypoints else {"violations": 0, "turn_violations": 0}
         if m["violations"] + m["turn_violations"]:
             out.append((leg["name"], m["violations"] + m["turn_violations"]))
     return out

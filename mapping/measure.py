@@ -265,21 +265,26 @@ def map_accuracy(m: SemanticGridMap, truth: SemanticGridMap, T_world_map: np.nda
     return metrics
 
 
-def truth_in_map_frame(
-    m: SemanticGridMap, truth: SemanticGridMap, T_world_map: np.ndarray
-) -> SemanticGridMap:
-    """The true raster resampled onto the map's own grid: each cell takes the truth class at its
-    centre carried into the world frame (nearest cell; outside the truth = unknown). A path
-    planned on ``m`` can then be judged cell by cell on the truth, to within a cell where the
-    two grids are not parallel."""
-    iy, ix = np.indices(m.shape)
-    x, y = m.cell_to_world(iy.ravel(), ix.ravel())
-    wx, wy = _to_world(T_world_map, x.astype(float), y.astype(float))
-    ty, tx = truth.world_to_cell(wx, wy)
-    inside = (ty >= 0) & (ty < truth.shape[0]) & (tx >= 0) & (tx < truth.shape[1])
-    classes = np.full(len(wx), UNKNOWN, np.int8)
-    classes[inside] = truth.classes[ty[inside], tx[inside]]
-    return SemanticGridMap(classes.reshape(m.shape), m.resolution, m.origin, m.class_table)
+def truth_under_map(m: SemanticGridMap, truth: SemanticGridMap, T_world_map: np.ndarray) -> SemanticGridMap:
+    """The true raster where the map ``m`` lies, in the truth's own (world) frame and cells: its
+    cells whose centres fall inside ``m``'s rectangle carried into the world, the others unknown,
+    cropped to them. A path planned on ``m`` is judged on it after ``T_world_map`` carries the
+    path into the world. Not resampled onto ``m``'s grid: where that grid is turned against the
+    truth's by a fraction of a degree (a map frame fitted to estimated poses), nearest-cell
+    resampling moves a furrow's edge by a whole cell along the bed and drops or doubles a pole's
+    cells, and the crop a path crushes there would be miscounted."""
+    iy, ix = np.indices(truth.shape)
+    x, y = truth.cell_to_world(iy.ravel(), ix.ravel())
+    mx, my = _to_world(np.linalg.inv(T_world_map), x.astype(float), y.astype(float))
+    x0, x1, y0, y1 = m.extent
+    inside = ((mx >= x0) & (mx < x1) & (my >= y0) & (my < y1)).reshape(truth.shape)
+    if not inside.any():
+        raise ValueError("the map does not overlap its true raster: check the map-to-world transform")
+    rows, cols = np.flatnonzero(inside.any(axis=1)), np.flatnonzero(inside.any(axis=0))
+    r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    classes = np.where(inside, truth.classes, UNKNOWN)[r0:r1, c0:c1].astype(np.int8)
+    origin = (truth.origin[0] + c0 * truth.resolution, truth.origin[1] + r0 * truth.resolution)
+    return SemanticGridMap(classes, truth.resolution, origin, truth.class_table)
 
 
 def map_from_world_points(T_world_map: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -309,13 +314,15 @@ def built_map_sequence(out_dir: str | os.PathLike) -> Path | None:
     return Path(sequence) if sequence else None
 
 
-def truth_on_built_map(out_dir: str | os.PathLike) -> SemanticGridMap | None:
-    """The sequence's true raster resampled onto the grid of the map in ``out_dir`` (None when the
-    map does not name its sequence, or the sequence has no true raster)."""
+def truth_under_built_map(out_dir: str | os.PathLike) -> tuple[SemanticGridMap, np.ndarray] | None:
+    """The sequence's true raster under the map in ``out_dir`` (``truth_under_map``) and the map's
+    ``T_world_map`` that carries a path planned on it onto that truth; None when the map does not
+    name its sequence, or the sequence has no true raster."""
     out = Path(out_dir)
     sequence = built_map_sequence(out)
     if sequence is None or not (sequence / "gt_map.yaml").is_file():
         return None
     grid = SemanticGridMap.load(out / "grid_map.yaml")
     truth = SemanticGridMap.load(sequence / "gt_map.yaml")
-    return truth_in_map_frame(grid, truth, world_from_built_map(out))
+    T_world_map = world_from_built_map(out)
+    return truth_under_map(grid, truth, T_world_map), T_world_map

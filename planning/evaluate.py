@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -24,6 +25,20 @@ from planning.robot import Robot, wrap_angle
 from planning.types import Waypoint
 
 _SAME_PLACE = 1e-9
+
+
+def waypoints_in_frame(waypoints: Sequence[Waypoint], T_target_source: np.ndarray) -> list[Waypoint]:
+    """``waypoints`` carried by the rigid motion ``T_target_source`` (4x4; the plane z = 0 into the
+    target's, its turn about the vertical added to each heading): a path planned on one map of the
+    ground, judged on another map of it in another frame (a built map's path on the true raster)."""
+    T = np.asarray(T_target_source, float)
+    turn = math.atan2(T[1, 0], T[0, 0])
+    out = []
+    for w in waypoints:
+        x = T[0, 0] * w.x + T[0, 1] * w.y + T[0, 3]
+        y = T[1, 0] * w.x + T[1, 1] * w.y + T[1, 3]
+        out.append(replace(w, x=float(x), y=float(y), theta=wrap_angle(w.theta + turn)))
+    return out
 
 
 def _states(waypoints: Sequence[Waypoint], resolution: float) -> list[tuple[float, float, float]]:

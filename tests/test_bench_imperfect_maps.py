@@ -1,5 +1,6 @@
 """benchmarks/bench_imperfect_maps.py: why bed legs were not done, counted by kind; which beds a
-built map is judged on; the lateral room the truth leaves each bed, and the shares by room."""
+built map is judged on, and in which frame; the lateral room the truth leaves each bed, and the
+shares by room."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from benchmarks.bench_imperfect_maps import (
     BEDS,
     _common_beds,
     _undone,
+    built_map,
     by_room,
     lateral_room,
     room_bin,
@@ -20,6 +22,7 @@ from benchmarks.bench_imperfect_maps import (
 )
 from core.classes import UNKNOWN
 from core.gridmap import SemanticGridMap
+from core.io import write_json
 from tests.test_planning import BED, greenhouse_map
 from tests.test_planning_rows import ROBOT
 
@@ -70,6 +73,34 @@ def test_a_built_map_is_judged_on_every_bed_both_layouts_number() -> None:
     assert _common_beds(three, four) == (1, 2, 3)  # the truth's fourth bed was not surveyed
     blank = SemanticGridMap(np.full(three.shape, UNKNOWN, np.int8), three.resolution)
     assert _common_beds(blank, three) == BEDS  # no layout on the built map: the fixed beds
+
+
+def test_a_built_map_in_a_turned_frame_is_judged_on_the_truths_own_cells(tmp_path) -> None:
+    truth = greenhouse_map(beds=3)
+    sequence, out = tmp_path / "sequence", tmp_path / "map"
+    truth.save(sequence / "gt_map.yaml")
+    write_json(sequence / "scene.json", {"entrance": [0.3, 0.2], "exit": [100.0, 0.2]})
+    SemanticGridMap(truth.classes, truth.resolution, metadata={"sequence": str(sequence)}).save(
+        out / "grid_map.yaml")
+    # estimated poses: the input frame is the world turned by 0.5 degrees, the map frame the input's
+    a = np.radians(0.5)
+    world_from_input = np.eye(4)
+    world_from_input[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    write_json(out / "metrics.json", {"trajectory": {"frame_alignment": world_from_input.tolist()}})
+    write_json(out / "alignment.json", {"map_from_input": np.eye(4).tolist()})
+    m = built_map(out)
+    assert np.allclose(m.truth_from_map, world_from_input)
+    assert m.truth.resolution == truth.resolution and m.truth.origin == truth.origin
+    known = m.truth.classes != UNKNOWN
+    own = truth.classes[: m.truth.shape[0], : m.truth.shape[1]]
+    assert np.array_equal(m.truth.classes[known], own[known])
+    # the entrance as given in the world; the exit where the map ends along x, in both frames
+    assert m.truth_scene["entrance"] == pytest.approx([0.3, 0.2])
+    x1 = truth.extent[1]
+    assert m.scene["exit"][0] == pytest.approx(x1)
+    ex, ey = m.truth_scene["exit"]
+    assert (ex, ey) == pytest.approx((x1 * np.cos(a) - m.scene["exit"][1] * np.sin(a),
+                                      x1 * np.sin(a) + m.scene["exit"][1] * np.cos(a)))
 
 
 def test_lateral_room_counts_the_sideways_shifts_the_truth_allows() -> None:

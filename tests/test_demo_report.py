@@ -194,7 +194,8 @@ def test_demo_config_rejects_a_hall_too_small_for_bed_15():
         DemoConfig(survey_hall_width=12.0)
 
 
-def test_paths_on_the_built_map_are_judged_on_the_true_map(tiny_run):
+@pytest.mark.parametrize("shift", [0.0, 0.2])
+def test_paths_on_the_built_map_are_judged_on_the_true_map(tiny_run, shift):
     from core.gridmap import SemanticGridMap
     from demo.report import planning_section
 
@@ -206,11 +207,15 @@ def test_paths_on_the_built_map_are_judged_on_the_true_map(tiny_run):
     SemanticGridMap(truth, built.resolution).save(layout.sequence / "gt_map.yaml")
     named = SemanticGridMap(built.classes, built.resolution, metadata={"sequence": str(layout.sequence)})
     named.save(layout.map / "grid_map.yaml")  # infer_rgbd.py names the sequence a map was built from
-    write_json(layout.map / "alignment.json", {"map_from_input": np.eye(4).tolist()})  # given poses
+    # given poses; the map frame ``shift`` metres behind the world's along x: a path is carried
+    # into the truth's frame before it is judged there
+    map_from_input = np.eye(4)
+    map_from_input[0, 3] = -shift
+    write_json(layout.map / "alignment.json", {"map_from_input": map_from_input.tolist()})
     heading = np.pi / 2
-    along_20 = [{"x": 1.025, "y": 0.5 + 0.05 * k, "heading": heading, "action": "forward", "leg": 0}
+    along_20 = [{"x": 1.025 - shift, "y": 0.5 + 0.05 * k, "heading": heading, "action": "forward", "leg": 0}
                 for k in range(10)]
-    along_24 = [dict(w, x=1.225) for w in along_20]  # another furrow column, bed-free in the truth
+    along_24 = [dict(w, x=1.225 - shift) for w in along_20]  # another furrow column, bed-free in the truth
     point_robot = {"length_m": 0.0, "width_m": 0.0, "track_width_m": 0.0}
     for folder, waypoints in ((layout.plan, along_20), (layout.plan / "astar", along_24)):
         plan = read_json(layout.plan / "plan.json")

@@ -13,7 +13,7 @@ from core.config import ConfigError, to_typed
 from core.gridmap import SemanticGridMap, read_authors_csv
 from core.tum import Intrinsics, write_file_list, write_trajectory
 from mapping.config import InferRGBDConfig
-from mapping.measure import detect_poles, map_accuracy, measure_map
+from mapping.measure import detect_poles, map_accuracy, measure_map, truth_under_map
 from mapping.pipeline import run
 
 BG, BED, FURROW, PATH = (GREENHOUSE.id(n) for n in GREENHOUSE.names)
@@ -272,6 +272,40 @@ def test_map_accuracy_counts_the_cells_that_differ_in_the_world_frame() -> None:
     T[0, 3] = 3 * truth.resolution
     assert map_accuracy(shifted, truth, T)["miou"] == 1.0
     assert map_accuracy(shifted, truth, np.eye(4))["miou"] < 0.9
+
+
+def test_the_truth_under_a_turned_map_keeps_its_own_cells() -> None:
+    truth, _ = greenhouse_map()
+    res = truth.resolution
+    pole = (120, 40)
+    classes = truth.classes.copy()
+    classes[pole] = 0  # one background cell: a pole
+    truth = SemanticGridMap(classes, res, truth.origin, truth.class_table)
+    # a map over the truth's cells 20..79 x 100..159 (rows, columns): in the world frame it is the
+    # truth's own sub-array, the rest of the truth cropped away
+    m = SemanticGridMap(np.zeros((60, 60), np.int8), res, (100 * res, 20 * res))
+    under = truth_under_map(m, truth, np.eye(4))
+    assert under.origin == pytest.approx(m.origin) and under.resolution == res
+    assert np.array_equal(under.classes, classes[20:80, 100:160])
+    # the same map frame turned by 0.6 degrees about its corner: the truth keeps its cells (the
+    # pole stays one cell where it is), cells outside the turned map are unknown
+    m = SemanticGridMap(np.zeros((150, 80), np.int8), res, (0.0, 0.0))
+    a = np.radians(0.6)
+    T = np.eye(4)
+    T[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    under = truth_under_map(m, truth, T)
+    c0, r0 = np.round((np.array(under.origin) - truth.origin) / res).astype(int)
+    assert np.allclose(np.array(under.origin) - truth.origin, (c0 * res, r0 * res))  # on the truth's cells
+    own = classes[r0 : r0 + under.shape[0], c0 : c0 + under.shape[1]]
+    known = under.classes != UNKNOWN
+    assert np.array_equal(under.classes[known], own[known])
+    assert under.classes[pole[0] - r0, pole[1] - c0] == 0
+    # the turned map's corners: the truth's cells beyond its edges are left unknown
+    assert known[0, 0] and known[75, 40] and not known[0, -1] and not known[-1, 0]
+    far = np.eye(4)
+    far[0, 3] = 100.0
+    with pytest.raises(ValueError, match="does not overlap"):
+        truth_under_map(m, truth, far)
 
 
 def test_pole_detection_needs_enclosed_small_blobs() -> None:

@@ -12,7 +12,7 @@ from core.classes import GREENHOUSE, UNKNOWN
 from core.gridmap import SemanticGridMap
 from planning.baselines import RRT, GridAStar, motion_waypoints
 from planning.constraint import compute_tables, pose_violations, turn_violations, violations_of
-from planning.evaluate import evaluate_path
+from planning.evaluate import evaluate_path, waypoints_in_frame
 from planning.greenhouse import detect_layout, fit_robot_width
 from planning.io import occupancy_grid, read_movingai_map, read_movingai_scen
 from planning.primitives import MOVE_DX, MOVE_DY, Costs
@@ -240,6 +240,22 @@ def test_evaluator_counts_violations_length_and_turns() -> None:
     tables = compute_tables(grid, robot, check_turn_sweep=False)
     for h in range(8):
         assert (not pose_violations(grid, robot, x(4), y(18), heading_angle(h))) == tables.state_ok[h, 18, 4]
+
+
+def test_waypoints_carried_into_another_frame() -> None:
+    # a quarter turn about the vertical, then 2 m along x and 1 m along y
+    T = np.eye(4)
+    T[:2, :2] = [[0.0, -1.0], [1.0, 0.0]]
+    T[:2, 3] = [2.0, 1.0]
+    path = [Waypoint(1.0, 0.0, 0.0, "start"), Waypoint(1.0, 0.5, math.pi / 2, "turn_left")]
+    moved = waypoints_in_frame(path, T)
+    assert [(w.x, w.y) for w in moved] == [pytest.approx((2.0, 2.0)), pytest.approx((1.5, 2.0))]
+    assert moved[0].theta == pytest.approx(math.pi / 2)
+    assert moved[1].theta == pytest.approx(-math.pi)  # wrapped into [-pi, pi)
+    assert [w.action for w in moved] == ["start", "turn_left"]
+    back = waypoints_in_frame(moved, np.linalg.inv(T))
+    for a, b in zip(back, path):
+        assert (a.x, a.y) == pytest.approx((b.x, b.y)) and math.cos(a.theta - b.theta) == pytest.approx(1.0)
 
 
 def test_motion_waypoints_turn_where_direction_changes() -> None:
