@@ -75,10 +75,12 @@ CLEANUPS = {
     "none": None,
     "default": CleanupConfig(),  # conf/cleanup.yaml: seams, path-edge specks, short breaks, bed padding
     "fallback": fallback_config(CleanupConfig()),  # the fallback map: the row fit, no bed padding
+    "pole padding fallback": fallback_config(CleanupConfig(pad_poles_m=0.05)),
     "row fit": CleanupConfig(fit_furrow_rows_margin_m=ROW_FIT_MARGIN_M),  # the defaults plus the row fit
     "row fit, no margin": CleanupConfig(fit_furrow_rows_margin_m=0.0),  # every cell centre in the band
     "no breaks": CleanupConfig(close_furrow_breaks_m=None),  # the defaults less the furrow breaks
     "no padding": CleanupConfig(pad_beds_m=None),  # the defaults less the bed padding
+    "pole padding": CleanupConfig(pad_poles_m=0.05),  # the defaults plus a cell's keep-out around poles
 }
 
 
@@ -99,6 +101,7 @@ class Variant:
 
 BUILT_EXTRA = "SC-A*, lattice, cleanup default"  # the defaults before row following
 NO_PADDING = "SC-A*, row following, cleanup without bed padding"
+POLE_PADDING = "SC-A*, row following, cleanup default plus pole padding (5 cm), row-fitted fallback map"
 ROW_FIT = f"SC-A*, row following, cleanup with the row fit ({1000 * ROW_FIT_MARGIN_M:g} mm margin)"
 NO_FALLBACK = "SC-A*, row following, cleanup default, no fallback map"
 VARIANTS = (
@@ -110,6 +113,7 @@ VARIANTS = (
     Variant("SC-A*, row following, no cleanup", cleanup="none"),
     Variant("SC-A*, row following, cleanup without furrow breaks", cleanup="no breaks"),
     Variant(NO_PADDING, cleanup="no padding"),  # also reported for built maps
+    Variant(POLE_PADDING, cleanup="pole padding", fallback="pole padding fallback"),  # also for built maps
     Variant(BUILT_EXTRA, bed_motion="lattice"),
     Variant("SC-A*, lattice, cleanup with the row fit", bed_motion="lattice", cleanup="row fit"),
     Variant("SC-A*, lattice K=8", bed_motion="lattice", shift_cells=8),
@@ -525,7 +529,8 @@ def main() -> None:
     title = "Planning on imperfect maps, judged on the true map"
     if args.out != "imperfect_maps":
         title += f" ({args.out})"
-    built_shown = (variants[0].name, NO_FALLBACK, NO_PADDING, ROW_FIT, BUILT_EXTRA, "grid A*", "RRT")
+    built_shown = (variants[0].name, NO_FALLBACK, NO_PADDING, POLE_PADDING, ROW_FIT, BUILT_EXTRA,
+                   "grid A*", "RRT")
     for folder in args.built:
         name = built_name(folder)
         mine = [r for r in built_rows if r["map"] == name]

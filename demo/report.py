@@ -234,7 +234,8 @@ def _plan_setting(plan: dict) -> list[str]:
              ("path_speck_cells_removed", "path-edge specks removed"),
              ("furrow_row_cells_fitted", "furrow rows fitted"),
              ("furrow_break_cells_closed", "furrow breaks closed"),
-             ("path_cells_padded", "path in front of the beds padded as bed"))
+             ("path_cells_padded", "path in front of the beds padded as bed"),
+             ("pole_cells_padded", "ground around poles padded as background"))
     extra = [f"{cleanup[k]} cells of {what}" for k, what in edits if cleanup.get(k)]
     listed = ", ".join(extra[:-1]) + f" and {extra[-1]}" if len(extra) > 1 else "".join(extra)
     fallback = [leg["name"] for leg in plan.get("legs", []) if leg.get("on_fallback")]

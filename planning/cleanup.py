@@ -2,13 +2,13 @@
 
 The planner plans on the map it is given and never edits it. A map built from images carries
 errors that block a tracked robot for reasons that are not there in the greenhouse; this stage
-repairs four kinds of them and adds one margin, each optional, and writes what it changed as a
+repairs four kinds of them and adds two margins, each optional, and writes what it changed as a
 layer beside the cleaned map (``cleanup_layer.npy``: 0 = unchanged, ``SEAM_FILLED``,
-``SPECK_REMOVED``, ``ROW_FITTED``, ``BREAK_CLOSED``, ``BED_PADDED``), so that the plan's picture
-and any count of crushed crop can tell an edit from a measurement. The two described here, and
-``remove_path_specks``, ``fit_furrow_rows`` (off on the cleaned map; the repair of the fallback map,
-``fallback_config``) and ``pad_beds`` (the margin, last),
-whose docstrings say what they do;
+``SPECK_REMOVED``, ``ROW_FITTED``, ``BREAK_CLOSED``, ``BED_PADDED``, ``POLE_PADDED``), so that the
+plan's picture and any count of crushed crop can tell an edit from a measurement. The two
+described here, and ``remove_path_specks``, ``fit_furrow_rows`` (off on the cleaned map; the repair
+of the fallback map, ``fallback_config``), ``pad_beds`` and ``pad_poles`` (the margins, last; the
+second off by default), whose docstrings say what they do;
 docs/planning.md ("Map cleanup") gives what each is worth on maps the planner was not tuned on.
 
 Thin unknown seams. A map built by ``infer_rgbd.py`` from a drive along the paved path holds, at
@@ -54,7 +54,7 @@ from planning.greenhouse import bed_area_frame, detect_layout, furrow_edge_fit
 
 log = logging.getLogger(__name__)
 
-UNCHANGED, SEAM_FILLED, BREAK_CLOSED, ROW_FITTED, SPECK_REMOVED, BED_PADDED = 0, 1, 2, 3, 4, 5
+UNCHANGED, SEAM_FILLED, BREAK_CLOSED, ROW_FITTED, SPECK_REMOVED, BED_PADDED, POLE_PADDED = 0, 1, 2, 3, 4, 5, 6
 LAYER_FILE = "cleanup_layer.npy"
 FALLBACK_DIR = "fallback"  # the row-fitted map, beside the cleaned one (``fallback_config``)
 
@@ -264,6 +264,49 @@ def pad_beds(grid: SemanticGridMap, margin_m: float) -> tuple[SemanticGridMap, i
     )
 
 
+#: Widest background blob (m, along either axis) that ``pad_poles`` takes for a pole: a 20 cm post
+#: with a cell of blur on each side; walls, kerbs and the hall's ends run for metres.
+POLE_MAX_SIZE_M = 0.4
+
+
+def pad_poles(grid: SemanticGridMap, margin_m: float) -> tuple[SemanticGridMap, int]:
+    """The map with the furrow and planting_bed cells within ``margin_m`` of a pole relabelled
+    background, and the cells relabelled.
+
+    A pole is a background blob at most ``POLE_MAX_SIZE_M`` across that touches no paved path (a
+    support post standing in a furrow or a bed). A built map places it to within a cell and often
+    draws it a cell thin, and a track that passes it by the width of that cell on the map clips it
+    in the greenhouse. The margin is a keep-out, not a repair: the cells under it are not said to
+    be a pole, only too near one for the tracks and the body. ``margin_m`` is rounded down to
+    whole cells and grown in every direction (8-connected).
+    """
+    cells = int(np.floor(margin_m / grid.resolution + 1e-9))
+    if cells < 1:
+        return grid, 0
+    table = grid.class_table
+    background, path = table.id("background"), table.id("paved_path")
+    ground = np.isin(grid.classes, (table.id("furrow"), table.id("planting_bed")))
+    labels, n = ndimage.label(grid.classes == background, np.ones((3, 3), bool))
+    if n == 0:
+        return grid, 0
+    widest = int(np.floor(POLE_MAX_SIZE_M / grid.resolution + 1e-9))
+    is_pole = np.zeros(n + 1, bool)
+    for k, box in enumerate(ndimage.find_objects(labels), start=1):
+        is_pole[k] = max(box[0].stop - box[0].start, box[1].stop - box[1].start) <= widest
+    is_pole[np.unique(labels[ndimage.binary_dilation(grid.classes == path, np.ones((3, 3), bool))])] = False
+    is_pole[0] = False
+    poles = is_pole[labels]
+    padded = ndimage.binary_dilation(poles, np.ones((3, 3), bool), iterations=cells) & ground
+    if not padded.any():
+        return grid, 0
+    classes = grid.classes.copy()
+    classes[padded] = background
+    return (
+        SemanticGridMap(classes, grid.resolution, grid.origin, table, dict(grid.metadata or {})),
+        int(padded.sum()),
+    )
+
+
 @dataclass
 class CleanupConfig:
     """Which repairs run (``null`` turns one off) and how large an error each may repair, metres."""
@@ -273,6 +316,7 @@ class CleanupConfig:
     fit_furrow_rows_margin_m: float | None = None
     close_furrow_breaks_m: float | None = 0.2
     pad_beds_m: float | None = 0.05
+    pad_poles_m: float | None = None
     fallback_fit_furrow_rows_margin_m: float | None = 0.0125
     fallback_close_furrow_breaks_m: float | None = 0.2  # its own: on also where the cleaned map has it off
 
@@ -281,7 +325,7 @@ class CleanupConfig:
             value = getattr(self, key)
             require(value is None or value >= 0, key, "must be null (off) or >= 0")
         for key in ("fill_unknown_seams_m", "remove_path_specks_m2", "close_furrow_breaks_m", "pad_beds_m",
-                    "fallback_close_furrow_breaks_m"):
+                    "pad_poles_m", "fallback_close_furrow_breaks_m"):
             value = getattr(self, key)
             require(value is None or value > 0, key, "must be null (off) or positive")
 
@@ -310,6 +354,7 @@ class CleanupResult:
             "furrow_row_cells_fitted": int((self.layer == ROW_FITTED).sum()),
             "furrow_break_cells_closed": int((self.layer == BREAK_CLOSED).sum()),
             "path_cells_padded": int((self.layer == BED_PADDED).sum()),
+            "pole_cells_padded": int((self.layer == POLE_PADDED).sum()),
         }
 
 
@@ -324,6 +369,7 @@ def clean_map(grid: SemanticGridMap, cfg: CleanupConfig) -> CleanupResult:
         (cfg.fit_furrow_rows_margin_m, fit_furrow_rows, ROW_FITTED),
         (cfg.close_furrow_breaks_m, close_furrow_breaks, BREAK_CLOSED),
         (cfg.pad_beds_m, pad_beds, BED_PADDED),
+        (cfg.pad_poles_m, pad_poles, POLE_PADDED),
     )
     for size, repair, code in steps:
         if size is None:
@@ -405,6 +451,7 @@ def write_cleaned(
         "fit_furrow_rows_margin_m": cfg.fit_furrow_rows_margin_m,
         "close_furrow_breaks_m": cfg.close_furrow_breaks_m,
         "pad_beds_m": cfg.pad_beds_m,
+        "pad_poles_m": cfg.pad_poles_m,
         "fallback_fit_furrow_rows_margin_m": cfg.fallback_fit_furrow_rows_margin_m,
         "fallback_close_furrow_breaks_m": cfg.fallback_close_furrow_breaks_m,
     }
@@ -421,10 +468,10 @@ def write_cleaned(
 
 
 LAYER_COLOURS = {SEAM_FILLED: (1.0, 0.0, 1.0), SPECK_REMOVED: (1.0, 1.0, 0.0), ROW_FITTED: (1.0, 0.6, 0.0),
-                 BREAK_CLOSED: (0.0, 0.9, 1.0), BED_PADDED: (0.1, 0.3, 1.0)}
+                 BREAK_CLOSED: (0.0, 0.9, 1.0), BED_PADDED: (0.1, 0.3, 1.0), POLE_PADDED: (1.0, 0.2, 0.2)}
 LAYER_NAMES = {SEAM_FILLED: "unknown seam filled", SPECK_REMOVED: "path-edge speck removed",
                ROW_FITTED: "furrow row fitted", BREAK_CLOSED: "furrow break closed",
-               BED_PADDED: "path padded as bed"}
+               BED_PADDED: "path padded as bed", POLE_PADDED: "ground padded around a pole"}
 
 
 def layer_overlay(layer: np.ndarray) -> np.ndarray:

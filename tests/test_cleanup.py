@@ -183,3 +183,43 @@ def test_bed_padding_must_be_off_or_positive(value: float) -> None:
 
     with pytest.raises(ConfigError, match="pad_beds_m"):
         CleanupConfig(pad_beds_m=value)
+
+
+def test_pole_padding_grows_small_background_blobs_off_the_path_only() -> None:
+    from planning.cleanup import POLE_PADDED, pad_poles
+
+    res = 0.05
+    c = np.full((40, 30), FURROW, np.int8)
+    c[:, 10:20] = BED
+    c[:5] = PATH
+    c[:2] = BG  # the kerb: touches the path
+    c[39] = BG  # the hall's far wall: 1.5 m long, no pole
+    c[20, 5] = BG  # a pole in a furrow
+    c[4, 25] = BG  # a speck on the path's edge: not a pole
+    grid = SemanticGridMap(c, res)
+    padded, n = pad_poles(grid, 0.05)  # one cell, 8-connected: the 3x3 block around the pole
+    assert n == 8
+    assert (padded.classes[19:22, 4:7] == BG).all()
+    changed = padded.classes != c
+    assert changed.sum() == 8 and changed[19:22, 4:7].sum() == 8
+    assert pad_poles(grid, 0.04)[1] == 0  # under a cell: nothing
+    two, n_two = pad_poles(grid, 0.1)  # two cells: a 5x5 block
+    assert n_two == 24 and (two.classes[18:23, 3:8] == BG).all()
+    # beside a bed the keep-out covers bed cells too (the body passes over beds, not poles)
+    c2 = c.copy()
+    c2[20, 5] = FURROW
+    c2[20, 9] = BG
+    near_bed, _ = pad_poles(SemanticGridMap(c2, res), 0.05)
+    assert (near_bed.classes[19:22, 10] == BG).all()
+    # in the cleanup stage: off by default, a layer code of its own when on
+    assert clean_map(grid, CleanupConfig()).counts["pole_cells_padded"] == 0
+    result = clean_map(grid, CleanupConfig(pad_poles_m=0.05))
+    assert result.counts["pole_cells_padded"] == 8 == (result.layer == POLE_PADDED).sum()
+
+
+@pytest.mark.parametrize("value", [0.0, -0.05])
+def test_pole_padding_must_be_off_or_positive(value: float) -> None:
+    from core.config import ConfigError
+
+    with pytest.raises(ConfigError, match="pad_poles_m"):
+        CleanupConfig(pad_poles_m=value)
