@@ -202,7 +202,8 @@ def test_cleanup_stage_writes_its_edits_as_a_layer_and_the_planner_edits_nothing
     assert out == tmp_path / "cleaned"
     assert result.counts == {"seam_cells_filled": 34, "path_speck_cells_removed": 0,
                              "furrow_row_cells_fitted": 0, "furrow_break_cells_closed": 0,
-                             "path_cells_padded": 0}  # 0.1 m cells: the 0.05 m padding is under one
+                             "path_cells_padded": 0,  # 0.1 m cells: the 0.05 m padding is under one
+                             "pole_cells_padded": 0}  # off by default
     layer = np.load(out / LAYER_FILE)
     cleaned = SemanticGridMap.load(out / "grid_map.yaml")
     changed = cleaned.classes != raw.classes
