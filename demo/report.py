@@ -281,9 +281,9 @@ def _judged_on_truth(map_dir: Path, plan_dir: Path) -> list[str]:
         if k == 0:  # SC-A*: which of its legs crush crop, so that a reader can find them on plan.png
             crushing = _crushing_legs(truth, truth_from_map, robot, plan)
     legs = ", ".join(f"{leg} ({n} cell{'' if n == 1 else 's'})" for leg, n in crushing) or "none"
-    return ["The same paths checked on the twin's true map (carried into its frame by the fit of the "
-            "estimated trajectory to the true one: the true poses place the truth only): the crop each "
-            "would crush.", "",
+    return ["The same paths checked on the twin's true map, in its own frame and cells (with estimated "
+            "poses, the fit of the trajectory to the true one carries them there: the true poses place "
+            "the truth only): the crop each would crush.", "",
             *_table(["planner", "violations on the true map", "turn violations on the true map"], rows), "",
             f"SC-A*'s legs that crush crop on the true map (violations and turn violations): {legs}.", ""]
 
