@@ -254,13 +254,19 @@ def pad_beds(grid: SemanticGridMap, margin_m: float) -> tuple[SemanticGridMap, i
     bed, path = table.id("planting_bed"), table.id("paved_path")
     reach = np.ones((2 * cells + 1, 1) if fill_axis(grid.classes) == 0 else (1, 2 * cells + 1), bool)
     padded = ndimage.binary_dilation(grid.classes == bed, reach) & (grid.classes == path)
-    if not padded.any():
+    return _relabelled(grid, padded, bed)
+
+
+def _relabelled(grid: SemanticGridMap, cells: np.ndarray, class_id: int) -> tuple[SemanticGridMap, int]:
+    """``grid`` with its ``cells`` (a mask) given ``class_id``, and how many there are: a margin's
+    result (``pad_beds``, ``pad_poles``)."""
+    if not cells.any():
         return grid, 0
     classes = grid.classes.copy()
-    classes[padded] = bed
+    classes[cells] = class_id
     return (
-        SemanticGridMap(classes, grid.resolution, grid.origin, table, dict(grid.metadata or {})),
-        int(padded.sum()),
+        SemanticGridMap(classes, grid.resolution, grid.origin, grid.class_table, dict(grid.metadata or {})),
+        int(cells.sum()),
     )
 
 
@@ -297,14 +303,7 @@ def pad_poles(grid: SemanticGridMap, margin_m: float) -> tuple[SemanticGridMap, 
     is_pole[0] = False
     poles = is_pole[labels]
     padded = ndimage.binary_dilation(poles, np.ones((3, 3), bool), iterations=cells) & ground
-    if not padded.any():
-        return grid, 0
-    classes = grid.classes.copy()
-    classes[padded] = background
-    return (
-        SemanticGridMap(classes, grid.resolution, grid.origin, table, dict(grid.metadata or {})),
-        int(padded.sum()),
-    )
+    return _relabelled(grid, padded, background)
 
 
 @dataclass
